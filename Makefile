@@ -1,4 +1,4 @@
-# cbfsweep: every target creates .venv itself (Python 3.10+ as `python3`).
+# cbfsweep: every target creates .venv itself (Python 3.11+ as `python3`; tested on 3.11).
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
@@ -17,6 +17,8 @@ help:
 	@echo "make bench-sweep  sweep speed-up (jobs 1 vs 2), memory and storage per run"
 
 $(STAMP): pyproject.toml
+	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || \
+		{ echo "cbfsweep needs Python 3.11 or newer as $(PYTHON) (tomllib); try PYTHON=python3.11" >&2; exit 1; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	$(BIN)/python -m pip install --quiet -e ".[dev,dask,search]"

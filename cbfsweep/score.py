@@ -17,7 +17,7 @@ import math
 import sqlite3
 from collections.abc import Mapping
 from dataclasses import dataclass
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from typing import Any, Protocol
 
 import numpy as np
@@ -160,7 +160,7 @@ def write_scores(
     if runs.empty:
         raise StoreError("the database has no runs to score; run `cbfsweep run` first")
     scores = score_frame(runs, effort=effort, normalise=normalise)
-    scored_at = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    scored_at = datetime.now(UTC).isoformat(timespec="seconds")
     rows = [
         (run_id, float(score), effort, normalise, scored_at)
         for run_id, score in zip(runs["run_id"], scores, strict=True)

@@ -30,7 +30,7 @@ import platform
 import warnings
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -461,7 +461,7 @@ def fit_model(
         r_o_values=radii,
         gain_range=(float(gain_range[0]), float(gain_range[1])),
         versions=package_versions(),
-        created_at=datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        created_at=datetime.now(UTC).isoformat(timespec="seconds"),
         dataset_path=dataset_path,
     )
     return GainModel(estimator, metadata)

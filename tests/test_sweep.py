@@ -132,38 +132,76 @@ def test_second_identical_command_does_nothing_and_says_so(reference: Path):
 
 
 def _count_rows(db: Path) -> int:
-    try:
-        with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as connection:
-            (n,) = connection.execute("SELECT count(*) FROM runs").fetchone()
-        connection.close()
-        return int(n)
-    except sqlite3.Error:
-        return 0
+    with sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=5) as connection:
+        (n,) = connection.execute("SELECT count(*) FROM runs").fetchone()
+    connection.close()
+    return int(n)
+
+
+#: A real ``cbfsweep run`` whose parent stores the first HELD runs one by one, then holds (bounded)
+#: until it is killed: the interruption falls at the same point on any machine, fast or slow.
+HOLDING_RUN = """
+import os, sys, time
+from pathlib import Path
+from cbfsweep import store
+from cbfsweep.cli import main
+
+HELD, flag = int(os.environ["HELD"]), Path(os.environ["HELD_FLAG"])
+write = store.Store.write_results
+stored = 0
+
+def write_then_hold(self, batch, sweep_id):
+    global stored
+    for record in batch:
+        if stored == HELD:
+            flag.write_text(str(stored))
+            time.sleep(120)  # bounded: the test kills this process long before
+            raise SystemExit("never killed")
+        write(self, [record], sweep_id)
+        stored += 1
+    return len(batch)
+
+store.Store.write_results = write_then_hold
+sys.argv = ["cbfsweep", *sys.argv[1:]]
+main()
+"""
+
+
+def start_held_run(db: Path, held: int, flag: Path, jobs: int = 2) -> subprocess.Popen[bytes]:
+    """Start ``cbfsweep run --grid smoke`` that stores ``held`` runs, then holds."""
+    command = ["run", "--grid", "smoke", "--db", str(db), "--jobs", str(jobs)]
+    return subprocess.Popen(
+        [sys.executable, "-c", HOLDING_RUN, *command],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        env={**os.environ, "OMP_NUM_THREADS": "1", "HELD": str(held), "HELD_FLAG": str(flag)},
+    )
+
+
+def wait_for(flag: Path, process: subprocess.Popen[bytes], limit_s: float = 180.0) -> None:
+    """Wait until ``flag`` exists (the run is held); bounded, and fails if the run ended."""
+    deadline = time.monotonic() + limit_s
+    while not flag.exists():
+        assert process.poll() is None, f"the held run ended early (exit {process.returncode})"
+        assert time.monotonic() < deadline, "the held run never reached its hold point"
+        time.sleep(0.05)
 
 
 def test_resume_after_kill_9_gives_the_uninterrupted_result(reference: Path, tmp_path: Path):
     db = tmp_path / "killed.sqlite"
-    script = Path(sys.executable).with_name("cbfsweep")
-    process = subprocess.Popen(
-        [str(script), "run", "--grid", "smoke", "--db", str(db), "--jobs", "2"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-        start_new_session=True,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
+    held = 5
+    process = start_held_run(db, held, tmp_path / "held")
     try:
-        deadline = time.monotonic() + 90
-        while _count_rows(db) == 0 and process.poll() is None and time.monotonic() < deadline:
-            time.sleep(0.05)
+        wait_for(tmp_path / "held", process)
     finally:
         os.killpg(process.pid, signal.SIGKILL)  # the sweep and its loky workers
         process.wait()
-    stored = _count_rows(db)
-    assert 0 < stored < 18, f"kill -9 came too late or too early: {stored} runs stored"
+    assert _count_rows(db) == held
 
     result = runner.invoke(app, ["run", "--grid", "smoke", "--db", str(db), "--jobs", "1"])
     assert result.exit_code == 0, result.output
-    assert f"{18 - stored} simulated, {stored} reused" in result.stdout
+    assert f"{18 - held} simulated, {held} reused" in result.stdout
 
     with Store.open(db) as resumed, Store.open(reference) as whole:
         again, expected = resumed.runs_frame(), whole.runs_frame()
