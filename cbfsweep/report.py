@@ -3,6 +3,11 @@
 Everything is derived from a results database (and, optionally, a trained gain model, a
 validation table and a search comparison written by their commands). Figures use matplotlib's
 Agg backend; the HTML references only files written next to it.
+
+A report is written whole or not at all: into a temporary sibling folder
+(``.NAME.tmp-PID``), which replaces the previous report only when every file is complete
+(the old folder is renamed away, the new one renamed in, the old one deleted). A failure leaves
+the previous report as it was and no temporary folder behind.
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ import html
 import json
 import logging
 import math
+import os
 import shutil
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -22,11 +28,11 @@ import pandas as pd
 
 from .barriers import SphereObstacle
 from .config import RunSpec, Scenario
-from .exceptions import StoreError
+from .exceptions import ConfigError, StoreError
 from .figures import PathCurve, draw_paths, plt, save
 from .score import score_frame
 from .simulate import Simulator
-from .store import Store
+from .store import Store, _process_alive
 
 logger = logging.getLogger(__name__)
 
@@ -437,6 +443,71 @@ def search_summary(table: pd.DataFrame | None) -> pd.DataFrame:
     return table.groupby(["r_o", "strategy"], sort=True).agg(**aggregations).reset_index()
 
 
+#: The ``<title>`` of every report's ``index.html``: how a folder is known to hold a report.
+REPORT_TITLE = "cbfsweep report"
+
+
+def _check_out_dir(out_dir: Path | str) -> Path:
+    """The absolute report folder, if it can be (re)placed by a new report.
+
+    Raises:
+        ConfigError: ``out_dir`` is a file, the working folder or one of its parents, a
+            folder that holds files but no previous report, or a folder below a regular file.
+    """
+    out = Path(os.path.abspath(out_dir))
+    if not out.name or out == Path.cwd() or out in Path.cwd().parents:
+        raise ConfigError(
+            f"{out_dir}: the report folder must not be the working folder or above it"
+        )
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{out_dir}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()) and not _is_report(out):
+        raise ConfigError(
+            f"{out_dir}: holds files but no cbfsweep report (index.html), and a report replaces "
+            "its whole folder; choose a new or empty folder"
+        )
+    ancestor = out.parent
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ConfigError(f"{out_dir}: {ancestor} is a file, not a folder")
+    return out
+
+
+def _is_report(folder: Path) -> bool:
+    index = folder / "index.html"
+    try:
+        head = index.read_text(encoding="utf-8", errors="replace")[:500]
+    except OSError:
+        return False
+    return f"<title>{REPORT_TITLE}</title>" in head
+
+
+def _remove_stale_staging(out: Path) -> None:
+    """Delete temporary folders left by a report process that no longer runs."""
+    for pattern in (f".{out.name}.tmp-*", f".{out.name}.old-*"):
+        for folder in out.parent.glob(pattern):
+            pid = folder.name.rsplit("-", 1)[-1]
+            if pid.isdigit() and not _process_alive(int(pid)):
+                shutil.rmtree(folder, ignore_errors=True)
+
+
+def _swap_into_place(staging: Path, out: Path) -> None:
+    """Replace ``out`` (if any) by ``staging``: rename old away, rename new in, delete old."""
+    if not out.exists():
+        os.rename(staging, out)
+        return
+    old = out.with_name(f".{out.name}.old-{os.getpid()}")
+    shutil.rmtree(old, ignore_errors=True)
+    os.rename(out, old)
+    try:
+        os.rename(staging, out)
+    except OSError:
+        os.rename(old, out)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
 def build_report(
     store: Store,
     out_dir: Path | str,
@@ -448,10 +519,58 @@ def build_report(
     predicted_radii: tuple[float, ...] = (0.12, 0.45),
     progress: Progress | None = None,
 ) -> Report:
-    """Write the figures, ``index.html`` and ``report.md`` of ``store`` into ``out_dir``."""
+    """Write the figures, ``index.html`` and ``report.md`` of ``store`` into ``out_dir``.
+
+    The report is built in a temporary sibling folder and replaces ``out_dir`` only when
+    complete; on any failure ``out_dir`` is left as it was.
+
+    Raises:
+        ConfigError: ``out_dir`` cannot hold a report, or cannot be written.
+        StoreError: The database has no runs, or not the runs a figure needs.
+    """
+    out = _check_out_dir(out_dir)
+    staging = out.with_name(f".{out.name}.tmp-{os.getpid()}")
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        _remove_stale_staging(out)
+        shutil.rmtree(staging, ignore_errors=True)
+        staging.mkdir()
+    except OSError as exc:
+        raise ConfigError(f"{out_dir}: cannot write the report: {exc}") from None
+    try:
+        report = _write_report(
+            store,
+            staging,
+            model=model,
+            validation=validation,
+            search=search,
+            search_plot=search_plot,
+            top_k=top_k,
+            predicted_radii=predicted_radii,
+            progress=progress,
+        )
+        _swap_into_place(staging, out)
+    except OSError as exc:
+        raise ConfigError(f"{out_dir}: cannot write the report: {exc}") from None
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    report.out_dir = out
+    return report
+
+
+def _write_report(
+    store: Store,
+    out: Path,
+    model: Path | None,
+    validation: Path | None,
+    search: Path | None,
+    search_plot: Path | None,
+    top_k: int,
+    predicted_radii: tuple[float, ...],
+    progress: Progress | None,
+) -> Report:
+    """Write every file of the report into the (new, empty) folder ``out``."""
     say = progress or (lambda _msg: None)
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     runs = scored_runs(store)
     scenario: Scenario = store.scenario(str(runs["scenario_hash"].iloc[0]))
     solver = str(runs["solver"].iloc[0])
@@ -538,7 +657,6 @@ def build_report(
     report.tables.append(("Provenance", "Sweeps stored in the database.", provenance_table(store)))
     _write_markdown(report, store)
     _write_html(report, store)
-    say(f"report written to {report.index_html}")
     return report
 
 
@@ -580,7 +698,7 @@ figcaption, p.caption { color: #444; }
 
 def _write_html(report: Report, store: Store) -> None:
     parts = [
-        "<!DOCTYPE html><html><head><meta charset='utf-8'><title>cbfsweep report</title>",
+        f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{REPORT_TITLE}</title>",
         f"<style>{_CSS}</style></head><body>",
         "<h1>cbfsweep report</h1>",
         f"<p>Database: <code>{html.escape(str(store.path))}</code></p>",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import re
 from pathlib import Path
 
@@ -10,8 +11,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
+from cbfsweep import report as report_module
 from cbfsweep.cli import app
-from cbfsweep.report import best_table, scored_runs, top_k_table
+from cbfsweep.report import best_table, build_report, scored_runs, top_k_table
 from cbfsweep.store import Store
 
 runner = CliRunner()
@@ -118,3 +120,57 @@ def test_search_and_validation_tables_are_summarised(smoke_db: Path, tmp_path: P
     assert "| 2 | 49 | 0.03 | 0.04 |" in random_row  # searches, median sims, mean, worst regret
     validation_part = markdown.split("## Held-out validation of the model")[1].split("## ")[0]
     assert "min_clearance" in validation_part and "ctrl_effort" not in validation_part
+
+
+def _checksums(folder: Path) -> dict[str, str]:
+    return {
+        p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.iterdir())
+        if p.is_file()
+    }
+
+
+def test_a_report_failing_half_way_leaves_the_previous_one_untouched(
+    smoke_db: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    out = tmp_path / "report"
+    with Store.open(smoke_db) as store:
+        build_report(store, out)
+    before = _checksums(out)
+    assert "index.html" in before and "fig1_fixed_gains.png" in before
+
+    def other_figure(fig: object, path: Path | str, dpi: int = 120) -> Path:
+        Path(path).write_bytes(b"a figure of another database")
+        return Path(path)
+
+    def broken_heatmaps(*args: object, **kwargs: object) -> None:
+        raise RuntimeError("disk full while drawing the heatmaps")
+
+    monkeypatch.setattr(report_module, "save", other_figure)
+    monkeypatch.setattr(report_module, "figure_heatmaps", broken_heatmaps)
+    with Store.open(smoke_db) as store, pytest.raises(RuntimeError, match="disk full"):
+        build_report(store, out)
+    assert _checksums(out) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]  # no temporary folder
+
+
+def test_a_report_replaces_the_previous_one_whole(smoke_db: Path, tmp_path: Path):
+    out = tmp_path / "report"
+    out.mkdir()
+    (out / "index.html").write_text("<html><title>cbfsweep report</title></html>")
+    (out / "fig3_predicted.png").write_bytes(b"a figure of an older report")
+    with Store.open(smoke_db) as store:
+        build_report(store, out)
+    assert not (out / "fig3_predicted.png").exists()
+    assert (out / "fig1_fixed_gains.png").is_file()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["report"]
+
+
+def test_a_folder_of_other_files_is_not_replaced(smoke_db: Path, tmp_path: Path):
+    out = tmp_path / "notes"
+    out.mkdir()
+    (out / "mine.txt").write_text("keep me")
+    result = runner.invoke(app, ["report", "--db", str(smoke_db), "--out", str(out)])
+    assert result.exit_code == 2
+    assert result.stderr.startswith("cbfsweep: error:") and result.stderr.count("\n") == 1
+    assert [p.name for p in out.iterdir()] == ["mine.txt"]
