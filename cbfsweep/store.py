@@ -30,6 +30,7 @@ from dataclasses import dataclass, fields
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 import numpy.typing as npt
@@ -88,6 +89,9 @@ _UPSERT_RUN = (
     "WHERE runs.status = 'failed' AND excluded.status <> 'failed'"
 )
 _SQLITE_HEADER = b"SQLite format 3\x00"
+#: Endings of the files SQLite keeps beside a database: a database of such a name would be
+#: taken for (and overwritten as) another database's file.
+RESERVED_SUFFIXES = ("-wal", "-shm", "-journal")
 _QUERY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
 _CHUNK = 500
 
@@ -224,6 +228,27 @@ def trajectory_dir(db_path: Path | str) -> Path:
     return Path(db_path).with_suffix(".parquet")
 
 
+def sqlite_uri(path: Path | str, **params: str) -> str:
+    """The SQLite URI of ``path`` with query ``params`` (``mode="ro"``, ...).
+
+    The absolute path is percent-escaped byte by byte (``%``, ``#``, ``?``, spaces, non-ASCII,
+    ...), so any name a filesystem allows opens that file and no other.
+    """
+    escaped = quote(os.fsencode(Path(path).absolute()), safe="/")
+    query = "&".join(f"{key}={value}" for key, value in params.items())
+    return f"file:{escaped}?{query}" if query else f"file:{escaped}"
+
+
+def _check_new_name(path: Path) -> None:
+    """Refuse to create a database whose name is that of another database's own file."""
+    for suffix in RESERVED_SUFFIXES:
+        if path.name.lower().endswith(suffix):
+            raise StoreError(
+                f"{path}: a database name must not end with {suffix!r}: that is the name of "
+                "a file SQLite or cbfsweep keeps beside another database; choose another name"
+            )
+
+
 def _check_file(path: Path) -> None:
     """Refuse (without opening it in SQLite) anything that is not an SQLite database file."""
     if not path.exists():
@@ -281,7 +306,7 @@ class Store:
         _check_file(path)
         try:
             connection = sqlite3.connect(
-                f"file:{path}?mode=rw", uri=True, isolation_level=None, timeout=30.0
+                sqlite_uri(path, mode="rw"), uri=True, isolation_level=None, timeout=30.0
             )
         except sqlite3.Error as exc:
             raise StoreError(f"{path}: cannot open: {exc}") from None
@@ -305,11 +330,14 @@ class Store:
         """
         path = Path(path)
         if not path.exists():
+            _check_new_name(path)
             path.parent.mkdir(parents=True, exist_ok=True)
             temporary = path.with_name(f".{path.name}.creating-{os.getpid()}")
             temporary.unlink(missing_ok=True)
             try:
-                with sqlite3.connect(temporary, isolation_level=None) as connection:
+                with sqlite3.connect(
+                    sqlite_uri(temporary, mode="rwc"), uri=True, isolation_level=None
+                ) as connection:
                     connection.execute("PRAGMA journal_mode = WAL")
                     connection.executescript(f"BEGIN;\n{schema_sql()}\nCOMMIT;")
                 connection.close()
@@ -712,6 +740,7 @@ def _typed_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
 __all__ = [
     "APPLICATION_ID",
     "METRIC_COLUMNS",
+    "RESERVED_SUFFIXES",
     "RUN_COLUMNS",
     "STATUSES",
     "TRAJECTORY_UNITS",
@@ -719,5 +748,6 @@ __all__ = [
     "Store",
     "expected_schema_version",
     "query_sql",
+    "sqlite_uri",
     "trajectory_dir",
 ]
