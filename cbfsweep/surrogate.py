@@ -17,13 +17,20 @@ Three kinds, all scikit-learn estimators inside one
 With ``target_space="log"`` the targets are log κ before the [0, 1] scaling (the grid is
 roughly logarithmic); the default ``linear`` is the paper's scaling.
 
-A model file is a joblib pickle of a dict ``{"format", "format_version", "estimator",
-"metadata"}``. Loading a pickle runs code: load only model files you made.
+A model file (suffix ``.skops``) is a :mod:`skops.io` archive of a dict ``{"format",
+"format_version", "estimator", "metadata"}`` with the metadata as a JSON string. skops stores
+the estimator's parameters as ``.npy`` arrays plus a JSON schema of the objects, and on loading
+it builds only types it is told to trust: the ones skops itself trusts (scikit-learn estimators,
+numpy) and :data:`TRUSTED_TYPES`. A file naming any other type is refused before anything is
+built, so a shared model file cannot run code. A pickle (the joblib files of format version 1)
+can run code while it is read, so it is refused without being unpickled.
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata
+import json
 import logging
 import math
 import platform
@@ -34,10 +41,10 @@ from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-import joblib
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
+import skops.io as sio
 from sklearn.base import BaseEstimator, RegressorMixin
 from sklearn.compose import TransformedTargetRegressor
 from sklearn.exceptions import ConvergenceWarning
@@ -71,7 +78,25 @@ MLP_ALPHA = 1.0
 Z95 = 1.959963984540054
 
 MODEL_FORMAT = "cbfsweep-gain-model"
-MODEL_FORMAT_VERSION = 1
+#: 1: a joblib pickle (refused, it can run code); 2: a skops archive.
+MODEL_FORMAT_VERSION = 2
+#: Suffix of a model file.
+MODEL_SUFFIX = ".skops"
+#: Types a model file may hold beyond those skops trusts by default: the GP kernel and the
+#: interpolation baseline. Any other type in a file is refused before the file is loaded.
+TRUSTED_TYPES = (
+    "cbfsweep.surrogate.BestGainInterpolator",
+    "sklearn.gaussian_process.kernels.ConstantKernel",
+    "sklearn.gaussian_process.kernels.Product",
+    "sklearn.gaussian_process.kernels.RBF",
+    "sklearn.gaussian_process.kernels.Sum",
+    "sklearn.gaussian_process.kernels.WhiteKernel",
+)
+#: First bytes of a zip archive (a skops file is one).
+_ZIP_MAGIC = b"PK\x03\x04"
+#: First bytes of a pickle (protocol ≥ 2) and of joblib's compressed pickles.
+_PICKLE_MAGICS = (b"\x80", b"\x78", b"\x1f\x8b", b"BZh", b"\xfd7zXZ", b"]\x00\x00", b'\x04"M\x18')
+_PICKLE_SUFFIXES = (".joblib", ".pkl", ".pickle")
 
 
 class BestGainInterpolator(RegressorMixin, BaseEstimator):
@@ -274,7 +299,7 @@ def _fit(estimator: Any, X: Array, y: Array) -> Any:
 def package_versions() -> dict[str, str]:
     """Versions of the packages a model file depends on."""
     out = {"python": platform.python_version(), "cbfsweep": __version__}
-    for name in ("numpy", "scipy", "scikit-learn", "pandas", "joblib"):
+    for name in ("numpy", "scipy", "scikit-learn", "pandas", "skops"):
         try:
             out[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
@@ -372,44 +397,68 @@ class GainModel:
         )
 
     def save(self, path: Path | str) -> Path:
-        """Write the model and its metadata with joblib (atomically).
+        """Write the model and its metadata as a skops archive (atomically).
 
         Raises:
             ModelError: The file cannot be written.
         """
         path = Path(path)
+        if path.suffix.lower() != MODEL_SUFFIX:
+            logger.warning("%s: a model file's suffix is %s", path, MODEL_SUFFIX)
         payload = {
             "format": MODEL_FORMAT,
             "format_version": MODEL_FORMAT_VERSION,
             "estimator": self.estimator,
-            "metadata": self.metadata.as_dict(),
+            "metadata": json.dumps(self.metadata.as_dict(), allow_nan=True),
         }
         tmp = path.with_name(f".{path.name}.tmp")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            joblib.dump(payload, tmp)
+            sio.dump(payload, tmp)
             tmp.replace(path)
         except OSError as exc:
-            tmp.unlink(missing_ok=True)
-            raise ModelError(f"{path}: cannot write the model: {exc}") from None
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+            raise ModelError(f"{path}: cannot write the model: {exc.strerror or exc}") from None
         return path
 
     @classmethod
     def load(cls, path: Path | str) -> GainModel:
-        """Read a model file written by :meth:`save`.
+        """Read a model file written by :meth:`save`, building only trusted types.
 
         Raises:
-            ModelError: Missing file, not a cbfsweep gain model, corrupt, or another format
-                version.
+            ModelError: Missing file, a pickle, a file naming an untrusted type, not a
+                cbfsweep gain model, corrupt, or another format version.
         """
         path = Path(path)
         if not path.is_file():
             raise ModelError(f"{path}: no such model file")
         try:
+            with path.open("rb") as stream:
+                head = stream.read(len(_ZIP_MAGIC))
+        except OSError as exc:
+            raise ModelError(f"{path}: cannot read the model: {exc.strerror or exc}") from None
+        if head != _ZIP_MAGIC:
+            if head.startswith(_PICKLE_MAGICS) or path.suffix.lower() in _PICKLE_SUFFIXES:
+                raise ModelError(
+                    f"{path}: pickle model files are not loaded because they can run code; "
+                    "retrain with cbfsweep train"
+                )
+            raise ModelError(f"{path}: not a readable cbfsweep gain model (not a skops file)")
+        try:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
-                payload = joblib.load(path)
-        except Exception as exc:  # unpickling a foreign or corrupt file raises anything
+                untrusted = sio.get_untrusted_types(file=path)
+                refused = sorted(set(untrusted) - set(TRUSTED_TYPES))
+                if refused:
+                    raise ModelError(
+                        f"{path}: the model file holds types that are not trusted, so it is not "
+                        f"loaded: {', '.join(refused)}"
+                    )
+                payload = sio.load(path, trusted=list(untrusted))
+        except ModelError:
+            raise
+        except Exception as exc:  # a corrupt or foreign archive raises anything
             raise ModelError(
                 f"{path}: not a readable cbfsweep gain model ({type(exc).__name__}: {exc})"
             ) from None
@@ -420,7 +469,13 @@ class GainModel:
                 f"{path}: model format version {payload.get('format_version')!r}, "
                 f"this cbfsweep reads version {MODEL_FORMAT_VERSION}"
             )
-        metadata = ModelMetadata.from_dict(dict(payload.get("metadata") or {}))
+        try:
+            values = json.loads(payload.get("metadata") or "{}")
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"{path}: the model's metadata is not JSON: {exc}") from None
+        if not isinstance(values, dict):
+            raise ModelError(f"{path}: the model's metadata is not a JSON object")
+        metadata = ModelMetadata.from_dict(values)
         for warning in caught:
             logger.warning("%s: %s", path, warning.message)
         estimator = payload.get("estimator")
@@ -557,8 +612,10 @@ def parse_radii(text: str | Sequence[float]) -> tuple[float, ...]:
 
 __all__ = [
     "MODEL_KINDS",
+    "MODEL_SUFFIX",
     "PAPER_GAIN_RANGE",
     "TARGET_SPACES",
+    "TRUSTED_TYPES",
     "BestGainInterpolator",
     "GainModel",
     "GainPrediction",

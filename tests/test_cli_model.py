@@ -57,7 +57,7 @@ def model_file(scored_db: Path, tmp_path_factory: pytest.TempPathFactory) -> Pat
         app, ["dataset", "--db", str(scored_db), "--top-k", "3", "--out", str(table)]
     )
     assert result.exit_code == 0, result.output
-    model = folder / "gains.joblib"
+    model = folder / "gains.skops"
     result = runner.invoke(
         app,
         [
@@ -128,7 +128,7 @@ def test_dataset_is_the_ranked_good_runs(scored_db: Path, tmp_path: Path):
 
 def test_train_reports_leave_one_radius_out(cv_table: Path, tmp_path: Path):
     for kind in ("mlp", "gp", "interp"):
-        out = tmp_path / f"{kind}.joblib"
+        out = tmp_path / f"{kind}.skops"
         result = runner.invoke(
             app,
             [
@@ -150,7 +150,7 @@ def test_train_reports_leave_one_radius_out(cv_table: Path, tmp_path: Path):
         assert payload["metadata"]["kind"] == kind and out.is_file()
         assert ("coverage" in payload["cv"]) == (kind == "gp")
     human = runner.invoke(
-        app, ["train", "--dataset", str(cv_table), "--out", str(tmp_path / "h.joblib")]
+        app, ["train", "--dataset", str(cv_table), "--out", str(tmp_path / "h.skops")]
     )
     assert human.exit_code == 0 and "leave-one-radius-out" in human.stdout
 
@@ -202,11 +202,11 @@ def test_validate_judges_a_held_out_radius(model_file: Path, scored_db: Path):
 
 
 def test_bad_input_is_one_line_and_exit_2(model_file: Path, scored_db: Path, tmp_path: Path):
-    missing = tmp_path / "nope.joblib"
+    missing = tmp_path / "nope.skops"
     assert "no such model file" in _error(
         runner.invoke(app, ["predict", "--model", str(missing), "--r-o", "0.2"])
     )
-    corrupt = tmp_path / "corrupt.joblib"
+    corrupt = tmp_path / "corrupt.skops"
     corrupt.write_bytes(b"garbage")
     assert "not a readable cbfsweep gain model" in _error(
         runner.invoke(app, ["predict", "--model", str(corrupt), "--r-o", "0.2"])
@@ -273,7 +273,7 @@ def test_validate_says_plainly_when_a_radius_is_not_good(scored_db: Path, tmp_pa
     pd.DataFrame(
         {"r_o": [0.1, 0.3], "k1": [1.0, 1.0], "k2": [1.0, 1.0], "score": 1.0, "rank": 1}
     ).to_csv(table, index=False)
-    model = tmp_path / "weak.joblib"
+    model = tmp_path / "weak.skops"
     trained = runner.invoke(
         app, ["train", "--dataset", str(table), "--out", str(model), "--model", "interp"]
     )

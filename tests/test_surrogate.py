@@ -6,10 +6,10 @@ import logging
 import pickle
 from pathlib import Path
 
-import joblib
 import numpy as np
 import pandas as pd
 import pytest
+import skops.io as sio
 
 from cbfsweep.exceptions import ConfigError, ModelError
 from cbfsweep.surrogate import (
@@ -59,7 +59,7 @@ QUERY = np.array([0.07, 0.15, 0.35, 0.5])
 @pytest.mark.parametrize("kind", MODEL_KINDS)
 def test_save_load_gives_the_same_predictions(models, kind: str, tmp_path: Path):
     model = models[kind]
-    path = model.save(tmp_path / f"{kind}.joblib")
+    path = model.save(tmp_path / f"{kind}.skops")
     loaded = GainModel.load(path)
     for a, b in zip(model.predict_raw(QUERY), loaded.predict_raw(QUERY), strict=True):
         if a is None:
@@ -202,30 +202,30 @@ def test_too_little_data_is_refused(table):
 
 def test_bad_model_files_are_refused(tmp_path: Path):
     with pytest.raises(ModelError, match="no such model file"):
-        GainModel.load(tmp_path / "missing.joblib")
-    garbage = tmp_path / "garbage.joblib"
-    garbage.write_bytes(b"\x00\x01 definitely not a pickle")
+        GainModel.load(tmp_path / "missing.skops")
+    garbage = tmp_path / "garbage.skops"
+    garbage.write_bytes(b"\x00\x01 definitely not a model")
     with pytest.raises(ModelError, match="not a readable cbfsweep gain model"):
         GainModel.load(garbage)
-    foreign = tmp_path / "foreign.joblib"
-    joblib.dump({"weights": [1, 2, 3]}, foreign)
+    foreign = tmp_path / "foreign.skops"
+    sio.dump({"weights": [1, 2, 3]}, foreign)
     with pytest.raises(ModelError, match="not a cbfsweep gain model"):
         GainModel.load(foreign)
-    truncated = tmp_path / "truncated.joblib"
-    good = tmp_path / "good.joblib"
+    truncated = tmp_path / "truncated.skops"
+    good = tmp_path / "good.skops"
     fit_model(_table(), "interp").save(good)
     truncated.write_bytes(good.read_bytes()[:40])
-    with pytest.raises(ModelError):
+    with pytest.raises(ModelError, match="not a readable cbfsweep gain model"):
         GainModel.load(truncated)
-    future = tmp_path / "future.joblib"
-    payload = joblib.load(good)
+    future = tmp_path / "future.skops"
+    payload = sio.load(good, trusted=sio.get_untrusted_types(file=good))
     payload["format_version"] = 99
-    joblib.dump(payload, future)
+    sio.dump(payload, future)
     with pytest.raises(ModelError, match="format version 99"):
         GainModel.load(future)
-    plain = tmp_path / "plain.pkl"
+    plain = tmp_path / "plain.skops"
     plain.write_bytes(pickle.dumps([1, 2]))
-    with pytest.raises(ModelError, match="not a cbfsweep gain model"):
+    with pytest.raises(ModelError, match="pickle model files are not loaded"):
         GainModel.load(plain)
 
 

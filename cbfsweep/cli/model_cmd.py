@@ -231,7 +231,7 @@ def train(
     dataset_path: Annotated[
         Path, typer.Option("--dataset", help="Training table from cbfsweep dataset.")
     ],
-    out: Annotated[Path, typer.Option("--out", help="Model file to write (.joblib).")],
+    out: Annotated[Path, typer.Option("--out", help="Model file to write (.skops).")],
     model: Annotated[
         str, typer.Option("--model", help="mlp (the paper's network), gp, or interp.")
     ] = "mlp",
