@@ -241,6 +241,11 @@ def sqlite_uri(path: Path | str, **params: str) -> str:
 
 def _check_new_name(path: Path) -> None:
     """Refuse to create a database whose name is that of another database's own file."""
+    if path.name.startswith(".") and _CREATING.search(path.name):
+        raise StoreError(
+            f"{path}: a database name must not look like the temporary file of a database "
+            "being created (.<name>.creating-<pid>); choose another name"
+        )
     for suffix in RESERVED_SUFFIXES:
         if path.name.lower().endswith(suffix):
             raise StoreError(
@@ -329,6 +334,7 @@ class Store:
         half-initialised file behind.
         """
         path = Path(path)
+        _remove_stale_creations(path)
         if not path.exists():
             _check_new_name(path)
             path.parent.mkdir(parents=True, exist_ok=True)
@@ -362,8 +368,7 @@ class Store:
         for temporary in self.trajectory_dir.glob(".*.parquet.tmp-*"):
             pid = temporary.name.rsplit("-", 1)[-1]
             if pid.isdigit() and not _process_alive(int(pid)):
-                temporary.unlink(missing_ok=True)
-                logger.info("removed %s, left by an interrupted writer", temporary)
+                _remove_quietly(temporary)
 
     def close(self) -> None:
         """Close the connection (a WAL checkpoint folds the log into the file)."""
@@ -683,6 +688,35 @@ def write_frame(frame: pd.DataFrame, out: Path | str) -> None:
     except (OSError, pa.ArrowException) as exc:
         temporary.unlink(missing_ok=True)
         raise StoreError(f"{out}: cannot write: {exc}") from None
+
+
+_CREATING = re.compile(r"\.creating-(\d+)(-wal|-shm|-journal)?")
+
+
+def _remove_stale_creations(path: Path) -> None:
+    """Delete ``.<name>.creating-<pid>`` (and its -wal/-shm/-journal) of processes that died.
+
+    They are what a crash or ``kill -9`` during :meth:`Store.create_or_open` leaves behind.
+    """
+    prefix = f".{path.name}"
+    try:
+        entries = [e.name for e in os.scandir(path.parent) if e.name.startswith(prefix)]
+    except OSError:
+        return
+    for name in entries:
+        match = _CREATING.fullmatch(name[len(prefix) :])
+        if match and not _process_alive(int(match[1])):
+            _remove_quietly(path.parent / name)
+
+
+def _remove_quietly(path: Path) -> None:
+    """Remove a file left by an interrupted writer (a read-only folder keeps it)."""
+    try:
+        path.unlink(missing_ok=True)
+    except OSError as exc:
+        logger.debug("cannot remove %s: %s", path, exc)
+        return
+    logger.info("removed %s, left by an interrupted writer", path)
 
 
 def _process_alive(pid: int) -> bool:

@@ -79,3 +79,33 @@ def test_a_name_sqlite_uses_for_its_own_files_is_refused(tmp_path: Path, suffix:
     with pytest.raises(StoreError, match=f"must not end with {suffix!r}"):
         Store.create_or_open(tmp_path / f"x{suffix}")
     assert checksums(tmp_path) == before
+
+
+def _dead_pid() -> int:
+    """The pid of a process that has exited (and been reaped)."""
+    import subprocess
+    import sys
+
+    child = subprocess.Popen([sys.executable, "-c", "pass"])
+    child.wait(timeout=60)
+    return child.pid
+
+
+def test_temporaries_of_a_creation_killed_midway_are_removed(tmp_path: Path):
+    # what kill -9 during Store.create_or_open leaves: the temporary database and its WAL
+    dead = _dead_pid()
+    stale = [tmp_path / f".x.sqlite.creating-{dead}", tmp_path / f".x.sqlite.creating-{dead}-wal"]
+    for path in stale:
+        path.write_bytes(b"half a database")
+    alive = tmp_path / f".x.sqlite.creating-{os.getppid()}"  # another process, still creating
+    other = tmp_path / f".y.sqlite.creating-{dead}"  # another database's: not ours to judge
+    for path in (alive, other):
+        path.write_bytes(b"in progress")
+    with Store.create_or_open(tmp_path / "x.sqlite") as store:
+        store.add_scenario(SCENARIO)
+    assert not any(p.exists() for p in stale)
+    assert alive.exists() and other.exists()
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert ".x.sqlite.creating-" not in " ".join(n for n in names if n != alive.name)
+    with pytest.raises(StoreError, match="must not look like the temporary file"):
+        Store.create_or_open(tmp_path / f".z.creating-{dead}")
