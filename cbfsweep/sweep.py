@@ -33,12 +33,14 @@ from .cbf import AUTO, resolve_solver
 from .config import RunSpec, Scenario, run_id, scenario_hash
 from .exceptions import ConfigError
 from .grids import Grid
-from .simulate import Simulator
+from .simulate import TRAJECTORY_COLUMNS, Simulator
 from .store import STATUSES, RunRecord, Store
 
 logger = logging.getLogger(__name__)
 
 BACKENDS = ("loky", "dask")
+#: Joints of the arms whose runs the store can hold (its trajectory columns).
+STORED_JOINTS = len([c for c in TRAJECTORY_COLUMNS if c.startswith("q_")])
 #: Packages whose versions each sweep records.
 RECORDED_PACKAGES = (
     "cbfsweep",
@@ -176,10 +178,45 @@ def _error_text(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}{where}"
 
 
+_watched_parent: int | None = None
+
+
+def watch_parent(parent_pid: int) -> None:
+    """In a local worker process: exit soon after ``parent_pid`` (the sweep) dies.
+
+    A ``kill -9`` of the sweep gives its loky workers no chance to be told; without this they
+    (about 240 MB each) and loky's resource tracker lived on for minutes. A daemon thread
+    polls the parent pid every 0.5 s and ends the worker with ``os._exit`` once the worker
+    has been re-parented. Does nothing in the parent itself or when already watching.
+    """
+    global _watched_parent
+    if _watched_parent == parent_pid or os.getpid() == parent_pid:
+        return
+    _watched_parent = parent_pid
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)
+        os._exit(3)
+
+    threading.Thread(target=watch, name="cbfsweep-parent-watch", daemon=True).start()
+
+
 def simulate_one(
-    scenario: Scenario, solver: str, spec: RunSpec, expected_id: str, key: str
+    scenario: Scenario,
+    solver: str,
+    spec: RunSpec,
+    expected_id: str,
+    key: str,
+    parent_pid: int | None = None,
 ) -> RunRecord:
-    """One task: simulate ``spec``; a run that raises becomes a ``failed`` record."""
+    """One task: simulate ``spec``; a run that raises becomes a ``failed`` record.
+
+    ``parent_pid``: the sweep's process, when this runs in a local worker process
+    (:func:`watch_parent`); None elsewhere (in the sweep's own process, or on Dask).
+    """
+    if parent_pid is not None:
+        watch_parent(parent_pid)
     try:
         result = worker_simulator(scenario, solver).run(spec)
     except Exception as exc:
@@ -197,10 +234,16 @@ def simulate_one(
 def check_specs(scenario: Scenario, solver: str, specs: Sequence[RunSpec]) -> str:
     """Refuse an unknown solver or a radius whose obstacle contains the start pose.
 
+    Also refuses a robot whose joint count the store's trajectory columns cannot hold.
     Returns the resolved solver name. Nothing is simulated or written.
     """
     resolved = resolve_solver(solver, effort_limits=scenario.torque_limits)
     simulator = worker_simulator(scenario, resolved)
+    if simulator.robot.nv != STORED_JOINTS:
+        raise ConfigError(
+            f"the results database stores {STORED_JOINTS}-joint arms; {scenario.urdf or 'the UR10'}"
+            f" has {simulator.robot.nv} joints (simulate it with `cbfsweep simulate`)"
+        )
     for r_o in sorted({spec.r_o for spec in specs}):
         simulator.check(RunSpec(r_o, 1.0, 1.0))
     return resolved
@@ -273,13 +316,22 @@ def start_sweep(
 
 
 def effective_jobs(backend: str, jobs: int | None) -> int:
-    """The joblib n_jobs of a backend and a --jobs value (None: loky 1, dask -1 = all)."""
+    """The joblib n_jobs of a backend and a --jobs value (None: loky 1, dask -1 = all).
+
+    loky: more worker processes than cores only costs memory (about 240 MB each) and time,
+    so ``jobs`` above :func:`os.cpu_count` is clamped to it, with a warning. Dask: ``jobs``
+    is the number of concurrent tasks on the cluster, not bounded by this machine.
+    """
     if backend not in BACKENDS:
         raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
     if jobs is None:
         return 1 if backend == "loky" else -1
     if isinstance(jobs, bool) or not isinstance(jobs, int) or (jobs < 1 and jobs != -1):
         raise ConfigError(f"jobs must be a positive integer or -1 (all cores), got {jobs!r}")
+    cores = os.cpu_count() or 1
+    if backend == "loky" and jobs > cores:
+        logger.warning("--jobs %d is more than the %d cores here: using %d", jobs, cores, cores)
+        return cores
     return jobs
 
 
@@ -325,13 +377,17 @@ def _execute(
         for rid, spec in todo:
             yield simulate_one(scenario, solver, spec, rid, key)
         return
-    tasks = (delayed(simulate_one)(scenario, solver, spec, rid, key) for rid, spec in todo)
     if backend == "loky":
+        parent = os.getpid()
+        tasks = (
+            delayed(simulate_one)(scenario, solver, spec, rid, key, parent) for rid, spec in todo
+        )
         with parallel_config(backend="loky", inner_max_num_threads=1):
             parallel = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
             yield from parallel(tasks)
         return
-    client, own_client = _dask_client(scheduler)
+    tasks = (delayed(simulate_one)(scenario, solver, spec, rid, key) for rid, spec in todo)
+    client, own_client = dask_client(scheduler)
     try:
         with parallel_config(backend="dask", client=client):
             parallel = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
@@ -341,8 +397,16 @@ def _execute(
             client.close()
 
 
-def _dask_client(scheduler: Any) -> tuple[Any, bool]:
-    """(client, whether we created it) for a scheduler address, a Client, or the default."""
+def dask_client(scheduler: Any) -> tuple[Any, bool]:
+    """(client, whether we created it) for a scheduler address, a Client, or the default.
+
+    Call it before opening the database for writing: a missing ``--scheduler`` or an
+    unreachable one is then refused before anything is written.
+
+    Raises:
+        ConfigError: dask is not installed, no scheduler was given and there is no current
+            client, or the scheduler cannot be reached.
+    """
     try:
         import distributed
     except ImportError:
@@ -598,10 +662,12 @@ __all__ = [
     "SweepProgress",
     "SweepSummary",
     "check_specs",
+    "dask_client",
     "evaluate",
     "provenance",
     "run_sweep",
     "simulate_one",
     "start_sweep",
+    "watch_parent",
     "worker_simulator",
 ]

@@ -6,6 +6,7 @@ and kill tests, a 3 s scenario where only bookkeeping matters.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -25,9 +26,10 @@ from typer.testing import CliRunner
 from cbfsweep.cli import app
 from cbfsweep.config import RunSpec, Scenario
 from cbfsweep.grids import BUILTIN
+from cbfsweep.robot import ur10_urdf_path
 from cbfsweep.simulate import Simulator
 from cbfsweep.store import Store
-from cbfsweep.sweep import SweepProgress, evaluate
+from cbfsweep.sweep import SweepProgress, effective_jobs, evaluate
 
 pytestmark = pytest.mark.slow
 
@@ -215,6 +217,57 @@ def test_resume_after_kill_9_gives_the_uninterrupted_result(reference: Path, tmp
     assert sorted(names) == sorted(f"{r}.parquet" for r in expected["run_id"])
 
 
+def _alive(pid: int) -> bool:
+    """Whether ``pid`` runs (a zombie does not)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    return "\nState:\tZ" not in status
+
+
+def _children(pid: int) -> list[int]:
+    """The pids whose parent is ``pid``."""
+    out = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            if int(fields[1]) == pid:
+                out.append(int(entry.name))
+    return out
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_workers_end_soon_after_their_parent_is_killed(tmp_path: Path):
+    db = tmp_path / "orphans.sqlite"
+    process = start_held_run(db, 3, tmp_path / "held")
+    try:
+        wait_for(tmp_path / "held", process)
+        workers = _children(process.pid)
+        assert len(workers) >= 2, workers  # two loky workers (and loky's resource trackers)
+        os.kill(process.pid, signal.SIGKILL)  # the parent only: its workers are orphaned
+        process.wait()
+        deadline = time.monotonic() + 15.0  # the promise: gone within 15 s
+        while any(_alive(pid) for pid in workers) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        left = [pid for pid in workers if _alive(pid)]
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)
+    assert not left, f"processes of the killed sweep still alive after 15 s: {left}"
+
+
+def test_jobs_above_the_core_count_are_clamped(caplog: pytest.LogCaptureFixture):
+    cores = os.cpu_count() or 1
+    with caplog.at_level("WARNING", logger="cbfsweep"):
+        assert effective_jobs("loky", 1000) == cores
+    assert f"more than the {cores} cores" in caplog.text
+    assert effective_jobs("loky", cores) == cores and effective_jobs("dask", 1000) == 1000
+
+
 def test_jobs_1_and_2_give_identical_rows(short_serial: list[dict[str, Any]], tmp_path: Path):
     states: list[SweepProgress] = []
     with Store.create_or_open(tmp_path / "parallel.sqlite") as store:
@@ -283,6 +336,18 @@ def _grid_file(tmp_path: Path, name: str, body: str) -> str:
     return str(path)
 
 
+def _panda_grid(tmp_path: Path) -> str:
+    """A grid file on the Panda (9 joints with its fingers): simulates, but cannot be stored."""
+    urdf = ur10_urdf_path().parents[2] / "panda_description" / "urdf" / "panda.urdf"
+    q0 = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.0, 0.0]
+    return _grid_file(
+        tmp_path,
+        "panda.toml",
+        f"[grid]\nr_o=[0.1]\nk1=[1]\nk2=[1]\n[scenario]\nurdf='{urdf}'\n"
+        f"frame='panda_hand'\nq0={q0}\nwrist_lock=false\n",
+    )
+
+
 def test_invalid_input_is_refused_before_any_run_db_untouched(reference: Path, tmp_path: Path):
     fresh = tmp_path / "never.sqlite"
     cases = [
@@ -322,6 +387,9 @@ def test_invalid_input_is_refused_before_any_run_db_untouched(reference: Path, t
         (["--grid", "smoke", "--jobs", "0"], "jobs must be"),
         (["--grid", "smoke", "--scheduler", "tcp://x:1"], "--scheduler needs --backend dask"),
         (["--grid", "smoke", "--backend", "ray"], "backend must be one of"),
+        (["--grid", "smoke", "--backend", "dask"], "needs --scheduler"),
+        (["--grid", "smoke", "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"], "reach"),
+        (["--grid", _panda_grid(tmp_path)], "stores 6-joint arms"),
     ]
     before = snapshot(reference)
     for args, message in cases:

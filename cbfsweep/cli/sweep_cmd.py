@@ -5,7 +5,7 @@ from __future__ import annotations
 import signal
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from pathlib import Path
 from types import FrameType
 from typing import Annotated, Any
@@ -29,15 +29,25 @@ from ..config import Scenario, load_scenario, read_toml, scenario_hash
 from ..exceptions import ConfigError
 from ..grids import BUILTIN, Grid, load_grid
 from ..store import STATUSES, Store
-from ..sweep import BACKENDS, SweepProgress, check_specs, effective_jobs, run_sweep
+from ..sweep import (
+    BACKENDS,
+    SweepProgress,
+    check_specs,
+    dask_client,
+    effective_jobs,
+    run_sweep,
+)
 from . import app
 from .common import (
+    MAX_COUNT,
+    MAX_ROW_ID,
     VerboseOption,
     cli_errors,
     configure_logging,
     console,
     err_console,
     print_json,
+    strict_float,
 )
 
 DEFAULT_DB = Path("results/paper.sqlite")
@@ -138,7 +148,10 @@ def run_command(
     jobs: Annotated[
         int | None,
         typer.Option(
-            "--jobs", "-j", help="Worker processes (loky; default 1, -1 all cores) or Dask tasks."
+            "--jobs",
+            "-j",
+            max=MAX_COUNT,
+            help="Worker processes (loky; default 1, -1 all cores) or Dask tasks.",
         ),
     ] = None,
     solver: Annotated[
@@ -149,7 +162,7 @@ def run_command(
     ] = "loky",
     scheduler: Annotated[
         str | None,
-        typer.Option("--scheduler", help="Dask scheduler address (with --backend dask)."),
+        typer.Option("--scheduler", help="Dask scheduler address (required with --backend dask)."),
     ] = None,
     scenario: Annotated[
         Path | None,
@@ -172,7 +185,14 @@ def run_command(
             raise ConfigError("--scheduler needs --backend dask")
         resolved = check_specs(the_scenario, solver, the_grid.specs())
         view = _ProgressView(err_console if json_out else console, the_grid, db, backend, n_jobs)
-        with Store.create_or_open(db) as store, _terminate_as_interrupt():
+        with ExitStack() as stack:
+            client: Any = None
+            if backend == "dask":  # refused before the database is opened: nothing written
+                client, own_client = dask_client(scheduler)
+                if own_client:
+                    stack.callback(client.close)
+            store = stack.enter_context(Store.create_or_open(db))
+            stack.enter_context(_terminate_as_interrupt())
             try:
                 summary = run_sweep(
                     store,
@@ -181,7 +201,7 @@ def run_command(
                     resolved,
                     jobs=n_jobs,
                     backend=backend,
-                    scheduler=scheduler,
+                    scheduler=client,
                     progress=view,
                     retry_failed=retry_failed,
                 )
@@ -230,12 +250,15 @@ def _json_rows(frame: pd.DataFrame) -> list[dict[str, Any]]:
 @app.command("runs")
 def runs_command(
     db: DbOption = DEFAULT_DB,
-    r_o: Annotated[float | None, typer.Option("--r-o", help="Only this radius [m].")] = None,
+    r_o: Annotated[
+        float | None, typer.Option("--r-o", parser=strict_float, help="Only this radius [m].")
+    ] = None,
     status: Annotated[
         str | None, typer.Option("--status", help=f"Only this status: {', '.join(STATUSES)}.")
     ] = None,
     sweep: Annotated[
-        int | None, typer.Option("--sweep", help="Only the runs of this sweep id.")
+        int | None,
+        typer.Option("--sweep", min=1, max=MAX_ROW_ID, help="Only the runs of this sweep id."),
     ] = None,
     json_out: Annotated[
         bool, typer.Option("--json", help="Print one JSON object with every column.")
@@ -280,10 +303,13 @@ def export_command(
     run_id: Annotated[
         str | None, typer.Option("--run-id", help="Export this run's trajectory instead.")
     ] = None,
-    r_o: Annotated[float | None, typer.Option("--r-o", help="Only this radius [m].")] = None,
+    r_o: Annotated[
+        float | None, typer.Option("--r-o", parser=strict_float, help="Only this radius [m].")
+    ] = None,
     status: Annotated[str | None, typer.Option("--status", help="Only this status.")] = None,
     sweep: Annotated[
-        int | None, typer.Option("--sweep", help="Only the runs of this sweep id.")
+        int | None,
+        typer.Option("--sweep", min=1, max=MAX_ROW_ID, help="Only the runs of this sweep id."),
     ] = None,
     verbose: VerboseOption = False,
 ) -> None:
