@@ -28,9 +28,10 @@ import pandas as pd
 
 from .barriers import SphereObstacle
 from .config import RunSpec, Scenario
+from .dataset import top_k as stored_top_k
 from .exceptions import ConfigError, StoreError
 from .figures import PathCurve, draw_paths, plt, save
-from .score import score_frame
+from .score import ranked_runs, score_frame
 from .simulate import Simulator
 from .store import Store, _process_alive
 
@@ -63,6 +64,7 @@ class Report:
     out_dir: Path
     figures: list[Figure] = field(default_factory=list)
     tables: list[tuple[str, str, pd.DataFrame]] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)  #: shown under the title
 
     @property
     def index_html(self) -> Path:
@@ -85,8 +87,74 @@ def _pick_scenario(runs: pd.DataFrame) -> str:
     return str(counts.index[0])
 
 
+@dataclass(frozen=True)
+class ScoreSource:
+    """Where the report's scores come from.
+
+    Attributes:
+        stored: True when read from the ``scores`` table (``cbfsweep score``); False when
+            computed in memory with the default score because nothing is stored yet.
+        effort: Effort column of the score.
+        normalise: Scope of the minima, ``scenario`` or ``global``.
+        scored_at: When ``cbfsweep score`` ran (UTC, ISO 8601); empty when not stored.
+        unscored: Runs added after the last ``cbfsweep score`` (no stored score; shown as 0).
+    """
+
+    stored: bool
+    effort: str = "ctrl_effort"
+    normalise: str = "scenario"
+    scored_at: str = ""
+    unscored: int = 0
+
+    @property
+    def note(self) -> str:
+        """One sentence for the report saying which scores it shows."""
+        if not self.stored:
+            return (
+                "Scores: not stored; run `cbfsweep score`. The figures and the best-gains table "
+                f"use the default score computed in memory ({self.effort}, minima per scenario "
+                "and r_o), and there is no training table yet."
+            )
+        text = (
+            f"Scores: as stored by `cbfsweep score` at {self.scored_at} "
+            f"(effort {self.effort}, minima per "
+            f"{'scenario and r_o' if self.normalise == 'scenario' else 'database'})."
+        )
+        if self.unscored:
+            text += (
+                f" {self.unscored} runs were added after it and have no stored score (shown as "
+                "0); run `cbfsweep score` again."
+            )
+        return text
+
+
+def score_source(store: Store) -> ScoreSource:
+    """Which scores :func:`scored_runs` gives: the stored ones, or the default in memory."""
+    settings = store.query("score_settings", {})
+    if settings.empty:
+        return ScoreSource(stored=False)
+    if len(settings) > 1:
+        logger.warning(
+            "the scores table mixes %d score settings; showing them as stored", len(settings)
+        )
+    first = settings.iloc[0]
+    counts = store.query("score_count", {}).iloc[0]
+    return ScoreSource(
+        stored=True,
+        effort=str(first["effort"]),
+        normalise=str(first["normalise"]),
+        scored_at=str(first["scored_at"]),
+        unscored=int(counts["stale"]),
+    )
+
+
 def scored_runs(store: Store, scenario_hash: str | None = None) -> pd.DataFrame:
-    """The runs of one scenario (the largest one by default) with a ``score`` column."""
+    """The runs of one scenario (the largest one by default) with a ``score`` column.
+
+    The score is the stored one (``cbfsweep score``; 0 for runs that are not good or have no
+    stored score) when the ``scores`` table holds any, else the default score computed in
+    memory (see :func:`score_source`).
+    """
     runs = store.runs_frame()
     if runs.empty:
         raise StoreError(f"{store.path}: the database has no runs; run `cbfsweep run` first")
@@ -94,8 +162,34 @@ def scored_runs(store: Store, scenario_hash: str | None = None) -> pd.DataFrame:
     runs = runs[runs["scenario_hash"] == key].copy()
     if runs.empty:
         raise StoreError(f"{store.path}: no runs of scenario {key!r}")
-    runs["score"] = score_frame(runs)
+    if score_source(store).stored:
+        stored = ranked_runs(store).set_index("run_id")["score"]
+        runs["score"] = runs["run_id"].map(stored).fillna(0.0).astype(float)
+    else:
+        runs["score"] = score_frame(runs)
     return runs.reset_index(drop=True)
+
+
+def training_table(store: Store, scenario_hash: str, k: int) -> tuple[pd.DataFrame, str]:
+    """The paper's Table 1 as ``cbfsweep dataset --top-k k`` writes it, and its caption.
+
+    Read with :func:`cbfsweep.dataset.top_k` from the stored scores; empty, with a caption
+    saying why, when nothing is scored or no run of the scenario is good.
+    """
+    source = score_source(store)
+    if not source.stored:
+        return pd.DataFrame(), (
+            "The paper's Table 1, the input of `cbfsweep train`: not stored; run "
+            "`cbfsweep score`, then this is the table `cbfsweep dataset` writes."
+        )
+    caption = (
+        f"The paper's Table 1, the input of `cbfsweep train`: the table `cbfsweep dataset "
+        f"--top-k {k}` writes, ranked by the stored score ({source.effort})."
+    )
+    try:
+        return stored_top_k(store, k, scenario_hash), caption
+    except StoreError as exc:
+        return pd.DataFrame(), f"{caption} {exc}."
 
 
 def _curve(
@@ -322,16 +416,6 @@ def best_table(runs: pd.DataFrame) -> pd.DataFrame:
             }
         )
     return pd.DataFrame(rows)
-
-
-def top_k_table(runs: pd.DataFrame, k: int = 5) -> pd.DataFrame:
-    """The training table: top-k good runs per r_o by score (ties: smaller κ1, then κ2)."""
-    good = runs[runs["status"] == "good"].sort_values(
-        ["r_o", "score", "k1", "k2"], ascending=[True, False, True, True]
-    )
-    table = good.groupby("r_o").head(k).copy()
-    table["rank"] = table.groupby("r_o").cumcount() + 1
-    return table.loc[:, ["r_o", "k1", "k2", "score", "rank"]].reset_index(drop=True)
 
 
 def provenance_table(store: Store) -> pd.DataFrame:
@@ -572,10 +656,12 @@ def _write_report(
     """Write every file of the report into the (new, empty) folder ``out``."""
     say = progress or (lambda _msg: None)
     runs = scored_runs(store)
-    scenario: Scenario = store.scenario(str(runs["scenario_hash"].iloc[0]))
+    key = str(runs["scenario_hash"].iloc[0])
+    scenario: Scenario = store.scenario(key)
     solver = str(runs["solver"].iloc[0])
     sim = Simulator(scenario, solver)
     report = Report(out)
+    report.notes.append(score_source(store).note)
 
     say("figure 1: fixed gains, two obstacle sizes")
     caption = figure_fixed_gains(store, runs, sim, out / "fig1_fixed_gains.png")
@@ -616,13 +702,8 @@ def _write_report(
             best_table(runs),
         )
     )
-    report.tables.append(
-        (
-            f"Training table (top {top_k} per r_o)",
-            "The paper's Table 1: the input of `cbfsweep train`.",
-            top_k_table(runs, top_k),
-        )
-    )
+    table, caption = training_table(store, key, top_k)
+    report.tables.append((f"Training table (top {top_k} per r_o)", caption, table))
     if search is not None:
         table = search_summary(_read_table(search))
         report.tables.append(
@@ -670,6 +751,8 @@ def _fmt(value: object) -> str:
 
 def _write_markdown(report: Report, store: Store) -> None:
     lines = ["# cbfsweep report", "", f"Database: `{store.path}`", ""]
+    for note in report.notes:
+        lines += [note, ""]
     for fig in report.figures:
         lines += [f"## {fig.title}", "", f"![{fig.title}]({fig.file})", "", fig.caption, ""]
     for title, caption, table in report.tables:
@@ -702,6 +785,7 @@ def _write_html(report: Report, store: Store) -> None:
         f"<style>{_CSS}</style></head><body>",
         "<h1>cbfsweep report</h1>",
         f"<p>Database: <code>{html.escape(str(store.path))}</code></p>",
+        *(f"<p class='note'>{html.escape(note)}</p>" for note in report.notes),
     ]
     for fig in report.figures:
         parts.append(

@@ -4,17 +4,19 @@ from __future__ import annotations
 
 import hashlib
 import re
+import shutil
 from pathlib import Path
 
 import matplotlib.image
 import numpy as np
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
 from cbfsweep import report as report_module
 from cbfsweep.cli import app
-from cbfsweep.report import best_table, build_report, scored_runs, top_k_table
-from cbfsweep.store import Store
+from cbfsweep.report import best_table, build_report, scored_runs
+from cbfsweep.store import Store, trajectory_dir
 
 runner = CliRunner()
 
@@ -60,9 +62,6 @@ def test_tables_agree_with_the_runs(smoke_db: Path):
         assert row.score == part["score"].max()
         assert row.good + row.collided + row.stalled + row.failed == len(part)
         assert row.good > 0 and row.collided > 0 and row.stalled > 0
-    top = top_k_table(runs, 2)
-    assert (top.groupby("r_o")["rank"].max() <= 2).all()
-    assert (top["score"] > 0).all()
 
 
 def test_report_of_a_missing_database_is_refused(tmp_path: Path):
@@ -174,3 +173,38 @@ def test_a_folder_of_other_files_is_not_replaced(smoke_db: Path, tmp_path: Path)
     assert result.exit_code == 2
     assert result.stderr.startswith("cbfsweep: error:") and result.stderr.count("\n") == 1
     assert [p.name for p in out.iterdir()] == ["mine.txt"]
+
+
+def _table(report: report_module.Report, title_start: str) -> pd.DataFrame:
+    return next(t for title, _, t in report.tables if title.startswith(title_start))
+
+
+def test_table_1_is_the_table_dataset_wrote_from_the_stored_scores(smoke_db: Path, tmp_path: Path):
+    db = tmp_path / "scored.sqlite"
+    shutil.copyfile(smoke_db, db)
+    shutil.copytree(trajectory_dir(smoke_db), trajectory_dir(db))
+    scored = runner.invoke(app, ["score", "--db", str(db), "--effort", "ctrl_effort_dyn"])
+    assert scored.exit_code == 0, scored.output
+    csv = tmp_path / "top3.csv"
+    written = runner.invoke(app, ["dataset", "--db", str(db), "--top-k", "3", "--out", str(csv)])
+    assert written.exit_code == 0, written.output
+    with Store.open(db) as store:
+        report = build_report(store, tmp_path / "report", top_k=3)
+        runs = scored_runs(store)
+    table_1 = _table(report, "Training table")
+    pd.testing.assert_frame_equal(
+        table_1.reset_index(drop=True), pd.read_csv(csv), check_dtype=False, rtol=1e-12
+    )
+    markdown = (tmp_path / "report" / "report.md").read_text()
+    assert "effort ctrl_effort_dyn" in markdown
+    # the figures and the best-gains table use the same stored scores
+    best = _table(report, "Best gains")
+    assert list(best["score"]) == list(table_1[table_1["rank"] == 1]["score"])
+    assert set(runs["score"].round(12)) >= set(table_1["score"].round(12))
+
+
+def test_an_unscored_database_says_that_table_1_is_not_stored(report_dir: Path):
+    markdown = (report_dir / "report.md").read_text()
+    assert "Scores: not stored; run `cbfsweep score`" in markdown
+    part = markdown.split("## Training table")[1].split("## ")[0]
+    assert "not stored; run `cbfsweep score`" in part and "(empty)" in part
