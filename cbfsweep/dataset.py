@@ -13,12 +13,18 @@ import logging
 import math
 import os
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
 
+from .config import Scenario, load_scenario
+from .config import scenario_hash as hash_of_scenario
 from .exceptions import ConfigError, StoreError
 from .score import ResultsStore
+
+if TYPE_CHECKING:
+    from .store import Store
 
 logger = logging.getLogger(__name__)
 
@@ -57,8 +63,8 @@ def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> 
     hashes = sorted(frame["scenario_hash"].unique())
     if scenario_hash is None and len(hashes) > 1:
         raise ConfigError(
-            f"the database holds {len(hashes)} scenarios; choose one with --scenario-hash: "
-            + ", ".join(hashes)
+            f"the database holds {len(hashes)} scenarios; choose one with --scenario-hash or "
+            f"--scenario FILE (cbfsweep scenarios --db lists them): {', '.join(hashes)}"
         )
     if frame.empty:
         which = f"scenario {scenario_hash}" if scenario_hash else "the database"
@@ -189,10 +195,60 @@ def database_scenario_hash(store: ResultsStore, scenario_hash: str | None = None
         return scenario_hash
     if len(hashes) > 1:
         raise ConfigError(
-            f"the database holds {len(hashes)} scenarios; choose one with --scenario-hash: "
-            + ", ".join(hashes)
+            f"the database holds {len(hashes)} scenarios; choose one with --scenario-hash or "
+            f"--scenario FILE (cbfsweep scenarios --db lists them): {', '.join(hashes)}"
         )
     return str(hashes[0])
+
+
+def scenario_differences(scenario: Scenario, reference: Scenario) -> dict[str, tuple[Any, Any]]:
+    """The fields in which ``scenario`` differs from ``reference``: name -> (its, reference's).
+
+    Values are those of :meth:`Scenario.as_dict` (tuples as lists), in field order.
+    """
+    mine, theirs = scenario.as_dict(), reference.as_dict()
+    return {name: (mine[name], theirs[name]) for name in mine if mine[name] != theirs[name]}
+
+
+def stored_scenarios(store: Store) -> list[tuple[str, Scenario, int]]:
+    """(hash, scenario, run count) of every scenario the database's runs use, most runs first."""
+    frame = store.query("scenario_hashes", {})
+    return [
+        (str(key), store.scenario(str(key)), int(runs))
+        for key, runs in zip(frame["scenario_hash"], frame["runs"], strict=True)
+    ]
+
+
+def resolve_scenario_hash(
+    store: ResultsStore,
+    scenario_hash: str | None = None,
+    scenario_file: Path | str | None = None,
+) -> str:
+    """The scenario a command works on: ``--scenario-hash``, ``--scenario FILE``, or the only one.
+
+    A TOML file is read as :func:`cbfsweep.config.load_scenario` reads it and matched to the
+    database by its hash; given both, they must name the same scenario.
+
+    Raises:
+        ConfigError: The two options name different scenarios, a malformed file, a scenario
+            without runs in the database, or several scenarios and none chosen.
+        StoreError: The database has no runs.
+    """
+    if scenario_file is not None:
+        from_file = hash_of_scenario(load_scenario(scenario_file))
+        if scenario_hash is not None and scenario_hash != from_file:
+            raise ConfigError(
+                f"--scenario-hash {scenario_hash} and --scenario {scenario_file} (hash "
+                f"{from_file}) name different scenarios; give one of them"
+            )
+        hashes = list(store.query("scenario_hashes", {})["scenario_hash"])
+        if hashes and from_file not in hashes:
+            raise ConfigError(
+                f"{scenario_file}: the database has no runs of this scenario (hash {from_file}); "
+                f"it has: {', '.join(hashes)} (cbfsweep scenarios --db lists them)"
+            )
+        scenario_hash = from_file
+    return database_scenario_hash(store, scenario_hash)
 
 
 __all__ = [
@@ -202,6 +258,9 @@ __all__ = [
     "dataset_sha256",
     "grid_gain_range",
     "read_dataset",
+    "resolve_scenario_hash",
+    "scenario_differences",
+    "stored_scenarios",
     "top_k",
     "validate_dataset",
     "write_dataset",

@@ -31,6 +31,7 @@ def _root() -> None:
 from . import simulate_cmd  # noqa: E402,F401,I001
 from . import sweep_cmd  # noqa: E402,F401
 from . import model_cmd  # noqa: E402,F401
+from . import scenarios_cmd  # noqa: E402,F401
 from . import search_cmd  # noqa: E402,F401
 from . import report_cmd  # noqa: E402,F401
 

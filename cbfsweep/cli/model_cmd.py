@@ -23,6 +23,7 @@ from ..dataset import (
     database_scenario_hash,
     grid_gain_range,
     read_dataset,
+    resolve_scenario_hash,
     top_k,
     write_dataset,
 )
@@ -64,7 +65,17 @@ from .simulate_cmd import print_summary, result_payload
 
 ScenarioHashOption = Annotated[
     str | None,
-    typer.Option("--scenario-hash", help="Scenario to use when the database holds several."),
+    typer.Option(
+        "--scenario-hash",
+        help="Scenario to use when the database holds several (cbfsweep scenarios lists them).",
+    ),
+]
+ScenarioFileOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--scenario",
+        help="TOML file whose [scenario] names the scenario instead of --scenario-hash.",
+    ),
 ]
 
 
@@ -196,6 +207,7 @@ def dataset(
     verbose: VerboseOption = False,
 ) -> None:
     """Export the training table: per r_o the top-k good runs (r_o, k1, k2, score, rank)."""
+    scenario_file: ScenarioFileOption = None,
     configure_logging(verbose)
     with cli_errors():
         with Store.open(db) as store:
@@ -203,6 +215,8 @@ def dataset(
         write_dataset(table, out)
     per_radius = table.groupby("r_o").size()
     short = [f"{r:g}" for r, n in per_radius.items() if n < k]
+            if scenario_hash is not None or scenario_file is not None:
+                scenario_hash = resolve_scenario_hash(store, scenario_hash, scenario_file)
     if json_out:
         print_json(
             {
@@ -440,7 +454,8 @@ def validate(
         values = parse_radii(radii)
         gain_model = GainModel.load(model_path)
         with Store.open(db) as store:
-            key = database_scenario_hash(store, scenario_hash)
+            key = resolve_scenario_hash(store, scenario_hash, scenario_file)
+    scenario_file: ScenarioFileOption = None,
             scenario_obj = store.scenario(key)
             effort = _scored_effort(store)
         results = validate_model(
