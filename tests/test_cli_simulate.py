@@ -66,7 +66,7 @@ def test_summary_names_the_outcome():
     [
         (["--r-o", "0"], "r_o [m] must be positive"),
         (["--r-o", "-0.2"], "r_o [m] must be positive"),
-        (["--k1", "nan"], "k1 must be a finite number"),
+        (["--k1", "0"], "k1 must be positive"),  # nan: refused by parsing, test_bad_input
         (["--k2", "-3"], "k2 must be positive"),
         (["--r-o", "2.5"], "contains the start pose"),
         (["--solver", "nope"], "unknown or uninstalled QP solver"),

@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 import logging
 import math
+import re
 import sys
-from collections.abc import Iterator
+import tempfile
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Annotated, Any
@@ -15,12 +17,87 @@ import typer
 from rich.console import Console
 from rich.logging import RichHandler
 
-from ..exceptions import CbfsweepError
+from ..exceptions import CbfsweepError, ConfigError
 
 console = Console()
 err_console = Console(stderr=True)
 
 EXIT_BAD_INPUT = 2
+
+#: Largest count an option takes (--top-k, --budget, --seeds, --i, --j, --jobs of a command):
+#: far above any real use, far below what overflows numpy's int64 or SQLite's INTEGER.
+MAX_COUNT = 1_000_000
+#: Largest --seed: NumPy, Optuna and scikit-learn all take a 32-bit unsigned seed.
+MAX_SEED = 2**32 - 1
+#: Largest row id (--sweep): SQLite's INTEGER is a signed 64-bit number.
+MAX_ROW_ID = 2**63 - 1
+
+# Decimal or scientific notation with ASCII digits only: no underscores (float("0_2") == 2.0),
+# no nan/inf, no spaces, no non-ASCII digits (float("٣") == 3.0).
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+
+
+def strict_float(text: str | float) -> float:
+    """Parse a float option strictly: ``0.2``, ``-3``, ``1e-3``, ``.5``; finite only.
+
+    The ``parser=`` of every float option of the CLI: typer turns the ``BadParameter`` into
+    "Invalid value for '--r-o': ...", one line naming the option.
+    """
+    if isinstance(text, float) and not isinstance(text, bool):  # a default, already a float
+        value = text
+    elif not isinstance(text, str) or not _NUMBER.fullmatch(text):
+        raise typer.BadParameter(
+            f"expected a number in decimal or scientific notation (0.2, 1e-3), got {text!r}"
+        )
+    else:
+        value = float(text)
+    if not math.isfinite(value):
+        raise typer.BadParameter(f"expected a finite number, got {text!r}")
+    return value
+
+
+def check_output_path(path: Path, suffixes: Sequence[str] = (), *, option: str) -> Path:
+    """Refuse an output file that cannot be written, before any work; write nothing.
+
+    Refused: a path that is a folder or another non-regular file, a suffix not in ``suffixes``
+    (case-insensitive, when given; matplotlib would silently append ``.png`` to a missing one),
+    a parent that is a regular file, and a nearest existing folder in which no file can be
+    created (read-only, ``/proc``, no permission). The probe is an anonymous temporary file
+    (``O_TMPFILE`` where the file system has it), so no name appears in the folder.
+
+    Args:
+        path: The file the command will write (its missing parent folders are created later).
+        suffixes: Accepted suffixes with the dot, e.g. ``(".png",)``; empty: any.
+        option: The option that named the path, for the message (``--plot``).
+
+    Returns:
+        ``path`` unchanged.
+
+    Raises:
+        ConfigError: One line naming the option, the path and what is wrong.
+    """
+    label = f"{option} {path}"
+    if path.is_dir():
+        raise ConfigError(f"{label}: is a folder; give a file name")
+    if path.exists() and not path.is_file():
+        raise ConfigError(f"{label}: exists and is not a regular file")
+    if suffixes and path.suffix.lower() not in suffixes:
+        raise ConfigError(
+            f"{label}: the file name must end in {' or '.join(suffixes)}, got "
+            f"{path.suffix or 'no suffix'}"
+        )
+    folder = path.absolute().parent
+    while not folder.exists() and not folder.is_symlink() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ConfigError(f"{label}: {folder} is not a folder")
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{label}: cannot write in {folder}: {exc.strerror or exc}") from None
+    return path
+
 
 DbOption = Annotated[Path, typer.Option("--db", help="Results database (cbfsweep run).")]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]

@@ -11,7 +11,7 @@ from ..report import build_report
 from ..store import Store
 from ..surrogate import parse_radii
 from . import app
-from .common import DbOption, VerboseOption, cli_errors, configure_logging, console
+from .common import MAX_COUNT, DbOption, VerboseOption, cli_errors, configure_logging, console
 
 
 @app.command()
@@ -35,7 +35,9 @@ def report(
     search_plot: Annotated[
         Path | None, typer.Option("--search-plot", help="Plot from `cbfsweep compare-search`.")
     ] = None,
-    top_k: Annotated[int, typer.Option("--top-k", min=1, help="Runs per r_o in Table 1.")] = 5,
+    top_k: Annotated[
+        int, typer.Option("--top-k", min=1, max=MAX_COUNT, help="Runs per r_o in Table 1.")
+    ] = 5,
     verbose: VerboseOption = False,
 ) -> None:
     """Write a self-contained HTML (and Markdown) report with the paper's figures."""

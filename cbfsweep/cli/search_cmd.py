@@ -28,6 +28,8 @@ from ..search.oracle import GridOracle
 from ..store import Store
 from . import app
 from .common import (
+    MAX_COUNT,
+    MAX_SEED,
     DbOption,
     JsonOption,
     VerboseOption,
@@ -36,24 +38,38 @@ from .common import (
     console,
     err_console,
     print_json,
+    strict_float,
 )
 
 ORACLE_RULE = "each proposal is answered by the grid run of the same r_o nearest in log-κ space"
 
 GammaOption = Annotated[
-    float | None, typer.Option("--gamma", help="Algorithm 1: gain step γ = s1 = s2 (default 10).")
+    float | None,
+    typer.Option(
+        "--gamma", parser=strict_float, help="Algorithm 1: gain step γ = s1 = s2 (default 10)."
+    ),
 ]
 IOption = Annotated[
     int | None,
-    typer.Option("--i", help="Algorithm 1: consecutive decreases within κ1 → next κ1 (default 1)."),
+    typer.Option(
+        "--i",
+        max=MAX_COUNT,
+        help="Algorithm 1: consecutive decreases within κ1 → next κ1 (default 1).",
+    ),
 ]
 JOption = Annotated[
     int | None,
-    typer.Option("--j", help="Algorithm 1: consecutive decreases across κ1 → stop (default 1)."),
+    typer.Option(
+        "--j",
+        max=MAX_COUNT,
+        help="Algorithm 1: consecutive decreases across κ1 → stop (default 1).",
+    ),
 ]
 RatioOption = Annotated[
     float | None,
-    typer.Option("--ratio", help="Algorithm 1: κ2 ≥ ratio·κ1 → next κ1 (default 1.3)."),
+    typer.Option(
+        "--ratio", parser=strict_float, help="Algorithm 1: κ2 ≥ ratio·κ1 → next κ1 (default 1.3)."
+    ),
 ]
 EffortOption = Annotated[
     str, typer.Option("--effort", help="Effort of the score: ctrl_effort or ctrl_effort_dyn.")
@@ -166,7 +182,9 @@ def _describe(payload: dict[str, Any]) -> str:
 @app.command()
 def search(
     db: DbOption,
-    r_o: Annotated[float | None, typer.Option("--r-o", help="Obstacle radius \\[m], > 0.")] = None,
+    r_o: Annotated[
+        float | None, typer.Option("--r-o", parser=strict_float, help="Obstacle radius \\[m], > 0.")
+    ] = None,
     all_radii: Annotated[
         bool, typer.Option("--all-radii", help="Search every r_o of the grid; write the table.")
     ] = False,
@@ -177,13 +195,16 @@ def search(
         int | None,
         typer.Option(
             "--budget",
+            max=MAX_COUNT,
             help=f"Most simulations (greedy: none; others: {DEFAULT_BUDGET} by default).",
         ),
     ] = None,
     oracle_mode: Annotated[
         bool, typer.Option("--oracle", help="Answer from the database's grid, do not simulate.")
     ] = False,
-    seed: Annotated[int, typer.Option("--seed", help="Seed of random, tpe and cmaes.")] = 0,
+    seed: Annotated[
+        int, typer.Option("--seed", max=MAX_SEED, help="Seed of random, tpe and cmaes.")
+    ] = 0,
     gamma: GammaOption = None,
     i: IOption = None,
     j: JOption = None,
@@ -196,7 +217,9 @@ def search(
         Path | None,
         typer.Option("--out", help="--all-radii: training table (.csv/.parquet)."),
     ] = None,
-    top_k: Annotated[int, typer.Option("--top-k", help="--all-radii: runs kept per r_o.")] = 5,
+    top_k: Annotated[
+        int, typer.Option("--top-k", max=MAX_COUNT, help="--all-radii: runs kept per r_o.")
+    ] = 5,
     scenario: ScenarioOption = None,
     scenario_key: ScenarioHashOption = None,
     solver: SolverOption = None,
@@ -348,9 +371,14 @@ def _simulate_search(
 @app.command("compare-search")
 def compare_search(
     db: DbOption,
-    seeds: Annotated[int, typer.Option("--seeds", help="Seeds per stochastic strategy.")] = 5,
+    seeds: Annotated[
+        int, typer.Option("--seeds", max=MAX_COUNT, help="Seeds per stochastic strategy.")
+    ] = 5,
     budget: Annotated[
-        int, typer.Option("--budget", help="Simulations allowed to random, tpe and cmaes.")
+        int,
+        typer.Option(
+            "--budget", max=MAX_COUNT, help="Simulations allowed to random, tpe and cmaes."
+        ),
     ] = DEFAULT_BUDGET,
     strategies: Annotated[
         str, typer.Option("--strategies", help="Comma-separated strategies to compare.")

@@ -12,7 +12,15 @@ from ..cbf import AUTO
 from ..config import RunSpec, load_scenario
 from ..simulate import RunResult, Simulator
 from . import app
-from .common import JsonOption, VerboseOption, cli_errors, configure_logging, console, print_json
+from .common import (
+    JsonOption,
+    VerboseOption,
+    cli_errors,
+    configure_logging,
+    console,
+    print_json,
+    strict_float,
+)
 
 
 def result_payload(result: RunResult) -> dict[str, object]:
@@ -69,9 +77,15 @@ def print_summary(result: RunResult) -> None:
 
 @app.command()
 def simulate(
-    r_o: Annotated[float, typer.Option("--r-o", help="Obstacle radius [m], > 0.")] = 0.2,
-    k1: Annotated[float, typer.Option("--k1", help="ECBF gain κ1 on h [1/s²], > 0.")] = 10.0,
-    k2: Annotated[float, typer.Option("--k2", help="ECBF gain κ2 on ḣ [1/s], > 0.")] = 10.0,
+    r_o: Annotated[
+        float, typer.Option("--r-o", parser=strict_float, help="Obstacle radius [m], > 0.")
+    ] = 0.2,
+    k1: Annotated[
+        float, typer.Option("--k1", parser=strict_float, help="ECBF gain κ1 on h [1/s²], > 0.")
+    ] = 10.0,
+    k2: Annotated[
+        float, typer.Option("--k2", parser=strict_float, help="ECBF gain κ2 on ḣ [1/s], > 0.")
+    ] = 10.0,
     scenario: Annotated[
         Path | None,
         typer.Option("--scenario", help="TOML file whose [scenario] overrides defaults."),

@@ -1,0 +1,214 @@
+"""Bad input at the command line: one ``cbfsweep: error:`` line, exit code 2, nothing written.
+
+The options are found by introspecting every command of the app, so an option added later is
+covered without editing this file. Commands run in-process through :func:`cbfsweep.cli.main`,
+the console script's entry point, with the working directory in a fresh temporary folder.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import inspect
+import io
+import math
+import sys
+import typing
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import pytest
+import typer
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from cbfsweep.cli import app, main
+from cbfsweep.cli.common import strict_float
+
+QUICK = settings(
+    max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+
+
+@dataclass(frozen=True)
+class Option:
+    command: str
+    flag: str
+    kind: type
+    info: typer.models.OptionInfo
+
+
+def _options() -> list[Option]:
+    found = []
+    for command in app.registered_commands:
+        assert command.callback is not None
+        name = command.name or command.callback.__name__.replace("_", "-")
+        hints = typing.get_type_hints(command.callback, include_extras=True)
+        for pname, hint in hints.items():
+            infos = [
+                m
+                for m in getattr(hint, "__metadata__", ())
+                if isinstance(m, typer.models.OptionInfo)
+            ]
+            if not infos:
+                continue
+            base = typing.get_args(hint)[0]
+            kinds = {t for t in (typing.get_args(base) or (base,)) if t is not type(None)}
+            if kinds in ({float}, {int}):
+                flag = infos[0].default
+                assert isinstance(flag, str) and flag.startswith("--"), (name, pname)
+                found.append(Option(name, flag, kinds.pop(), infos[0]))
+    return found
+
+
+def _required(command: str, skip: str = "") -> list[str]:
+    """Placeholder values for the required options of ``command`` (parsing fails first)."""
+    callback = next(
+        c.callback
+        for c in app.registered_commands
+        if (c.name or c.callback.__name__.replace("_", "-")) == command  # type: ignore[union-attr]
+    )
+    assert callback is not None
+    hints = typing.get_type_hints(callback, include_extras=True)
+    args: list[str] = []
+    for pname, parameter in inspect.signature(callback).parameters.items():
+        if parameter.default is not inspect.Parameter.empty:
+            continue
+        info = next(m for m in hints[pname].__metadata__ if isinstance(m, typer.models.OptionInfo))
+        kind = typing.get_args(hints[pname])[0]
+        if info.default == skip:
+            continue
+        args += [f"{info.default}={'0.2' if kind is float else 'missing.file'}"]
+    return args
+
+
+OPTIONS = _options()
+FLOATS = [o for o in OPTIONS if o.kind is float]
+INTS = [o for o in OPTIONS if o.kind is int]
+
+
+@contextlib.contextmanager
+def _argv(args: list[str]) -> Iterator[None]:
+    saved = sys.argv
+    sys.argv = ["cbfsweep", *args]
+    try:
+        yield
+    finally:
+        sys.argv = saved
+
+
+def run_main(args: list[str]) -> tuple[int, str, str]:
+    """(exit code, stdout, stderr) of the console script's ``main`` on ``args``."""
+    out, err = io.StringIO(), io.StringIO()
+    with (
+        _argv(args),
+        contextlib.redirect_stdout(out),
+        contextlib.redirect_stderr(err),
+        pytest.raises(SystemExit) as exit_info,
+    ):
+        main()
+    code = exit_info.value.code
+    return (code if isinstance(code, int) else 1), out.getvalue(), err.getvalue()
+
+
+def assert_one_error_line(code: int, err: str, *needles: str) -> str:
+    lines = err.splitlines()
+    assert code == 2, err
+    assert len(lines) == 1 and lines[0].startswith("cbfsweep: error: "), err
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    return lines[0]
+
+
+@pytest.fixture(autouse=True)
+def _in_empty_folder(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
+    """Every command runs in an empty folder that must stay empty."""
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    yield
+    assert sorted(p.name for p in work.iterdir()) == []
+
+
+def test_the_app_has_float_and_int_options():
+    assert {o.command for o in FLOATS} >= {"simulate", "runs", "export", "search", "predict"}
+    assert {o.command for o in INTS} >= {"search", "compare-search", "runs", "export", "report"}
+
+
+@pytest.mark.parametrize("option", FLOATS, ids=lambda o: f"{o.command} {o.flag}")
+def test_every_float_option_parses_strictly(option: Option):
+    assert option.info.parser is strict_float
+
+
+@pytest.mark.parametrize("option", INTS, ids=lambda o: f"{o.command} {o.flag}")
+def test_every_int_option_has_a_maximum(option: Option):
+    assert option.info.max is not None and option.info.max < 2**63
+
+
+NOT_STRICT = st.one_of(
+    st.sampled_from(
+        [
+            *("0_2", "1_000", "nan", "NaN", "-nan", "inf", "-inf", "Infinity", "1e999"),
+            *("-1e400", " 1", "1 ", "٣", "0x1", "1e", ".", "", "+", "1.2.3", "1,5", "²", "0.2\n"),
+        ]
+    ),
+    # what float() takes but is not plain decimal/scientific notation
+    st.integers(min_value=1000, max_value=10**12).map(lambda n: f"{n:_}"),
+    st.floats(min_value=1000, max_value=1e12).map(lambda x: f"{x:_}"),
+    st.text(max_size=8).filter(lambda t: not _is_strict(t)),
+)
+
+
+def _is_strict(text: str) -> bool:
+    try:
+        return strict_float(text) is not None
+    except typer.BadParameter:
+        return False
+
+
+@QUICK
+@given(option=st.sampled_from(FLOATS), text=NOT_STRICT)
+def test_a_float_option_refuses_what_is_not_a_plain_finite_number(option: Option, text: str):
+    args = [option.command, f"{option.flag}={text}", *_required(option.command, option.flag)]
+    code, _, err = run_main(args)
+    assert_one_error_line(code, err, option.flag)
+
+
+@given(st.floats(allow_nan=False, allow_infinity=False))
+def test_plain_notations_parse_to_the_same_float(x: float):
+    for text in (repr(x), f"{x:e}", f"{x:.17g}", f"{x:f}"):
+        assert strict_float(text) == float(text)
+    assert strict_float(repr(x)) == x
+
+
+def test_nan_is_refused_as_a_filter_instead_of_meaning_no_filter():
+    for command in ("runs", "export"):
+        code, _, err = run_main([command, "--r-o", "nan", *_required(command)])
+        assert_one_error_line(code, err, "--r-o")
+    code, _, err = run_main(["simulate", "--r-o", "0_2"])
+    assert_one_error_line(code, err, "--r-o", "0_2")
+
+
+@QUICK
+@given(
+    option=st.sampled_from(INTS),
+    value=st.one_of(st.integers(min_value=2**63, max_value=10**40), st.just(10**30)),
+)
+def test_a_huge_integer_is_one_line_not_an_overflow(option: Option, value: int):
+    args = [option.command, f"{option.flag}={value}", *_required(option.command, option.flag)]
+    code, _, err = run_main(args)
+    assert_one_error_line(code, err, option.flag)
+
+
+@QUICK
+@given(option=st.sampled_from(INTS), value=st.integers(max_value=-(2**63)))
+def test_a_hugely_negative_integer_is_one_line(option: Option, value: int):
+    args = [option.command, f"{option.flag}={value}", *_required(option.command, option.flag)]
+    code, _, err = run_main(args)
+    assert_one_error_line(code, err)
+
+
+def test_strict_float_keeps_a_float_default():
+    assert strict_float(0.2) == 0.2
+    with pytest.raises(typer.BadParameter):
+        strict_float(math.inf)
