@@ -18,7 +18,8 @@ import logging
 import math
 import os
 import shutil
-from collections.abc import Callable
+import tempfile
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -34,6 +35,7 @@ from .figures import PathCurve, draw_paths, plt, save
 from .score import ranked_runs, score_frame
 from .simulate import Simulator
 from .store import Store, _process_alive
+from .surrogate import GainModel
 
 logger = logging.getLogger(__name__)
 
@@ -297,12 +299,9 @@ def figure_four_gains(
 
 
 def figure_predicted(
-    model_path: Path, sim: Simulator, path: Path, radii: tuple[float, ...]
+    model: GainModel, sim: Simulator, path: Path, radii: tuple[float, ...]
 ) -> tuple[str, pd.DataFrame]:
     """Figure 3: two obstacle sizes simulated with the gains the trained model predicts."""
-    from .surrogate import GainModel
-
-    model = GainModel.load(model_path)
     curves, obstacles, rows = [], [], []
     for r_o, colour in zip(radii, ("tab:blue", "tab:orange"), strict=False):
         prediction = model.predict(r_o)
@@ -467,17 +466,136 @@ def provenance_table(store: Store) -> pd.DataFrame:
     return pd.DataFrame(out)
 
 
-def _read_table(path: Path | None) -> pd.DataFrame | None:
-    if path is None:
-        return None
+#: Columns of the per-search rows of ``cbfsweep compare-search`` the report summarises.
+SEARCH_COLUMNS = ("r_o", "strategy", "simulations", "regret")
+#: Columns every validation table has (``cbfsweep validate --json``: one object per radius).
+VALIDATION_KEYS = ("r_o", "k1", "k2")
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+
+
+def _read_csv(path: Path, what: str) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path)
+    except Exception as exc:  # pandas raises many types (decode, parser, empty) for a bad file
+        raise ConfigError(f"{path}: not a readable {what} CSV ({type(exc).__name__})") from None
+
+
+def _numeric(table: pd.DataFrame, columns: Sequence[str], path: Path, what: str) -> None:
+    for column in columns:
+        values = pd.to_numeric(table[column], errors="coerce")
+        if values.isna().any() or not np.isfinite(values.to_numpy(float)).all():
+            raise ConfigError(f"{path}: column {column} of the {what} must hold finite numbers")
+        table[column] = values.astype(float)
+
+
+def read_search_table(path: Path) -> pd.DataFrame:
+    """The ``search_compare.csv`` of ``cbfsweep compare-search`` (one row per r_o, strategy, seed).
+
+    Raises:
+        ConfigError: Missing, unreadable, without rows or without the columns
+            :data:`SEARCH_COLUMNS`, or with non-numeric r_o or simulations.
+    """
+    what = "compare-search table"
     if not path.is_file():
-        raise StoreError(f"{path}: no such file")
-    if path.suffix == ".parquet":
-        return pd.read_parquet(path)
-    if path.suffix == ".json":
-        data = json.loads(path.read_text())
-        return pd.json_normalize(data if isinstance(data, list) else data.get("radii", [data]))
-    return pd.read_csv(path)
+        raise ConfigError(f"{path}: no such file")
+    table = _read_csv(path, what)
+    missing = [c for c in SEARCH_COLUMNS if c not in table.columns]
+    if missing or table.empty:
+        raise ConfigError(
+            f"{path}: not the search_compare.csv of cbfsweep compare-search: "
+            + (f"no column(s) {', '.join(missing)}" if missing else "no rows")
+            + f" (expected at least {', '.join(SEARCH_COLUMNS)})"
+        )
+    _numeric(table, ("r_o", "simulations"), path, what)
+    table["regret"] = pd.to_numeric(table["regret"], errors="coerce")  # NaN: no good grid run
+    return table
+
+
+def read_validation_table(path: Path) -> pd.DataFrame:
+    """The JSON of ``cbfsweep validate --json`` (or a CSV of its rows), one row per radius.
+
+    Raises:
+        ConfigError: Missing or unreadable, malformed JSON, no rows, or rows without
+            :data:`VALIDATION_KEYS` as finite numbers.
+    """
+    what = "validation table"
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such file")
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"{path}: not valid JSON ({exc})") from None
+        rows = data.get("radii") if isinstance(data, dict) else data
+        if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+            raise ConfigError(
+                f"{path}: not the JSON of cbfsweep validate --json (an object whose 'radii' is "
+                "a list of objects)"
+            )
+        table = pd.json_normalize(rows)
+    else:
+        table = _read_csv(path, what)
+    missing = [c for c in VALIDATION_KEYS if c not in table.columns]
+    if missing or table.empty:
+        raise ConfigError(
+            f"{path}: not a validation table of cbfsweep validate: "
+            + (f"no {', '.join(missing)}" if missing else "no rows")
+            + f" (each radius needs {', '.join(VALIDATION_KEYS)})"
+        )
+    _numeric(table, VALIDATION_KEYS, path, what)
+    return table
+
+
+def check_png(path: Path) -> Path:
+    """``path`` if it is a PNG file (by its signature), else a :class:`ConfigError`."""
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such file")
+    try:
+        with path.open("rb") as file:
+            head = file.read(len(_PNG_SIGNATURE))
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    if head != _PNG_SIGNATURE:
+        raise ConfigError(f"{path}: not a PNG image (the plot of cbfsweep compare-search)")
+    return path
+
+
+@dataclass(frozen=True)
+class ReportInputs:
+    """The optional inputs of a report, read and checked before anything is written.
+
+    Attributes:
+        models: The gain models (file, model); the first one is the paper's Figure 3.
+        validation: Rows of ``cbfsweep validate --json``.
+        search: Per-search rows of ``cbfsweep compare-search``.
+        search_plot: Its PNG plot.
+    """
+
+    models: tuple[tuple[Path, GainModel], ...] = ()
+    validation: pd.DataFrame | None = None
+    search: pd.DataFrame | None = None
+    search_plot: Path | None = None
+
+
+def read_inputs(
+    model: Path | None = None,
+    validation: Path | None = None,
+    search: Path | None = None,
+    search_plot: Path | None = None,
+) -> ReportInputs:
+    """Read and check every optional input of a report.
+
+    Raises:
+        ConfigError: A table or plot that is not what its command writes.
+        ModelError: A model file that is not a cbfsweep gain model.
+    """
+    models = () if model is None else ((model, GainModel.load(model)),)
+    return ReportInputs(
+        models=models,
+        validation=None if validation is None else read_validation_table(validation),
+        search=None if search is None else read_search_table(search),
+        search_plot=None if search_plot is None else check_png(search_plot),
+    )
 
 
 VALIDATION_COLUMNS = (
@@ -507,14 +625,11 @@ def validation_summary(table: pd.DataFrame | None) -> pd.DataFrame:
 def search_summary(table: pd.DataFrame | None) -> pd.DataFrame:
     """Per r_o and strategy: median simulations, mean and worst regret, median to 1 % / 5 %.
 
-    Accepts the per-search rows of ``cbfsweep compare-search`` (one row per r_o, strategy and
-    seed); any other table is shown as it is.
+    Takes the per-search rows of ``cbfsweep compare-search`` (one row per r_o, strategy and
+    seed; see :func:`read_search_table`).
     """
     if table is None or table.empty:
         return pd.DataFrame()
-    needed = {"r_o", "strategy", "simulations", "regret"}
-    if not needed <= set(table.columns):
-        return table
     aggregations: dict[str, tuple[str, str]] = {
         "searches": ("simulations", "size"),
         "simulations": ("simulations", "median"),
@@ -536,7 +651,8 @@ def _check_out_dir(out_dir: Path | str) -> Path:
 
     Raises:
         ConfigError: ``out_dir`` is a file, the working folder or one of its parents, a
-            folder that holds files but no previous report, or a folder below a regular file.
+            folder that holds files but no previous report, below a regular file, or in a
+            place where no file can be created (read-only, ``/proc``).
     """
     out = Path(os.path.abspath(out_dir))
     if not out.name or out == Path.cwd() or out in Path.cwd().parents:
@@ -555,6 +671,11 @@ def _check_out_dir(out_dir: Path | str) -> Path:
         ancestor = ancestor.parent
     if not ancestor.is_dir():
         raise ConfigError(f"{out_dir}: {ancestor} is a file, not a folder")
+    try:  # an anonymous file: no name ever appears in the folder
+        with tempfile.TemporaryFile(dir=ancestor):
+            pass
+    except OSError as exc:
+        raise ConfigError(f"{out_dir}: cannot write in {ancestor}: {exc.strerror or exc}") from None
     return out
 
 
@@ -609,9 +730,12 @@ def build_report(
     complete; on any failure ``out_dir`` is left as it was.
 
     Raises:
-        ConfigError: ``out_dir`` cannot hold a report, or cannot be written.
+        ConfigError: ``out_dir`` cannot hold a report, or cannot be written; an input table
+            or plot is not what its command writes (checked before anything is written).
+        ModelError: ``model`` is not a cbfsweep gain model.
         StoreError: The database has no runs, or not the runs a figure needs.
     """
+    inputs = read_inputs(model, validation, search, search_plot)
     out = _check_out_dir(out_dir)
     staging = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
@@ -625,10 +749,7 @@ def build_report(
         report = _write_report(
             store,
             staging,
-            model=model,
-            validation=validation,
-            search=search,
-            search_plot=search_plot,
+            inputs,
             top_k=top_k,
             predicted_radii=predicted_radii,
             progress=progress,
@@ -645,10 +766,7 @@ def build_report(
 def _write_report(
     store: Store,
     out: Path,
-    model: Path | None,
-    validation: Path | None,
-    search: Path | None,
-    search_plot: Path | None,
+    inputs: ReportInputs,
     top_k: int,
     predicted_radii: tuple[float, ...],
     progress: Progress | None,
@@ -673,10 +791,10 @@ def _write_report(
     report.figures.append(
         Figure("fig2_four_gains.png", "Figure 2 — r_o = 0.2 m, four gain pairs", caption)
     )
-    if model is not None:
+    if inputs.models:
         say("figure 3: gains predicted by the model")
         caption, predicted = figure_predicted(
-            model, sim, out / "fig3_predicted.png", predicted_radii
+            inputs.models[0][1], sim, out / "fig3_predicted.png", predicted_radii
         )
         report.figures.append(
             Figure("fig3_predicted.png", "Figure 3 — predicted gains in the loop", caption)
@@ -704,8 +822,8 @@ def _write_report(
     )
     table, caption = training_table(store, key, top_k)
     report.tables.append((f"Training table (top {top_k} per r_o)", caption, table))
-    if search is not None:
-        table = search_summary(_read_table(search))
+    if inputs.search is not None:
+        table = search_summary(inputs.search)
         report.tables.append(
             (
                 "Search strategies against the grid",
@@ -713,10 +831,8 @@ def _write_report(
                 table,
             )
         )
-    if search_plot is not None:
-        if not search_plot.is_file():
-            raise StoreError(f"{search_plot}: no such file")
-        shutil.copyfile(search_plot, out / "search_compare.png")
+    if inputs.search_plot is not None:
+        shutil.copyfile(inputs.search_plot, out / "search_compare.png")
         report.figures.append(
             Figure(
                 "search_compare.png",
@@ -726,8 +842,8 @@ def _write_report(
                 "simulations spent; the grid needs all its runs per radius.",
             )
         )
-    if validation is not None:
-        table = validation_summary(_read_table(validation))
+    if inputs.validation is not None:
+        table = validation_summary(inputs.validation)
         report.tables.append(
             (
                 "Held-out validation of the model",

@@ -11,10 +11,13 @@ import matplotlib.image
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from cbfsweep import report as report_module
 from cbfsweep.cli import app
+from cbfsweep.exceptions import ConfigError
 from cbfsweep.report import best_table, build_report, scored_runs
 from cbfsweep.store import Store, trajectory_dir
 
@@ -208,3 +211,79 @@ def test_an_unscored_database_says_that_table_1_is_not_stored(report_dir: Path):
     assert "Scores: not stored; run `cbfsweep score`" in markdown
     part = markdown.split("## Training table")[1].split("## ")[0]
     assert "not stored; run `cbfsweep score`" in part and "(empty)" in part
+
+
+def _bad_input(tmp_path: Path, case: str) -> list[str]:
+    """The extra arguments of one bad report input (files made in ``tmp_path``)."""
+    good_search = tmp_path / "search_compare.csv"
+    good_search.write_text("r_o,strategy,seed,simulations,regret\n0.1,greedy,0,20,0.0\n")
+    broken = tmp_path / "broken.json"
+    broken.write_text('{"all_good": true, "radii": [{"r_o": 0.2,')
+    not_validation = tmp_path / "numbers.json"
+    not_validation.write_text("[1, 2, 3]")
+    not_search = tmp_path / "top5.csv"
+    not_search.write_text("r_o,k1,k2,score,rank\n0.1,10,5,0.9,1\n")
+    binary = tmp_path / "binary.csv"
+    binary.write_bytes(bytes(range(256)))
+    regular = tmp_path / "a_file"
+    regular.write_text("not a folder")
+    not_png = tmp_path / "plot.png"
+    not_png.write_text("a text file named .png")
+    return {
+        "broken validation JSON": ["--validation", str(broken)],
+        "validation JSON of another shape": ["--validation", str(not_validation)],
+        "search file that is a training table": ["--search", str(not_search)],
+        "search file of binary garbage": ["--search", str(binary)],
+        "out below a regular file": ["--search", str(good_search), "--out", str(regular / "r")],
+        "out under /proc": ["--out", "/proc/cbfsweep-report"],
+        "search plot that is not a PNG": ["--search-plot", str(not_png)],
+    }[case]
+
+
+@pytest.mark.parametrize(
+    "case",
+    [
+        "broken validation JSON",
+        "validation JSON of another shape",
+        "search file that is a training table",
+        "search file of binary garbage",
+        "out below a regular file",
+        "out under /proc",
+        "search plot that is not a PNG",
+    ],
+)
+def test_bad_report_inputs_are_refused_before_anything_is_written(
+    smoke_db: Path, tmp_path: Path, case: str
+):
+    inputs = tmp_path / "inputs"
+    inputs.mkdir()
+    extra = _bad_input(inputs, case)
+    out = ["--out", str(tmp_path / "report")] if "--out" not in extra else []
+    before = {p: p.read_bytes() for p in sorted(tmp_path.rglob("*")) if p.is_file()}
+    db_before = smoke_db.read_bytes()
+    result = runner.invoke(app, ["report", "--db", str(smoke_db), *out, *extra])
+    assert result.exit_code == 2, result.output
+    assert result.stderr.startswith("cbfsweep: error:") and result.stderr.count("\n") == 1
+    after = {p: p.read_bytes() for p in sorted(tmp_path.rglob("*")) if p.is_file()}
+    assert after == before
+    assert sorted(tmp_path.iterdir()) == [inputs]
+    assert not Path("/proc/cbfsweep-report").exists()
+    assert smoke_db.read_bytes() == db_before
+
+
+@settings(
+    max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(content=st.binary(max_size=200), suffix=st.sampled_from([".json", ".csv"]))
+def test_arbitrary_validation_or_search_files_are_refused_or_read(
+    tmp_path: Path, content: bytes, suffix: str
+):
+    path = tmp_path / f"input{suffix}"
+    path.write_bytes(content)
+    for reader in (report_module.read_validation_table, report_module.read_search_table):
+        try:
+            table = reader(path)
+        except ConfigError as exc:
+            assert "\n" not in str(exc)
+        else:  # accepted only with the columns the report needs, as numbers
+            assert {"r_o"} <= set(table.columns) and not table.empty
