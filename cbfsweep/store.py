@@ -16,6 +16,7 @@ Invariants:
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -205,13 +206,54 @@ def schema_sql() -> str:
 
 def expected_schema_version() -> str:
     """The ``schema_version`` that ``sql/schema.sql`` writes (applied to a memory database)."""
-    with sqlite3.connect(":memory:") as memory:
+    return _schema_facts()[0]
+
+
+@functools.cache
+def _schema_facts() -> tuple[str, tuple[str, ...]]:
+    """``schema_version`` and the tables and indexes that ``sql/schema.sql`` creates."""
+    memory = sqlite3.connect(":memory:")
+    try:
         memory.executescript(schema_sql())
         (version,) = memory.execute(
             "SELECT value FROM meta WHERE key = 'schema_version'"
         ).fetchone()
-    memory.close()
-    return str(version)
+        names = memory.execute(
+            "SELECT name FROM sqlite_master WHERE type IN ('table', 'index') "
+            "AND name NOT LIKE 'sqlite_%' ORDER BY name"
+        ).fetchall()
+    finally:
+        memory.close()
+    return str(version), tuple(n for (n,) in names)
+
+
+def sqlite_reason(exc: sqlite3.Error) -> str:
+    """What went wrong, in plain words, followed by SQLite's own message."""
+    name = getattr(exc, "sqlite_errorname", None) or ""
+    plain = next((words for prefix, words in _PLAIN_REASONS if name.startswith(prefix)), None)
+    return f"{plain} (SQLite: {exc})" if plain else f"SQLite: {exc}"
+
+
+_PLAIN_REASONS = (
+    ("SQLITE_FULL", "the disk is full"),
+    ("SQLITE_IOERR", "an input/output error of the disk or file system"),
+    ("SQLITE_CORRUPT", "the database file is damaged"),
+    ("SQLITE_NOTADB", "the database file is damaged"),
+    ("SQLITE_READONLY", "the database is read-only"),
+    ("SQLITE_BUSY", "another process holds the database"),
+    ("SQLITE_LOCKED", "another connection holds the database"),
+    ("SQLITE_CANTOPEN", "SQLite cannot open the database or the files beside it"),
+    ("SQLITE_NOMEM", "out of memory"),
+)
+
+
+@contextmanager
+def _sqlite_errors(what: str) -> Iterator[None]:
+    """Turn an ``sqlite3.Error`` into ``StoreError("<what>: <plain reason>")``."""
+    try:
+        yield
+    except sqlite3.Error as exc:
+        raise StoreError(f"{what}: {sqlite_reason(exc)}") from None
 
 
 def query_sql(name: str) -> str:
@@ -269,24 +311,56 @@ def _check_file(path: Path) -> None:
         raise StoreError(f"{path}: not an SQLite database, so not a cbfsweep results database")
 
 
-def _check_meta(connection: sqlite3.Connection, path: Path) -> None:
+def _check_database(connection: sqlite3.Connection, path: Path) -> dict[str, str]:
+    """Refuse a foreign, other-version, damaged or incomplete database; its ``meta`` rows.
+
+    Foreign (no ``meta`` table, or another application_id), damaged (SQLite reports
+    corruption, ``PRAGMA quick_check`` is not ``ok``, or a table of the schema is missing) and
+    unreadable (read-only folder, I/O error) are told apart, each with its own message.
+    """
     try:
         rows = dict(connection.execute("SELECT key, value FROM meta").fetchall())
     except sqlite3.DatabaseError as exc:
-        raise StoreError(
-            f"{path}: an SQLite database but not a cbfsweep results database ({exc})"
-        ) from None
+        name = getattr(exc, "sqlite_errorname", None) or ""
+        if name == "SQLITE_ERROR" and "no such table" in str(exc):
+            raise StoreError(
+                f"{path}: an SQLite database but not a cbfsweep results database "
+                f"(it has no meta table)"
+            ) from None
+        raise _refusal(path, exc) from None
     if rows.get("application_id") != APPLICATION_ID:
         raise StoreError(
             f"{path}: an SQLite database but not a cbfsweep results database "
             f"(meta application_id {rows.get('application_id')!r}, expected {APPLICATION_ID!r})"
         )
-    expected = expected_schema_version()
+    expected, objects = _schema_facts()
     if rows.get("schema_version") != expected:
         raise StoreError(
             f"{path}: cbfsweep database of schema version {rows.get('schema_version')}, but this "
             f"cbfsweep reads version {expected}; use a new --db file or the cbfsweep that wrote it"
         )
+    try:
+        problems = [r for (r,) in connection.execute("PRAGMA quick_check").fetchall()]
+        present = {n for (n,) in connection.execute("SELECT name FROM sqlite_master")}
+    except sqlite3.DatabaseError as exc:
+        raise _refusal(path, exc) from None
+    if problems != ["ok"]:
+        raise StoreError(f"{path}: {_DAMAGED} (PRAGMA quick_check: {problems[0]})")
+    missing = [n for n in objects if n not in present]
+    if missing:
+        raise StoreError(f"{path}: {_DAMAGED} (missing from the schema: {', '.join(missing)})")
+    return rows
+
+
+_DAMAGED = "the database file is damaged; restore it from a copy or sweep into a new --db file"
+
+
+def _refusal(path: Path, exc: sqlite3.Error) -> StoreError:
+    """The error of a database that cannot be opened or checked, by what SQLite reports."""
+    name = getattr(exc, "sqlite_errorname", None) or ""
+    if name.startswith(("SQLITE_CORRUPT", "SQLITE_NOTADB")):
+        return StoreError(f"{path}: {_DAMAGED} (SQLite: {exc})")
+    return StoreError(f"{path}: cannot read the database: {sqlite_reason(exc)}")
 
 
 class Store:
@@ -316,10 +390,11 @@ class Store:
         except sqlite3.Error as exc:
             raise StoreError(f"{path}: cannot open: {exc}") from None
         try:
-            _check_meta(connection, path)
-            connection.execute("PRAGMA foreign_keys = ON")
-            connection.execute("PRAGMA journal_mode = WAL")
-            connection.execute("PRAGMA synchronous = NORMAL")
+            _check_database(connection, path)
+            with _sqlite_errors(f"{path}: cannot open for writing"):
+                connection.execute("PRAGMA foreign_keys = ON")
+                connection.execute("PRAGMA journal_mode = WAL")
+                connection.execute("PRAGMA synchronous = NORMAL")
         except BaseException:
             connection.close()
             raise
@@ -372,7 +447,8 @@ class Store:
 
     def close(self) -> None:
         """Close the connection (a WAL checkpoint folds the log into the file)."""
-        self.connection.close()
+        with _sqlite_errors(f"{self.path}: closing failed"):
+            self.connection.close()
 
     def __enter__(self) -> Store:
         return self
@@ -393,12 +469,12 @@ class Store:
             raise StoreError(f"{self.path}: query failed: {exc}") from None
 
     def _fetch(self, name: str, params: Mapping[str, Any]) -> list[dict[str, Any]]:
-        try:
-            cursor = self.connection.execute(query_sql(name), params)
-        except sqlite3.Error as exc:
-            raise StoreError(f"{self.path}: query {name} failed: {exc}") from None
+        sql = query_sql(name)
+        with _sqlite_errors(f"{self.path}: query {name} failed"):
+            cursor = self.connection.execute(sql, params)
+            rows = cursor.fetchall()
         names = [d[0] for d in cursor.description]
-        return [dict(zip(names, row, strict=True)) for row in cursor.fetchall()]
+        return [dict(zip(names, row, strict=True)) for row in rows]
 
     def runs_frame(
         self, r_o: float | None = None, status: str | None = None, sweep_id: int | None = None
@@ -429,9 +505,10 @@ class Store:
         sql = "SELECT run_id FROM runs WHERE run_id IN (SELECT value FROM json_each(?))"
         if not include_failed:
             sql += " AND status <> 'failed'"
-        for chunk in _chunks(list(ids)):
-            cursor = self.connection.execute(sql, (json.dumps(chunk),))
-            found.update(r for (r,) in cursor.fetchall())
+        with _sqlite_errors(f"{self.path}: reading the stored run ids failed"):
+            for chunk in _chunks(list(ids)):
+                cursor = self.connection.execute(sql, (json.dumps(chunk),))
+                found.update(r for (r,) in cursor.fetchall())
         return found
 
     def trajectory_path(self, run_id: str) -> Path:
@@ -454,9 +531,10 @@ class Store:
 
     def scenario(self, scenario_hash: str) -> Scenario:
         """The scenario stored under ``scenario_hash``."""
-        row = self.connection.execute(
-            "SELECT scenario_json FROM scenarios WHERE scenario_hash = ?", (scenario_hash,)
-        ).fetchone()
+        with _sqlite_errors(f"{self.path}: reading scenario {scenario_hash} failed"):
+            row = self.connection.execute(
+                "SELECT scenario_json FROM scenarios WHERE scenario_hash = ?", (scenario_hash,)
+            ).fetchone()
         if row is None:
             raise StoreError(f"{self.path}: no scenario with hash {scenario_hash!r}")
         return scenario_from_dict(json.loads(row[0]), source=f"scenario {scenario_hash}")
@@ -542,7 +620,8 @@ class Store:
         self._write(
             f"INSERT INTO sweeps ({columns}) VALUES ({', '.join(':' + c for c in row)})", [row]
         )
-        (sweep_id,) = self.connection.execute("SELECT max(id) FROM sweeps").fetchone()
+        with _sqlite_errors(f"{self.path}: reading the new sweep's id failed"):
+            (sweep_id,) = self.connection.execute("SELECT max(id) FROM sweeps").fetchone()
         return int(sweep_id)
 
     def matching_sweep(
@@ -647,23 +726,32 @@ EXPORT_FORMATS = (".parquet", ".csv")
 def transaction(connection: sqlite3.Connection, failure: str) -> Iterator[None]:
     """One write transaction: BEGIN IMMEDIATE, COMMIT, or ROLLBACK on any exception.
 
+    SQLite rolls back by itself after some errors (a full disk, an I/O error), so the rollback
+    runs only while a transaction is still open, and an error of the rollback never replaces
+    the error that caused it (it is logged).
+
     Args:
         connection: An open connection in autocommit mode (``isolation_level=None``).
         failure: What failed, the start of the error message.
 
     Raises:
-        StoreError: ``"<failure>: <SQLite error>"`` when SQLite fails (after the rollback).
+        StoreError: ``"<failure>: <plain reason> (SQLite: <error>)"`` when SQLite fails, with
+            the error that caused the failure (after the rollback).
     """
-    try:
+    with _sqlite_errors(failure):
         connection.execute("BEGIN IMMEDIATE")
-        try:
-            yield
-            connection.execute("COMMIT")
-        except BaseException:
-            connection.execute("ROLLBACK")
-            raise
-    except sqlite3.Error as exc:
-        raise StoreError(f"{failure}: {exc}") from None
+    try:
+        yield
+        connection.execute("COMMIT")
+    except BaseException as exc:
+        if connection.in_transaction:
+            try:
+                connection.execute("ROLLBACK")
+            except sqlite3.Error as rollback_error:
+                logger.warning("%s; the rollback failed too: %s", failure, rollback_error)
+        if isinstance(exc, sqlite3.Error):
+            raise StoreError(f"{failure}: {sqlite_reason(exc)}") from None
+        raise
 
 
 def write_frame(frame: pd.DataFrame, out: Path | str) -> None:

@@ -88,6 +88,10 @@ class _FailingConnection:
     def __init__(self, connection: sqlite3.Connection) -> None:
         self._connection = connection
 
+    @property
+    def in_transaction(self) -> bool:
+        return self._connection.in_transaction
+
     def execute(self, *args: Any) -> Any:
         return self._connection.execute(*args)
 

@@ -3,19 +3,45 @@
 from __future__ import annotations
 
 import hashlib
+import math
 import os
+import re
+import sqlite3
 import tempfile
 from pathlib import Path
 
+import numpy as np
+import pandas as pd
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
+from model_db import FakeRun, build_db
 
-from cbfsweep.config import Scenario
+from cbfsweep.config import RunSpec, Scenario, run_id, scenario_hash
 from cbfsweep.exceptions import StoreError
-from cbfsweep.store import RESERVED_SUFFIXES, Store
+from cbfsweep.simulate import TRAJECTORY_COLUMNS, Metrics
+from cbfsweep.store import RESERVED_SUFFIXES, RunRecord, Store, transaction
 
 SCENARIO = Scenario(t_end=3.0, t_move=2.5)
+METRICS = Metrics(
+    min_clearance=0.05,
+    collided=False,
+    min_h=0.01,
+    end_error=0.0,
+    reached=True,
+    finite=True,
+    good_run=True,
+    ctrl_effort=1800.0,
+    ctrl_effort_dyn=50.0,
+    track_sep=0.5,
+    qp_active_fraction=0.1,
+    qp_failures=0,
+    qp_first_failure_t=math.nan,
+    max_velocity_ratio=1.0,
+    max_effort_ratio=0.4,
+    steps=12000,
+    wall_time_s=0.5,
+)
 
 
 def checksums(folder: Path) -> dict[str, str]:
@@ -109,3 +135,112 @@ def test_temporaries_of_a_creation_killed_midway_are_removed(tmp_path: Path):
     assert ".x.sqlite.creating-" not in " ".join(n for n in names if n != alive.name)
     with pytest.raises(StoreError, match="must not look like the temporary file"):
         Store.create_or_open(tmp_path / f".z.creating-{dead}")
+
+
+# --- transactions and damaged files -----------------------------------------------------------
+
+
+def _database(path: Path, n: int = 120) -> Path:
+    gains = [(float(k1), float(k2)) for k1 in range(1, n // 10 + 1) for k2 in range(1, 11)]
+    return build_db(path, [FakeRun(0.2, k1, k2) for k1, k2 in gains])
+
+
+def _records(n: int, start: int = 1000) -> list[RunRecord]:
+    key = scenario_hash(Scenario())
+    trajectory = np.zeros((2, len(TRAJECTORY_COLUMNS)))
+    out = []
+    for i in range(start, start + n):
+        spec = RunSpec(0.3, float(i), 1.0)
+        rid = run_id(Scenario(), spec, "closed-form")
+        out.append(RunRecord(rid, key, "closed-form", spec, "good", None, METRICS, trajectory))
+    return out
+
+
+def test_a_full_disk_during_a_write_reports_the_full_disk(tmp_path: Path):
+    db = _database(tmp_path / "full.sqlite")
+    with Store.open(db) as store:
+        sweep_id = int(store.sweeps_frame().loc[0, "id"])
+        before = store.runs_frame()
+        (pages,) = store.connection.execute("PRAGMA page_count").fetchone()
+        store.connection.execute(f"PRAGMA max_page_count = {pages}")  # no room to grow
+        with pytest.raises(StoreError) as caught:
+            store.write_results(_records(200), sweep_id)
+        message = str(caught.value)
+        assert "the disk is full" in message and "database or disk is full" in message
+        assert "no transaction is active" not in message
+        assert not store.connection.in_transaction
+        pd.testing.assert_frame_equal(store.runs_frame(), before)
+
+
+class _FailingCommit:
+    """A connection whose COMMIT fails with an I/O error and whose ROLLBACK fails too."""
+
+    def __init__(self, connection: sqlite3.Connection) -> None:
+        self._connection = connection
+
+    @property
+    def in_transaction(self) -> bool:
+        return self._connection.in_transaction
+
+    def execute(self, sql: str, *args: object) -> sqlite3.Cursor:
+        if sql in ("COMMIT", "ROLLBACK"):
+            if sql == "ROLLBACK":
+                self._connection.execute("ROLLBACK")
+            error = sqlite3.OperationalError("disk I/O error" if sql == "COMMIT" else "busy")
+            error.sqlite_errorname = "SQLITE_IOERR"  # type: ignore[attr-defined]
+            raise error
+        return self._connection.execute(sql, *args)
+
+
+def test_a_failed_rollback_never_hides_the_error_that_caused_it(tmp_path: Path):
+    db = _database(tmp_path / "io.sqlite")
+    with Store.open(db) as store:
+        failing = _FailingCommit(store.connection)
+        with (
+            pytest.raises(StoreError, match=r"input/output error .*disk I/O error"),
+            transaction(failing, "writing failed"),  # type: ignore[arg-type]
+        ):
+            store.connection.execute("DELETE FROM scores")
+        assert not store.connection.in_transaction
+        with pytest.raises(KeyError), transaction(failing, "x"):  # type: ignore[arg-type]
+            raise KeyError("the body's own error stays itself")
+
+
+def _drop_runs(db: Path) -> None:
+    with sqlite3.connect(db) as connection:
+        connection.execute("DROP TABLE runs")
+    connection.close()
+
+
+def _overwrite_a_page(db: Path) -> None:
+    """Write garbage over the header of the runs_by_gains index's root page."""
+    with sqlite3.connect(db) as connection:
+        (page_size,) = connection.execute("PRAGMA page_size").fetchone()
+        (root,) = connection.execute(
+            "SELECT rootpage FROM sqlite_master WHERE name = 'runs_by_gains'"
+        ).fetchone()
+    connection.close()
+    with db.open("r+b") as handle:
+        handle.seek((root - 1) * page_size)
+        handle.write(b"\x07\xff\xff\xff\xff\xff\xff\xff")
+
+
+@pytest.mark.parametrize("opener", [Store.open, Store.create_or_open])
+@pytest.mark.parametrize(
+    ("damage", "message"),
+    [
+        (_drop_runs, "missing from the schema: runs, runs_by_gains"),
+        (_overwrite_a_page, "quick_check|SQLite: database disk image is malformed"),
+    ],
+)
+def test_a_damaged_database_is_refused_with_the_reason_and_left_unchanged(
+    tmp_path: Path, opener, damage, message: str
+):
+    db = _database(tmp_path / "damaged.sqlite")
+    damage(db)
+    before = checksums(tmp_path)
+    with pytest.raises(StoreError) as caught:
+        opener(db)
+    assert "the database file is damaged" in str(caught.value) and str(db) in str(caught.value)
+    assert re.search(message, str(caught.value)), caught.value
+    assert checksums(tmp_path) == before
