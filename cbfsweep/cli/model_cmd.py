@@ -53,6 +53,8 @@ from ..surrogate import (
 from ..validate import LOCAL_FACTOR, simulated_cv, validate_model
 from . import app
 from .common import (
+    MAX_COUNT,
+    MAX_SEED,
     DbOption,
     JsonOption,
     VerboseOption,
@@ -60,6 +62,7 @@ from .common import (
     configure_logging,
     console,
     print_json,
+    strict_float,
 )
 from .simulate_cmd import print_summary, result_payload
 
@@ -200,7 +203,8 @@ def dataset(
     db: DbOption,
     out: Annotated[Path, typer.Option("--out", help="Training table, .csv or .parquet.")],
     k: Annotated[
-        int, typer.Option("--top-k", min=1, help="Good runs kept per r_o, best first.")
+        int,
+        typer.Option("--top-k", min=1, max=MAX_COUNT, help="Good runs kept per r_o, best first."),
     ] = 5,
     scenario_hash: ScenarioHashOption = None,
     scenario_file: ScenarioFileOption = None,
@@ -249,7 +253,7 @@ def train(
     model: Annotated[
         str, typer.Option("--model", help="mlp (the paper's network), gp, or interp.")
     ] = "mlp",
-    seed: Annotated[int, typer.Option("--seed", help="Seed of the fit.")] = 0,
+    seed: Annotated[int, typer.Option("--seed", min=0, max=MAX_SEED, help="Seed of the fit.")] = 0,
     target_space: Annotated[
         str,
         typer.Option("--target-space", help="Targets before [0, 1] scaling: linear or log."),
@@ -262,7 +266,9 @@ def train(
         bool,
         typer.Option("--simulate-cv", help="Simulate each CV fold's prediction (needs --db)."),
     ] = False,
-    jobs: Annotated[int, typer.Option("--jobs", min=1, help="Parallel simulations.")] = 2,
+    jobs: Annotated[
+        int, typer.Option("--jobs", min=1, max=MAX_COUNT, help="Parallel simulations.")
+    ] = 2,
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
@@ -390,7 +396,9 @@ def _prediction_lines(prediction: GainPrediction, kind: str) -> list[str]:
 @app.command()
 def predict(
     model_path: Annotated[Path, typer.Option("--model", help="Model file (cbfsweep train).")],
-    r_o: Annotated[float, typer.Option("--r-o", help="Obstacle radius [m], > 0.")],
+    r_o: Annotated[
+        float, typer.Option("--r-o", parser=strict_float, help="Obstacle radius [m], > 0.")
+    ],
     simulate: Annotated[
         bool, typer.Option("--simulate", help="Run the scenario with the predicted gains.")
     ] = False,
@@ -436,9 +444,14 @@ def validate(
     radii: Annotated[
         str, typer.Option("--radii", help="Held-out radii [m], comma-separated.")
     ] = "0.12,0.35,0.45,0.55",
-    jobs: Annotated[int, typer.Option("--jobs", min=1, help="Parallel simulations.")] = 2,
+    jobs: Annotated[
+        int, typer.Option("--jobs", min=1, max=MAX_COUNT, help="Parallel simulations.")
+    ] = 2,
     factor: Annotated[
-        float, typer.Option("--factor", help="Ratio between neighbours of the 3×3 local grid.")
+        float,
+        typer.Option(
+            "--factor", parser=strict_float, help="Ratio between neighbours of the 3×3 local grid."
+        ),
     ] = LOCAL_FACTOR,
     solver: Annotated[str, typer.Option("--solver", help="QP path of the simulations.")] = AUTO,
     scenario_hash: ScenarioHashOption = None,
