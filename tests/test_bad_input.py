@@ -212,3 +212,16 @@ def test_strict_float_keeps_a_float_default():
     assert strict_float(0.2) == 0.2
     with pytest.raises(typer.BadParameter):
         strict_float(math.inf)
+
+
+def test_no_command_prints_the_help_and_exits_2():
+    code, out, err = run_main([])
+    assert code == 2 and "Usage" in out and "simulate" in out
+    assert err == ""
+
+
+def test_the_cli_uses_no_private_typer_module():
+    import cbfsweep.cli
+
+    for source in Path(cbfsweep.cli.__file__).parent.glob("*.py"):
+        assert "typer._" not in source.read_text(), source.name

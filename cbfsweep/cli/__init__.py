@@ -8,7 +8,6 @@ from __future__ import annotations
 import sys
 
 import typer
-from typer._click.exceptions import NoArgsIsHelpError
 
 from ..exceptions import CbfsweepError
 from .common import EXIT_BAD_INPUT
@@ -16,15 +15,19 @@ from .common import EXIT_BAD_INPUT
 app = typer.Typer(
     name="cbfsweep",
     help="Sweep, score and learn ECBF safety-filter gains for a UR10 arm.",
-    no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
 )
 
 
-@app.callback()
-def _root() -> None:
+@app.callback(invoke_without_command=True)
+def _root(ctx: typer.Context) -> None:
     """Sweep, score and learn ECBF safety-filter gains for a UR10 arm."""
+    if ctx.invoked_subcommand is None:  # `cbfsweep` alone: the help, and exit code 2
+        text = ctx.get_help()  # typer's rich help prints itself and returns ""
+        if text:
+            typer.echo(text)
+        raise typer.Exit(EXIT_BAD_INPUT)
 
 
 # Command groups register themselves on `app` when imported.
@@ -43,8 +46,6 @@ def main() -> None:
     except typer.Abort:
         sys.stderr.write("cbfsweep: interrupted\n")
         sys.exit(130)
-    except NoArgsIsHelpError:
-        sys.exit(EXIT_BAD_INPUT)
     except typer.TyperException as exc:
         sys.stderr.write(f"cbfsweep: error: {exc.format_message()}\n")
         sys.exit(EXIT_BAD_INPUT if exc.exit_code == 2 else exc.exit_code)
