@@ -260,12 +260,20 @@ def figure_fixed_gains(store: Store, runs: pd.DataFrame, sim: Simulator, path: P
     return caption
 
 
+def figure_2_radius(runs: pd.DataFrame, r_o: float = 0.2) -> float:
+    """The radius Figure 2 draws: the swept radius nearest ``r_o`` [m] (the paper's 0.2 m)."""
+    radii = np.array(sorted(runs["r_o"].unique()))
+    return float(radii[np.argmin(np.abs(radii - r_o))])
+
+
 def figure_four_gains(
     store: Store, runs: pd.DataFrame, sim: Simulator, path: Path, r_o: float = 0.2
 ) -> str:
-    """Figure 2: one radius, the best run, two more conservative good runs, one collision."""
-    radii = np.array(sorted(runs["r_o"].unique()))
-    r_sel = float(radii[np.argmin(np.abs(radii - r_o))])
+    """Figure 2: one radius, the best run, two more conservative good runs, one collision.
+
+    The radius is :func:`figure_2_radius` of ``r_o``.
+    """
+    r_sel = figure_2_radius(runs, r_o)
     part = runs[runs["r_o"] == r_sel]
     good = part[part["status"] == "good"].sort_values(
         ["score", "k1", "k2"], ascending=[False, True, True]
@@ -786,10 +794,11 @@ def _write_report(
     report.figures.append(
         Figure("fig1_fixed_gains.png", "Figure 1 — one gain pair, two obstacles", caption)
     )
-    say("figure 2: four gain pairs at r_o = 0.2 m")
-    caption = figure_four_gains(store, runs, sim, out / "fig2_four_gains.png")
+    r_o = figure_2_radius(runs)
+    say(f"figure 2: four gain pairs at r_o = {r_o:g} m")
+    caption = figure_four_gains(store, runs, sim, out / "fig2_four_gains.png", r_o)
     report.figures.append(
-        Figure("fig2_four_gains.png", "Figure 2 — r_o = 0.2 m, four gain pairs", caption)
+        Figure("fig2_four_gains.png", f"Figure 2 — r_o = {r_o:g} m, four gain pairs", caption)
     )
     if inputs.models:
         say("figure 3: gains predicted by the model")

@@ -287,3 +287,21 @@ def test_arbitrary_validation_or_search_files_are_refused_or_read(
             assert "\n" not in str(exc)
         else:  # accepted only with the columns the report needs, as numbers
             assert {"r_o"} <= set(table.columns) and not table.empty
+
+
+def test_figure_2_is_titled_with_the_radius_it_draws(smoke_db: Path, report_dir: Path):
+    with Store.open(smoke_db) as store:
+        radii = sorted(scored_runs(store)["r_o"].unique())
+    drawn = min(radii, key=lambda r: abs(r - 0.2))
+    markdown = (report_dir / "report.md").read_text()
+    heading = next(line for line in markdown.splitlines() if line.startswith("## Figure 2"))
+    assert heading == f"## Figure 2 — r_o = {drawn:g} m, four gain pairs"
+    caption = markdown.split(heading)[1].split("## ")[0]
+    assert f"r_o = {drawn:g} m:" in caption
+
+
+def test_report_help_names_commands_that_exist():
+    help_text = " ".join(runner.invoke(app, ["report", "--help"]).output.replace("│", " ").split())
+    assert "validate --out" not in help_text
+    assert "validate --json" in help_text
+    assert "--json" in runner.invoke(app, ["validate", "--help"]).output

@@ -26,7 +26,9 @@ def report(
     ] = "0.12,0.45",
     validation: Annotated[
         Path | None,
-        typer.Option("--validation", help="Table from `cbfsweep validate --out` (.csv/.json)."),
+        typer.Option(
+            "--validation", help="JSON of `cbfsweep validate --json > FILE` (or a CSV of its rows)."
+        ),
     ] = None,
     search: Annotated[
         Path | None,
