@@ -55,7 +55,8 @@ from sklearn.pipeline import Pipeline
 from sklearn.preprocessing import FunctionTransformer, MinMaxScaler, StandardScaler
 
 from . import __version__
-from .dataset import dataset_sha256, validate_dataset
+from .config import Scenario, scenario_from_dict, scenario_hash
+from .dataset import dataset_sha256, scenario_differences, validate_dataset
 from .exceptions import ConfigError, ModelError
 
 logger = logging.getLogger(__name__)
@@ -138,6 +139,9 @@ class ModelMetadata:
         versions: Package versions at training time.
         created_at: UTC time stamp (ISO 8601).
         dataset_path: Where the training table was read from, if known.
+        scenario_hash: Hash of the scenario the training runs were simulated with ("" when
+            the model was trained without one: ``train`` without ``--db`` or ``--scenario``).
+        scenario: That scenario, every field (:meth:`Scenario.as_dict`), or None.
     """
 
     kind: str
@@ -152,6 +156,8 @@ class ModelMetadata:
     versions: dict[str, str] = field(default_factory=dict)
     created_at: str = ""
     dataset_path: str = ""
+    scenario_hash: str = ""
+    scenario: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in MODEL_KINDS:
@@ -167,6 +173,23 @@ class ModelMetadata:
         lo, hi = self.gain_range
         if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
             raise ModelError(f"gain range must satisfy 0 < min ≤ max, got {self.gain_range}")
+        if self.scenario is not None:
+            try:
+                trained = scenario_from_dict(dict(self.scenario), source="the model's scenario")
+            except (ConfigError, TypeError, ValueError) as exc:
+                raise ModelError(str(exc)) from None
+            if scenario_hash(trained) != self.scenario_hash:
+                raise ModelError(
+                    f"the model's scenario has hash {scenario_hash(trained)}, "
+                    f"not the {self.scenario_hash!r} it records"
+                )
+
+    @property
+    def trained_scenario(self) -> Scenario | None:
+        """The scenario of the training runs, or None when the model does not record one."""
+        if self.scenario is None:
+            return None
+        return scenario_from_dict(dict(self.scenario), source="the model's scenario")
 
     @property
     def r_o_range(self) -> tuple[float, float]:
@@ -323,6 +346,47 @@ class GainModel:
     def kind(self) -> str:
         """``mlp``, ``gp`` or ``interp``."""
         return self.metadata.kind
+
+    def scenario_for(self, given: Scenario | None = None, source: str = "--scenario") -> Scenario:
+        """The scenario to run the model's gains in: its own, unless ``given`` (the same).
+
+        The model learned only r_o, which is not a scenario field: it is valid only for the
+        obstacle placement, path, robot and controller it was trained with, so a ``given``
+        scenario that differs from the recorded one in any field is refused. A model that
+        records no scenario runs in ``given``, or the default scenario with a warning.
+
+        Raises:
+            ConfigError: ``given`` differs from the model's scenario; the message names the
+                fields.
+        """
+        trained = self.metadata.trained_scenario
+        if trained is None:
+            if given is None:
+                logger.warning(
+                    "the model records no scenario (it was trained without --db or --scenario): "
+                    "assuming the default scenario"
+                )
+                return Scenario()
+            return given
+        if given is None:
+            return trained
+        learned = set(FEATURES)
+        differences = {
+            name: values
+            for name, values in scenario_differences(given, trained).items()
+            if name not in learned
+        }
+        if differences:
+            fields = ", ".join(
+                f"{name} ({mine!r}, trained with {theirs!r})"
+                for name, (mine, theirs) in differences.items()
+            )
+            raise ConfigError(
+                f"{source} differs from the scenario the model was trained on "
+                f"({self.metadata.scenario_hash}) in fields it did not learn: {fields}; "
+                "the model is valid only for its own scenario (omit the option to use it)"
+            )
+        return given
 
     def predict_raw(self, r_o: Array) -> tuple[Array, Array | None, Array | None]:
         """Unclipped predictions at radii r_o [m], shape (n,) -> (n, 2) each.
@@ -491,8 +555,12 @@ def fit_model(
     target_space: str = "linear",
     gain_range: tuple[float, float] = PAPER_GAIN_RANGE,
     dataset_path: str = "",
+    scenario: Scenario | None = None,
 ) -> GainModel:
     """Fit a model of ``kind`` on a training table (columns r_o, k1, k2, score, rank).
+
+    ``scenario`` is the scenario the table's runs were simulated with; the model records it,
+    and is valid only for it (:meth:`GainModel.scenario_for`).
 
     Raises:
         ConfigError: Invalid table, kind or target space; fewer than two radii for
@@ -518,6 +586,8 @@ def fit_model(
         versions=package_versions(),
         created_at=datetime.now(UTC).isoformat(timespec="seconds"),
         dataset_path=dataset_path,
+        scenario_hash=scenario_hash(scenario) if scenario is not None else "",
+        scenario=scenario.as_dict() if scenario is not None else None,
     )
     return GainModel(estimator, metadata)
 

@@ -18,9 +18,9 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..cbf import AUTO
-from ..config import RunSpec, load_scenario
+from ..config import RunSpec, Scenario, load_scenario
+from ..config import scenario_hash as hash_of_scenario
 from ..dataset import (
-    database_scenario_hash,
     grid_gain_range,
     read_dataset,
     resolve_scenario_hash,
@@ -269,32 +269,46 @@ def train(
     jobs: Annotated[
         int, typer.Option("--jobs", min=1, max=MAX_COUNT, help="Parallel simulations.")
     ] = 2,
+    scenario_hash: ScenarioHashOption = None,
+    scenario_file: ScenarioFileOption = None,
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
-    """Fit a gain-prediction model on a training table and report leave-one-radius-out CV."""
+    """Fit a gain-prediction model on a training table and report leave-one-radius-out CV.
+
+    The model records the scenario of the table's runs (that of --db, or --scenario FILE) and
+    is valid only for it: predict and validate run it there.
+    """
     configure_logging(verbose)
     with cli_errors():
         _choice("--model", model, MODEL_KINDS)
         _choice("--target-space", target_space, TARGET_SPACES)
         if simulate_cv and db is None:
             raise ConfigError("--simulate-cv needs --db, the sweep the table was taken from")
+        if scenario_hash is not None and db is None:
+            raise ConfigError("--scenario-hash needs --db, the database that holds the scenario")
         table = read_dataset(dataset_path)
         gain_range = PAPER_GAIN_RANGE
+        key: str | None = None
+        scenario_obj: Scenario | None = None
         if db is not None:
             with Store.open(db) as store:
                 gain_range = grid_gain_range(store)
-        fitted = fit_model(table, model, seed, target_space, gain_range, str(dataset_path))
+                key = resolve_scenario_hash(store, scenario_hash, scenario_file)
+                scenario_obj = store.scenario(key)
+        elif scenario_file is not None:
+            scenario_obj = load_scenario(scenario_file)
+        fitted = fit_model(
+            table, model, seed, target_space, gain_range, str(dataset_path), scenario_obj
+        )
         folds = (
             leave_one_radius_out(table, model, seed, target_space)
             if table["r_o"].nunique() >= 3
             else None
         )
         closed = None
-        if simulate_cv and folds is not None and db is not None:
+        if simulate_cv and folds is not None and db is not None and scenario_obj is not None:
             with Store.open(db) as store:
-                key = database_scenario_hash(store)
-                scenario_obj = store.scenario(key)
                 runs = scoring_inputs(store)
                 effort = _scored_effort(store)
             closed = simulated_cv(
@@ -327,6 +341,13 @@ def train(
         f"r_o ∈ [{meta.r_o_range[0]:g}, {meta.r_o_range[1]:g}] m; gains clipped to "
         f"[{meta.gain_range[0]:g}, {meta.gain_range[1]:g}]; wrote {out}"
     )
+    if meta.scenario_hash:
+        console.print(f"the model is valid for scenario {meta.scenario_hash} only")
+    else:
+        console.print(
+            "[yellow]no --db or --scenario: the model records no scenario, and predict "
+            "--simulate will assume the default one[/]"
+        )
     if folds is None or summary is None:
         console.print("[yellow]fewer than three radii: no cross-validation[/]")
         return
@@ -404,7 +425,10 @@ def predict(
     ] = False,
     scenario: Annotated[
         Path | None,
-        typer.Option("--scenario", help="TOML file whose [scenario] overrides defaults."),
+        typer.Option(
+            "--scenario",
+            help="TOML file whose [scenario] overrides defaults; must be the model's own.",
+        ),
     ] = None,
     solver: Annotated[str, typer.Option("--solver", help="QP path of --simulate.")] = AUTO,
     json_out: JsonOption = False,
@@ -414,13 +438,20 @@ def predict(
     configure_logging(verbose)
     with cli_errors():
         gain_model = GainModel.load(model_path)
+        given = load_scenario(scenario) if scenario is not None else None
+        if given is not None or simulate:
+            scenario_obj = gain_model.scenario_for(given, f"--scenario {scenario}")
         prediction = gain_model.predict(r_o)
         result = None
         if simulate:
             spec = RunSpec(prediction.r_o, prediction.k1, prediction.k2)
-            result = Simulator(load_scenario(scenario), solver).run(spec)
+            result = Simulator(scenario_obj, solver).run(spec)
     if json_out:
-        payload: dict[str, Any] = {"model": gain_model.kind, **prediction.as_dict()}
+        payload: dict[str, Any] = {
+            "model": gain_model.kind,
+            "scenario_hash": gain_model.metadata.scenario_hash or None,
+            **prediction.as_dict(),
+        }
         if result is not None:
             payload.update(result_payload(result))
         print_json(payload)
@@ -467,10 +498,17 @@ def validate(
     with cli_errors():
         values = parse_radii(radii)
         gain_model = GainModel.load(model_path)
+        given: Scenario | None = None
         with Store.open(db) as store:
-            key = resolve_scenario_hash(store, scenario_hash, scenario_file)
-            scenario_obj = store.scenario(key)
             effort = _scored_effort(store)
+            if (
+                scenario_hash is not None
+                or scenario_file is not None
+                or gain_model.metadata.trained_scenario is None
+            ):
+                given = store.scenario(resolve_scenario_hash(store, scenario_hash, scenario_file))
+        scenario_obj = gain_model.scenario_for(given, "--scenario-hash/--scenario")
+        key = hash_of_scenario(scenario_obj)
         results = validate_model(
             gain_model,
             values,

@@ -38,7 +38,7 @@ def scenarios(db: DbOption, json_out: JsonOption = False, verbose: VerboseOption
     with cli_errors(), Store.open(db) as store:
         found = stored_scenarios(store)
     default = Scenario()
-    rows = [
+    rows: list[dict[str, Any]] = [
         {
             "scenario_hash": key,
             "runs": runs,
