@@ -29,6 +29,7 @@ import pandas as pd
 
 from .barriers import SphereObstacle
 from .config import RunSpec, Scenario
+from .dataset import resolve_scenario_hash, scenario_differences
 from .dataset import top_k as stored_top_k
 from .exceptions import ConfigError, StoreError
 from .figures import PathCurve, draw_paths, plt, save
@@ -64,6 +65,8 @@ class Report:
     """What :func:`build_report` wrote."""
 
     out_dir: Path
+    scenario_hash: str = ""  #: the scenario drawn
+    scenario_note: str = ""  #: its hash, runs and the fields that differ from the default
     figures: list[Figure] = field(default_factory=list)
     tables: list[tuple[str, str, pd.DataFrame]] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)  #: shown under the title
@@ -148,6 +151,54 @@ def score_source(store: Store) -> ScoreSource:
         scored_at=str(first["scored_at"]),
         unscored=int(counts["stale"]),
     )
+
+
+def choose_scenario(
+    store: Store, scenario_hash: str | None = None, scenario_file: Path | str | None = None
+) -> str:
+    """The scenario a report draws: ``scenario_hash``, the hash of ``scenario_file``, or else
+    the scenario with the most runs (a warning names it when the database holds several).
+
+    Raises:
+        ConfigError: Both options given, a malformed file, or a scenario without runs in the
+            database (the message lists the available hashes).
+        StoreError: The database has no runs.
+    """
+    if scenario_hash is not None and scenario_file is not None:
+        raise ConfigError("give --scenario-hash or --scenario FILE, not both")
+    if scenario_hash is not None or scenario_file is not None:
+        return resolve_scenario_hash(store, scenario_hash, scenario_file)
+    found = store.query("scenario_hashes", {})
+    if found.empty:
+        raise StoreError(f"{store.path}: the database has no runs; run `cbfsweep run` first")
+    if len(found) > 1:
+        logger.warning(
+            "the database holds %d scenarios; the report shows %s (%d runs, the most); choose "
+            "another with --scenario-hash or --scenario (cbfsweep scenarios --db lists them)",
+            len(found),
+            found["scenario_hash"].iloc[0],
+            found["runs"].iloc[0],
+        )
+    return str(found["scenario_hash"].iloc[0])
+
+
+def scenario_note(store: Store, key: str) -> str:
+    """One sentence naming the scenario drawn: its hash, runs and how it differs from the
+    default :class:`Scenario`."""
+    found = store.query("scenario_hashes", {})
+    runs = int(found.loc[found["scenario_hash"] == key, "runs"].sum())
+    others = len(found) - 1
+    changes = scenario_differences(store.scenario(key), Scenario())
+    differs = (
+        "differs from the default scenario in "
+        + ", ".join(f"{name} = {json.dumps(mine)}" for name, (mine, _) in changes.items())
+        if changes
+        else "the default scenario"
+    )
+    text = f"Scenario: {key} ({runs} runs; {differs})."
+    if others:
+        text += f" The database holds {others} more; `cbfsweep scenarios --db` lists them."
+    return text
 
 
 def scored_runs(store: Store, scenario_hash: str | None = None) -> pd.DataFrame:
@@ -731,8 +782,12 @@ def build_report(
     top_k: int = 5,
     predicted_radii: tuple[float, ...] = (0.12, 0.45),
     progress: Progress | None = None,
+    scenario_hash: str | None = None,
+    scenario_file: Path | None = None,
 ) -> Report:
     """Write the figures, ``index.html`` and ``report.md`` of ``store`` into ``out_dir``.
+
+    The report draws one scenario of the database: see :func:`choose_scenario`.
 
     The report is built in a temporary sibling folder and replaces ``out_dir`` only when
     complete; on any failure ``out_dir`` is left as it was.
@@ -744,6 +799,7 @@ def build_report(
         StoreError: The database has no runs, or not the runs a figure needs.
     """
     inputs = read_inputs(model, validation, search, search_plot)
+    key = choose_scenario(store, scenario_hash, scenario_file)
     out = _check_out_dir(out_dir)
     staging = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
@@ -758,6 +814,7 @@ def build_report(
             store,
             staging,
             inputs,
+            key,
             top_k=top_k,
             predicted_radii=predicted_radii,
             progress=progress,
@@ -775,19 +832,19 @@ def _write_report(
     store: Store,
     out: Path,
     inputs: ReportInputs,
+    key: str,
     top_k: int,
     predicted_radii: tuple[float, ...],
     progress: Progress | None,
 ) -> Report:
     """Write every file of the report into the (new, empty) folder ``out``."""
     say = progress or (lambda _msg: None)
-    runs = scored_runs(store)
-    key = str(runs["scenario_hash"].iloc[0])
+    runs = scored_runs(store, key)
     scenario: Scenario = store.scenario(key)
     solver = str(runs["solver"].iloc[0])
     sim = Simulator(scenario, solver)
-    report = Report(out)
-    report.notes.append(score_source(store).note)
+    report = Report(out, scenario_hash=key, scenario_note=scenario_note(store, key))
+    report.notes += [report.scenario_note, score_source(store).note]
 
     say("figure 1: fixed gains, two obstacle sizes")
     caption = figure_fixed_gains(store, runs, sim, out / "fig1_fixed_gains.png")

@@ -17,6 +17,7 @@ from typer.testing import CliRunner
 
 from cbfsweep import report as report_module
 from cbfsweep.cli import app
+from cbfsweep.config import Scenario, load_scenario, scenario_hash
 from cbfsweep.exceptions import ConfigError
 from cbfsweep.report import best_table, build_report, scored_runs
 from cbfsweep.store import Store, trajectory_dir
@@ -305,3 +306,84 @@ def test_report_help_names_commands_that_exist():
     assert "validate --out" not in help_text
     assert "validate --json" in help_text
     assert "--json" in runner.invoke(app, ["validate", "--help"]).output
+
+
+@pytest.fixture(scope="module")
+def two_scenario_db(smoke_db: Path, tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """The smoke database plus 2 runs of another scenario (short, obstacle out of the way)."""
+    folder = tmp_path_factory.mktemp("two_scenarios")
+    db = folder / "two.sqlite"
+    shutil.copyfile(smoke_db, db)
+    shutil.copytree(trajectory_dir(smoke_db), trajectory_dir(db))
+    other = folder / "other.toml"
+    other.write_text(
+        '[grid]\nname = "tiny"\nr_o = [0.1, 0.3]\nk1 = [10.0]\nk2 = [10.0]\n\n'
+        "[scenario]\nt_move = 2.0\nt_end = 2.5\nobstacle_offset = [0.0, 0.0, 5.0]\n"
+    )
+    result = runner.invoke(app, ["run", "--grid", str(other), "--db", str(db), "--jobs", "1"])
+    assert result.exit_code == 0, result.output
+    return db, other
+
+
+def _flat(text: str) -> str:
+    return " ".join(text.split())
+
+
+def test_the_report_draws_the_scenario_it_is_given_and_says_which(
+    two_scenario_db: tuple[Path, Path], tmp_path: Path
+):
+    db, other = two_scenario_db
+    other_hash = scenario_hash(load_scenario(other))
+    default_hash = scenario_hash(Scenario())
+    out = tmp_path / "other"
+    result = runner.invoke(
+        app, ["report", "--db", str(db), "--out", str(out), "--scenario", str(other)]
+    )
+    assert result.exit_code == 0, result.output
+    line = _flat(result.stdout)
+    assert f"Scenario: {other_hash} (2 runs; differs from the default scenario in" in line
+    assert "t_move = 2.0, t_end = 2.5, obstacle_offset = [0.0, 0.0, 5.0]" in line
+    markdown = (out / "report.md").read_text()
+    assert f"Scenario: {other_hash} (2 runs;" in markdown
+    assert "The database holds 1 more" in markdown
+    with Store.open(db) as store:
+        assert set(scored_runs(store, other_hash)["r_o"]) == {0.1, 0.3}
+    best = markdown.split("## Best gains per obstacle radius")[1].split("## ")[0]
+    assert "| 0.1 | 10 | 10 |" in best and "| 0.3 | 10 | 10 |" in best  # its runs, not smoke's
+
+    by_hash = tmp_path / "default"
+    result = runner.invoke(
+        app, ["report", "--db", str(db), "--out", str(by_hash), "--scenario-hash", default_hash]
+    )
+    assert result.exit_code == 0, result.output
+    assert f"Scenario: {default_hash} (18 runs; the default scenario)" in _flat(result.stdout)
+
+
+def test_the_default_scenario_of_a_report_is_the_largest_and_is_named(
+    two_scenario_db: tuple[Path, Path],
+):
+    db, _ = two_scenario_db
+    with Store.open(db) as store:
+        assert report_module.choose_scenario(store) == scenario_hash(Scenario())
+
+
+@pytest.mark.parametrize("case", ["both", "unknown hash", "unknown file"])
+def test_a_scenario_that_cannot_be_drawn_is_refused(
+    two_scenario_db: tuple[Path, Path], tmp_path: Path, case: str
+):
+    db, other = two_scenario_db
+    elsewhere = tmp_path / "elsewhere.toml"
+    elsewhere.write_text("[scenario]\nr_pad = 0.06\n")
+    extra = {
+        "both": ["--scenario-hash", scenario_hash(Scenario()), "--scenario", str(other)],
+        "unknown hash": ["--scenario-hash", "0123456789abcdef"],
+        "unknown file": ["--scenario", str(elsewhere)],
+    }[case]
+    out = tmp_path / "report"
+    result = runner.invoke(app, ["report", "--db", str(db), "--out", str(out), *extra])
+    assert result.exit_code == 2, result.output
+    assert result.stderr.startswith("cbfsweep: error:") and result.stderr.count("\n") == 1
+    if case != "both":
+        assert scenario_hash(Scenario()) in result.stderr  # the available ones are listed
+        assert scenario_hash(load_scenario(other)) in result.stderr
+    assert not out.exists()

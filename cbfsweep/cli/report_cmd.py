@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import Annotated
 
 import typer
+from rich.markup import escape
 
 from ..report import build_report
 from ..store import Store
@@ -40,17 +41,28 @@ def report(
     top_k: Annotated[
         int, typer.Option("--top-k", min=1, max=MAX_COUNT, help="Runs per r_o in Table 1.")
     ] = 5,
+    scenario_hash: Annotated[
+        str | None,
+        typer.Option(
+            "--scenario-hash",
+            help="Scenario to draw (default: the one with the most runs; "
+            "cbfsweep scenarios lists them).",
+        ),
+    ] = None,
+    scenario_file: Annotated[
+        Path | None,
+        typer.Option("--scenario", help="TOML file whose [scenario] names the scenario to draw."),
+    ] = None,
     verbose: VerboseOption = False,
 ) -> None:
-    """Write a self-contained HTML (and Markdown) report with the paper's figures."""
+    """Write a self-contained HTML (and Markdown) report with the paper's figures.
+
+    It draws one scenario of the database (the one with the most runs unless --scenario-hash
+    or --scenario names another) and says which.
+    """
     configure_logging(verbose)
     with cli_errors():
         radii = parse_radii(predicted_radii)
-        for path in (model, validation, search, search_plot):
-            if path is not None and not path.is_file():
-                from ..exceptions import ConfigError
-
-                raise ConfigError(f"{path}: no such file")
         with Store.open(db) as store:
             result = build_report(
                 store,
@@ -61,6 +73,8 @@ def report(
                 search_plot=search_plot,
                 top_k=top_k,
                 predicted_radii=radii,
-                progress=lambda msg: console.print(f"[dim]{msg}[/]"),
+                progress=lambda msg: console.print(f"[dim]{escape(msg)}[/]"),
+                scenario_hash=scenario_hash,
+                scenario_file=scenario_file,
             )
-    console.print(f"report: {result.index_html}")
+    console.print(f"report: {escape(str(result.index_html))} — {escape(result.scenario_note)}")
