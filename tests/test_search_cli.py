@@ -147,3 +147,92 @@ def test_bad_options_leave_no_database_behind(tmp_path: Path) -> None:
         result = runner.invoke(app, ["search", "--r-o", "0.2", "--db", str(path), *extra])
         assert result.exit_code == 2, extra
     assert not path.exists()
+
+
+def _tree_digest(folder: Path) -> dict[str, str]:
+    """Every file under ``folder`` (the database and its trajectory folder) and its SHA-256."""
+    import hashlib
+
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--r-o", "2.5"], "contains the start pose"),
+        (["--r-o", "0.2", "--solver", "nope"], "solver"),
+        (["--all-radii", "--grid", "nope"], "unknown grid"),
+        (["--all-radii", "--out", "table.txt"], ".csv or .parquet"),
+    ],
+)
+def test_search_refuses_bad_input_before_opening_the_database(
+    db: Path, tmp_path: Path, extra: list[str], message: str
+) -> None:
+    import shutil
+
+    folder = tmp_path / "stored"
+    folder.mkdir()
+    existing = folder / "grid.sqlite"
+    shutil.copy(db, existing)
+    before = _tree_digest(folder)
+    new = tmp_path / "fresh" / "new.sqlite"
+    for path in (existing, new):
+        result = runner.invoke(app, ["search", "--db", str(path), *extra])
+        assert result.exit_code == 2, result.output
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and message in lines[0], lines
+    assert _tree_digest(folder) == before
+    assert not new.parent.exists()
+
+
+@pytest.fixture(scope="module")
+def collided_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Only collided runs (the synthetic quality collides below κ2 = 3)."""
+    path = tmp_path_factory.mktemp("collided") / "grid.sqlite"
+    with Store.create_or_open(path) as store:
+        grid = [RunSpec(r, k1, k2) for r in RADII for k1 in GAINS for k2 in (1.0, 2.0)]
+        write_sweep(store, "fixture", grid, Scenario())
+    return path
+
+
+def test_a_search_that_finds_no_good_run_says_so_and_exits_1(collided_db: Path) -> None:
+    args = ["search", "--r-o", "0.2", "--db", str(collided_db), "--oracle"]
+    text = runner.invoke(app, args)
+    assert text.exit_code == 1, text.output
+    assert "no good run found" in text.stdout and "best κ1" not in text.stdout
+    as_json = runner.invoke(app, [*args, "--json"])
+    assert as_json.exit_code == 1
+    payload = json.loads(as_json.stdout)
+    assert payload["found_good"] is False and payload["outcome"] == "collided"
+    everywhere = runner.invoke(
+        app,
+        [*args[:1], "--all-radii", *args[3:], "--json", "--out", str(collided_db.parent / "t.csv")],
+    )
+    assert everywhere.exit_code == 1
+    assert [p["found_good"] for p in json.loads(everywhere.stdout)["radii"]] == [False, False]
+    assert json.loads(everywhere.stdout)["out"] is None
+    assert not (collided_db.parent / "t.csv").exists()
+
+
+def test_a_search_that_finds_a_good_run_says_found_good(db: Path) -> None:
+    result = runner.invoke(app, ["search", "--r-o", "0.2", "--db", str(db), "--oracle", "--json"])
+    assert result.exit_code == 0
+    assert json.loads(result.stdout)["found_good"] is True
+
+
+def test_compare_search_writes_under_results_by_default(
+    db: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    monkeypatch.chdir(tmp_path)
+    args = ["compare-search", "--db", str(db), "--seeds", "1", "--budget", "4"]
+    result = runner.invoke(app, [*args, "--strategies", "greedy,random", "--json"])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in (tmp_path / "results" / "search").iterdir()) == [
+        "search_compare.csv",
+        "search_compare.png",
+    ]
+    assert not (tmp_path / "docs").exists()

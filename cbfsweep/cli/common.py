@@ -23,6 +23,8 @@ console = Console()
 err_console = Console(stderr=True)
 
 EXIT_BAD_INPUT = 2
+#: A command that ran but found no good run (search) or a gain that is not one (validate).
+EXIT_NOT_GOOD = 1
 
 #: Largest count an option takes (--top-k, --budget, --seeds, --i, --j, --jobs of a command):
 #: far above any real use, far below what overflows numpy's int64 or SQLite's INTEGER.

@@ -10,7 +10,7 @@ import typer
 from rich.table import Table
 
 from ..cbf import AUTO
-from ..config import load_scenario, scenario_hash
+from ..config import RunSpec, load_scenario, scenario_hash
 from ..exceptions import ConfigError
 from ..search import (
     DEFAULT_BUDGET,
@@ -26,8 +26,10 @@ from ..search import (
 )
 from ..search.oracle import GridOracle
 from ..store import Store
+from ..sweep import check_specs
 from . import app
 from .common import (
+    EXIT_NOT_GOOD,
     MAX_COUNT,
     MAX_SEED,
     DbOption,
@@ -142,6 +144,7 @@ def _payload(result: SearchResult, oracle: GridOracle | None, effort: str) -> di
         "proposals": result.proposals,
         "run_id": result.best.run_id,
         "outcome": result.outcome,
+        "found_good": result.found_good,
         "stop_reason": result.stop_reason,
         "oracle": oracle is not None,
     }
@@ -162,10 +165,19 @@ def _payload(result: SearchResult, oracle: GridOracle | None, effort: str) -> di
 
 
 def _describe(payload: dict[str, Any]) -> str:
+    if payload["found_good"]:
+        found = (
+            f"best κ1 = {payload['k1']:g}, κ2 = {payload['k2']:g} (score "
+            f"{payload['score']:.4f} among its runs, {payload['outcome']})"
+        )
+    else:
+        found = (
+            "no good run found: every run of the search collided, stalled or failed (top of "
+            f"its ranking: κ1 = {payload['k1']:g}, κ2 = {payload['k2']:g}, {payload['outcome']})"
+        )
     text = (
-        f"r_o = {payload['r_o']:g} m, {payload['strategy']}: best κ1 = {payload['k1']:g}, "
-        f"κ2 = {payload['k2']:g} (score {payload['score']:.4f} among its runs, "
-        f"{payload['outcome']}) after {payload['simulations']} simulations "
+        f"r_o = {payload['r_o']:g} m, {payload['strategy']}: {found}"
+        f" after {payload['simulations']} simulations "
         f"({payload['new_runs']} new, {payload['proposals']} proposals); "
         f"stopped: {payload['stop_reason']}"
     )
@@ -253,8 +265,10 @@ def search(
                 raise ConfigError(f"{out}: the training table must end in .csv or .parquet")
         settings = {"budget": budget, "seed": seed, "gamma": gamma, "i": i, "j": j, "ratio": ratio}
         oracle: GridOracle | None = None
+        store: Store | None = None
         if oracle_mode:
-            store, oracle = _open_oracle(db, scenario, scenario_key, solver)
+            opened, oracle = _open_oracle(db, scenario, scenario_key, solver)
+            opened.close()  # the oracle holds the grid in memory
             radii = list(oracle.radii) if all_radii else [float(r_o)]  # type: ignore[arg-type]
             for radius in radii:
                 oracle.grid_points(radius)  # refuses a radius the sweep lacks, up front
@@ -265,6 +279,8 @@ def search(
                 raise ConfigError(f"unknown grid {grid!r}; available: {', '.join(BUILTIN)}")
             radii = list(BUILTIN[grid].radii) if all_radii else [float(r_o)]  # type: ignore[arg-type]
             chosen_scenario = load_scenario(scenario)
+            # every radius, the solver and the robot, before the database is opened for writing
+            check_specs(chosen_scenario, solver or AUTO, [RunSpec(r, 1.0, 1.0) for r in radii])
             store = Store.create_or_open(db)
         try:
             results = []
@@ -282,6 +298,7 @@ def search(
                     continue
                 from ..search.evaluate import SimulationEvaluator
 
+                assert store is not None
                 simulation = SimulationEvaluator(
                     store, chosen_scenario, solver or AUTO, strategy=strategy, settings=settings
                 )
@@ -302,14 +319,35 @@ def search(
                 )
                 simulation.close()  # marks the search's sweep finished (not after Ctrl-C)
         finally:
-            store.close()
+            if store is not None:
+                store.close()
         payloads = [_payload(r, oracle, effort) for r in results]
+        table = None
         if all_radii:
             from ..dataset import write_dataset
 
             assert out is not None
             table = training_table(results, top_k)
-            write_dataset(table, out)
+            if len(table):
+                write_dataset(table, out)
+            else:  # no radius has a good run: nothing to train on, and exit code 1 below
+                out = None
+    _print_search(payloads, all_radii, json_out, oracle_mode, db, strategy, out, top_k, table)
+    if not all(p["found_good"] for p in payloads):
+        raise typer.Exit(EXIT_NOT_GOOD)
+
+
+def _print_search(
+    payloads: list[dict[str, Any]],
+    all_radii: bool,
+    json_out: bool,
+    oracle_mode: bool,
+    db: Path,
+    strategy: str,
+    out: Path | None,
+    top_k: int,
+    table: Any,
+) -> None:
     if not all_radii:
         if json_out:
             print_json(payloads[0])
@@ -323,7 +361,7 @@ def search(
             {
                 "strategy": strategy,
                 "oracle": oracle_mode,
-                "out": str(out),
+                "out": None if out is None else str(out),
                 "simulations": sum(p["simulations"] for p in payloads),
                 "radii": payloads,
             }
@@ -333,9 +371,15 @@ def search(
         console.print(_describe(payload))
     if oracle_mode:
         console.print(f"oracle mode: {ORACLE_RULE} ({db})")
+    simulations = sum(p["simulations"] for p in payloads)
+    if out is None:
+        console.print(
+            f"no radius has a good run: no training table written; {simulations} simulations"
+        )
+        return
     console.print(
         f"training table ({len(table)} rows, top {top_k} per r_o of the search's own runs) "
-        f"written to {out}; {sum(p['simulations'] for p in payloads)} simulations in all"
+        f"written to {out}; {simulations} simulations in all"
     )
 
 
@@ -385,7 +429,7 @@ def compare_search(
     ] = ",".join(STRATEGIES),
     out_dir: Annotated[
         Path, typer.Option("--out-dir", help="Folder of search_compare.png and .csv.")
-    ] = Path("docs/img"),
+    ] = Path("results/search"),
     gamma: GammaOption = None,
     i: IOption = None,
     j: JOption = None,

@@ -269,6 +269,11 @@ class SearchResult:
     def outcome(self) -> str:
         return self.history.steps[self.history.best_index()].run.status
 
+    @property
+    def found_good(self) -> bool:
+        """Whether the best run is a good run (collision-free, reached, finite)."""
+        return self.history.steps[self.history.best_index()].run.good_run
+
 
 def check_budget(budget: int | None) -> int | None:
     """Validate a budget of simulations (``None``: only the strategy's own stopping rule)."""
