@@ -8,6 +8,7 @@ For every obstacle radius r_o, the ``k`` best good runs by score, with the colum
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import logging
 import math
@@ -17,6 +18,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
+from pyarrow import ArrowException
 
 from .config import Scenario, load_scenario
 from .config import scenario_hash as hash_of_scenario
@@ -85,6 +87,8 @@ def write_dataset(table: pd.DataFrame, path: Path | str) -> Path:
     if suffix not in FORMATS:
         raise ConfigError(f"{path}: the training table must end in .csv or .parquet")
     table = validate_dataset(table, source=str(path))
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a folder; give the training table's file name")
     tmp = path.with_name(f".{path.name}.tmp")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -93,9 +97,11 @@ def write_dataset(table: pd.DataFrame, path: Path | str) -> Path:
         else:
             table.to_parquet(tmp, index=False)
         os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise ConfigError(f"{path}: cannot write: {exc}") from None
+    except (OSError, ArrowException) as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+        raise ConfigError(f"{path}: cannot write: {reason}") from None
     return path
 
 

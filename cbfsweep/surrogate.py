@@ -467,8 +467,8 @@ class GainModel:
             ModelError: The file cannot be written.
         """
         path = Path(path)
-        if path.suffix.lower() != MODEL_SUFFIX:
-            logger.warning("%s: a model file's suffix is %s", path, MODEL_SUFFIX)
+        if not path.name or path.is_dir():
+            raise ModelError(f"{path}: is a folder; give the model file's name")
         payload = {
             "format": MODEL_FORMAT,
             "format_version": MODEL_FORMAT_VERSION,

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -64,7 +65,14 @@ def _run(scenario: Scenario, solver: str, spec: RunSpec) -> Metrics:
 def simulate_specs(
     scenario: Scenario, specs: Sequence[RunSpec], solver: str = "auto", jobs: int = 2
 ) -> list[Metrics]:
-    """Metrics of every run, in the order of ``specs`` (the same for any ``jobs``)."""
+    """Metrics of every run, in the order of ``specs`` (the same for any ``jobs``).
+
+    ``jobs`` above the number of cores is clamped to it (more processes only cost memory).
+    """
+    cores = os.cpu_count() or 1
+    if jobs > cores:
+        logger.warning("--jobs %d is more than the %d cores here: using %d", jobs, cores, cores)
+        jobs = cores
     if jobs <= 1 or len(specs) <= 1:
         return [_run(scenario, solver, spec) for spec in specs]
     parallel = joblib.Parallel(n_jobs=jobs, backend="loky")

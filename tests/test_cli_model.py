@@ -218,16 +218,25 @@ def test_bad_input_is_one_line_and_exit_2(model_file: Path, scored_db: Path, tmp
     empty = tmp_path / "empty.csv"
     empty.write_text("r_o,k1,k2,score,rank\n")
     assert "no rows" in _error(
-        runner.invoke(app, ["train", "--dataset", str(empty), "--out", str(tmp_path / "m")])
+        runner.invoke(app, ["train", "--dataset", str(empty), "--out", str(tmp_path / "m.skops")])
     )
     columns = tmp_path / "columns.csv"
     columns.write_text("r_o,k1\n0.1,10\n")
     assert "missing column" in _error(
-        runner.invoke(app, ["train", "--dataset", str(columns), "--out", str(tmp_path / "m")])
+        runner.invoke(app, ["train", "--dataset", str(columns), "--out", str(tmp_path / "m.skops")])
     )
     assert "model must be one of" in _error(
         runner.invoke(
-            app, ["train", "--dataset", str(columns), "--out", str(tmp_path / "m"), "--model", "x"]
+            app,
+            [
+                "train",
+                "--dataset",
+                str(columns),
+                "--out",
+                str(tmp_path / "m.skops"),
+                "--model",
+                "x",
+            ],
         )
     )
     assert "effort must be one of" in _error(
@@ -239,7 +248,7 @@ def test_bad_input_is_one_line_and_exit_2(model_file: Path, scored_db: Path, tmp
         )
     )
     assert _error(runner.invoke(app, ["score", "--db", str(tmp_path / "none.sqlite")]))
-    assert not (tmp_path / "m").exists()
+    assert not (tmp_path / "m.skops").exists()
 
 
 def test_dataset_of_an_unscored_database_is_refused(tmp_path: Path):

@@ -21,6 +21,7 @@ from ..cbf import AUTO
 from ..config import RunSpec, Scenario, load_scenario
 from ..config import scenario_hash as hash_of_scenario
 from ..dataset import (
+    FORMATS,
     grid_gain_range,
     read_dataset,
     resolve_scenario_hash,
@@ -41,6 +42,7 @@ from ..simulate import Simulator
 from ..store import Store
 from ..surrogate import (
     MODEL_KINDS,
+    MODEL_SUFFIX,
     PAPER_GAIN_RANGE,
     TARGET_SPACES,
     GainModel,
@@ -58,6 +60,7 @@ from .common import (
     DbOption,
     JsonOption,
     VerboseOption,
+    check_output_path,
     cli_errors,
     configure_logging,
     console,
@@ -214,7 +217,8 @@ def dataset(
     """Export the training table: per r_o the top-k good runs (r_o, k1, k2, score, rank)."""
     configure_logging(verbose)
     with cli_errors():
-        with Store.open(db) as store:
+        check_output_path(out, FORMATS, option="--out")
+        with Store.open(db, read_only=True) as store:
             if scenario_hash is not None or scenario_file is not None:
                 scenario_hash = resolve_scenario_hash(store, scenario_hash, scenario_file)
             table = top_k(store, k, scenario_hash)
@@ -287,6 +291,7 @@ def train(
             raise ConfigError("--simulate-cv needs --db, the sweep the table was taken from")
         if scenario_hash is not None and db is None:
             raise ConfigError("--scenario-hash needs --db, the database that holds the scenario")
+        check_output_path(out, (MODEL_SUFFIX,), option="--out")
         table = read_dataset(dataset_path)
         gain_range = PAPER_GAIN_RANGE
         key: str | None = None

@@ -63,7 +63,7 @@ def report(
     configure_logging(verbose)
     with cli_errors():
         radii = parse_radii(predicted_radii)
-        with Store.open(db) as store:
+        with Store.open(db, read_only=True) as store:
             result = build_report(
                 store,
                 out,

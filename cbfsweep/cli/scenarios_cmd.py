@@ -35,7 +35,7 @@ def scenarios(db: DbOption, json_out: JsonOption = False, verbose: VerboseOption
     The hash is what --scenario-hash takes; --scenario FILE is matched to it the same way.
     """
     configure_logging(verbose)
-    with cli_errors(), Store.open(db) as store:
+    with cli_errors(), Store.open(db, read_only=True) as store:
         found = stored_scenarios(store)
     default = Scenario()
     rows: list[dict[str, Any]] = [

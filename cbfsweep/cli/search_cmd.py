@@ -124,7 +124,7 @@ def _open_oracle(
 ) -> tuple[Store, GridOracle]:
     if scenario_key is None and scenario is not None:
         scenario_key = scenario_hash(load_scenario(scenario))
-    store = Store.open(db)
+    store = Store.open(db, read_only=True)
     try:
         return store, GridOracle.from_store(store, scenario_key, solver)
     except BaseException:

@@ -267,7 +267,7 @@ def runs_command(
 ) -> None:
     """List the runs of a results database."""
     configure_logging(verbose)
-    with cli_errors(), Store.open(db) as store:
+    with cli_errors(), Store.open(db, read_only=True) as store:
         frame = store.runs_frame(r_o=r_o, status=status, sweep_id=sweep)
     if json_out:
         print_json({"db": str(db), "count": len(frame), "runs": _json_rows(frame)})
@@ -318,7 +318,7 @@ def export_command(
     with cli_errors():
         if run_id is not None and (r_o is not None or status is not None or sweep is not None):
             raise ConfigError("--run-id exports one trajectory; --r-o/--status/--sweep filter runs")
-        with Store.open(db) as store:
+        with Store.open(db, read_only=True) as store:
             if run_id is not None:
                 n = store.export_trajectory(run_id, out)
                 what = f"trajectory of run {run_id} ({n} samples)"
