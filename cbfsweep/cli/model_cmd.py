@@ -218,7 +218,7 @@ def dataset(
     configure_logging(verbose)
     with cli_errors():
         check_output_path(out, FORMATS, option="--out")
-        with Store.open(db, read_only=True) as store:
+        with Store.open(db) as store:
             if scenario_hash is not None or scenario_file is not None:
                 scenario_hash = resolve_scenario_hash(store, scenario_hash, scenario_file)
             table = top_k(store, k, scenario_hash)
