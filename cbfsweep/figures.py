@@ -148,3 +148,58 @@ def save(fig: Figure, path: Path | str, dpi: int = 120) -> Path:
     fig.savefig(path, dpi=dpi)
     plt.close(fig)
     return path
+
+
+@dataclass(frozen=True)
+class GainCurve:
+    """The gains one model predicts over a range of radii, and some of them simulated.
+
+    Attributes:
+        label: Legend text.
+        r_o: Radii [m], shape (n,).
+        gains: κ1 [1/s²] and κ2 [1/s] at each radius, shape (n, 2).
+        points: Simulated predictions (r_o [m], κ1, κ2, good_run).
+        colour: Matplotlib colour, or None for the next in the cycle.
+    """
+
+    label: str
+    r_o: Array
+    gains: Array
+    points: Sequence[tuple[float, float, float, bool]] = ()
+    colour: str | None = None
+
+
+def draw_gain_curves(curves: Sequence[GainCurve], reference: Array | None = None) -> Figure:
+    """κ1(r_o) and κ2(r_o) of several models side by side.
+
+    Simulated predictions are drawn filled when they gave a good run and as × when not;
+    ``reference`` (shape (m, 3): r_o, κ1, κ2), e.g. the best swept gains, as black dots.
+    """
+    fig, axes = plt.subplots(1, 2, figsize=(11.0, 4.4), constrained_layout=True)
+    for j, (ax, name) in enumerate(zip(axes, ("κ1 [1/s²]", "κ2 [1/s]"), strict=True)):
+        for i, curve in enumerate(curves):  # line styles and sizes tell coinciding models apart
+            (line,) = ax.plot(
+                curve.r_o,
+                curve.gains[:, j],
+                lw=2.4 - 0.5 * (i % 3),
+                ls=("-", "--", ":", "-.")[i % 4],
+                color=curve.colour,
+            )
+            line.set_label(curve.label)
+            for r_o, k1, k2, good in curve.points:
+                ax.plot(
+                    r_o,
+                    (k1, k2)[j],
+                    "o" if good else "x",
+                    ms=10 - 2 * (i % 3),
+                    color=line.get_color(),
+                    mfc=line.get_color() if good else "none",
+                )
+        if reference is not None and len(reference):
+            ax.plot(reference[:, 0], reference[:, 1 + j], "ko", ms=4, label="best swept gains")
+        ax.set_xlabel("r_o [m]")
+        ax.set_ylabel(name)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=8, loc="best")
+    fig.suptitle("Gains each model predicts (markers: simulated; filled = good run, × = not)")
+    return fig

@@ -32,11 +32,11 @@ from .config import RunSpec, Scenario
 from .dataset import resolve_scenario_hash, scenario_differences
 from .dataset import top_k as stored_top_k
 from .exceptions import ConfigError, StoreError
-from .figures import PathCurve, draw_paths, plt, save
+from .figures import GainCurve, PathCurve, draw_gain_curves, draw_paths, plt, save
 from .score import ranked_runs, score_frame
-from .simulate import Simulator
+from .simulate import RunResult, Simulator
 from .store import Store, _process_alive
-from .surrogate import GainModel
+from .surrogate import GainModel, GainPrediction
 
 logger = logging.getLogger(__name__)
 
@@ -357,15 +357,37 @@ def figure_four_gains(
     )
 
 
-def figure_predicted(
-    model: GainModel, sim: Simulator, path: Path, radii: tuple[float, ...]
-) -> tuple[str, pd.DataFrame]:
-    """Figure 3: two obstacle sizes simulated with the gains the trained model predicts."""
-    curves, obstacles, rows = [], [], []
-    for r_o, colour in zip(radii, ("tab:blue", "tab:orange"), strict=False):
+PREDICTED_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
+
+PredictedRun = tuple[GainPrediction, RunResult]
+
+
+def predicted_runs(model: GainModel, sim: Simulator, radii: Sequence[float]) -> list[PredictedRun]:
+    """The model's gains at each radius [m], simulated in ``sim``'s scenario (Figure 3's runs)."""
+    out = []
+    for r_o in radii:
         prediction = model.predict(r_o)
-        result = sim.run(RunSpec(r_o, prediction.k1, prediction.k2))
+        out.append((prediction, sim.run(RunSpec(r_o, prediction.k1, prediction.k2))))
+    return out
+
+
+def figure_predicted(
+    model: GainModel,
+    sim: Simulator,
+    path: Path,
+    radii: tuple[float, ...],
+    runs: Sequence[PredictedRun] | None = None,
+) -> tuple[str, pd.DataFrame]:
+    """Figure 3: obstacle sizes simulated with the gains the trained model predicts.
+
+    ``runs`` are :func:`predicted_runs` of ``model`` at ``radii`` (simulated here if None).
+    """
+    runs = list(runs) if runs is not None else predicted_runs(model, sim, radii)
+    curves, obstacles, rows = [], [], []
+    for i, (prediction, result) in enumerate(runs):
+        r_o = prediction.r_o
         m = result.metrics
+        colour = PREDICTED_COLOURS[i] if i < len(PREDICTED_COLOURS) else None
         curves.append(
             PathCurve(
                 f"r_o={r_o:g} m: κ1={prediction.k1:.3g}, κ2={prediction.k2:.3g} ({m.outcome})",
@@ -395,6 +417,66 @@ def figure_predicted(
         "going around their obstacle and back onto the desired path before the end.",
         pd.DataFrame(rows),
     )
+
+
+def model_comparison(
+    models: Sequence[tuple[Path, GainModel, Sequence[PredictedRun]]], effort: str = "ctrl_effort"
+) -> pd.DataFrame:
+    """Per model and radius: the predicted gains and how the simulated run went.
+
+    ``score`` is the paper's score normalised among the compared models' runs at the same r_o
+    (``effort``; 1 = least effort and closest tracking of them, 0 = not a good run): the model
+    files do not store their leave-one-radius-out CV, so the models are compared in the loop.
+    """
+    rows = []
+    for path, model, runs in models:
+        for prediction, result in runs:
+            m = result.metrics
+            rows.append(
+                {
+                    "model": model.kind,
+                    "file": path.name,
+                    "r_o": prediction.r_o,
+                    "k1": prediction.k1,
+                    "k2": prediction.k2,
+                    "clipped": ", ".join(prediction.clipped),
+                    "extrapolated": prediction.extrapolated,
+                    "outcome": m.outcome,
+                    "good_run": m.good_run,
+                    "min_clearance": m.min_clearance,
+                    effort: getattr(m, effort),
+                    "track_sep": m.track_sep,
+                }
+            )
+    table = pd.DataFrame(rows)
+    if table.empty:
+        return table
+    table["score"] = score_frame(table.assign(scenario_hash=""), effort=effort)  # per r_o
+    return table
+
+
+def figure_model_gains(
+    models: Sequence[tuple[Path, GainModel, Sequence[PredictedRun]]],
+    training: pd.DataFrame,
+    path: Path,
+) -> None:
+    """κ1(r_o) and κ2(r_o) of each model (clipped to its gain range), its simulated
+    predictions (filled: good run, ×: not) and Table 1's best gains (black dots)."""
+    radii = [p.r_o for _, _, runs in models for p, _ in runs]
+    for _, model, _ in models:
+        radii += list(model.metadata.r_o_values)
+    grid = np.linspace(min(radii), max(radii), 121)
+    curves = []
+    for i, (file, model, runs) in enumerate(models):
+        mean, _, _ = model.predict_raw(grid)
+        lo, hi = model.metadata.gain_range
+        points = [(p.r_o, p.k1, p.k2, r.metrics.good_run) for p, r in runs]
+        colour = PREDICTED_COLOURS[i] if i < len(PREDICTED_COLOURS) else None
+        label = f"{model.kind} ({file.name})" + (" — the paper's model" if i == 0 else "")
+        curves.append(GainCurve(label, grid, np.clip(mean, lo, hi), points, colour))
+    best = training[training["rank"] == 1] if not training.empty else training
+    reference = best.loc[:, ["r_o", "k1", "k2"]].to_numpy(float) if not best.empty else None
+    save(draw_gain_curves(curves, reference), path)
 
 
 def figure_heatmaps(runs: pd.DataFrame, path: Path) -> None:
@@ -637,7 +719,7 @@ class ReportInputs:
 
 
 def read_inputs(
-    model: Path | None = None,
+    model: Path | Sequence[Path] | None = None,
     validation: Path | None = None,
     search: Path | None = None,
     search_plot: Path | None = None,
@@ -648,7 +730,8 @@ def read_inputs(
         ConfigError: A table or plot that is not what its command writes.
         ModelError: A model file that is not a cbfsweep gain model.
     """
-    models = () if model is None else ((model, GainModel.load(model)),)
+    paths = [] if model is None else [model] if isinstance(model, (str, Path)) else list(model)
+    models = tuple((Path(path), GainModel.load(path)) for path in paths)
     return ReportInputs(
         models=models,
         validation=None if validation is None else read_validation_table(validation),
@@ -775,7 +858,7 @@ def _swap_into_place(staging: Path, out: Path) -> None:
 def build_report(
     store: Store,
     out_dir: Path | str,
-    model: Path | None = None,
+    model: Path | Sequence[Path] | None = None,
     validation: Path | None = None,
     search: Path | None = None,
     search_plot: Path | None = None,
@@ -787,7 +870,9 @@ def build_report(
 ) -> Report:
     """Write the figures, ``index.html`` and ``report.md`` of ``store`` into ``out_dir``.
 
-    The report draws one scenario of the database: see :func:`choose_scenario`.
+    The report draws one scenario of the database: see :func:`choose_scenario`. ``model`` is
+    one model file or several: the first is the paper's Figure 3; with more than one, a
+    section compares them (:func:`model_comparison`, :func:`figure_model_gains`).
 
     The report is built in a temporary sibling folder and replaces ``out_dir`` only when
     complete; on any failure ``out_dir`` is left as it was.
@@ -800,6 +885,9 @@ def build_report(
     """
     inputs = read_inputs(model, validation, search, search_plot)
     key = choose_scenario(store, scenario_hash, scenario_file)
+    drawn = store.scenario(key)
+    for _, gain_model in inputs.models:
+        gain_model.scenario_for(drawn, source=f"the report's scenario {key}")
     out = _check_out_dir(out_dir)
     staging = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
@@ -857,15 +945,53 @@ def _write_report(
     report.figures.append(
         Figure("fig2_four_gains.png", f"Figure 2 — r_o = {r_o:g} m, four gain pairs", caption)
     )
+    source = score_source(store)
+    training, training_caption = training_table(store, key, top_k)
     if inputs.models:
-        say("figure 3: gains predicted by the model")
+        first_path, first = inputs.models[0]
+        say(f"figure 3: gains predicted by the {first.kind} model")
+        first_runs = predicted_runs(first, sim, predicted_radii)
         caption, predicted = figure_predicted(
-            inputs.models[0][1], sim, out / "fig3_predicted.png", predicted_radii
+            first, sim, out / "fig3_predicted.png", predicted_radii, first_runs
         )
         report.figures.append(
             Figure("fig3_predicted.png", "Figure 3 — predicted gains in the loop", caption)
         )
-        report.tables.append(("Runs with predicted gains", "The two runs of Figure 3.", predicted))
+        report.tables.append(
+            ("Runs with predicted gains", f"The {len(predicted)} runs of Figure 3.", predicted)
+        )
+        if len(inputs.models) > 1:
+            compared = [(first_path, first, first_runs)]
+            for path, gain_model in inputs.models[1:]:
+                say(f"comparison: gains predicted by the {gain_model.kind} model")
+                compared.append(
+                    (path, gain_model, predicted_runs(gain_model, sim, predicted_radii))
+                )
+            figure_model_gains(compared, training, out / "fig4_models.png")
+            kinds = ", ".join(f"{m.kind} ({p.name})" for p, m, _ in compared)
+            report.figures.append(
+                Figure(
+                    "fig4_models.png",
+                    "Gain models compared",
+                    f"κ1 and κ2 against r_o as each model predicts them ({kinds}; the first, "
+                    f"{first.kind}, is the paper's model of Figure 3), clipped to the grid's gain "
+                    "range, with Table 1's best gains per r_o as black dots. Markers are the "
+                    f"predictions at r_o = {', '.join(f'{r:g}' for r in predicted_radii)} m, "
+                    "simulated as in Figure 3: filled when the run was good, × when not.",
+                )
+            )
+            report.tables.append(
+                (
+                    "Gain models compared",
+                    "Each model's gains at the radii of Figure 3, simulated in the report's "
+                    "scenario. The model files do not store their leave-one-radius-out CV "
+                    "(`cbfsweep train --json` prints it), so the models are compared in the "
+                    f"loop: score is the paper's score ({source.effort}) normalised among the "
+                    "compared models' runs at the same r_o (1 = the least effort and the "
+                    "closest tracking of them; 0 = not a good run).",
+                    model_comparison(compared, source.effort),
+                )
+            )
     say("score heatmaps")
     figure_heatmaps(runs, out / "heatmaps.png")
     report.figures.append(
@@ -886,8 +1012,7 @@ def _write_report(
             best_table(runs),
         )
     )
-    table, caption = training_table(store, key, top_k)
-    report.tables.append((f"Training table (top {top_k} per r_o)", caption, table))
+    report.tables.append((f"Training table (top {top_k} per r_o)", training_caption, training))
     if inputs.search is not None:
         table = search_summary(inputs.search)
         report.tables.append(

@@ -18,9 +18,11 @@ from typer.testing import CliRunner
 from cbfsweep import report as report_module
 from cbfsweep.cli import app
 from cbfsweep.config import Scenario, load_scenario, scenario_hash
+from cbfsweep.dataset import grid_gain_range, top_k
 from cbfsweep.exceptions import ConfigError
 from cbfsweep.report import best_table, build_report, scored_runs
 from cbfsweep.store import Store, trajectory_dir
+from cbfsweep.surrogate import fit_model
 
 runner = CliRunner()
 
@@ -386,4 +388,113 @@ def test_a_scenario_that_cannot_be_drawn_is_refused(
     if case != "both":
         assert scenario_hash(Scenario()) in result.stderr  # the available ones are listed
         assert scenario_hash(load_scenario(other)) in result.stderr
+    assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def three_models(smoke_db: Path, tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    """mlp (the paper's), gp and interp models trained on the scored smoke sweep."""
+    folder = tmp_path_factory.mktemp("models")
+    db = folder / "scored.sqlite"
+    shutil.copyfile(smoke_db, db)
+    shutil.copytree(trajectory_dir(smoke_db), trajectory_dir(db))
+    assert runner.invoke(app, ["score", "--db", str(db)]).exit_code == 0
+    with Store.open(db) as store:
+        table = top_k(store, 3)
+        gain_range = grid_gain_range(store)
+    paths = []
+    for kind, name in (("mlp", "gains"), ("gp", "gains_gp"), ("interp", "gains_interp")):
+        model = fit_model(table, kind, gain_range=gain_range, scenario=Scenario())
+        paths.append(model.save(folder / f"{name}.skops"))
+    return paths
+
+
+def test_several_models_are_compared_and_the_first_is_figure_3(
+    smoke_db: Path, three_models: list[Path], tmp_path: Path
+):
+    out = tmp_path / "report"
+    models = [arg for path in three_models for arg in ("--model", str(path))]
+    result = runner.invoke(
+        app,
+        [
+            "report",
+            "--db",
+            str(smoke_db),
+            "--out",
+            str(out),
+            "--predicted-radii",
+            "0.1,0.3",
+            *models,
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    markdown = (out / "report.md").read_text()
+    assert "gains predicted by the mlp model" in result.stdout
+    assert (out / "fig3_predicted.png").is_file() and (out / "fig4_models.png").is_file()
+    assert "## Gain models compared" in markdown
+    compared = markdown.split("## Gain models compared")[2].split("## ")[0]
+    rows = [line for line in compared.splitlines() if line.startswith("| ") and "---" not in line]
+    header, body = rows[0], rows[1:]
+    assert "| model | file | r_o | k1 | k2 |" in header and "score" in header
+    assert [r.split(" | ")[0].strip("| ") for r in body] == ["mlp"] * 2 + ["gp"] * 2 + [
+        "interp"
+    ] * 2
+    assert [r.split(" | ")[1] for r in body[::2]] == [
+        "gains.skops",
+        "gains_gp.skops",
+        "gains_interp.skops",
+    ]
+    # the mlp rows are Figure 3's runs, not a second simulation with other numbers
+    figure_3 = markdown.split("## Runs with predicted gains")[1].split("## ")[0]
+    for row in body[:2]:
+        r_o, k1, k2 = row.split(" | ")[2:5]
+        assert f"| {r_o} | {k1} | {k2} |" in figure_3
+
+
+def test_one_model_gives_figure_3_and_no_comparison(
+    smoke_db: Path, three_models: list[Path], tmp_path: Path
+):
+    out = tmp_path / "report"
+    result = runner.invoke(
+        app,
+        [
+            "report",
+            "--db",
+            str(smoke_db),
+            "--out",
+            str(out),
+            "--model",
+            str(three_models[1]),
+            "--predicted-radii",
+            "0.1,0.3",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    markdown = (out / "report.md").read_text()
+    assert (out / "fig3_predicted.png").is_file() and not (out / "fig4_models.png").exists()
+    assert "Gain models compared" not in markdown
+    assert "The gp model's gains for r_o = 0.1, 0.3 m" in markdown
+
+
+def test_a_model_of_another_scenario_is_refused_before_anything_is_written(
+    two_scenario_db: tuple[Path, Path], three_models: list[Path], tmp_path: Path
+):
+    db, other = two_scenario_db
+    out = tmp_path / "report"
+    result = runner.invoke(
+        app,
+        [
+            "report",
+            "--db",
+            str(db),
+            "--out",
+            str(out),
+            "--scenario",
+            str(other),
+            "--model",
+            str(three_models[0]),
+        ],
+    )
+    assert result.exit_code == 2, result.output
+    assert result.stderr.startswith("cbfsweep: error:") and result.stderr.count("\n") == 1
     assert not out.exists()

@@ -20,7 +20,12 @@ def report(
     db: DbOption,
     out: Annotated[Path, typer.Option("--out", help="Folder for index.html, report.md, PNGs.")],
     model: Annotated[
-        Path | None, typer.Option("--model", help="Trained gain model: adds Figure 3.")
+        list[Path] | None,
+        typer.Option(
+            "--model",
+            help="Trained gain model: adds Figure 3. Repeat it (--model A --model B) to compare "
+            "models; the first is Figure 3's, the paper's.",
+        ),
     ] = None,
     predicted_radii: Annotated[
         str, typer.Option("--predicted-radii", help="Radii of Figure 3 [m], comma-separated.")
