@@ -36,7 +36,7 @@ import math
 import platform
 import warnings
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -142,6 +142,13 @@ class ModelMetadata:
         scenario_hash: Hash of the scenario the training runs were simulated with ("" when
             the model was trained without one: ``train`` without ``--db`` or ``--scenario``).
         scenario: That scenario, every field (:meth:`Scenario.as_dict`), or None.
+        cv: Leave-one-radius-out summary (:func:`cv_summary`: ``mae_k1, mae_k2, rmse_k1,
+            rmse_k2, log_err``, ``coverage`` for ``gp``; with ``train --simulate-cv`` also
+            ``good_folds`` and ``score_vs_grid``), or None when not cross-validated (fewer
+            than three radii).
+        cv_folds: One record per held-out radius (:func:`leave_one_radius_out`), or None.
+        cv_simulated: One record per simulated fold (``cbfsweep.validate.simulated_cv``), or
+            None without ``--simulate-cv``.
     """
 
     kind: str
@@ -158,6 +165,9 @@ class ModelMetadata:
     dataset_path: str = ""
     scenario_hash: str = ""
     scenario: dict[str, Any] | None = None
+    cv: dict[str, float] | None = None
+    cv_folds: list[dict[str, Any]] | None = None
+    cv_simulated: list[dict[str, Any]] | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in MODEL_KINDS:
@@ -330,6 +340,16 @@ def package_versions() -> dict[str, str]:
     return out
 
 
+def _plain_records(frame: pd.DataFrame | None) -> list[dict[str, Any]] | None:
+    """Rows of a frame as dicts of plain Python values (JSON-able), or None."""
+    if frame is None:
+        return None
+    return [
+        {str(k): (v.item() if hasattr(v, "item") else v) for k, v in row.items()}
+        for row in frame.to_dict(orient="records")
+    ]
+
+
 class GainModel:
     """A fitted gain-prediction model and its metadata.
 
@@ -346,6 +366,21 @@ class GainModel:
     def kind(self) -> str:
         """``mlp``, ``gp`` or ``interp``."""
         return self.metadata.kind
+
+    def with_cv(
+        self,
+        summary: dict[str, float] | None,
+        folds: pd.DataFrame | None,
+        simulated: pd.DataFrame | None = None,
+    ) -> GainModel:
+        """The same model whose metadata also carries its cross-validation figures."""
+        metadata = replace(
+            self.metadata,
+            cv=None if summary is None else dict(summary),
+            cv_folds=_plain_records(folds),
+            cv_simulated=_plain_records(simulated),
+        )
+        return GainModel(self.estimator, metadata)
 
     def scenario_for(self, given: Scenario | None = None, source: str = "--scenario") -> Scenario:
         """The scenario to run the model's gains in: its own, unless ``given`` (the same).

@@ -14,6 +14,7 @@ from typer.testing import CliRunner
 from cbfsweep.cli import app
 from cbfsweep.simulate import Metrics
 from cbfsweep.store import Store
+from cbfsweep.surrogate import GainModel
 
 runner = CliRunner()
 
@@ -149,6 +150,12 @@ def test_train_reports_leave_one_radius_out(cv_table: Path, tmp_path: Path):
         assert len(payload["cv_folds"]) == 4 and payload["cv"]["mae_k1"] >= 0
         assert payload["metadata"]["kind"] == kind and out.is_file()
         assert ("coverage" in payload["cv"]) == (kind == "gp")
+        stored = GainModel.load(out).metadata  # the report compares the kinds from the files
+        assert stored.cv == payload["cv"] == payload["metadata"]["cv"]
+        assert stored.cv_folds is not None and len(stored.cv_folds) == 4
+        assert [f["r_o"] for f in stored.cv_folds] == [f["r_o"] for f in payload["cv_folds"]]
+        assert stored.cv_folds[0]["log_err"] == pytest.approx(payload["cv_folds"][0]["log_err"])
+        assert stored.cv_simulated is None
     human = runner.invoke(
         app, ["train", "--dataset", str(cv_table), "--out", str(tmp_path / "h.skops")]
     )

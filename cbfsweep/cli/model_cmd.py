@@ -324,11 +324,12 @@ def train(
                 jobs=jobs,
                 effort=effort,
             )
+        summary = cv_summary(folds) if folds is not None else None
+        if summary is not None and closed is not None:
+            summary["good_folds"] = int(closed["good_run"].sum())
+            summary["score_vs_grid"] = float(closed["score_vs_grid"].fillna(0.0).mean())
+        fitted = fitted.with_cv(summary, folds, closed)
         fitted.save(out)
-    summary = cv_summary(folds) if folds is not None else None
-    if summary is not None and closed is not None:
-        summary["good_folds"] = int(closed["good_run"].sum())
-        summary["score_vs_grid"] = float(closed["score_vs_grid"].fillna(0.0).mean())
     if json_out:
         print_json(
             {
