@@ -225,3 +225,96 @@ def test_the_cli_uses_no_private_typer_module():
 
     for source in Path(cbfsweep.cli.__file__).parent.glob("*.py"):
         assert "typer._" not in source.read_text(), source.name
+
+
+# --- output paths: one helper (cli.common.check_output_path), checked before any work ---------
+
+
+def _bad_outputs(tmp_path: Path, suffix: str) -> list[tuple[str, str]]:
+    """(path, what the message says) for output paths that cannot be written."""
+    regular = tmp_path / "a_file"
+    regular.write_text("not a folder")
+    folder = tmp_path / f"folder{suffix}"
+    folder.mkdir(exist_ok=True)
+    return [
+        (str(regular / f"out{suffix}"), "is not a folder"),
+        (str(regular / "deeper" / f"out{suffix}"), "is not a folder"),
+        (f"/proc/cbfsweep-test/out{suffix}", "cannot write in /proc"),
+        (str(tmp_path / "out"), "must end in"),
+        (str(tmp_path / "out.txt"), "must end in"),
+        (str(folder), "is a folder"),
+    ]
+
+
+@pytest.fixture()
+def _no_simulation(monkeypatch: pytest.MonkeyPatch) -> None:
+    from cbfsweep.simulate import Simulator
+
+    def refuse(*args: object, **kwargs: object) -> None:
+        raise AssertionError("simulated before the output path was checked")
+
+    monkeypatch.setattr(Simulator, "run", refuse)
+
+
+@pytest.mark.usefixtures("_no_simulation")
+def test_simulate_plot_refuses_a_path_it_cannot_write_before_simulating(tmp_path: Path):
+    for path, message in _bad_outputs(tmp_path, ".png"):
+        code, out, err = run_main(["simulate", "--plot", path])
+        assert_one_error_line(code, err, "--plot", message)
+        assert out == ""
+    assert not Path("/proc/cbfsweep-test").exists()
+
+
+@pytest.mark.usefixtures("_no_simulation")
+def test_search_out_refuses_a_path_it_cannot_write_before_any_work(tmp_path: Path):
+    db = tmp_path / "none.sqlite"
+    for path, message in _bad_outputs(tmp_path, ".csv"):
+        args = ["search", "--all-radii", "--db", str(db), "--out", path]
+        code, _, err = run_main(args)
+        assert_one_error_line(code, err, "--out", message)
+    assert not db.exists()
+
+
+def test_compare_search_out_dir_refuses_a_folder_it_cannot_write(tmp_path: Path):
+    regular = tmp_path / "a_file"
+    regular.write_text("not a folder")
+    for path, message in (
+        (regular, "is not a folder"),
+        (regular / "sub", "is not a folder"),
+        (Path("/proc/cbfsweep-test"), "cannot write in /proc"),
+    ):
+        code, _, err = run_main(["compare-search", "--db", "none.sqlite", "--out-dir", str(path)])
+        assert_one_error_line(code, err, "--out-dir", message)
+    clash = tmp_path / "clash"
+    (clash / "search_compare.png").mkdir(parents=True)
+    code, _, err = run_main(["compare-search", "--db", "none.sqlite", "--out-dir", str(clash)])
+    assert_one_error_line(code, err, "--out-dir", "is a folder")
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    name=st.text(
+        alphabet=st.characters(blacklist_categories=("Cs",), blacklist_characters="\x00/"),
+        min_size=1,
+        max_size=300,
+    ),
+    suffixes=st.sampled_from([(".png",), (".csv", ".parquet"), ()]),
+)
+def test_check_output_path_either_accepts_a_writable_name_or_raises_config_error(
+    name: str, suffixes: tuple[str, ...]
+):
+    import tempfile
+
+    from cbfsweep.cli.common import check_output_path
+    from cbfsweep.exceptions import ConfigError
+
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / name
+        try:
+            check_output_path(path, suffixes, option="--out")
+        except ConfigError as exc:
+            assert "\n" not in str(exc)
+        else:  # accepted: writing it works, and the check itself wrote nothing
+            assert list(Path(folder).iterdir()) == []
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_bytes(b"x")

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import math
+import os
 import re
 import sys
 import tempfile
@@ -78,26 +79,33 @@ def check_output_path(path: Path, suffixes: Sequence[str] = (), *, option: str) 
     Raises:
         ConfigError: One line naming the option, the path and what is wrong.
     """
-    label = f"{option} {path}"
-    if path.is_dir():
-        raise ConfigError(f"{label}: is a folder; give a file name")
-    if path.exists() and not path.is_file():
-        raise ConfigError(f"{label}: exists and is not a regular file")
-    if suffixes and path.suffix.lower() not in suffixes:
-        raise ConfigError(
-            f"{label}: the file name must end in {' or '.join(suffixes)}, got "
-            f"{path.suffix or 'no suffix'}"
-        )
-    folder = path.absolute().parent
-    while not folder.exists() and not folder.is_symlink() and folder != folder.parent:
-        folder = folder.parent
-    if not folder.is_dir():
-        raise ConfigError(f"{label}: {folder} is not a folder")
+    shown = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(path))
+    label = f"{option} {shown}"
+    where = "there"
     try:
+        if path.is_dir():
+            raise ConfigError(f"{label}: is a folder; give a file name")
+        if path.exists() and not path.is_file():
+            raise ConfigError(f"{label}: exists and is not a regular file")
+        if suffixes and path.suffix.lower() not in suffixes:
+            raise ConfigError(
+                f"{label}: the file name must end in {' or '.join(suffixes)}, got "
+                f"{path.suffix or 'no suffix'}"
+            )
+        folder = path.absolute().parent
+        while not folder.exists() and not folder.is_symlink() and folder != folder.parent:
+            folder = folder.parent
+        if not folder.is_dir():
+            raise ConfigError(f"{label}: {folder} is not a folder")
+        where = f"in {folder}"
         with tempfile.TemporaryFile(dir=folder):
             pass
+        longest = os.pathconf(folder, "PC_NAME_MAX")
+        for part in path.absolute().relative_to(folder).parts:
+            if len(os.fsencode(part)) > longest:
+                raise ConfigError(f"{label}: a name is longer than {longest} bytes")
     except OSError as exc:
-        raise ConfigError(f"{label}: cannot write in {folder}: {exc.strerror or exc}") from None
+        raise ConfigError(f"{label}: cannot write {where}: {exc.strerror or exc}") from None
     return path
 
 

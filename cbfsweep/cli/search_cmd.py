@@ -35,6 +35,7 @@ from .common import (
     DbOption,
     JsonOption,
     VerboseOption,
+    check_output_path,
     cli_errors,
     configure_logging,
     console,
@@ -261,8 +262,7 @@ def search(
             if isinstance(top_k, bool) or top_k < 1:
                 raise ConfigError(f"--top-k must be a positive integer, got {top_k}")
             out = out or Path("data") / f"search_{strategy}_top{top_k}.csv"
-            if out.suffix.lower() not in (".csv", ".parquet"):
-                raise ConfigError(f"{out}: the training table must end in .csv or .parquet")
+            check_output_path(out, (".csv", ".parquet"), option="--out")
         settings = {"budget": budget, "seed": seed, "gamma": gamma, "i": i, "j": j, "ratio": ratio}
         oracle: GridOracle | None = None
         store: Store | None = None
@@ -479,6 +479,9 @@ def compare_search(
         make_strategy("greedy", gamma=gamma, i=i, j=j, ratio=ratio)  # validates γ, i, j, ratio
         check_budget(budget)
         History(effort)
+        if not tune:
+            check_output_path(out_dir / "search_compare.png", (".png",), option="--out-dir")
+            check_output_path(out_dir / "search_compare.csv", (".csv",), option="--out-dir")
         store, oracle = _open_oracle(db, scenario, scenario_key, solver)
         store.close()
         if tune:

@@ -15,12 +15,16 @@ from . import app
 from .common import (
     JsonOption,
     VerboseOption,
+    check_output_path,
     cli_errors,
     configure_logging,
     console,
     print_json,
     strict_float,
 )
+
+#: What ``--plot`` writes: matplotlib picks the format by the suffix.
+PLOT_SUFFIXES = (".png", ".svg", ".pdf")
 
 
 def result_payload(result: RunResult) -> dict[str, object]:
@@ -96,13 +100,16 @@ def simulate(
     ] = AUTO,
     json_out: JsonOption = False,
     plot: Annotated[
-        Path | None, typer.Option("--plot", help="Write the path and h(t) figure to this PNG.")
+        Path | None,
+        typer.Option("--plot", help="Write the path and h(t) figure to this .png (.svg, .pdf)."),
     ] = None,
     verbose: VerboseOption = False,
 ) -> None:
     """Simulate one run of the default (or given) scenario and report its metrics."""
     configure_logging(verbose)
     with cli_errors():
+        if plot is not None:
+            check_output_path(plot, PLOT_SUFFIXES, option="--plot")
         spec = RunSpec(r_o=r_o, k1=k1, k2=k2)
         simulator = Simulator(load_scenario(scenario), solver)
         result = simulator.run(spec)
