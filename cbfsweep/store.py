@@ -16,6 +16,8 @@ Invariants:
 
 from __future__ import annotations
 
+import errno
+import fcntl
 import functools
 import json
 import logging
@@ -23,6 +25,7 @@ import math
 import os
 import re
 import sqlite3
+import sys
 import sysconfig
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
@@ -92,7 +95,7 @@ _UPSERT_RUN = (
 _SQLITE_HEADER = b"SQLite format 3\x00"
 #: Endings of the files SQLite keeps beside a database: a database of such a name would be
 #: taken for (and overwritten as) another database's file.
-RESERVED_SUFFIXES = ("-wal", "-shm", "-journal")
+RESERVED_SUFFIXES = ("-wal", "-shm", "-journal", ".lock")
 _QUERY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
 _CHUNK = 500
 
@@ -363,32 +366,222 @@ def _refusal(path: Path, exc: sqlite3.Error) -> StoreError:
     return StoreError(f"{path}: cannot read the database: {sqlite_reason(exc)}")
 
 
+def _create(path: Path) -> None:
+    """Build a new database at ``path`` under a temporary name and hard-link it into place."""
+    temporary = path.with_name(f".{path.name}.creating-{os.getpid()}")
+    temporary.unlink(missing_ok=True)
+    try:
+        with sqlite3.connect(
+            sqlite_uri(temporary, mode="rwc"), uri=True, isolation_level=None
+        ) as connection:
+            connection.execute("PRAGMA journal_mode = WAL")
+            connection.executescript(f"BEGIN;\n{schema_sql()}\nCOMMIT;")
+        connection.close()
+        try:  # a hard link never replaces a database someone created meanwhile
+            os.link(temporary, path)
+            logger.info("created %s", path)
+        except FileExistsError:
+            pass
+        finally:
+            temporary.unlink(missing_ok=True)
+    except (sqlite3.Error, OSError) as exc:
+        for leftover in (temporary, *(Path(f"{temporary}{s}") for s in RESERVED_SUFFIXES[:3])):
+            _remove_quietly(leftover)
+        reason = sqlite_reason(exc) if isinstance(exc, sqlite3.Error) else exc.strerror
+        raise StoreError(f"{path}: cannot create the database: {reason}") from None
+
+
+def _check_writable(path: Path) -> None:
+    """Refuse a writer, before it takes the lock, where the file or its folder is read-only."""
+    if not os.access(path.parent, os.W_OK):
+        raise StoreError(
+            f"{path}: the folder {path.parent} is read-only, so the database cannot be written "
+            "(read-only commands such as runs, export and report work on it)"
+        )
+    if path.exists() and not os.access(path, os.W_OK):
+        raise StoreError(
+            f"{path}: the database file is read-only, so it cannot be written "
+            "(read-only commands such as runs, export and report work on it)"
+        )
+
+
+def _connect_read_only(path: Path, uri: str) -> sqlite3.Connection:
+    try:
+        return sqlite3.connect(uri, uri=True, isolation_level=None, timeout=30.0)
+    except sqlite3.Error as exc:
+        raise _refusal(path, exc) from None
+
+
+def _connect_immutable(path: Path) -> sqlite3.Connection:
+    """A read-only folder: SQLite cannot make the ``-shm`` WAL index. Reading the file as
+    immutable is exact unless a ``-wal`` file holds changes not yet folded into it."""
+    wal = Path(f"{path}-wal")
+    if wal.exists() and wal.stat().st_size > 0:
+        raise StoreError(
+            f"{path}: {wal.name} holds changes not yet in the database file, and SQLite cannot "
+            "read them in this read-only folder; open the database once where it is writable"
+        )
+    logger.debug("%s: read-only folder, reading the file as immutable", path)
+    connection = _connect_read_only(path, sqlite_uri(path, mode="ro", immutable="1"))
+    connection.execute("PRAGMA query_only = ON")
+    return connection
+
+
+class WriteLock:
+    """The exclusive write lock of a database: ``flock`` on ``<db name>.lock`` beside it.
+
+    Held from :meth:`Store.open` (writable) or :meth:`Store.create_or_open` until
+    :meth:`Store.close`; the operating system releases it when the process dies, however it
+    dies. The file holds the holder's pid and command line, for the message of a refused
+    second writer. Readers take no lock.
+    """
+
+    def __init__(self, path: Path, fd: int, created: bool) -> None:
+        self.path = path
+        self._fd: int | None = fd
+        self._created = created
+
+    @classmethod
+    def acquire(cls, db_path: Path) -> WriteLock:
+        """Take the lock of ``db_path`` without waiting.
+
+        Raises:
+            StoreError: The folder is read-only, or another process holds the lock (its pid
+                and command are in the message).
+        """
+        path = lock_path(db_path)
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_EXCL, 0o644)
+            created = True
+        except FileExistsError:
+            created = False
+            fd = -1
+        except OSError as exc:
+            raise _lock_error(db_path, path, exc) from None
+        if fd < 0:
+            try:
+                fd = os.open(path, os.O_RDWR)
+            except OSError as exc:
+                raise _lock_error(db_path, path, exc) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            holder = _read_holder(fd)
+            os.close(fd)
+            if exc.errno in (errno.EAGAIN, errno.EACCES):
+                raise StoreError(
+                    f"{db_path}: another process is writing this database ({holder}); wait for "
+                    "it to finish or stop it (read-only commands work meanwhile)"
+                ) from None
+            raise StoreError(f"{db_path}: cannot lock {path.name}: {exc.strerror}") from None
+        command = " ".join(sys.argv).replace("\n", " ")[:500]
+        try:
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, f"{os.getpid()}\n{command}\n".encode(errors="replace"), 0)
+        except OSError as exc:  # the lock holds all the same
+            logger.debug("cannot record the holder in %s: %s", path, exc)
+        return cls(path, fd, created)
+
+    def release(self, *, refused: bool = False) -> None:
+        """Release the lock; ``refused``: the open failed, so remove a lock file it created."""
+        if self._fd is None:
+            return
+        if refused and self._created:
+            _remove_quietly(self.path)
+        os.close(self._fd)
+        self._fd = None
+
+
+def lock_path(db_path: Path | str) -> Path:
+    """The write-lock file of a database: ``x/paper.sqlite`` -> ``x/paper.sqlite.lock``."""
+    db_path = Path(db_path)
+    return db_path.with_name(f"{db_path.name}.lock")
+
+
+def _lock_error(db_path: Path, path: Path, exc: OSError) -> StoreError:
+    if exc.errno in (errno.EROFS, errno.EACCES, errno.EPERM):
+        return StoreError(
+            f"{db_path}: the folder {db_path.parent} is read-only, so the database cannot be "
+            "written (read-only commands such as runs, export and report work on it)"
+        )
+    return StoreError(f"{db_path}: cannot create the lock file {path.name}: {exc.strerror}")
+
+
+def _read_holder(fd: int) -> str:
+    try:
+        text = os.pread(fd, 600, 0).decode(errors="replace")
+    except OSError:
+        text = ""
+    pid, _, command = text.partition("\n")
+    if not pid.strip().isdigit():
+        return "pid unknown"
+    command = command.strip()
+    return f"pid {pid.strip()}: {command}" if command else f"pid {pid.strip()}"
+
+
 class Store:
     """An open results database. Use :meth:`open` or :meth:`create_or_open`, then ``close``.
+
+    A writable store holds the database's write lock (:class:`WriteLock`) until ``close``: one
+    writer at a time, any number of readers (``read_only=True``, no lock).
 
     Args:
         path: The SQLite file.
         connection: Its connection (autocommit; batches use explicit transactions).
+        read_only: Opened for reading only (writes are refused).
+        lock: The write lock this store holds (None when read-only); released by ``close``.
     """
 
-    def __init__(self, path: Path, connection: sqlite3.Connection) -> None:
+    def __init__(
+        self,
+        path: Path,
+        connection: sqlite3.Connection,
+        *,
+        read_only: bool = False,
+        lock: WriteLock | None = None,
+    ) -> None:
         self.path = path
         self.connection = connection
+        self.read_only = read_only
+        self._lock = lock
         self.trajectory_dir = trajectory_dir(path)
 
     # -- opening ---------------------------------------------------------------------------
 
     @classmethod
-    def open(cls, path: Path | str) -> Store:
-        """Open an existing cbfsweep database; refuse a missing, foreign or other-version file."""
+    def open(cls, path: Path | str, *, read_only: bool = False) -> Store:
+        """Open an existing cbfsweep database; refuse a missing, foreign or other-version file.
+
+        Args:
+            path: The SQLite file.
+            read_only: Only read (``runs``, ``export``, ``report``, ...): takes no lock, works
+                while another process writes, and on a read-only file, folder or mount.
+
+        Raises:
+            StoreError: The file is missing, not a cbfsweep database, damaged, of another
+                schema version; or (writing) read-only, or being written by another process
+                (the message names its pid).
+        """
         path = Path(path)
         _check_file(path)
+        if read_only:
+            return cls._open_read_only(path)
+        _check_writable(path)
+        lock = WriteLock.acquire(path)
+        try:
+            return cls._open_for_writing(path, lock)
+        except BaseException:
+            lock.release(refused=True)
+            raise
+
+    @classmethod
+    def _open_for_writing(cls, path: Path, lock: WriteLock) -> Store:
         try:
             connection = sqlite3.connect(
                 sqlite_uri(path, mode="rw"), uri=True, isolation_level=None, timeout=30.0
             )
         except sqlite3.Error as exc:
-            raise StoreError(f"{path}: cannot open: {exc}") from None
+            raise StoreError(f"{path}: cannot open: {sqlite_reason(exc)}") from None
         try:
             _check_database(connection, path)
             with _sqlite_errors(f"{path}: cannot open for writing"):
@@ -398,43 +591,66 @@ class Store:
         except BaseException:
             connection.close()
             raise
-        logger.debug("opened %s", path)
-        return cls(path, connection)
+        logger.debug("opened %s for writing", path)
+        store = cls(path, connection, lock=lock)
+        store._remove_stale_temporaries()
+        return store
+
+    @classmethod
+    def _open_read_only(cls, path: Path) -> Store:
+        """A query-only connection; on a read-only file or folder ``mode=ro``, and where SQLite
+        cannot make the WAL index there (a read-only folder or mount) ``immutable=1``, which
+        is exact as long as no ``-wal`` file holds changes.
+
+        Where the file and folder are writable the connection is ``mode=rw`` with ``PRAGMA
+        query_only``: it cannot write either, and its close removes the ``-wal``/``-shm``
+        files as a writer's does (a ``mode=ro`` connection leaves them behind).
+        """
+        writable = os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)
+        mode = "rw" if writable else "ro"
+        connection = _connect_read_only(path, sqlite_uri(path, mode=mode))
+        try:
+            connection.execute("PRAGMA query_only = ON")
+            try:
+                connection.execute("SELECT count(*) FROM sqlite_master").fetchone()
+            except sqlite3.OperationalError as exc:
+                if getattr(exc, "sqlite_errorname", "") != "SQLITE_CANTOPEN":
+                    raise _refusal(path, exc) from None
+                connection.close()
+                connection = _connect_immutable(path)
+            _check_database(connection, path)
+        except BaseException:
+            connection.close()
+            raise
+        logger.debug("opened %s read-only", path)
+        return cls(path, connection, read_only=True)
 
     @classmethod
     def create_or_open(cls, path: Path | str) -> Store:
-        """Open ``path``, or create it (and its folder) with ``sql/schema.sql`` if missing.
+        """Open ``path`` for writing, or create it (and its folder) with ``sql/schema.sql``.
 
         A new database is built under a temporary name and renamed, so a crash never leaves a
-        half-initialised file behind.
+        half-initialised file behind. The write lock is taken first, so two processes never
+        create or write the same database at once.
         """
         path = Path(path)
-        _remove_stale_creations(path)
-        if not path.exists():
-            _check_new_name(path)
+        if path.exists():
+            return cls.open(path)
+        _check_new_name(path)
+        try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            temporary = path.with_name(f".{path.name}.creating-{os.getpid()}")
-            temporary.unlink(missing_ok=True)
-            try:
-                with sqlite3.connect(
-                    sqlite_uri(temporary, mode="rwc"), uri=True, isolation_level=None
-                ) as connection:
-                    connection.execute("PRAGMA journal_mode = WAL")
-                    connection.executescript(f"BEGIN;\n{schema_sql()}\nCOMMIT;")
-                connection.close()
-                try:  # a hard link never replaces a database someone created meanwhile
-                    os.link(temporary, path)
-                    logger.info("created %s", path)
-                except FileExistsError:
-                    pass
-                finally:
-                    temporary.unlink(missing_ok=True)
-            except (sqlite3.Error, OSError) as exc:
-                temporary.unlink(missing_ok=True)
-                raise StoreError(f"{path}: cannot create the database: {exc}") from None
-        store = cls.open(path)
-        store._remove_stale_temporaries()
-        return store
+        except OSError as exc:
+            raise StoreError(f"{path}: cannot create its folder: {exc.strerror}") from None
+        _check_writable(path)
+        lock = WriteLock.acquire(path)
+        try:
+            _remove_stale_creations(path)
+            if not path.exists():
+                _create(path)
+            return cls._open_for_writing(path, lock)
+        except BaseException:
+            lock.release(refused=True)
+            raise
 
     def _remove_stale_temporaries(self) -> None:
         """Delete trajectory files half-written by a process that no longer runs."""
@@ -446,15 +662,25 @@ class Store:
                 _remove_quietly(temporary)
 
     def close(self) -> None:
-        """Close the connection (a WAL checkpoint folds the log into the file)."""
-        with _sqlite_errors(f"{self.path}: closing failed"):
-            self.connection.close()
+        """Close the connection (a WAL checkpoint folds the log into the file), then release
+        the write lock."""
+        try:
+            with _sqlite_errors(f"{self.path}: closing failed"):
+                self.connection.close()
+        finally:
+            if self._lock is not None:
+                self._lock.release()
+                self._lock = None
 
     def __enter__(self) -> Store:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def _require_writable(self) -> None:
+        if self.read_only:
+            raise StoreError(f"{self.path}: opened read-only; Store.open(path) to write")
 
     # -- reading ---------------------------------------------------------------------------
 
@@ -565,6 +791,7 @@ class Store:
 
     def _write(self, sql: str, rows: Sequence[Mapping[str, Any]] | Sequence[Sequence[Any]]) -> int:
         """Run ``sql`` for each row in one transaction; the number of rows changed."""
+        self._require_writable()
         with transaction(self.connection, f"{self.path}: write failed"):
             before = self.connection.total_changes
             self.connection.executemany(sql, rows)
@@ -653,6 +880,7 @@ class Store:
         left as it is (its Parquet file is rewritten with identical content), except that a
         ``failed`` row is replaced by a run that did not fail (a retry).
         """
+        self._require_writable()
         if not batch:
             return 0
         started = time.perf_counter()
@@ -868,7 +1096,9 @@ __all__ = [
     "TRAJECTORY_UNITS",
     "RunRecord",
     "Store",
+    "WriteLock",
     "expected_schema_version",
+    "lock_path",
     "query_sql",
     "sqlite_uri",
     "trajectory_dir",

@@ -6,7 +6,10 @@ import hashlib
 import math
 import os
 import re
+import shutil
 import sqlite3
+import subprocess
+import sys
 import tempfile
 from pathlib import Path
 
@@ -16,11 +19,13 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from model_db import FakeRun, build_db
+from typer.testing import CliRunner
 
+from cbfsweep.cli import app
 from cbfsweep.config import RunSpec, Scenario, run_id, scenario_hash
 from cbfsweep.exceptions import StoreError
 from cbfsweep.simulate import TRAJECTORY_COLUMNS, Metrics
-from cbfsweep.store import RESERVED_SUFFIXES, RunRecord, Store, transaction
+from cbfsweep.store import RESERVED_SUFFIXES, RunRecord, Store, lock_path, transaction
 
 SCENARIO = Scenario(t_end=3.0, t_move=2.5)
 METRICS = Metrics(
@@ -109,9 +114,6 @@ def test_a_name_sqlite_uses_for_its_own_files_is_refused(tmp_path: Path, suffix:
 
 def _dead_pid() -> int:
     """The pid of a process that has exited (and been reaped)."""
-    import subprocess
-    import sys
-
     child = subprocess.Popen([sys.executable, "-c", "pass"])
     child.wait(timeout=60)
     return child.pid
@@ -244,3 +246,165 @@ def test_a_damaged_database_is_refused_with_the_reason_and_left_unchanged(
     assert "the database file is damaged" in str(caught.value) and str(db) in str(caught.value)
     assert re.search(message, str(caught.value)), caught.value
     assert checksums(tmp_path) == before
+
+
+# --- one writer, any readers, read-only databases ---------------------------------------------
+
+_HOLDER = """
+import sys
+from cbfsweep.store import Store
+store = Store.open(sys.argv[1])
+print("holding", flush=True)
+sys.stdin.readline()
+"""
+
+
+@pytest.fixture()
+def holder(tmp_path: Path):
+    """A database and a second process that holds it open for writing until killed."""
+    db = _database(tmp_path / "held.sqlite")
+    child = subprocess.Popen(
+        [sys.executable, "-c", _HOLDER, str(db)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert child.stdout is not None
+        assert child.stdout.readline().strip() == "holding"  # bounded: the child exits on error
+        yield db, child
+    finally:
+        child.kill()
+        child.wait(timeout=60)
+
+
+def test_a_second_writer_is_refused_with_the_holders_pid_and_readers_still_read(holder):
+    db, child = holder
+    before = checksums(db.parent)
+    for opener in (Store.open, Store.create_or_open):
+        with pytest.raises(StoreError) as caught:
+            opener(db)
+        message = str(caught.value)
+        assert f"pid {child.pid}" in message and "another process is writing" in message
+        assert "\n" not in message
+    with Store.open(db, read_only=True) as reader:
+        assert len(reader.runs_frame()) == 120
+    result = CliRunner().invoke(app, ["run", "--grid", "smoke", "--db", str(db)])
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.strip().splitlines()
+    assert (
+        len(lines) == 1 and lines[0].startswith("cbfsweep: error:") and str(child.pid) in lines[0]
+    )
+    assert checksums(db.parent) == before
+
+
+def test_the_lock_goes_with_the_process_that_held_it(holder):
+    db, child = holder
+    child.kill()  # kill -9: no clean-up code runs, the kernel releases the flock
+    child.wait(timeout=60)
+    with Store.open(db) as store:
+        store.add_scenario(SCENARIO)
+        assert lock_path(db).read_text().split("\n")[0] == str(os.getpid())
+        with pytest.raises(StoreError, match=f"pid {os.getpid()}"):
+            Store.open(db)  # a second writer in this same process is refused too
+    with Store.open(db) as store:  # closed: free again
+        pass
+
+
+def test_a_read_only_store_refuses_to_write(tmp_path: Path):
+    db = _database(tmp_path / "ro.sqlite")
+    before = checksums(tmp_path)
+    with Store.open(db, read_only=True) as store:
+        with pytest.raises(StoreError, match="opened read-only"):
+            store.add_scenario(SCENARIO)
+        with pytest.raises(StoreError, match="opened read-only"):
+            store.write_results(_records(1), 1)
+    assert checksums(tmp_path) == before  # the lock file too: a reader never writes it
+
+
+def _chattr(flag: str, *paths: Path) -> bool:
+    result = subprocess.run(["chattr", flag, *map(str, paths)], capture_output=True, check=False)
+    return result.returncode == 0
+
+
+@pytest.fixture()
+def immutable(tmp_path: Path):
+    """``mark(*paths)`` makes files/folders immutable (as a read-only mount: even root cannot
+    write); undone after the test. Skips where ``chattr +i`` is not allowed."""
+    if shutil.which("chattr") is None:
+        pytest.skip("needs chattr")
+    marked: list[Path] = []
+
+    def mark(*paths: Path) -> None:
+        if not _chattr("+i", *paths):
+            pytest.skip("chattr +i not permitted here")
+        marked.extend(paths)
+
+    yield mark
+    if marked:
+        _chattr("-i", *marked)
+
+
+def test_a_database_in_a_read_only_folder_is_read_and_never_called_foreign(
+    tmp_path: Path, immutable
+):
+    folder = tmp_path / "mount"
+    db = _database(folder / "paper.sqlite")
+    before = checksums(folder)
+    immutable(db, folder)
+    with Store.open(db, read_only=True) as store:
+        assert len(store.runs_frame()) == 120
+    result = CliRunner().invoke(app, ["runs", "--db", str(db), "--json"])
+    assert result.exit_code == 0, result.output
+    for opener in (Store.open, Store.create_or_open):
+        with pytest.raises(StoreError, match="is read-only") as caught:
+            opener(db)
+        assert "not a cbfsweep" not in str(caught.value)
+    assert checksums(folder) == before
+
+
+def test_a_read_only_database_file_refuses_a_writer_plainly(tmp_path: Path, immutable):
+    db = _database(tmp_path / "paper.sqlite")
+    before = checksums(tmp_path)
+    immutable(db)
+    with pytest.raises(StoreError, match="the database file is read-only") as caught:
+        Store.open(db)
+    assert "not a cbfsweep" not in str(caught.value)
+    with Store.open(db, read_only=True) as store:
+        assert len(store.runs_frame()) == 120
+    assert checksums(tmp_path)[db.name] == before[db.name]
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root ignores file permissions")
+def test_chmod_read_only_database(tmp_path: Path):
+    folder = tmp_path / "ro"
+    db = _database(folder / "paper.sqlite")
+    db.chmod(0o444)
+    folder.chmod(0o555)
+    try:
+        with Store.open(db, read_only=True) as store:
+            assert len(store.runs_frame()) == 120
+        with pytest.raises(StoreError, match="is read-only"):
+            Store.open(db)
+    finally:
+        folder.chmod(0o755)
+
+
+def test_changes_only_in_the_wal_of_a_read_only_folder_are_refused_not_hidden(
+    tmp_path: Path, immutable
+):
+    db = _database(tmp_path / "live" / "paper.sqlite")
+    copy = tmp_path / "snapshot"
+    copy.mkdir()
+    writer = sqlite3.connect(db, isolation_level=None)
+    try:  # a snapshot taken while a writer had committed to the WAL only
+        writer.execute("DELETE FROM scores")
+        writer.execute("INSERT INTO meta (key, value) VALUES ('note', 'in the WAL only')")
+        shutil.copy(db, copy / db.name)
+        shutil.copy(f"{db}-wal", copy / f"{db.name}-wal")
+    finally:
+        writer.close()
+    assert (copy / f"{db.name}-wal").stat().st_size > 0
+    immutable(copy / db.name, copy / f"{db.name}-wal", copy)
+    with pytest.raises(StoreError, match="holds changes not yet in the database file"):
+        Store.open(copy / db.name, read_only=True)

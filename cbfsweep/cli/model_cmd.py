@@ -218,7 +218,7 @@ def dataset(
     configure_logging(verbose)
     with cli_errors():
         check_output_path(out, FORMATS, option="--out")
-        with Store.open(db) as store:
+        with Store.open(db, read_only=True) as store:
             if scenario_hash is not None or scenario_file is not None:
                 scenario_hash = resolve_scenario_hash(store, scenario_hash, scenario_file)
             table = top_k(store, k, scenario_hash)
@@ -297,7 +297,7 @@ def train(
         key: str | None = None
         scenario_obj: Scenario | None = None
         if db is not None:
-            with Store.open(db) as store:
+            with Store.open(db, read_only=True) as store:
                 gain_range = grid_gain_range(store)
                 key = resolve_scenario_hash(store, scenario_hash, scenario_file)
                 scenario_obj = store.scenario(key)
@@ -313,7 +313,7 @@ def train(
         )
         closed = None
         if simulate_cv and folds is not None and db is not None and scenario_obj is not None:
-            with Store.open(db) as store:
+            with Store.open(db, read_only=True) as store:
                 runs = scoring_inputs(store)
                 effort = _scored_effort(store)
             closed = simulated_cv(
@@ -505,7 +505,7 @@ def validate(
         values = parse_radii(radii)
         gain_model = GainModel.load(model_path)
         given: Scenario | None = None
-        with Store.open(db) as store:
+        with Store.open(db, read_only=True) as store:
             effort = _scored_effort(store)
             if (
                 scenario_hash is not None
