@@ -14,10 +14,10 @@ from typer.testing import CliRunner
 
 from cbfsweep.cli import app, model_cmd
 from cbfsweep.config import RunSpec, Scenario, run_id, scenario_hash
-from cbfsweep.exceptions import ConfigError
+from cbfsweep.exceptions import ConfigError, ModelError
 from cbfsweep.score import write_scores
 from cbfsweep.store import Store
-from cbfsweep.surrogate import GainModel, fit_model
+from cbfsweep.surrogate import GainModel, ModelMetadata, fit_model
 
 runner = CliRunner()
 
@@ -237,3 +237,12 @@ def _table_of_two_radii() -> pd.DataFrame:
     return pd.DataFrame(
         {"r_o": [0.1, 0.3], "k1": [10.0, 20.0], "k2": [5.0, 8.0], "score": 1.0, "rank": 1}
     )
+
+
+def test_a_scenario_that_does_not_match_its_recorded_hash_is_refused(tmp_path: Path):
+    model = fit_model(_table_of_two_radii(), "interp", scenario=OTHER)
+    values = model.metadata.as_dict()
+    with pytest.raises(ModelError, match="not the 'd4016b9cc8fc1c9f' it records"):
+        ModelMetadata.from_dict({**values, "scenario_hash": scenario_hash(Scenario())})
+    with pytest.raises(ModelError, match="unknown scenario key"):
+        ModelMetadata.from_dict({**values, "scenario": {**OTHER.as_dict(), "mass": 3.0}})
