@@ -889,6 +889,12 @@ def build_report(
     for _, gain_model in inputs.models:
         gain_model.scenario_for(drawn, source=f"the report's scenario {key}")
     out = _check_out_dir(out_dir)
+    for kept in (store.path, store.trajectory_dir):
+        if out == Path(os.path.abspath(kept)) or out in Path(os.path.abspath(kept)).parents:
+            raise ConfigError(
+                f"{out_dir}: holds {kept}, and a report replaces its whole folder; write the "
+                "report elsewhere"
+            )
     staging = out.with_name(f".{out.name}.tmp-{os.getpid()}")
     try:
         out.parent.mkdir(parents=True, exist_ok=True)

@@ -498,3 +498,17 @@ def test_a_model_of_another_scenario_is_refused_before_anything_is_written(
     assert result.exit_code == 2, result.output
     assert result.stderr.startswith("cbfsweep: error:") and result.stderr.count("\n") == 1
     assert not out.exists()
+
+
+def test_a_report_folder_that_holds_the_database_is_not_replaced(smoke_db: Path, tmp_path: Path):
+    folder = tmp_path / "report"
+    folder.mkdir()
+    db = folder / "smoke.sqlite"
+    shutil.copyfile(smoke_db, db)
+    shutil.copytree(trajectory_dir(smoke_db), trajectory_dir(db))
+    (folder / "index.html").write_text("<html><title>cbfsweep report</title></html>")
+    before = _checksums(folder)
+    result = runner.invoke(app, ["report", "--db", str(db), "--out", str(folder)])
+    assert result.exit_code == 2, result.output
+    assert result.stderr.startswith("cbfsweep: error:") and result.stderr.count("\n") == 1
+    assert _checksums(folder) == before and trajectory_dir(db).is_dir()
