@@ -19,6 +19,20 @@ from .exceptions import ConfigError
 
 INTEGRATORS = ("semi-implicit-euler", "rk4")
 
+#: Most memory the arrays of one run may take [bytes]; a scenario needing more is refused.
+MAX_RUN_BYTES = 2**30
+
+
+def run_memory_bytes(steps: float, nq: int) -> float:
+    """Memory [bytes] of the arrays :meth:`cbfsweep.simulate.Simulator.run` allocates.
+
+    Per control step: the reference (t, q_d, v_d, a_d: 1 + 3 nq floats), the desired path (3),
+    the feedforward (nq), the logged p (3), v, q, τ, τ_qp, g (5 nq), h (1) and a 1-byte QP
+    status: (9 nq + 8) float64 + 1 byte. The stored trajectory (every ``log_every``-th step)
+    is smaller than any of these.
+    """
+    return (steps + 1) * (8.0 * (9 * nq + 8) + 1.0)
+
 
 def _finite(name: str, value: float, *, positive: bool = False, unit: str = "") -> None:
     label = f"{name} [{unit}]" if unit else name
@@ -113,15 +127,34 @@ class Scenario:
             raise ConfigError(f"obstacle_phase must be in [0, 1], got {self.obstacle_phase}")
         if self.t_end < self.t_move:
             raise ConfigError(f"t_end ({self.t_end} s) must be at least t_move ({self.t_move} s)")
+        self._check_size()
         if self.integrator not in INTEGRATORS:
             raise ConfigError(
                 f"integrator must be one of {', '.join(INTEGRATORS)}, got {self.integrator!r}"
             )
         ratio = self.log_dt / self.dt
-        if abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
+        if not math.isfinite(ratio) or abs(ratio - round(ratio)) > 1e-9 or round(ratio) < 1:
             raise ConfigError(f"log_dt ({self.log_dt}) must be a multiple of dt ({self.dt})")
         if self.dt > 0.02:
             raise ConfigError(f"dt must be at most 0.02 s for a stable simulation, got {self.dt}")
+
+    def _check_size(self) -> None:
+        """Refuse a run of no control step, or one whose arrays exceed :data:`MAX_RUN_BYTES`."""
+        steps = self.t_end / self.dt  # inf when it overflows: refused below
+        if math.isfinite(steps) and round(steps) < 1:
+            raise ConfigError(
+                f"t_end / dt = {self.t_end:g} s / {self.dt:g} s gives {round(steps)} control "
+                "steps; a run needs at least 1"
+            )
+        needed = run_memory_bytes(steps, len(self.q0))
+        if not needed <= MAX_RUN_BYTES:
+            most = int(MAX_RUN_BYTES // run_memory_bytes(0, len(self.q0))) - 1
+            raise ConfigError(
+                f"t_end / dt = {self.t_end:g} s / {self.dt:g} s gives {steps:.3g} control steps, "
+                f"about {needed / 2**30:.3g} GiB of arrays per run; the limit is "
+                f"{MAX_RUN_BYTES / 2**30:g} GiB (config.MAX_RUN_BYTES), {most} steps with "
+                f"{len(self.q0)} joints: shorten t_end or raise dt"
+            )
 
     @property
     def steps(self) -> int:
@@ -149,6 +182,14 @@ class Scenario:
 _SCENARIO_FIELDS = {f.name: f for f in fields(Scenario)}
 
 
+def _as_float(source: str, name: str, value: float) -> float:
+    """``float(value)``, refusing an integer too large for a float (TOML allows any)."""
+    try:
+        return float(value)
+    except OverflowError:
+        raise ConfigError(f"{source}: {name}: {value} is too large for a number") from None
+
+
 def scenario_from_dict(values: dict[str, Any], *, source: str = "scenario") -> Scenario:
     """Build a :class:`Scenario` from plain values, refusing unknown keys and wrong types."""
     unknown = sorted(set(values) - set(_SCENARIO_FIELDS))
@@ -170,14 +211,14 @@ def scenario_from_dict(values: dict[str, Any], *, source: str = "scenario") -> S
             for item in value:
                 if isinstance(item, bool) or not isinstance(item, (int, float)):
                     raise ConfigError(f"{source}: {name} must hold numbers, got {item!r}")
-            value = tuple(float(v) for v in value)
+            value = tuple(_as_float(source, name, v) for v in value)
         elif isinstance(default, int):
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigError(f"{source}: {name} must be an integer, got {value!r}")
         elif isinstance(default, float):
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ConfigError(f"{source}: {name} must be a number, got {value!r}")
-            value = float(value)
+            value = _as_float(source, name, value)
         elif isinstance(default, str) and not isinstance(value, str):
             raise ConfigError(f"{source}: {name} must be a string, got {value!r}")
         kwargs[name] = value
@@ -278,12 +319,14 @@ def run_id(scenario: Scenario, spec: RunSpec, solver: str) -> str:
 
 __all__ = [
     "INTEGRATORS",
+    "MAX_RUN_BYTES",
     "SIMULATION_VERSION",
     "RunSpec",
     "Scenario",
     "load_scenario",
     "read_toml",
     "run_id",
+    "run_memory_bytes",
     "scenario_from_dict",
     "scenario_hash",
 ]

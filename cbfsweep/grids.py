@@ -31,6 +31,11 @@ PAPER_RADII: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6
 
 _GRID_KEYS = ("name", "r_o", "k1", "k2", "p1", "p2", "paired")
 
+#: Most values one axis (r_o, k1, k2, p1, p2) of a grid may have.
+MAX_AXIS_VALUES = 10_000
+#: Most runs one grid may have (the paper's has 1764).
+MAX_GRID_RUNS = 1_000_000
+
 
 def _significant(x: float) -> float:
     """x rounded to 12 significant digits, so range endpoints give stable run ids."""
@@ -43,12 +48,20 @@ def _values(name: str, values: Iterable[Any], unit: str = "") -> tuple[float, ..
     for value in values:
         if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
             raise ConfigError(f"grid {label}: values must be numbers, got {value!r}")
-        value = float(value)
+        try:
+            value = float(value)
+        except OverflowError:  # an integer beyond the float range (TOML allows any)
+            value = math.inf
         if not math.isfinite(value) or value <= 0.0:
             raise ConfigError(f"grid {label}: values must be positive and finite, got {value!r}")
         out.append(value)
     if not out:
         raise ConfigError(f"grid {label}: needs at least one value")
+    if len(out) > MAX_AXIS_VALUES:
+        raise ConfigError(
+            f"grid {label}: {len(out)} values; the limit is {MAX_AXIS_VALUES} "
+            "(grids.MAX_AXIS_VALUES)"
+        )
     return tuple(out)
 
 
@@ -96,6 +109,11 @@ class Grid:
         else:
             _no_duplicates("k1", self.k1s)
             _no_duplicates("k2", self.k2s)
+        if len(self) > MAX_GRID_RUNS:
+            raise ConfigError(
+                f"grid {self.name}: {len(self)} runs; the limit is {MAX_GRID_RUNS} "
+                "(grids.MAX_GRID_RUNS)"
+            )
 
     @property
     def gain_pairs(self) -> list[tuple[float, float]]:
@@ -109,7 +127,8 @@ class Grid:
         return [RunSpec(r_o, k1, k2) for r_o in self.radii for k1, k2 in self.gain_pairs]
 
     def __len__(self) -> int:
-        return len(self.radii) * len(self.gain_pairs)
+        pairs = len(self.k1s) if self.paired else len(self.k1s) * len(self.k2s)
+        return len(self.radii) * pairs
 
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict (what the ``sweeps`` table stores as ``grid_json``)."""
@@ -134,7 +153,13 @@ def pole_pairs(p1: Sequence[float], p2: Sequence[float]) -> tuple[list[float], l
     k1s: list[float] = []
     k2s: list[float] = []
     seen = set()
-    for a, b in itertools.product(_values("p1", p1, "1/s"), _values("p2", p2, "1/s")):
+    poles1, poles2 = _values("p1", p1, "1/s"), _values("p2", p2, "1/s")
+    if len(poles1) * len(poles2) > MAX_GRID_RUNS:
+        raise ConfigError(
+            f"grid p1 × p2: {len(poles1) * len(poles2)} pole pairs; the limit is "
+            f"{MAX_GRID_RUNS} (grids.MAX_GRID_RUNS)"
+        )
+    for a, b in itertools.product(poles1, poles2):
         pair = (_significant(a * b), _significant(a + b))
         if pair not in seen:
             seen.add(pair)
@@ -180,7 +205,17 @@ def _axis(name: str, value: Any, source: str) -> list[float]:
                 f"{source}: grid {name}.{kind} must be [start, stop, n] with n a positive "
                 f"integer, got {args!r}"
             )
-        start, stop, n = float(args[0]), float(args[1]), int(args[2])
+        if args[2] > MAX_AXIS_VALUES:
+            raise ConfigError(
+                f"{source}: grid {name}.{kind}: {args[2]} values; the limit is "
+                f"{MAX_AXIS_VALUES} (grids.MAX_AXIS_VALUES)"
+            )
+        try:
+            start, stop, n = float(args[0]), float(args[1]), int(args[2])
+        except OverflowError:
+            raise ConfigError(
+                f"{source}: grid {name}.{kind}: {args!r} holds a number too large"
+            ) from None
         if kind == "logspace":
             if not (start > 0 and stop > 0 and math.isfinite(start) and math.isfinite(stop)):
                 raise ConfigError(
@@ -259,6 +294,8 @@ def load_grid(name_or_path: str) -> Grid:
 
 __all__ = [
     "BUILTIN",
+    "MAX_AXIS_VALUES",
+    "MAX_GRID_RUNS",
     "PAPER_GAINS",
     "PAPER_RADII",
     "Grid",

@@ -74,3 +74,87 @@ def test_run_id_depends_on_content_only():
 def test_scenario_is_frozen():
     with pytest.raises(AttributeError):
         Scenario().kp = 5.0  # type: ignore[misc]
+
+
+# --- scenarios of absurd size, and random TOML never a traceback -----------------------------
+
+import dataclasses  # noqa: E402
+import tempfile  # noqa: E402
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from toml_strategies import VALUES, toml_table  # noqa: E402
+
+from cbfsweep.config import MAX_RUN_BYTES, run_memory_bytes, scenario_from_dict  # noqa: E402
+
+FIELDS = [f.name for f in dataclasses.fields(Scenario)]
+
+
+def test_a_scenario_of_no_step_is_refused():
+    with pytest.raises(ConfigError, match="gives 0 control steps; a run needs at least 1"):
+        Scenario(t_move=1e-6, t_end=1e-6)
+
+
+@pytest.mark.parametrize("changes", [{"t_end": 1e7}, {"dt": 1e-300}, {"t_end": 1e308, "t_move": 1}])
+def test_a_scenario_too_large_to_simulate_is_refused_naming_the_limit(changes):
+    with pytest.raises(ConfigError, match=r"the limit is 1 GiB \(config.MAX_RUN_BYTES\)"):
+        Scenario(**changes)
+
+
+def test_the_memory_estimate_covers_what_the_simulator_allocates(simulator):
+    """Simulator.run's arrays of the default scenario, counted from the objects it holds."""
+    sc = simulator.scenario
+    nv = simulator.robot.nv
+    steps = sc.steps
+    reference = sum(a.nbytes for a in simulator.reference)
+    logged = 8 * steps * (3 + 5 * nv + 1) + steps  # P, V, Q, TAU, TAU_QP, GRAV, H, STATUS
+    feedforward = 8 * steps * nv
+    allocated = reference + simulator.desired_path.nbytes + logged + feedforward
+    assert allocated <= run_memory_bytes(steps, nv) <= 1.1 * allocated
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    t_end=st.floats(min_value=1e-9, max_value=1e12),
+    dt=st.floats(min_value=1e-12, max_value=0.02),
+)
+def test_an_accepted_scenario_has_a_step_and_fits_the_memory_limit(t_end: float, dt: float):
+    try:
+        sc = Scenario(t_move=t_end, t_end=t_end, dt=dt, log_dt=dt)
+    except ConfigError as exc:
+        assert "\n" not in str(exc)
+        return
+    assert sc.steps >= 1
+    assert run_memory_bytes(sc.steps, len(sc.q0)) <= MAX_RUN_BYTES
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.dictionaries(st.sampled_from([*FIELDS, "nope"]), VALUES, max_size=6))
+def test_random_scenario_values_give_a_scenario_or_a_config_error(values):
+    try:
+        scenario_from_dict(values)
+    except ConfigError as exc:
+        assert "\n" not in str(exc)
+
+
+def _load_text(text: str) -> None:
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "s.toml"
+        path.write_text(text, encoding="utf-8", errors="surrogatepass")
+        try:
+            load_scenario(path)
+        except ConfigError as exc:
+            assert "\n" not in str(exc).strip() or "malformed TOML" in str(exc)
+
+
+@settings(max_examples=300, deadline=None)
+@given(toml_table("scenario", FIELDS))
+def test_random_scenario_toml_never_gives_a_traceback(text: str):
+    _load_text(text)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.text(max_size=200))
+def test_random_text_as_a_scenario_file_never_gives_a_traceback(text: str):
+    _load_text("[scenario]\n" + text)
+    _load_text(text)

@@ -153,3 +153,69 @@ def test_grid_is_frozen_and_validated_on_construction():
         grid.name = "other"  # type: ignore[misc]
     with pytest.raises(ConfigError, match="name"):
         Grid("", (0.1,), (1,), (2,))
+
+
+# --- grids of absurd size, and random TOML never a traceback ---------------------------------
+
+import contextlib  # noqa: E402
+import tempfile  # noqa: E402
+
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+from toml_strategies import toml_table  # noqa: E402
+
+from cbfsweep.grids import _GRID_KEYS, MAX_AXIS_VALUES, MAX_GRID_RUNS  # noqa: E402
+
+
+@pytest.mark.parametrize(
+    ("table", "match"),
+    [
+        ({"r_o": {"linspace": [0.1, 0.5, 10**12]}, "k1": [1], "k2": [1]}, "MAX_AXIS_VALUES"),
+        ({"r_o": [0.1], "k1": {"logspace": [1, 100, 10**30]}, "k2": [1]}, "MAX_AXIS_VALUES"),
+        (
+            {
+                "r_o": {"linspace": [0.1, 0.5, 100]},
+                "k1": {"linspace": [1, 9, 200]},
+                "k2": {"linspace": [1, 9, 200]},
+            },
+            "MAX_GRID_RUNS",
+        ),
+        (
+            {"r_o": [0.1], "p1": {"linspace": [1, 9, 2000]}, "p2": {"linspace": [1, 9, 2000]}},
+            "MAX_GRID_RUNS",
+        ),
+        ({"r_o": [10**400], "k1": [1], "k2": [1]}, "positive and finite"),
+        ({"r_o": {"linspace": [10**400, 1, 3]}, "k1": [1], "k2": [1]}, "too large"),
+    ],
+)
+def test_a_grid_of_absurd_size_is_refused_naming_the_limit(table, match):
+    with pytest.raises(ConfigError, match=match):
+        grid_from_dict(table, name="huge")
+
+
+def test_the_limits_leave_room_for_real_grids():
+    assert len(BUILTIN["paper"]) < MAX_GRID_RUNS and len(PAPER_GAINS) < MAX_AXIS_VALUES
+
+
+@settings(max_examples=300, deadline=None)
+@given(toml_table("grid", list(_GRID_KEYS)))
+def test_random_grid_toml_gives_a_grid_or_one_config_error(text: str):
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "g.toml"
+        path.write_text(text, encoding="utf-8", errors="surrogatepass")
+        try:
+            grid = load_grid(str(path))
+        except ConfigError as exc:
+            assert "\n" not in str(exc)
+        else:
+            assert 1 <= len(grid) <= MAX_GRID_RUNS
+
+
+@settings(max_examples=150, deadline=None)
+@given(st.text(max_size=200))
+def test_random_text_as_a_grid_file_never_gives_a_traceback(text: str):
+    with tempfile.TemporaryDirectory() as folder:
+        path = Path(folder) / "g.toml"
+        path.write_text(text, encoding="utf-8", errors="surrogatepass")
+        with contextlib.suppress(ConfigError):
+            load_grid(str(path))
