@@ -332,7 +332,7 @@ def _fit(estimator: Any, X: Array, y: Array) -> Any:
 def package_versions() -> dict[str, str]:
     """Versions of the packages a model file depends on."""
     out = {"python": platform.python_version(), "cbfsweep": __version__}
-    for name in ("numpy", "scipy", "scikit-learn", "pandas", "skops"):
+    for name in ("numpy", "scipy", "scikit-learn", "pandas", "joblib", "skops"):
         try:
             out[name] = importlib.metadata.version(name)
         except importlib.metadata.PackageNotFoundError:
