@@ -33,7 +33,9 @@ GRID ?= paper
 OUT = results/$(GRID)
 DB = results/$(GRID).sqlite
 TABLE = $(OUT)/top5.csv
-MODEL = $(OUT)/gains.joblib
+MODEL = $(OUT)/gains.skops
+MODEL_GP = $(OUT)/gains_gp.skops
+MODEL_INTERP = $(OUT)/gains_interp.skops
 VALIDATION = $(OUT)/validation.json
 SEARCH = $(OUT)/search
 REPORT = reports/$(GRID)
@@ -70,8 +72,10 @@ dataset: $(STAMP)
 	$(CBF) dataset --db $(DB) --top-k 5 --out $(TABLE)
 
 train: $(STAMP)
-	@echo "== train the gain network"
-	$(CBF) train --dataset $(TABLE) --out $(MODEL) --db $(DB)
+	@echo "== train the gain network (the paper's MLP) and the two it is compared with (GP, interp)"
+	$(CBF) train --dataset $(TABLE) --out $(MODEL) --db $(DB) --model mlp
+	$(CBF) train --dataset $(TABLE) --out $(MODEL_GP) --db $(DB) --model gp
+	$(CBF) train --dataset $(TABLE) --out $(MODEL_INTERP) --db $(DB) --model interp
 
 validate: $(STAMP)
 	@echo "== validate the network at held-out radii $(VALIDATE_RADII)"
@@ -86,7 +90,8 @@ search-compare: $(STAMP)
 
 report: $(STAMP)
 	@echo "== report"
-	$(CBF) report --db $(DB) --out $(REPORT) --model $(MODEL) --validation $(VALIDATION) \
+	$(CBF) report --db $(DB) --out $(REPORT) --model $(MODEL) --model $(MODEL_GP) \
+		--model $(MODEL_INTERP) --validation $(VALIDATION) \
 		--predicted-radii $(PREDICTED_RADII) --search $(SEARCH)/search_compare.csv \
 		--search-plot $(SEARCH)/search_compare.png
 
