@@ -93,7 +93,7 @@ def run_time(simulator: Simulator) -> tuple[float, float]:
 
 
 def per_call_us(robot: Robot, states: list[tuple[Array, Array]]) -> dict[str, float]:
-    """Median µs of single Pinocchio calls repeated on one state (how NOTES.md measured them)."""
+    """Median µs of single Pinocchio calls repeated on one state."""
     model, data, frame_id = robot.model, robot.model.createData(), robot.frame_id
     q, v = states[len(states) // 2]
     world = pin.LOCAL_WORLD_ALIGNED
@@ -216,7 +216,6 @@ def main(argv: list[str] | None = None) -> int:
         f"(min {min(run_cpu):.3f})   target < {TARGET_RUN_S:g} s: {verdict}"
     )
     print("\nsingle Pinocchio calls repeated on one state, median CPU µs")
-    print("(NOTES.md, measured the same way elsewhere: computeAllTerms 2.6, computeMinverse 1.2)")
     for name, value in per_call_us(robot, states).items():
         print(f"  {name:<18s} {value:5.2f}")
     print(f"\nload average at the end: {os.getloadavg()[0]:.2f}")
