@@ -132,8 +132,11 @@ def sweep(grid: str, db: Path, jobs: int) -> dict[str, Any]:
         raise SystemExit(f"{' '.join(command)} failed with exit code {process.returncode}")
     summary = json.loads(out)
     n = summary["simulated"]
-    sqlite_bytes = _size(db) + sum(_size(p) for p in db.parent.glob(db.name + "-*"))
-    parquet_bytes = _size(db.with_suffix(".parquet"))
+    from cbfsweep.store import trajectory_dir
+
+    sidecars = [p for p in db.parent.glob(db.name + "-*") if p.is_file()]  # -wal, -shm
+    sqlite_bytes = _size(db) + sum(_size(p) for p in sidecars)
+    parquet_bytes = _size(trajectory_dir(db))
     return {
         "grid": grid,
         "jobs": jobs,

@@ -1,9 +1,10 @@
 """The results database: one SQLite file plus a folder of per-run Parquet trajectories.
 
 ``results/paper.sqlite`` holds the tables of ``sql/schema.sql`` (the single source of truth);
-``results/paper.parquet/<run_id>.parquet`` holds each run's trajectory. This is the only module
-that touches files of results. Layout, columns, units and resume semantics:
-``docs/results.md``.
+``results/paper.sqlite-trajectories/<run_id>.parquet`` holds each run's trajectory (a database
+made before the folder was named in ``meta``: ``results/paper.parquet/``). This is the only
+module that touches files of results. Layout, columns, units, writers, readers and resume
+semantics: ``docs/results.md``.
 
 Invariants:
 - a row in ``runs`` always has its trajectory file (except status ``failed``, which has
@@ -95,7 +96,9 @@ _UPSERT_RUN = (
 _SQLITE_HEADER = b"SQLite format 3\x00"
 #: Endings of the files SQLite keeps beside a database: a database of such a name would be
 #: taken for (and overwritten as) another database's file.
-RESERVED_SUFFIXES = ("-wal", "-shm", "-journal", ".lock")
+RESERVED_SUFFIXES = ("-wal", "-shm", "-journal", ".lock", "-trajectories")
+#: ``meta`` key naming the trajectory folder (``{name}`` = the database's file name).
+TRAJECTORY_DIR_KEY = "trajectory_dir"
 _QUERY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
 _CHUNK = 500
 
@@ -213,21 +216,21 @@ def expected_schema_version() -> str:
 
 
 @functools.cache
-def _schema_facts() -> tuple[str, tuple[str, ...]]:
-    """``schema_version`` and the tables and indexes that ``sql/schema.sql`` creates."""
+def _schema_facts() -> tuple[str, tuple[str, ...], dict[str, str]]:
+    """``schema_version``, the tables and indexes and the ``meta`` rows that
+    ``sql/schema.sql`` creates."""
     memory = sqlite3.connect(":memory:")
     try:
         memory.executescript(schema_sql())
-        (version,) = memory.execute(
-            "SELECT value FROM meta WHERE key = 'schema_version'"
-        ).fetchone()
+        meta = dict(memory.execute("SELECT key, value FROM meta").fetchall())
+        version = meta["schema_version"]
         names = memory.execute(
             "SELECT name FROM sqlite_master WHERE type IN ('table', 'index') "
             "AND name NOT LIKE 'sqlite_%' ORDER BY name"
         ).fetchall()
     finally:
         memory.close()
-    return str(version), tuple(n for (n,) in names)
+    return str(version), tuple(n for (n,) in names), meta
 
 
 def sqlite_reason(exc: sqlite3.Error) -> str:
@@ -269,8 +272,47 @@ def query_sql(name: str) -> str:
 
 
 def trajectory_dir(db_path: Path | str) -> Path:
-    """The Parquet folder beside a database: ``x/paper.sqlite`` -> ``x/paper.parquet``."""
-    return Path(db_path).with_suffix(".parquet")
+    """The Parquet folder of a database, as :attr:`Store.trajectory_dir` finds it.
+
+    ``x/paper.sqlite`` -> ``x/paper.sqlite-trajectories`` for a database that names it in
+    ``meta`` (every database made by this version) and for a path with no database yet;
+    ``x/paper.parquet`` for one made by an earlier version (no ``meta`` row).
+    """
+    path = Path(db_path)
+    if path.is_file():
+        try:
+            with Store.open(path, read_only=True) as store:
+                return store.trajectory_dir
+        except StoreError:
+            pass  # not a cbfsweep database: it has no folder; name the one it would get
+    return _trajectory_folder(path, _schema_facts()[2])
+
+
+def _trajectory_folder(path: Path, meta: Mapping[str, str]) -> Path:
+    """The folder ``meta`` names for the database at ``path`` (``{name}`` = its file name).
+
+    Without the key (a database of an earlier version) the folder is the one that version
+    used, the database's name with the suffix ``.parquet``. The folder's name derives from the
+    full file name, so ``x.sqlite`` and ``x.db`` never share one, and is never the database.
+    """
+    template = meta.get(TRAJECTORY_DIR_KEY)
+    if template is None:
+        folder = path.with_suffix(".parquet")
+    else:
+        name = template.replace("{name}", path.name)
+        if not name or "/" in name or "\x00" in name or name in (".", "..", path.name):
+            raise StoreError(
+                f"{path}: {_DAMAGED} (meta {TRAJECTORY_DIR_KEY} = {template!r} "
+                "is not a folder name beside it)"
+            )
+        folder = path.with_name(name)
+    if folder == path:
+        raise StoreError(
+            f"{path}: this database, made by an earlier cbfsweep, would keep its trajectories "
+            f"in a folder of its own name; rename it (e.g. to {path.stem}.sqlite) and its "
+            f"folder, if any, together"
+        )
+    return folder
 
 
 def sqlite_uri(path: Path | str, **params: str) -> str:
@@ -336,7 +378,7 @@ def _check_database(connection: sqlite3.Connection, path: Path) -> dict[str, str
             f"{path}: an SQLite database but not a cbfsweep results database "
             f"(meta application_id {rows.get('application_id')!r}, expected {APPLICATION_ID!r})"
         )
-    expected, objects = _schema_facts()
+    expected, objects, _ = _schema_facts()
     if rows.get("schema_version") != expected:
         raise StoreError(
             f"{path}: cbfsweep database of schema version {rows.get('schema_version')}, but this "
@@ -528,8 +570,12 @@ class Store:
     Args:
         path: The SQLite file.
         connection: Its connection (autocommit; batches use explicit transactions).
+        meta: The ``meta`` rows (read from ``connection`` if None).
         read_only: Opened for reading only (writes are refused).
         lock: The write lock this store holds (None when read-only); released by ``close``.
+
+    Attributes:
+        trajectory_dir: The folder of the Parquet trajectories, as ``meta`` names it.
     """
 
     def __init__(
@@ -537,6 +583,7 @@ class Store:
         path: Path,
         connection: sqlite3.Connection,
         *,
+        meta: Mapping[str, str] | None = None,
         read_only: bool = False,
         lock: WriteLock | None = None,
     ) -> None:
@@ -544,7 +591,10 @@ class Store:
         self.connection = connection
         self.read_only = read_only
         self._lock = lock
-        self.trajectory_dir = trajectory_dir(path)
+        if meta is None:
+            with _sqlite_errors(f"{path}: reading meta failed"):
+                meta = dict(connection.execute("SELECT key, value FROM meta").fetchall())
+        self.trajectory_dir = _trajectory_folder(path, meta)
 
     # -- opening ---------------------------------------------------------------------------
 
@@ -583,16 +633,16 @@ class Store:
         except sqlite3.Error as exc:
             raise StoreError(f"{path}: cannot open: {sqlite_reason(exc)}") from None
         try:
-            _check_database(connection, path)
+            meta = _check_database(connection, path)
             with _sqlite_errors(f"{path}: cannot open for writing"):
                 connection.execute("PRAGMA foreign_keys = ON")
                 connection.execute("PRAGMA journal_mode = WAL")
                 connection.execute("PRAGMA synchronous = NORMAL")
+            store = cls(path, connection, meta=meta, lock=lock)
         except BaseException:
             connection.close()
             raise
         logger.debug("opened %s for writing", path)
-        store = cls(path, connection, lock=lock)
         store._remove_stale_temporaries()
         return store
 
@@ -618,12 +668,13 @@ class Store:
                     raise _refusal(path, exc) from None
                 connection.close()
                 connection = _connect_immutable(path)
-            _check_database(connection, path)
+            meta = _check_database(connection, path)
+            store = cls(path, connection, meta=meta, read_only=True)
         except BaseException:
             connection.close()
             raise
         logger.debug("opened %s read-only", path)
-        return cls(path, connection, read_only=True)
+        return store
 
     @classmethod
     def create_or_open(cls, path: Path | str) -> Store:
@@ -1093,6 +1144,7 @@ __all__ = [
     "RESERVED_SUFFIXES",
     "RUN_COLUMNS",
     "STATUSES",
+    "TRAJECTORY_DIR_KEY",
     "TRAJECTORY_UNITS",
     "RunRecord",
     "Store",

@@ -9,6 +9,11 @@ CREATE TABLE meta (
 );
 INSERT INTO meta (key, value) VALUES ('application_id', 'cbfsweep');
 INSERT INTO meta (key, value) VALUES ('schema_version', '1');
+-- The folder of the Parquet trajectories beside the database ({name} = the database's file
+-- name, so x.sqlite and x.db never share one). A database without this row (made before it
+-- existed) uses the database's name with the suffix .parquet; the row adds no table, so the
+-- schema version is unchanged.
+INSERT INTO meta (key, value) VALUES ('trajectory_dir', '{name}-trajectories');
 
 -- Every scenario a run was simulated with, by content hash (config.scenario_hash).
 CREATE TABLE scenarios (

@@ -92,7 +92,12 @@ def sweep(store: Store) -> int:
 
 def test_new_database_has_the_schema_meta_and_wal(store: Store):
     meta = dict(store.connection.execute("SELECT key, value FROM meta").fetchall())
-    assert meta == {"application_id": "cbfsweep", "schema_version": expected_schema_version()}
+    assert meta == {
+        "application_id": "cbfsweep",
+        "schema_version": expected_schema_version(),
+        "trajectory_dir": "{name}-trajectories",
+    }
+    assert store.trajectory_dir == store.path.with_name("db.sqlite-trajectories")
     assert store.connection.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
     tables = {r[0] for r in store.connection.execute("SELECT name FROM sqlite_master")}
     assert {"meta", "scenarios", "sweeps", "runs", "sweep_runs", "scores"} <= tables
@@ -201,8 +206,11 @@ def test_export_runs_and_trajectory(store: Store, tmp_path: Path):
         store.export_runs(tmp_path / "runs.xlsx")
 
 
-def test_parquet_folder_is_beside_the_database():
-    assert trajectory_dir("results/paper.sqlite") == Path("results/paper.parquet")
+def test_parquet_folder_is_beside_the_database(tmp_path: Path):
+    assert trajectory_dir("results/paper.sqlite") == Path("results/paper.sqlite-trajectories")
+    db = tmp_path / "paper.sqlite"
+    Store.create_or_open(db).close()
+    assert trajectory_dir(db) == tmp_path / "paper.sqlite-trajectories"
 
 
 def test_open_refuses_a_missing_file_and_does_not_create_it(tmp_path: Path):

@@ -25,7 +25,14 @@ from cbfsweep.cli import app
 from cbfsweep.config import RunSpec, Scenario, run_id, scenario_hash
 from cbfsweep.exceptions import StoreError
 from cbfsweep.simulate import TRAJECTORY_COLUMNS, Metrics
-from cbfsweep.store import RESERVED_SUFFIXES, RunRecord, Store, lock_path, transaction
+from cbfsweep.store import (
+    RESERVED_SUFFIXES,
+    RunRecord,
+    Store,
+    lock_path,
+    trajectory_dir,
+    transaction,
+)
 
 SCENARIO = Scenario(t_end=3.0, t_move=2.5)
 METRICS = Metrics(
@@ -408,3 +415,54 @@ def test_changes_only_in_the_wal_of_a_read_only_folder_are_refused_not_hidden(
     immutable(copy / db.name, copy / f"{db.name}-wal", copy)
     with pytest.raises(StoreError, match="holds changes not yet in the database file"):
         Store.open(copy / db.name, read_only=True)
+
+
+# --- the trajectory folder ----------------------------------------------------------------------
+
+
+def _write_one(db: Path) -> Path:
+    """Create ``db`` (or open it), store one run; the folder its trajectory went to."""
+    with Store.create_or_open(db) as store:
+        sweep_id = store.begin_sweep(
+            grid_name="t",
+            grid_json="{}",
+            scenario=Scenario(),
+            solver="closed-form",
+            n_runs=1,
+            backend="loky",
+            jobs=1,
+            packages={},
+            git_revision=None,
+            machine={},
+        )
+        record = _records(1)[0]
+        store.write_results([record], sweep_id)
+        assert store.trajectory_path(record.run_id).is_file()
+        return store.trajectory_dir
+
+
+def test_two_databases_never_share_a_trajectory_folder(tmp_path: Path):
+    names = ["x.sqlite", "x.db", "x", "x.parquet", "x.sqlite.bak"]
+    folders = {name: _write_one(tmp_path / name) for name in names}
+    assert len(set(folders.values())) == len(names)
+    for name, folder in folders.items():
+        assert folder == tmp_path / f"{name}-trajectories" == trajectory_dir(tmp_path / name)
+        assert folder != tmp_path / name and (tmp_path / name).is_file()
+        with Store.open(tmp_path / name, read_only=True) as store:
+            assert len(store.runs_frame()) == 1 and store.trajectory_dir == folder
+    with pytest.raises(StoreError, match="must not end with '-trajectories'"):
+        Store.create_or_open(tmp_path / "y.sqlite-trajectories")
+
+
+def test_a_database_of_the_previous_version_keeps_its_parquet_folder(tmp_path: Path):
+    db = tmp_path / "old.sqlite"
+    Store.create_or_open(db).close()
+    with sqlite3.connect(db) as connection:  # as the previous version made it
+        connection.execute("DELETE FROM meta WHERE key = 'trajectory_dir'")
+    connection.close()
+    assert _write_one(db) == tmp_path / "old.parquet" == trajectory_dir(db)
+    assert not (tmp_path / "old.sqlite-trajectories").exists()
+    legacy = tmp_path / "x.parquet"  # the previous version's clash: folder == database
+    shutil.copy(db, legacy)
+    with pytest.raises(StoreError, match="a folder of its own name"):
+        Store.open(legacy)

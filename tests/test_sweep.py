@@ -28,7 +28,7 @@ from cbfsweep.config import RunSpec, Scenario
 from cbfsweep.grids import BUILTIN
 from cbfsweep.robot import ur10_urdf_path
 from cbfsweep.simulate import Simulator
-from cbfsweep.store import Store
+from cbfsweep.store import Store, trajectory_dir
 from cbfsweep.sweep import SweepProgress, effective_jobs, evaluate
 
 pytestmark = pytest.mark.slow
@@ -55,7 +55,7 @@ def rows_equal(a: list[dict[str, Any]], b: list[dict[str, Any]]) -> bool:
 
 
 def snapshot(db: Path) -> tuple[bytes, list[str]]:
-    folder = db.with_suffix(".parquet")
+    folder = trajectory_dir(db)
     files = sorted(p.name for p in folder.iterdir()) if folder.exists() else []
     return db.read_bytes(), files
 
@@ -213,7 +213,7 @@ def test_resume_after_kill_9_gives_the_uninterrupted_result(reference: Path, tmp
             pd.testing.assert_frame_equal(resumed.trajectory(run_id), whole.trajectory(run_id))
         sweeps = resumed.sweeps_frame()
         assert len(sweeps) == 1 and sweeps.loc[0, "finished_at"] is not None
-    names = [p.name for p in db.with_suffix(".parquet").iterdir()]
+    names = [p.name for p in trajectory_dir(db).iterdir()]
     assert sorted(names) == sorted(f"{r}.parquet" for r in expected["run_id"])
 
 
@@ -400,7 +400,7 @@ def test_invalid_input_is_refused_before_any_run_db_untouched(reference: Path, t
             assert len(lines) == 1 and message in lines[0], (args, lines)
             assert "Traceback" not in result.output
     assert snapshot(reference) == before
-    assert not fresh.exists() and not fresh.with_suffix(".parquet").exists()
+    assert not fresh.exists() and not trajectory_dir(fresh).exists()
 
 
 def test_foreign_and_wrong_schema_databases_are_refused(tmp_path: Path):

@@ -54,7 +54,7 @@ DEFAULT_DB = Path("results/paper.sqlite")
 EXIT_INTERRUPTED = 130
 
 DbOption = Annotated[
-    Path, typer.Option("--db", help="Results database (SQLite; trajectories in DB.parquet/).")
+    Path, typer.Option("--db", help="Results database (SQLite; trajectories in DB-trajectories/).")
 ]
 
 
