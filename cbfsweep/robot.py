@@ -7,7 +7,12 @@ LOCAL_WORLD_ALIGNED frame, i.e. world axes at the end-effector point.
 from __future__ import annotations
 
 import logging
+import os
+import sys
 import sysconfig
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -48,6 +53,40 @@ def ur10_urdf_path() -> Path:
     )
 
 
+@contextmanager
+def _native_stderr_captured() -> Iterator[list[str]]:
+    """Send what native code writes to file descriptor 2 into a list, not the terminal.
+
+    urdfdom (through Pinocchio) prints its parse errors with ``std::cerr``, below Python's
+    ``sys.stderr``, so they would stand before the CLI's one error line. Descriptor 2 points at
+    an anonymous temporary file (not a pipe, which a long message could fill) while the block
+    runs; the list holds the captured text afterwards, and descriptor 2 is restored in any case.
+    """
+    captured: list[str] = []
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with tempfile.TemporaryFile() as sink:
+            os.dup2(sink.fileno(), 2)
+            try:
+                yield captured
+            finally:
+                os.dup2(saved, 2)
+                sink.seek(0)
+                captured.append(sink.read().decode("utf-8", errors="replace"))
+    finally:
+        os.close(saved)
+
+
+def _first_error(native: str) -> str:
+    """The first message line urdfdom printed (``Error:   Joint [j] is ...``), or ""."""
+    for line in native.splitlines():
+        text = line.strip()
+        if text and not text.startswith("at line"):
+            return text.removeprefix("Error:").strip()
+    return ""
+
+
 @dataclass(frozen=True)
 class Limits:
     """URDF limits, shape (nv,): velocity [rad/s] and effort [N·m]."""
@@ -69,10 +108,19 @@ class Robot:
         path = Path(scenario.urdf) if scenario.urdf else ur10_urdf_path()
         if not path.is_file():
             raise ConfigError(f"urdf: no such file {path}")
-        try:
-            self.model: pin.Model = pin.buildModelFromUrdf(str(path))
-        except (RuntimeError, ValueError) as exc:
-            raise ConfigError(f"urdf: cannot load {path}: {exc}") from None
+        with _native_stderr_captured() as native:
+            try:
+                self.model: pin.Model = pin.buildModelFromUrdf(str(path))
+                failure = None
+            except (RuntimeError, ValueError) as exc:
+                failure = str(exc)
+        if native[0].strip():
+            logger.debug("urdfdom on %s: %s", path, native[0].strip())
+        if failure is not None:
+            detail = _first_error(native[0])
+            raise ConfigError(
+                f"urdf: cannot load {path}: {failure}" + (f" (urdfdom: {detail})" if detail else "")
+            )
         self.urdf_path = path
         if not self.model.existFrame(scenario.frame):
             names = [f.name for f in self.model.frames if f.name != "universe"]

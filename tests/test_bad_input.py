@@ -10,7 +10,10 @@ from __future__ import annotations
 import contextlib
 import inspect
 import io
+import json
 import math
+import os
+import subprocess
 import sys
 import typing
 from collections.abc import Iterator
@@ -318,3 +321,75 @@ def test_check_output_path_either_accepts_a_writable_name_or_raises_config_error
             assert list(Path(folder).iterdir()) == []
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_bytes(b"x")
+
+
+# --- one stderr line: urdfdom's own messages and Python warnings do not precede it -----------
+
+CONSOLE_SCRIPT = Path(sys.executable).with_name("cbfsweep")
+URDFS = {
+    # urdfdom prints "Error: Joint [j] is of type REVOLUTE but it does not specify limits" and
+    # "Error: joint xml is not initialized correctly", each with an "at line ..." line
+    "no_limits": '<robot name="x"><link name="a"/><link name="b"/><joint name="j" '
+    'type="revolute"><parent link="a"/><child link="b"/></joint></robot>',
+    # urdfdom prints "Error: Error=XML_ERROR_PARSING_TEXT ..."
+    "not_xml": "not xml at all",
+}
+
+
+def _console_script(args: list[str], cwd: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [str(CONSOLE_SCRIPT), *args],
+        capture_output=True,
+        text=True,
+        check=False,
+        cwd=cwd,
+        timeout=120,
+        env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )
+
+
+@pytest.mark.parametrize("kind", sorted(URDFS))
+def test_a_urdf_that_urdfdom_complains_about_gives_exactly_one_stderr_line(
+    tmp_path: Path, kind: str
+):
+    urdf = tmp_path / f"{kind}.urdf"
+    urdf.write_text(URDFS[kind])
+    scenario = tmp_path / "scenario.toml"
+    scenario.write_text(f"[scenario]\nurdf = {json.dumps(str(urdf))}\n")
+    proc = _console_script(["simulate", "--scenario", str(scenario)], tmp_path)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.splitlines()
+    assert len(lines) == 1, proc.stderr
+    assert lines[0].startswith("cbfsweep: error: urdf: cannot load") and "urdfdom:" in lines[0]
+    assert proc.stdout == ""
+
+
+def test_a_python_warning_before_an_error_is_not_an_extra_stderr_line(tmp_path: Path):
+    """numpy warns (overflow in linspace) before the grid is refused; --verbose shows it."""
+    grid = tmp_path / "g.toml"
+    grid.write_text("[grid]\nr_o = {linspace = [1e308, -1e308, 3]}\nk1 = [1]\nk2 = [1]\n")
+    args = ["run", "--grid", str(grid), "--db", str(tmp_path / "x.sqlite")]
+    proc = _console_script(args, tmp_path)
+    assert proc.returncode == 2
+    assert proc.stderr.splitlines() == [
+        f"cbfsweep: error: {grid}: grid r_o [m]: values must be positive and finite, got nan"
+    ]
+    verbose = _console_script([*args, "--verbose"], tmp_path)
+    assert "RuntimeWarning" in verbose.stderr
+    assert not (tmp_path / "x.sqlite").exists()
+
+
+def test_native_stderr_is_captured_during_loading_and_restored_after(
+    tmp_path: Path, capfd: pytest.CaptureFixture[str]
+):
+    from cbfsweep.config import Scenario
+    from cbfsweep.exceptions import ConfigError
+    from cbfsweep.robot import Robot
+
+    urdf = tmp_path / "bad.urdf"
+    urdf.write_text(URDFS["no_limits"])
+    capfd.readouterr()
+    with pytest.raises(ConfigError, match="does not specify limits"):
+        Robot(Scenario(urdf=str(urdf)))
+    os.write(2, b"fd 2 works again\n")
+    assert capfd.readouterr().err == "fd 2 works again\n"

@@ -59,6 +59,11 @@ def strict_float(text: str | float) -> float:
     return value
 
 
+def _printable(text: str) -> str:
+    """``text`` with control characters escaped (``\\n``), so a message stays one line."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in text)
+
+
 def check_output_path(path: Path, suffixes: Sequence[str] = (), *, option: str) -> Path:
     """Refuse an output file that cannot be written, before any work; write nothing.
 
@@ -79,8 +84,7 @@ def check_output_path(path: Path, suffixes: Sequence[str] = (), *, option: str) 
     Raises:
         ConfigError: One line naming the option, the path and what is wrong.
     """
-    shown = "".join(c if c.isprintable() else repr(c)[1:-1] for c in str(path))
-    label = f"{option} {shown}"
+    label = f"{option} {_printable(str(path))}"
     where = "there"
     try:
         if path.is_dir():
@@ -90,14 +94,14 @@ def check_output_path(path: Path, suffixes: Sequence[str] = (), *, option: str) 
         if suffixes and path.suffix.lower() not in suffixes:
             raise ConfigError(
                 f"{label}: the file name must end in {' or '.join(suffixes)}, got "
-                f"{path.suffix or 'no suffix'}"
+                f"{_printable(path.suffix) or 'no suffix'}"
             )
         folder = path.absolute().parent
         while not folder.exists() and not folder.is_symlink() and folder != folder.parent:
             folder = folder.parent
         if not folder.is_dir():
-            raise ConfigError(f"{label}: {folder} is not a folder")
-        where = f"in {folder}"
+            raise ConfigError(f"{label}: {_printable(str(folder))} is not a folder")
+        where = f"in {_printable(str(folder))}"
         with tempfile.TemporaryFile(dir=folder):
             pass
         longest = os.pathconf(folder, "PC_NAME_MAX")
@@ -115,13 +119,24 @@ VerboseOption = Annotated[bool, typer.Option("--verbose", "-v", help="Debug logg
 
 
 def configure_logging(verbose: bool) -> None:
-    """Log warnings (or debug with ``verbose``) of cbfsweep to stderr."""
+    """Log warnings (or debug with ``verbose``) of cbfsweep to stderr.
+
+    Python warnings (``warnings.warn`` of numpy, pandas, scikit-learn, ...) go through logging
+    too, as the ``py.warnings`` logger, shown only with ``verbose``: without it, a library's
+    warning would stand as an extra stderr line before the one ``cbfsweep: error:`` line.
+    """
+    handler = RichHandler(console=err_console, show_time=False, show_path=False)
     logger = logging.getLogger("cbfsweep")
     logger.handlers.clear()
-    handler = RichHandler(console=err_console, show_time=False, show_path=False)
     logger.addHandler(handler)
     logger.setLevel(logging.DEBUG if verbose else logging.WARNING)
     logger.propagate = False
+    logging.captureWarnings(True)
+    warnings_logger = logging.getLogger("py.warnings")
+    warnings_logger.handlers.clear()
+    warnings_logger.addHandler(handler)
+    warnings_logger.setLevel(logging.WARNING if verbose else logging.CRITICAL)
+    warnings_logger.propagate = False
 
 
 @contextmanager
