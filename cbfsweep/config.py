@@ -228,10 +228,25 @@ def scenario_from_dict(values: dict[str, Any], *, source: str = "scenario") -> S
         raise ConfigError(f"{source}: {exc}") from None
 
 
+#: Largest TOML file read [bytes]: scenarios and grids are a few hundred bytes.
+MAX_TOML_BYTES = 1 << 20
+
+
 def read_toml(path: Path | str) -> dict[str, Any]:
-    """Read a TOML file, turning every failure into a one-line :class:`ConfigError`."""
+    """Read a TOML file, turning every failure into a one-line :class:`ConfigError`.
+
+    Only a regular file of at most :data:`MAX_TOML_BYTES` is read (``/dev/zero`` or a FIFO
+    would never end).
+    """
     path = Path(path)
     try:
+        if path.exists() and not path.is_file():
+            raise ConfigError(f"{path}: not a regular file")
+        size = path.stat().st_size
+        if size > MAX_TOML_BYTES:
+            raise ConfigError(
+                f"{path}: {size} bytes; a TOML file may have {MAX_TOML_BYTES} (MAX_TOML_BYTES)"
+            )
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise ConfigError(f"{path}: no such file") from None
@@ -241,6 +256,8 @@ def read_toml(path: Path | str) -> dict[str, Any]:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{path}: malformed TOML: {exc}") from None
+    except RecursionError:  # tomllib recurses into nested arrays and inline tables
+        raise ConfigError(f"{path}: malformed TOML: nested too deeply") from None
 
 
 def load_scenario(path: Path | str | None) -> Scenario:

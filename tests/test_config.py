@@ -158,3 +158,18 @@ def test_random_scenario_toml_never_gives_a_traceback(text: str):
 def test_random_text_as_a_scenario_file_never_gives_a_traceback(text: str):
     _load_text("[scenario]\n" + text)
     _load_text(text)
+
+
+def test_a_toml_path_that_is_not_a_small_regular_file_is_refused(tmp_path: Path):
+    with pytest.raises(ConfigError, match="not a regular file"):
+        load_scenario("/dev/zero")  # reading it would never end
+    with pytest.raises(ConfigError, match="not a regular file"):
+        load_scenario(tmp_path)
+    big = tmp_path / "big.toml"
+    big.write_text("[scenario]\n" + "# padding\n" * 200_000)
+    with pytest.raises(ConfigError, match="MAX_TOML_BYTES"):
+        load_scenario(big)
+    deep = tmp_path / "deep.toml"
+    deep.write_text("[scenario]\nq0 = " + "[" * 50_000 + "]" * 50_000 + "\n")
+    with pytest.raises(ConfigError, match="nested too deeply"):
+        load_scenario(deep)
