@@ -7,6 +7,9 @@ import json
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_bad_input import run_main
 from test_search_oracle import GAINS, RADII, write_sweep
 from typer.testing import CliRunner
 
@@ -236,3 +239,43 @@ def test_compare_search_writes_under_results_by_default(
         "search_compare.png",
     ]
     assert not (tmp_path / "docs").exists()
+
+
+@settings(
+    max_examples=60, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    r_o=st.one_of(
+        st.sampled_from(["0.2", "0.3", "0.25", "2.5", "-1", "0", "nan", "0_2", "1e999"]),
+        st.text(max_size=5),
+    ),
+    strategy=st.sampled_from(["greedy", "random", "nope", ""]),
+    budget=st.one_of(st.none(), st.integers(min_value=-3, max_value=12), st.just(10**30)),
+    gamma=st.one_of(st.none(), st.sampled_from(["2", "0", "-1", "inf", "1e-300"])),
+    seed=st.one_of(st.none(), st.integers(min_value=-2, max_value=3), st.just(2**40)),
+    effort=st.sampled_from([None, "ctrl_effort", "ctrl_effort_dyn", "joules"]),
+)
+def test_any_search_options_give_an_answer_or_one_error_line_and_change_nothing(
+    db: Path, r_o, strategy, budget, gamma, seed, effort
+) -> None:
+    before = _tree_digest(db.parent)
+    args = ["search", "--db", str(db), "--oracle", "--json", f"--r-o={r_o}"]
+    args += [f"--strategy={strategy}"]
+    for flag, value in (
+        ("--budget", budget),
+        ("--gamma", gamma),
+        ("--seed", seed),
+        ("--effort", effort),
+    ):
+        if value is not None:
+            args.append(f"{flag}={value}")
+    code, out, err = run_main(args)
+    assert code in (0, 1, 2), (code, err)
+    if code == 2:
+        lines = err.splitlines()
+        assert len(lines) == 1 and lines[0].startswith("cbfsweep: error: "), err
+        assert out == ""
+    else:
+        payload = json.loads(out)
+        assert payload["found_good"] is (code == 0)
+    assert _tree_digest(db.parent) == before
