@@ -393,3 +393,10 @@ def test_native_stderr_is_captured_during_loading_and_restored_after(
         Robot(Scenario(urdf=str(urdf)))
     os.write(2, b"fd 2 works again\n")
     assert capfd.readouterr().err == "fd 2 works again\n"
+
+
+def test_export_out_refuses_a_path_it_cannot_write_before_opening_the_database(tmp_path: Path):
+    db = tmp_path / "none.sqlite"  # the path is refused first: no "no such database"
+    for path, message in _bad_outputs(tmp_path, ".csv"):
+        code, _, err = run_main(["export", "--db", str(db), "--out", path])
+        assert_one_error_line(code, err, "--out", message)

@@ -28,7 +28,7 @@ from ..cbf import AUTO
 from ..config import Scenario, load_scenario, read_toml, scenario_hash
 from ..exceptions import ConfigError
 from ..grids import BUILTIN, Grid, load_grid
-from ..store import STATUSES, Store
+from ..store import EXPORT_FORMATS, STATUSES, Store
 from ..sweep import (
     BACKENDS,
     SweepProgress,
@@ -42,6 +42,7 @@ from .common import (
     MAX_COUNT,
     MAX_ROW_ID,
     VerboseOption,
+    check_output_path,
     cli_errors,
     configure_logging,
     console,
@@ -318,6 +319,7 @@ def export_command(
     with cli_errors():
         if run_id is not None and (r_o is not None or status is not None or sweep is not None):
             raise ConfigError("--run-id exports one trajectory; --r-o/--status/--sweep filter runs")
+        check_output_path(out, EXPORT_FORMATS, option="--out")
         with Store.open(db, read_only=True) as store:
             if run_id is not None:
                 n = store.export_trajectory(run_id, out)
