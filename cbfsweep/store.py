@@ -9,10 +9,13 @@ semantics: ``docs/results.md``.
 Invariants:
 - a row in ``runs`` always has its trajectory file (except status ``failed``, which has
   none): the file is written under a temporary name, synced and renamed before the row's
-  transaction commits;
-- a run_id is stored at most once (``INSERT OR IGNORE``): runs are shared across sweeps;
-- a file that is missing, not SQLite, not a cbfsweep database or of another schema version is
-  refused with :class:`StoreError` and never modified.
+  transaction commits; a file deleted or copied over later is detected (its Parquet metadata
+  names its run), never served, and its run is simulated again by the next sweep;
+- a run_id is stored at most once: runs are shared across sweeps; a stored row is replaced
+  only by the retry of a ``failed`` run or the re-simulation of a run whose file was bad;
+- a file that is missing, not SQLite, not a cbfsweep database, damaged or of another schema
+  version is refused with :class:`StoreError` and never modified;
+- one writer at a time (:class:`WriteLock`); readers take no lock.
 """
 
 from __future__ import annotations
@@ -85,13 +88,18 @@ _FLOAT_COLUMNS = (
     "k2",
     *(f.name for f in fields(Metrics) if f.type in ("float", float)),
 )
-# A stored run is never changed, except a 'failed' one by a retry that did not fail.
-_UPSERT_RUN = (
+# A stored run is never changed, except a 'failed' one by a retry that did not fail, and one
+# whose trajectory file was found missing or another run's (_REPLACE_RUN) by its re-simulation.
+_INSERT_RUN = (
     f"INSERT INTO runs ({', '.join(RUN_COLUMNS)}) "
     f"VALUES ({', '.join(':' + c for c in RUN_COLUMNS)}) "
     f"ON CONFLICT (run_id) DO UPDATE SET "
     f"{', '.join(f'{c} = excluded.{c}' for c in RUN_COLUMNS if c != 'run_id')} "
-    "WHERE runs.status = 'failed' AND excluded.status <> 'failed'"
+)
+_UPSERT_RUN = _INSERT_RUN + "WHERE runs.status = 'failed' AND excluded.status <> 'failed'"
+_REPLACE_RUN = _INSERT_RUN + "WHERE excluded.status <> 'failed'"
+_RERUN_HINT = (
+    "rerun `cbfsweep run` with the same grid (or the search that made it) to re-simulate it"
 )
 _SQLITE_HEADER = b"SQLite format 3\x00"
 #: Endings of the files SQLite keeps beside a database: a database of such a name would be
@@ -776,17 +784,76 @@ class Store:
         return out
 
     def existing_run_ids(self, ids: Iterable[str], *, include_failed: bool = True) -> set[str]:
-        """The subset of ``ids`` already stored (without status ``failed`` if not
-        ``include_failed``)."""
+        """The subset of ``ids`` stored with what they need: what a sweep need not simulate.
+
+        A run that did not fail counts only if its trajectory file is there and holds that
+        run (its Parquet metadata ``run_id``; the footer alone is read): a run whose file is
+        missing or another run's is left out, so the sweep simulates it again and
+        :meth:`write_results` replaces it. Runs of status ``failed`` (no file) count unless
+        ``include_failed`` is False.
+        """
+        stored = self._stored_statuses(ids)
+        present = self._trajectory_names() if stored else set()
         found: set[str] = set()
-        sql = "SELECT run_id FROM runs WHERE run_id IN (SELECT value FROM json_each(?))"
-        if not include_failed:
-            sql += " AND status <> 'failed'"
+        for run_id, status in stored.items():
+            if status == "failed":
+                if include_failed:
+                    found.add(run_id)
+                continue
+            problem = self.trajectory_problem(run_id, present)
+            if problem is None:
+                found.add(run_id)
+            else:
+                logger.warning("run %s: %s; it is simulated again", run_id, problem)
+        return found
+
+    def _stored_statuses(self, ids: Iterable[str]) -> dict[str, str]:
+        """Status by run_id of the stored runs among ``ids``."""
+        sql = "SELECT run_id, status FROM runs WHERE run_id IN (SELECT value FROM json_each(?))"
+        found: dict[str, str] = {}
         with _sqlite_errors(f"{self.path}: reading the stored run ids failed"):
             for chunk in _chunks(list(ids)):
-                cursor = self.connection.execute(sql, (json.dumps(chunk),))
-                found.update(r for (r,) in cursor.fetchall())
+                found.update(self.connection.execute(sql, (json.dumps(chunk),)).fetchall())
         return found
+
+    def _trajectory_names(self) -> set[str]:
+        """The names in the trajectory folder (one directory listing instead of a stat each)."""
+        try:
+            return {entry.name for entry in os.scandir(self.trajectory_dir)}
+        except FileNotFoundError:
+            return set()
+        except OSError as exc:
+            raise StoreError(f"{self.trajectory_dir}: cannot list: {exc.strerror}") from None
+
+    def trajectory_problem(self, run_id: str, names: set[str] | None = None) -> str | None:
+        """What is wrong with the trajectory file of a stored run, or None when it is its own.
+
+        Checks that the file exists and that the ``run_id`` in its Parquet metadata is this
+        run's, from the footer only: 0.02 s for the 1764 files of the paper sweep when the
+        footer holds the run's id in the encoding pyarrow writes (:func:`_footer_names`), else
+        ``pq.read_schema`` decides (0.2 ms a file).
+
+        Args:
+            run_id: A stored run that did not fail.
+            names: The trajectory folder's listing, when the caller has it (else the file is
+                looked up).
+        """
+        path = self.trajectory_path(run_id)
+        missing = f"trajectory file missing ({path})"
+        if names is not None and path.name not in names:
+            return missing
+        if _footer_names(path, run_id):
+            return None
+        try:
+            metadata = pq.read_schema(path).metadata or {}
+        except FileNotFoundError:
+            return missing
+        except (OSError, pa.ArrowException) as exc:
+            return f"trajectory file unreadable ({path}: {exc})"
+        holds = metadata.get(b"run_id", b"").decode(errors="replace")
+        if holds != run_id:
+            return f"{path} holds run {holds or '(no run id)'}, not run {run_id}"
+        return None
 
     def trajectory_path(self, run_id: str) -> Path:
         """Where the trajectory of ``run_id`` is (or would be) stored."""
@@ -799,6 +866,9 @@ class Store:
             raise StoreError(f"{self.path}: no run with id {run_id!r}")
         if rows[run_id]["status"] == "failed":
             raise StoreError(f"run {run_id} failed ({rows[run_id]['error']}) and has no trajectory")
+        problem = self.trajectory_problem(run_id)
+        if problem is not None:
+            raise StoreError(f"{self.path}: run {run_id}: {problem}; {_RERUN_HINT}")
         path = self.trajectory_path(run_id)
         try:
             table = pq.read_table(path)
@@ -929,23 +999,38 @@ class Store:
         Each trajectory is written to a temporary name, fsynced and renamed (and the folder
         fsynced) before the transaction that adds the rows commits. A run_id already stored is
         left as it is (its Parquet file is rewritten with identical content), except that a
-        ``failed`` row is replaced by a run that did not fail (a retry).
+        ``failed`` row is replaced by a run that did not fail (a retry), and so is a row whose
+        trajectory file was missing or another run's (:meth:`trajectory_problem`, checked
+        before anything is written).
         """
         self._require_writable()
         if not batch:
             return 0
         started = time.perf_counter()
+        stored = self._stored_statuses(r.run_id for r in batch)
+        names = self._trajectory_names() if stored else set()
+        damaged = {
+            run_id
+            for run_id, status in stored.items()
+            if status != "failed" and self.trajectory_problem(run_id, names) is not None
+        }
         written = [r for r in batch if r.trajectory is not None]
         if written:
-            self.trajectory_dir.mkdir(parents=True, exist_ok=True)
+            try:
+                self.trajectory_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise StoreError(f"{self.trajectory_dir}: cannot create: {exc.strerror}") from None
             for record in written:
                 self._write_trajectory(record)
             _fsync_dir(self.trajectory_dir)
         created_at = now_utc()
         rows = [r.as_row(sweep_id, created_at) for r in batch]
+        kept = [row for row in rows if row["run_id"] not in damaged]
+        replaced = [row for row in rows if row["run_id"] in damaged]
         with transaction(self.connection, f"{self.path}: writing {len(batch)} runs failed"):
             before = self.connection.total_changes
-            self.connection.executemany(_UPSERT_RUN, rows)
+            self.connection.executemany(_UPSERT_RUN, kept)
+            self.connection.executemany(_REPLACE_RUN, replaced)
             new = self.connection.total_changes - before
             self.connection.executemany(
                 "INSERT OR IGNORE INTO sweep_runs (sweep_id, run_id) VALUES (?, ?)",
@@ -1084,6 +1169,38 @@ def _remove_quietly(path: Path) -> None:
         logger.debug("cannot remove %s: %s", path, exc)
         return
     logger.info("removed %s, left by an interrupted writer", path)
+
+
+def _footer_names(path: Path, run_id: str) -> bool:
+    """Whether the Parquet footer of ``path`` holds the key-value ``run_id`` = ``run_id``.
+
+    A fast positive check (two small reads, no parsing): the footer is Thrift compact
+    protocol, where a ``KeyValue {1: key, 2: value}`` of strings is the bytes
+    ``18 <varint len> key 18 <varint len> value``. False means "not shown", never "wrong":
+    :meth:`Store.trajectory_problem` then asks ``pq.read_schema``.
+    """
+    value = run_id.encode()
+    pattern = b"\x18\x06run_id\x18" + _varint(len(value)) + value
+    try:
+        with path.open("rb") as handle:
+            handle.seek(-8, os.SEEK_END)
+            tail = handle.read(8)
+            length = int.from_bytes(tail[:4], "little")
+            if tail[4:] != b"PAR1" or length <= 0:
+                return False
+            handle.seek(-8 - length, os.SEEK_END)
+            return pattern in handle.read(length)
+    except OSError:
+        return False
+
+
+def _varint(n: int) -> bytes:
+    out = bytearray()
+    while True:
+        byte, n = n & 0x7F, n >> 7
+        out.append(byte | (0x80 if n else 0))
+        if not n:
+            return bytes(out)
 
 
 def _process_alive(pid: int) -> bool:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import math
 import os
@@ -15,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
@@ -24,15 +26,18 @@ from typer.testing import CliRunner
 from cbfsweep.cli import app
 from cbfsweep.config import RunSpec, Scenario, run_id, scenario_hash
 from cbfsweep.exceptions import StoreError
+from cbfsweep.grids import Grid
 from cbfsweep.simulate import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.store import (
     RESERVED_SUFFIXES,
     RunRecord,
     Store,
+    _footer_names,
     lock_path,
     trajectory_dir,
     transaction,
 )
+from cbfsweep.sweep import run_sweep
 
 SCENARIO = Scenario(t_end=3.0, t_move=2.5)
 METRICS = Metrics(
@@ -466,3 +471,88 @@ def test_a_database_of_the_previous_version_keeps_its_parquet_folder(tmp_path: P
     shutil.copy(db, legacy)
     with pytest.raises(StoreError, match="a folder of its own name"):
         Store.open(legacy)
+
+
+# --- a trajectory that goes missing or wrong ----------------------------------------------------
+
+SHORT = Scenario(t_end=3.0, t_move=2.5)
+TINY = Grid(name="tiny", radii=(0.2,), k1s=(10.0, 40.0), k2s=(5.0, 10.0))
+
+
+def test_a_missing_or_swapped_trajectory_is_reported_and_resimulated(tmp_path: Path):
+    db = tmp_path / "sweep.sqlite"
+    with Store.create_or_open(db) as store:
+        first = run_sweep(store, TINY, SHORT, jobs=1)
+        assert first.simulated == 4
+        runs = store.runs_frame().sort_values("run_id")
+        lost, intact, overwritten, _ = list(runs["run_id"])
+        originals = {r: store.trajectory(r) for r in runs["run_id"]}
+        rows_before = store.runs_by_id([intact])
+    folder = trajectory_dir(db)
+    (folder / f"{lost}.parquet").unlink()
+    shutil.copy(folder / f"{intact}.parquet", folder / f"{overwritten}.parquet")
+
+    with Store.open(db) as store:
+        assert store.existing_run_ids(runs["run_id"]) == set(runs["run_id"]) - {lost, overwritten}
+        with pytest.raises(StoreError, match=f"run {lost}: trajectory file missing") as caught:
+            store.trajectory(lost)
+        assert "rerun `cbfsweep run` with the same grid" in str(caught.value)
+        with pytest.raises(StoreError, match=f"holds run {intact}, not run {overwritten}; rerun"):
+            store.trajectory(overwritten)
+    out = tmp_path / "out.csv"
+    result = CliRunner().invoke(
+        app, ["export", "--db", str(db), "--run-id", lost, "--out", str(out)]
+    )
+    assert result.exit_code == 2 and "trajectory file missing" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and not out.exists()
+
+    with Store.open(db) as store:  # the same sweep again: not "nothing to do"
+        again = run_sweep(store, TINY, SHORT, jobs=1)
+        assert not again.nothing_to_do and again.simulated == 2
+        assert store.existing_run_ids(runs["run_id"]) == set(runs["run_id"])
+        for run, trajectory in originals.items():
+            pd.testing.assert_frame_equal(store.trajectory(run), trajectory)
+        assert store.runs_by_id([intact]) == rows_before  # a sound run is never rewritten
+        assert len(store.runs_frame()) == 4
+        assert run_sweep(store, TINY, SHORT, jobs=1).nothing_to_do
+
+
+def test_only_a_run_whose_trajectory_was_bad_is_replaced(tmp_path: Path):
+    db = _database(tmp_path / "r.sqlite", n=10)
+    with Store.open(db) as store:
+        sweep_id = int(store.sweeps_frame().loc[0, "id"])
+        sound, damaged = store.runs_by_id(store.runs_frame()["run_id"][:2]).values()
+        store.trajectory_path(damaged["run_id"]).unlink()
+        again = [
+            RunRecord(
+                row["run_id"],
+                row["scenario_hash"],
+                "closed-form",
+                RunSpec(row["r_o"], row["k1"], row["k2"]),
+                "good",
+                None,
+                dataclasses.replace(METRICS, ctrl_effort=1.0),
+                np.zeros((2, len(TRAJECTORY_COLUMNS))),
+            )
+            for row in (sound, damaged)
+        ]
+        assert store.write_results(again, sweep_id) == 1
+        after = store.runs_by_id([sound["run_id"], damaged["run_id"]])
+        assert after[sound["run_id"]]["ctrl_effort"] == sound["ctrl_effort"]
+        assert after[damaged["run_id"]]["ctrl_effort"] == 1.0
+        assert store.trajectory_problem(damaged["run_id"]) is None
+
+
+def test_the_fast_footer_check_agrees_with_pyarrow(tmp_path: Path):
+    db = _database(tmp_path / "f.sqlite", n=10)
+    with Store.open(db) as store:
+        ids = list(store.runs_frame()["run_id"])
+        for run in ids:
+            path = store.trajectory_path(run)
+            assert pq.read_schema(path).metadata[b"run_id"].decode() == run
+            other = ids[1] if run == ids[0] else ids[0]
+            assert _footer_names(path, run) and not _footer_names(path, other)
+        truncated = store.trajectory_path(ids[0])
+        truncated.write_bytes(truncated.read_bytes()[:-100])
+        problem = store.trajectory_problem(ids[0])
+        assert problem is not None and "unreadable" in problem
