@@ -400,3 +400,24 @@ def test_export_out_refuses_a_path_it_cannot_write_before_opening_the_database(t
     for path, message in _bad_outputs(tmp_path, ".csv"):
         code, _, err = run_main(["export", "--db", str(db), "--out", path])
         assert_one_error_line(code, err, "--out", message)
+
+
+def test_a_full_disk_while_plotting_leaves_the_old_file_and_one_line(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    import errno
+
+    from cbfsweep import figures
+
+    def full_disk(fig: object, path: Path | str, dpi: int = 120) -> Path:
+        Path(path).write_bytes(b"half a png")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(figures, "save", full_disk)
+    plot = tmp_path / "run.png"
+    plot.write_bytes(b"the old plot")
+    code, out, err = run_main(["simulate", "--plot", str(plot)])
+    assert_one_error_line(code, err, "--plot", "No space left on device")
+    assert out == ""
+    assert plot.read_bytes() == b"the old plot"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.png", "work"]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -9,8 +10,7 @@ import os
 import re
 import sys
 import tempfile
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -139,7 +139,7 @@ def configure_logging(verbose: bool) -> None:
     warnings_logger.propagate = False
 
 
-@contextmanager
+@contextlib.contextmanager
 def cli_errors() -> Iterator[None]:
     """Turn a :class:`CbfsweepError` into one line on stderr and exit code 2."""
     try:
@@ -148,6 +148,35 @@ def cli_errors() -> Iterator[None]:
         message = str(exc).replace("\n", " ")
         sys.stderr.write(f"cbfsweep: error: {message}\n")
         raise typer.Exit(EXIT_BAD_INPUT) from None
+
+
+def write_atomically(path: Path, write: Callable[[Path], object], *, option: str) -> Path:
+    """Call ``write(temporary)`` then rename the temporary file to ``path``: all or nothing.
+
+    The temporary name is ``.NAME.tmp-PID.SUFFIX`` beside ``path`` (same file system, same
+    suffix, so matplotlib and pandas pick the same format). Missing parent folders are created.
+    On failure (a full disk, a folder that vanished) the temporary file is removed, ``path`` is
+    as it was, and the error is one line.
+
+    Raises:
+        ConfigError: ``path`` could not be written; names the option and the reason.
+    """
+    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}{path.suffix}")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write(temporary)
+        os.replace(temporary, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            temporary.unlink(missing_ok=True)
+        raise ConfigError(
+            f"{option} {_printable(str(path))}: cannot write: {exc.strerror or exc}"
+        ) from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            temporary.unlink(missing_ok=True)
+        raise
+    return path
 
 
 def _json_safe(value: Any) -> Any:

@@ -42,6 +42,7 @@ from .common import (
     err_console,
     print_json,
     strict_float,
+    write_atomically,
 )
 
 ORACLE_RULE = "each proposal is answered by the grid run of the same r_o nearest in log-κ space"
@@ -514,12 +515,17 @@ def compare_search(
                     progress=status.update,
                 )
         summary = summarise(trials)
-        plot = plot_curves(trials, out_dir / "search_compare.png")
-        csv = out_dir / "search_compare.csv"
-        try:
-            pd.DataFrame([t.as_row() for t in trials]).to_csv(csv, index=False)
-        except OSError as exc:
-            raise ConfigError(f"{csv}: cannot write: {exc}") from None
+        plot = write_atomically(
+            out_dir / "search_compare.png",
+            lambda path: plot_curves(trials, path),
+            option="--out-dir",
+        )
+        rows = pd.DataFrame([t.as_row() for t in trials])
+        csv = write_atomically(
+            out_dir / "search_compare.csv",
+            lambda path: rows.to_csv(path, index=False),
+            option="--out-dir",
+        )
     sizes = {r: len(oracle.grid_points(r)) for r in oracle.radii}
     context = grid_context(oracle, effort)
     goal = greedy_goal(trials)

@@ -21,6 +21,7 @@ from .common import (
     console,
     print_json,
     strict_float,
+    write_atomically,
 )
 
 #: What ``--plot`` writes: matplotlib picks the format by the suffix.
@@ -127,7 +128,7 @@ def simulate(
                 [simulator.obstacle(r_o)],
                 title=f"r_o = {r_o:g} m",
             )
-            save(fig, plot)
+            write_atomically(plot, lambda path: save(fig, path), option="--plot")
     if json_out:
         print_json(result_payload(result))
     else:
