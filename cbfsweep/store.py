@@ -772,6 +772,10 @@ class Store:
         """
         if status is not None and status not in STATUSES:
             raise StoreError(f"status must be one of {', '.join(STATUSES)}, got {status!r}")
+        if r_o is not None and (
+            isinstance(r_o, bool) or not isinstance(r_o, int | float) or not math.isfinite(r_o)
+        ):  # SQLite binds NaN as NULL, which the query reads as "no filter": every run
+            raise StoreError(f"the r_o filter must be a finite number [m], got {r_o!r}")
         rows = self._fetch("runs", {"r_o": r_o, "status": status, "sweep_id": sweep_id})
         return _typed_frame(rows)
 

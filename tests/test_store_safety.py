@@ -556,3 +556,15 @@ def test_the_fast_footer_check_agrees_with_pyarrow(tmp_path: Path):
         truncated.write_bytes(truncated.read_bytes()[:-100])
         problem = store.trajectory_problem(ids[0])
         assert problem is not None and "unreadable" in problem
+
+
+@pytest.mark.parametrize("r_o", [math.nan, math.inf, -math.inf, "0.2", True])
+def test_a_filter_that_sqlite_would_read_as_no_filter_is_refused(tmp_path: Path, r_o: object):
+    db = _database(tmp_path / "f.sqlite", n=10)
+    with Store.open(db, read_only=True) as store:
+        with pytest.raises(StoreError, match="r_o filter must be a finite number"):
+            store.runs_frame(r_o=r_o)  # type: ignore[arg-type]
+        with pytest.raises(StoreError, match="r_o filter must be a finite number"):
+            store.export_runs(tmp_path / "out.csv", r_o=r_o)  # type: ignore[arg-type]
+        assert len(store.runs_frame(r_o=0.2)) == 10
+    assert not (tmp_path / "out.csv").exists()
