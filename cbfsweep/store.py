@@ -512,12 +512,21 @@ class WriteLock:
             try:
                 fd = os.open(path, os.O_RDWR)
             except OSError as exc:
-                raise _lock_error(db_path, path, exc) from None
+                raise StoreError(
+                    f"{db_path}: cannot open its lock file {path.name}: {exc.strerror}"
+                ) from None
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
             holder = _read_holder(fd)
             os.close(fd)
+            if exc.errno in (errno.EAGAIN, errno.EACCES) and holder.startswith(
+                f"pid {os.getpid()}:"
+            ):
+                raise StoreError(
+                    f"{db_path}: already open for writing in this process ({holder}); "
+                    "close that Store first"
+                ) from None
             if exc.errno in (errno.EAGAIN, errno.EACCES):
                 raise StoreError(
                     f"{db_path}: another process is writing this database ({holder}); wait for "
@@ -540,6 +549,9 @@ class WriteLock:
             _remove_quietly(self.path)
         os.close(self._fd)
         self._fd = None
+
+    def __del__(self) -> None:  # a Store dropped without close (a notebook) frees the lock
+        self.release()
 
 
 def lock_path(db_path: Path | str) -> Path:

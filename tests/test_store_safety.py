@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import gc
 import hashlib
 import math
 import os
@@ -568,3 +569,14 @@ def test_a_filter_that_sqlite_would_read_as_no_filter_is_refused(tmp_path: Path,
             store.export_runs(tmp_path / "out.csv", r_o=r_o)  # type: ignore[arg-type]
         assert len(store.runs_frame(r_o=0.2)) == 10
     assert not (tmp_path / "out.csv").exists()
+
+
+def test_a_store_dropped_without_close_frees_the_lock(tmp_path: Path):
+    db = _database(tmp_path / "d.sqlite", n=10)
+    store = Store.open(db)
+    with pytest.raises(StoreError, match="already open for writing in this process"):
+        Store.open(db)
+    store.connection.close()
+    del store
+    gc.collect()
+    Store.open(db).close()
