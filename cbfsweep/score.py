@@ -30,6 +30,12 @@ from .store import transaction
 
 logger = logging.getLogger(__name__)
 
+#: A sweep whose grid name starts with this was recorded by a search (``search:<strategy>``).
+SEARCH_SWEEP_PREFIX = "search:"
+#: A sweep whose grid name starts with this holds held-out validation runs
+#: (``validate:<model>``); they never enter a training table.
+HELD_OUT_SWEEP_PREFIX = "validate:"
+
 EFFORTS = ("ctrl_effort", "ctrl_effort_dyn")
 NORMALISATIONS = ("scenario", "global")
 #: Columns that identify one group of runs under ``normalise="scenario"``.

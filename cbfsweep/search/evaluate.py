@@ -17,13 +17,13 @@ from typing import Any
 
 from ..cbf import AUTO, resolve_solver
 from ..config import RunSpec, Scenario, run_id
+from ..score import SEARCH_SWEEP_PREFIX
 from ..store import Store
 from . import Gains, RunRow
 
 logger = logging.getLogger(__name__)
 
 #: Sweeps recorded by a search are named with this prefix (the oracle leaves them out).
-SEARCH_SWEEP_PREFIX = "search:"
 
 
 def row_from_store(row: Mapping[str, Any]) -> RunRow:
