@@ -36,6 +36,13 @@ SEARCH_SWEEP_PREFIX = "search:"
 #: (``validate:<model>``); they never enter a training table.
 HELD_OUT_SWEEP_PREFIX = "validate:"
 
+#: Obstacle radii closer than this [m] are the same radius (runs query, oracle, validation).
+RADIUS_TOLERANCE = 1e-9
+#: The ranking of runs within one group, best first: (column, ascending) pairs. Score
+#: descending, then the smaller κ1, then the smaller κ2 (the gentler filter), then run_id, so
+#: the order never depends on insertion order. ``sql/queries/ranked_runs.sql`` is its SQL twin.
+RANK_ORDER = (("score", False), ("k1", True), ("k2", True), ("run_id", True))
+
 EFFORTS = ("ctrl_effort", "ctrl_effort_dyn")
 NORMALISATIONS = ("scenario", "global")
 #: Columns that identify one group of runs under ``normalise="scenario"``.
@@ -49,6 +56,91 @@ def check_effort(effort: str) -> str:
     if effort not in EFFORTS:
         raise ConfigError(f"effort must be one of {', '.join(EFFORTS)}, got {effort!r}")
     return effort
+
+
+def good_mask(runs: pd.DataFrame) -> pd.Series:
+    """Which stored runs are good runs: status ``good`` and ``good_run`` true (NULL: false).
+
+    The rule for a stored run everywhere (scores, ranking, search, oracle); its SQL twin is the
+    ``good_run`` column of ``sql/queries/ranked_runs.sql``. For a run that has metrics it
+    equals the simulator's own :attr:`cbfsweep.simulate.Metrics.good_run`.
+    """
+    good_run = runs["good_run"].astype("boolean").fillna(False).astype(bool)
+    return (runs["status"] == "good") & good_run
+
+
+def is_grid_sweep(grid_name: str) -> bool:
+    """Whether a sweep named ``grid_name`` is a grid sweep (``cbfsweep run``).
+
+    Sweeps a search recorded (:data:`SEARCH_SWEEP_PREFIX`) and held-out validation sweeps
+    (:data:`HELD_OUT_SWEEP_PREFIX`) are not. A *grid run* is a run that at least one grid
+    sweep holds (``sweep_runs``); the ``grid_run`` column of ``sql/queries/ranked_runs.sql``
+    is the SQL twin of :func:`grid_run_ids`.
+    """
+    name = str(grid_name)
+    return not (name.startswith(SEARCH_SWEEP_PREFIX) or name.startswith(HELD_OUT_SWEEP_PREFIX))
+
+
+def grid_run_ids(store: GridStore) -> frozenset[str]:
+    """The run ids of every grid run of ``store`` (see :func:`is_grid_sweep`)."""
+    sweeps = store.sweeps_frame()
+    ids: set[str] = set()
+    for sweep_id, name in zip(sweeps["id"], sweeps["grid_name"], strict=True):
+        if is_grid_sweep(name):
+            ids.update(map(str, store.runs_frame(sweep_id=int(sweep_id))["run_id"]))
+    return frozenset(ids)
+
+
+def best_first(
+    score: npt.ArrayLike, k1: npt.ArrayLike, k2: npt.ArrayLike, run_id: npt.ArrayLike
+) -> npt.NDArray[np.intp]:
+    """Indices of runs (one group), best first by :data:`RANK_ORDER`; full ties keep order.
+
+    Args:
+        score: Score of each run, shape (n,).
+        k1: κ1 of each run [1/s], shape (n,).
+        k2: κ2 of each run [1/s²], shape (n,).
+        run_id: Run id of each run, shape (n,).
+    """
+    columns = {
+        "score": np.asarray(score, dtype=float),
+        "k1": np.asarray(k1, dtype=float),
+        "k2": np.asarray(k2, dtype=float),
+        "run_id": np.asarray(run_id, dtype=str),
+    }
+    keys = []
+    for name, ascending in RANK_ORDER:
+        values = columns[name]
+        if not ascending:
+            values = -values
+        keys.append(values)
+    return np.lexsort(keys[::-1])  # np.lexsort sorts by its last key first; it is stable
+
+
+def rank_runs(runs: pd.DataFrame, score: str = "score") -> pd.DataFrame:
+    """The good runs with a positive ``score`` of each group, best first, with their ``rank``.
+
+    The Python twin of ``sql/queries/ranked_runs.sql``: groups are (scenario_hash, r_o) (the
+    :data:`GROUP_COLUMNS` that ``runs`` has), the order :data:`RANK_ORDER`, rank 1 the best.
+
+    Args:
+        runs: Columns run_id, status, good_run, k1, k2, ``score`` and the group columns.
+        score: The score column to rank by.
+
+    Returns:
+        The ranked rows (a copy; the other runs left out) sorted by group then rank, with an
+        ``int`` column ``rank``.
+    """
+    ranked = runs[good_mask(runs) & (runs[score].fillna(0.0) > 0)]
+    order = best_first(ranked[score], ranked["k1"], ranked["k2"], ranked["run_id"])
+    ranked = ranked.iloc[order]
+    keys = [c for c in GROUP_COLUMNS if c in ranked.columns]
+    if keys:
+        ranked = ranked.sort_values(keys, kind="stable")
+        rank = ranked.groupby(keys, sort=False).cumcount() + 1
+    else:
+        rank = pd.Series(np.arange(1, len(ranked) + 1), index=ranked.index)
+    return ranked.assign(rank=rank.astype(int)).reset_index(drop=True)
 
 
 def normalised_scores(effort: Array, track_sep: Array, good: npt.NDArray[np.bool_]) -> Array:
@@ -119,6 +211,14 @@ class ResultsStore(Protocol):
     def connection(self) -> sqlite3.Connection: ...
 
     def query(self, name: str, params: Mapping[str, Any] | None = None) -> pd.DataFrame: ...
+
+
+class GridStore(Protocol):
+    """What :func:`grid_run_ids` needs of a results database."""
+
+    def sweeps_frame(self) -> pd.DataFrame: ...
+
+    def runs_frame(self, *, sweep_id: int | None = None) -> pd.DataFrame: ...
 
 
 _DELETE_SCORES = "DELETE FROM scores"
@@ -226,9 +326,10 @@ def ranking_agreement(runs: pd.DataFrame, k: int = 5) -> pd.DataFrame:
         a = total.loc[idx].to_numpy()[good]
         b = dyn.loc[idx].to_numpy()[good]
         gains = part[["k1", "k2"]].to_numpy(float)[good]
+        run_ids = part["run_id"].to_numpy(str)[good] if "run_id" in part else np.zeros(len(a))
         tau = float(kendalltau(a, b).statistic) if len(a) >= 2 else math.nan
-        order_a = _rank_order(a, gains)
-        order_b = _rank_order(b, gains)
+        order_a = _rank_order(a, gains, run_ids)
+        order_b = _rank_order(b, gains, run_ids)
         top = min(k, len(a))
         overlap = len(set(order_a[:top]) & set(order_b[:top]))
         key_tuple = key if isinstance(key, tuple) else (key,)
@@ -250,6 +351,6 @@ def ranking_agreement(runs: pd.DataFrame, k: int = 5) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _rank_order(score: Array, gains: Array) -> list[int]:
-    """Indices best first: score descending, then κ1, then κ2 ascending (as ranked_runs.sql)."""
-    return sorted(range(len(score)), key=lambda i: (-score[i], gains[i, 0], gains[i, 1]))
+def _rank_order(score: Array, gains: Array, run_ids: npt.ArrayLike) -> list[int]:
+    """Indices best first (:func:`best_first`)."""
+    return [int(i) for i in best_first(score, gains[:, 0], gains[:, 1], run_ids)]

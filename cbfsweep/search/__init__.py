@@ -31,8 +31,9 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
+from ..dataset import DATASET_COLUMNS
 from ..exceptions import ConfigError
-from ..score import check_effort, normalised_scores
+from ..score import best_first, check_effort, normalised_scores, rank_runs
 
 logger = logging.getLogger(__name__)
 
@@ -197,19 +198,16 @@ class History:
     def best_index(self, upto: int | None = None) -> int:
         """Index of the incumbent among the first ``upto`` steps (all by default).
 
-        Highest score; ties go to the smaller κ1, then κ2, as in
-        ``sql/queries/ranked_runs.sql`` (within one search equal gains are the same run), and
-        then to the earlier step. Scores are the current ones.
+        The best by :func:`cbfsweep.score.best_first` (highest score, then the smaller κ1,
+        κ2, run id: the ranking of ``cbfsweep dataset``), and then the earlier step (within
+        one search equal gains are the same run). Scores are the current ones.
         """
         n = len(self.steps) if upto is None else upto
         if n == 0:
             raise ConfigError("the search has no runs yet")
-        scores = self.scores[:n]
-        tied = np.flatnonzero(scores == scores.max())
-        if len(tied) == 1:
-            return int(tied[0])
-        k1, k2 = self._table[tied, 3], self._table[tied, 4]
-        return int(tied[np.lexsort((tied, k2, k1))[0]])
+        table = self._table[:n]
+        run_ids = [s.run.run_id for s in self.steps[:n]]
+        return int(best_first(self.scores[:n], table[:, 3], table[:, 4], run_ids)[0])
 
 
 class Strategy(Protocol):
@@ -371,43 +369,30 @@ def training_table(results: Sequence[SearchResult], top_k: int = 5) -> pd.DataFr
     """The training table (``cbfsweep dataset``'s format) of searches, one per radius.
 
     For each search, its ``top_k`` best distinct good runs by their score among the search's
-    own runs (the scores Algorithm 1 works with), ranked like ``sql/queries/top_k.sql``:
-    score descending, then the smaller κ1, κ2, run id. Columns ``r_o, k1, k2, score, rank``.
+    own runs (the scores Algorithm 1 works with), ranked by :func:`cbfsweep.score.rank_runs`
+    (as ``cbfsweep dataset``). Columns ``r_o, k1, k2, score, rank``.
     """
     if isinstance(top_k, bool) or not isinstance(top_k, int) or top_k < 1:
         raise ConfigError(f"top-k must be a positive integer, got {top_k!r}")
-    rows = []
+    frames = []
     for result in results:
         history = result.history
-        seen: set[str] = set()
-        ranked = sorted(
-            range(len(history)),
-            key=lambda k: (
-                -history.scores[k],
-                history.steps[k].run.k1,
-                history.steps[k].run.k2,
-                history.steps[k].run.run_id,
-            ),
-        )
-        rank = 0
-        for k in ranked:
-            run = history.steps[k].run
-            if run.run_id in seen or not run.good_run or history.scores[k] <= 0:
-                continue
-            seen.add(run.run_id)
-            rank += 1
-            rows.append(
-                {
-                    "r_o": result.r_o,
-                    "k1": run.k1,
-                    "k2": run.k2,
-                    "score": float(history.scores[k]),
-                    "rank": rank,
-                }
-            )
-            if rank == top_k:
-                break
-    return pd.DataFrame(rows, columns=["r_o", "k1", "k2", "score", "rank"])
+        runs = pd.DataFrame(
+            {
+                "run_id": [s.run.run_id for s in history.steps],
+                "status": [s.run.status for s in history.steps],
+                "good_run": [s.run.good_run for s in history.steps],
+                "k1": [s.run.k1 for s in history.steps],
+                "k2": [s.run.k2 for s in history.steps],
+                "score": history.scores[: len(history)],
+            }
+        ).drop_duplicates("run_id")
+        ranked = rank_runs(runs).head(top_k)
+        frames.append(ranked.assign(r_o=result.r_o).loc[:, list(DATASET_COLUMNS)])
+    if not frames:
+        return pd.DataFrame(columns=list(DATASET_COLUMNS))
+    table = pd.concat(frames, ignore_index=True)
+    return table.astype({"r_o": float, "k1": float, "k2": float, "score": float, "rank": int})
 
 
 def make_strategy(

@@ -15,25 +15,25 @@ import logging
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import pandas as pd
+
 from ..cbf import AUTO, resolve_solver
 from ..config import RunSpec, Scenario, run_id
-from ..score import SEARCH_SWEEP_PREFIX
+from ..score import SEARCH_SWEEP_PREFIX, good_mask
 from ..store import Store
 from . import Gains, RunRow
 
 logger = logging.getLogger(__name__)
 
-#: Sweeps recorded by a search are named with this prefix (the oracle leaves them out).
 
-
-def row_from_store(row: Mapping[str, Any]) -> RunRow:
-    """A :class:`RunRow` from a stored ``runs`` row (good = status good and good_run)."""
+def row_from_store(row: Mapping[str, Any], good: bool) -> RunRow:
+    """A :class:`RunRow` from a stored ``runs`` row and its :func:`~cbfsweep.score.good_mask`."""
     return RunRow(
         run_id=str(row["run_id"]),
         k1=float(row["k1"]),
         k2=float(row["k2"]),
         status=str(row["status"]),
-        good_run=bool(row["status"] == "good" and row["good_run"]),
+        good_run=good,
         ctrl_effort=float(row["ctrl_effort"]),
         ctrl_effort_dyn=float(row["ctrl_effort_dyn"]),
         track_sep=float(row["track_sep"]),
@@ -103,11 +103,12 @@ class SimulationEvaluator:
             sweep_id=self._sweep(r_o),
             commit_every=0.0,
         )
+        good = good_mask(pd.DataFrame(rows, columns=["status", "good_run"]))
         out = []
-        for rid, row in zip(ids, rows, strict=True):
+        for rid, row, is_good in zip(ids, rows, good, strict=True):
             fresh = rid not in stored
             self.simulated += int(fresh)
-            out.append(dataclasses.replace(row_from_store(row), fresh=fresh))
+            out.append(dataclasses.replace(row_from_store(row, bool(is_good)), fresh=fresh))
         return out
 
     def close(self) -> None:

@@ -21,10 +21,9 @@ import numpy.typing as npt
 import pandas as pd
 
 from ..exceptions import ConfigError
-from ..score import check_effort, normalised_scores
+from ..score import RADIUS_TOLERANCE, check_effort, good_mask, grid_run_ids, normalised_scores
 from ..store import Store
 from . import Gains, RunRow
-from .evaluate import SEARCH_SWEEP_PREFIX
 
 #: Columns a runs table must have to answer proposals.
 ORACLE_COLUMNS = (
@@ -38,8 +37,6 @@ ORACLE_COLUMNS = (
     "ctrl_effort_dyn",
     "track_sep",
 )
-#: Radii closer than this [m] are the same radius.
-R_O_TOL = 1e-9
 
 
 @dataclass(frozen=True)
@@ -48,12 +45,6 @@ class _Radius:
     rows: pd.DataFrame  # sorted by k1, k2, run_id
     log_k: npt.NDArray[np.float64]  # shape (n, 2)
     answers: tuple[RunRow, ...]  # one per row
-
-
-def _good(runs: pd.DataFrame) -> pd.Series:
-    """Good = status 'good' and good_run true (as sql/queries/score_inputs.sql)."""
-    good_run = runs["good_run"].astype("boolean").fillna(False).astype(bool)
-    return (runs["status"] == "good") & good_run
 
 
 class GridOracle:
@@ -77,7 +68,7 @@ class GridOracle:
         if runs.empty:
             raise ConfigError("the sweep has no runs to answer from")
         runs = runs.copy()
-        runs["good_run"] = _good(runs)
+        runs["good_run"] = good_mask(runs)
         runs = runs.sort_values(["r_o", "k1", "k2", "run_id"], kind="stable")
         self._radii: list[_Radius] = []
         for r_o, part in runs.groupby("r_o", sort=True):
@@ -105,24 +96,18 @@ class GridOracle:
     ) -> GridOracle:
         """The grid runs of a results database, narrowed to one scenario and solver.
 
-        Runs count when a grid sweep (``cbfsweep run``) holds them; runs that only a search
-        added (sweeps named ``search:…``, off-grid gains) are left out, so the oracle always
-        answers from the grid. ``None`` accepts the only scenario (solver) present and refuses
-        a database that holds several.
+        Only grid runs count (:func:`cbfsweep.score.grid_run_ids`): runs that only a search
+        (``search:…``, off-grid gains) or a validation (``validate:…``, held out) added are
+        left out, so the oracle always answers from the grid. ``None`` accepts the only
+        scenario (solver) present and refuses a database that holds several.
         """
-        sweeps = store.sweeps_frame()
-        grid_sweeps = [
-            int(i)
-            for i, name in zip(sweeps["id"], sweeps["grid_name"], strict=True)
-            if not str(name).startswith(SEARCH_SWEEP_PREFIX)
-        ]
-        frames = [store.runs_frame(sweep_id=i) for i in grid_sweeps]
-        frames = [f for f in frames if not f.empty]
-        if not frames:
+        grid = grid_run_ids(store)
+        runs = store.runs_frame()
+        runs = runs[runs["run_id"].isin(grid)]
+        if runs.empty:
             raise ConfigError(
                 f"{store.path}: no grid sweep with runs to answer from; run `cbfsweep run` first"
             )
-        runs = pd.concat(frames, ignore_index=True).drop_duplicates("run_id")
         for column, wanted in (("scenario_hash", scenario_hash), ("solver", solver)):
             values = sorted(map(str, runs[column].dropna().unique()))
             if wanted is not None:
@@ -146,7 +131,7 @@ class GridOracle:
 
     def _radius(self, r_o: float) -> _Radius:
         for radius in self._radii:
-            if abs(radius.r_o - r_o) <= R_O_TOL:
+            if abs(radius.r_o - r_o) <= RADIUS_TOLERANCE:
                 return radius
         raise ConfigError(
             f"r_o = {r_o:g} m is not a radius of the sweep; the oracle answers only at its radii: "
