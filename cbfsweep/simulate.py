@@ -17,9 +17,7 @@ from __future__ import annotations
 import logging
 import math
 import time
-from dataclasses import asdict, dataclass
 from functools import cached_property
-from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -38,109 +36,14 @@ from .cbf import (
 from .config import RunSpec, Scenario, run_id
 from .controller import computed_torque, reference_acceleration
 from .exceptions import ScenarioError
+from .metrics import TRAJECTORY_COLUMNS as TRAJECTORY_COLUMNS  # re-exported for callers
+from .metrics import Metrics, RunResult, trajectory_columns
 from .robot import Robot
 from .trajectory import control_times, desired_joint_motion
 
 logger = logging.getLogger(__name__)
 
 Array = npt.NDArray[np.float64]
-
-#: Names of the columns of a stored trajectory, in order (SI units, see docs/results.md).
-TRAJECTORY_COLUMNS: tuple[str, ...] = (
-    "t",
-    *(f"q_{i}" for i in range(6)),
-    *(f"v_{i}" for i in range(6)),
-    *(f"tau_{i}" for i in range(6)),
-    *(f"tau_qp_{i}" for i in range(6)),
-    "p_ee_x",
-    "p_ee_y",
-    "p_ee_z",
-    "p_d_x",
-    "p_d_y",
-    "p_d_z",
-    "h",
-)
-
-
-@dataclass(frozen=True)
-class Metrics:
-    """Scalar results of one run (names are part of the interface; see docs/scoring.md).
-
-    Attributes:
-        min_clearance: min |p_ee − p_o| − r_o − r_ee over the run [m].
-        collided: min_clearance < 0.
-        min_h: min of h over the run [m²].
-        end_error: |p_ee(T_end) − p_d(T_end)| [m].
-        reached: end_error ≤ reach_tol.
-        finite: The state stayed finite to the end.
-        good_run: not collided and reached and finite.
-        ctrl_effort: Σ_k Σ_i |τ_i|·dt [N·m·s], the paper's RunCtrl.
-        ctrl_effort_dyn: Σ_k Σ_i |τ_i − G_i(q)|·dt [N·m·s], effort beyond holding gravity.
-        track_sep: Σ_k |p_ee − p_d|·dt [m·s], the paper's RunTsep.
-        qp_active_fraction: Share of steps where the filter changed the torque.
-        qp_failures: Steps where no solver satisfied the QP (nominal torque applied).
-        qp_first_failure_t: Time of the first failure [s], or NaN.
-        max_velocity_ratio: max_k,i |q̇_i| / URDF velocity limit.
-        max_effort_ratio: max_k,i |τ_i| / URDF effort limit.
-        steps: Control steps simulated.
-        wall_time_s: Wall-clock time of the run [s].
-    """
-
-    min_clearance: float
-    collided: bool
-    min_h: float
-    end_error: float
-    reached: bool
-    finite: bool
-    good_run: bool
-    ctrl_effort: float
-    ctrl_effort_dyn: float
-    track_sep: float
-    qp_active_fraction: float
-    qp_failures: int
-    qp_first_failure_t: float
-    max_velocity_ratio: float
-    max_effort_ratio: float
-    steps: int
-    wall_time_s: float
-
-    @property
-    def outcome(self) -> str:
-        """``good``, ``collided``, ``stalled`` (safe but did not reach) or ``diverged``."""
-        if not self.finite:
-            return "diverged"
-        if self.collided:
-            return "collided"
-        if not self.reached:
-            return "stalled"
-        return "good"
-
-    def as_dict(self) -> dict[str, Any]:
-        """Plain dict of the metrics (JSON-able; NaN stays NaN)."""
-        return asdict(self)
-
-
-@dataclass(frozen=True)
-class RunResult:
-    """A finished run: what was run, its metrics and its logged trajectory.
-
-    Attributes:
-        run_id: Content-derived id (scenario, solver, r_o, k1, k2).
-        spec: The swept parameters.
-        solver: The QP path that ran (after resolving ``auto``).
-        metrics: Scalar results.
-        trajectory: Samples every ``log_dt``, shape (n_log, len(TRAJECTORY_COLUMNS)).
-    """
-
-    run_id: str
-    spec: RunSpec
-    solver: str
-    metrics: Metrics
-    trajectory: Array
-
-    def trajectory_columns(self) -> dict[str, Array]:
-        """The trajectory as named columns."""
-        return {name: self.trajectory[:, i] for i, name in enumerate(TRAJECTORY_COLUMNS)}
 
 
 class Simulator:
@@ -407,6 +310,7 @@ class Simulator:
             solver=self.solver,
             metrics=metrics,
             trajectory=trajectory,
+            columns=trajectory_columns(nv),
         )
 
     def _metrics(

@@ -33,12 +33,12 @@ from cbfsweep.store import (
     RESERVED_SUFFIXES,
     RunRecord,
     Store,
-    _footer_names,
     lock_path,
     trajectory_dir,
     transaction,
 )
 from cbfsweep.sweep import run_sweep
+from cbfsweep.trajectories import footer_names
 
 SCENARIO = Scenario(t_end=3.0, t_move=2.5)
 METRICS = Metrics(
@@ -552,7 +552,7 @@ def test_the_fast_footer_check_agrees_with_pyarrow(tmp_path: Path):
             path = store.trajectory_path(run)
             assert pq.read_schema(path).metadata[b"run_id"].decode() == run
             other = ids[1] if run == ids[0] else ids[0]
-            assert _footer_names(path, run) and not _footer_names(path, other)
+            assert footer_names(path, run) and not footer_names(path, other)
         truncated = store.trajectory_path(ids[0])
         truncated.write_bytes(truncated.read_bytes()[:-100])
         problem = store.trajectory_problem(ids[0])

@@ -1,0 +1,149 @@
+"""The record of one run: its metrics, its trajectory's columns and units (no Pinocchio here).
+
+What a run produces, shared by the simulator that computes it and the results layer that stores
+it, so that reading a database never loads the dynamics. The trajectory columns come from the
+robot's joint count ``nv``: ``t``, ``q_0..q_{nv-1}``, ``v_*``, ``tau_*``, ``tau_qp_*``, the
+end-effector position ``p_ee_*``, the desired one ``p_d_*`` and the barrier value ``h``
+(docs/results.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from .config import RunSpec
+
+Array = npt.NDArray[np.float64]
+
+#: Per-joint column groups of a trajectory, with their units.
+JOINT_GROUPS: tuple[tuple[str, str], ...] = (
+    ("q", "rad"),
+    ("v", "rad/s"),
+    ("tau", "N·m"),
+    ("tau_qp", "N·m"),
+)
+#: The columns after the joint groups, with their units.
+POINT_COLUMNS: tuple[tuple[str, str], ...] = (
+    *((f"p_ee_{a}", "m") for a in "xyz"),
+    *((f"p_d_{a}", "m") for a in "xyz"),
+    ("h", "m²"),
+)
+
+
+def trajectory_units(nv: int) -> dict[str, str]:
+    """Every column of an ``nv``-joint arm's trajectory, in order, with its SI unit."""
+    if isinstance(nv, bool) or not isinstance(nv, int) or nv < 1:
+        raise ValueError(f"a robot has at least one joint, got nv = {nv!r}")
+    units = {"t": "s"}
+    for group, unit in JOINT_GROUPS:
+        units.update({f"{group}_{i}": unit for i in range(nv)})
+    units.update(POINT_COLUMNS)
+    return units
+
+
+def trajectory_columns(nv: int) -> tuple[str, ...]:
+    """Names of the columns of an ``nv``-joint arm's trajectory, in order."""
+    return tuple(trajectory_units(nv))
+
+
+#: The columns of a 6-joint arm (the UR10 of the paper).
+TRAJECTORY_COLUMNS: tuple[str, ...] = trajectory_columns(6)
+#: Their units (also stored in each Parquet file's metadata).
+TRAJECTORY_UNITS: dict[str, str] = trajectory_units(6)
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Scalar results of one run (names are part of the interface; see docs/scoring.md).
+
+    Attributes:
+        min_clearance: min |p_ee − p_o| − r_o − r_ee over the run [m].
+        collided: min_clearance < 0.
+        min_h: min of h over the run [m²].
+        end_error: |p_ee(T_end) − p_d(T_end)| [m].
+        reached: end_error ≤ reach_tol.
+        finite: The state stayed finite to the end.
+        good_run: not collided and reached and finite.
+        ctrl_effort: Σ_k Σ_i |τ_i|·dt [N·m·s], the paper's RunCtrl.
+        ctrl_effort_dyn: Σ_k Σ_i |τ_i − G_i(q)|·dt [N·m·s], effort beyond holding gravity.
+        track_sep: Σ_k |p_ee − p_d|·dt [m·s], the paper's RunTsep.
+        qp_active_fraction: Share of steps where the filter changed the torque.
+        qp_failures: Steps where no solver satisfied the QP (nominal torque applied).
+        qp_first_failure_t: Time of the first failure [s], or NaN.
+        max_velocity_ratio: max_k,i |q̇_i| / URDF velocity limit.
+        max_effort_ratio: max_k,i |τ_i| / URDF effort limit.
+        steps: Control steps simulated.
+        wall_time_s: Wall-clock time of the run [s].
+    """
+
+    min_clearance: float
+    collided: bool
+    min_h: float
+    end_error: float
+    reached: bool
+    finite: bool
+    good_run: bool
+    ctrl_effort: float
+    ctrl_effort_dyn: float
+    track_sep: float
+    qp_active_fraction: float
+    qp_failures: int
+    qp_first_failure_t: float
+    max_velocity_ratio: float
+    max_effort_ratio: float
+    steps: int
+    wall_time_s: float
+
+    @property
+    def outcome(self) -> str:
+        """``good``, ``collided``, ``stalled`` (safe but did not reach) or ``diverged``."""
+        if not self.finite:
+            return "diverged"
+        if self.collided:
+            return "collided"
+        if not self.reached:
+            return "stalled"
+        return "good"
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain dict of the metrics (JSON-able; NaN stays NaN)."""
+        return asdict(self)
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """A finished run: what was run, its metrics and its logged trajectory.
+
+    Attributes:
+        run_id: Content-derived id (scenario, solver, r_o, k1, k2).
+        spec: The swept parameters.
+        solver: The QP path that ran (after resolving ``auto``).
+        metrics: Scalar results.
+        trajectory: Samples every ``log_dt``, shape (n_log, len(columns)).
+        columns: Names of the trajectory's columns (:func:`trajectory_columns` of the robot).
+    """
+
+    run_id: str
+    spec: RunSpec
+    solver: str
+    metrics: Metrics
+    trajectory: Array
+    columns: tuple[str, ...] = field(default=TRAJECTORY_COLUMNS)
+
+    def trajectory_columns(self) -> dict[str, Array]:
+        """The trajectory as named columns."""
+        return {name: self.trajectory[:, i] for i, name in enumerate(self.columns)}
+
+
+__all__ = [
+    "TRAJECTORY_COLUMNS",
+    "TRAJECTORY_UNITS",
+    "Metrics",
+    "RunResult",
+    "trajectory_columns",
+    "trajectory_units",
+]
