@@ -16,11 +16,14 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from cbfsweep import report as report_module
+from cbfsweep import report_figures, report_inputs, report_source, report_writer
 from cbfsweep.cli import app
 from cbfsweep.config import Scenario, load_scenario, scenario_hash
 from cbfsweep.dataset import grid_gain_range, top_k
 from cbfsweep.exceptions import ConfigError
-from cbfsweep.report import best_table, build_report, scored_runs
+from cbfsweep.report import build_report
+from cbfsweep.report_source import scored_runs
+from cbfsweep.report_tables import best_table
 from cbfsweep.store import Store, trajectory_dir
 from cbfsweep.surrogate import fit_model
 
@@ -151,7 +154,7 @@ def test_a_report_failing_half_way_leaves_the_previous_one_untouched(
     def broken_heatmaps(*args: object, **kwargs: object) -> None:
         raise RuntimeError("disk full while drawing the heatmaps")
 
-    monkeypatch.setattr(report_module, "save", other_figure)
+    monkeypatch.setattr(report_figures, "save", other_figure)
     monkeypatch.setattr(report_module, "figure_heatmaps", broken_heatmaps)
     with Store.open(smoke_db) as store, pytest.raises(RuntimeError, match="disk full"):
         build_report(store, out)
@@ -181,7 +184,7 @@ def test_a_folder_of_other_files_is_not_replaced(smoke_db: Path, tmp_path: Path)
     assert [p.name for p in out.iterdir()] == ["mine.txt"]
 
 
-def _table(report: report_module.Report, title_start: str) -> pd.DataFrame:
+def _table(report: report_writer.Report, title_start: str) -> pd.DataFrame:
     return next(t for title, _, t in report.tables if title.startswith(title_start))
 
 
@@ -283,7 +286,7 @@ def test_arbitrary_validation_or_search_files_are_refused_or_read(
 ):
     path = tmp_path / f"input{suffix}"
     path.write_bytes(content)
-    for reader in (report_module.read_validation_table, report_module.read_search_table):
+    for reader in (report_inputs.read_validation_table, report_inputs.read_search_table):
         try:
             table = reader(path)
         except ConfigError as exc:
@@ -366,7 +369,7 @@ def test_the_default_scenario_of_a_report_is_the_largest_and_is_named(
 ):
     db, _ = two_scenario_db
     with Store.open(db) as store:
-        assert report_module.choose_scenario(store) == scenario_hash(Scenario())
+        assert report_source.choose_scenario(store) == scenario_hash(Scenario())
 
 
 @pytest.mark.parametrize("case", ["both", "unknown hash", "unknown file"])

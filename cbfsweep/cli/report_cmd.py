@@ -15,49 +15,58 @@ from . import app
 from .common import MAX_COUNT, DbOption, VerboseOption, cli_errors, configure_logging, console
 
 
+ModelOption = Annotated[
+    list[Path] | None,
+    typer.Option(
+        "--model",
+        help="Trained gain model: adds Figure 3. Repeat it (--model A --model B) to compare "
+        "models; the first is Figure 3's, the paper's.",
+    ),
+]
+PredictedRadiiOption = Annotated[
+    str, typer.Option("--predicted-radii", help="Radii of Figure 3 [m], comma-separated.")
+]
+ValidationOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--validation", help="JSON of `cbfsweep validate --json > FILE` (or a CSV of its rows)."
+    ),
+]
+SearchOption = Annotated[
+    Path | None, typer.Option("--search", help="Table from `cbfsweep compare-search` (.csv).")
+]
+SearchPlotOption = Annotated[
+    Path | None, typer.Option("--search-plot", help="Plot from `cbfsweep compare-search`.")
+]
+TopKOption = Annotated[
+    int, typer.Option("--top-k", min=1, max=MAX_COUNT, help="Runs per r_o in Table 1.")
+]
+ScenarioHashOption = Annotated[
+    str | None,
+    typer.Option(
+        "--scenario-hash",
+        help="Scenario to draw (default: the one with the most runs; "
+        "cbfsweep scenarios lists them).",
+    ),
+]
+ScenarioFileOption = Annotated[
+    Path | None,
+    typer.Option("--scenario", help="TOML file whose [scenario] names the scenario to draw."),
+]
+
+
 @app.command()
 def report(
     db: DbOption,
     out: Annotated[Path, typer.Option("--out", help="Folder for index.html, report.md, PNGs.")],
-    model: Annotated[
-        list[Path] | None,
-        typer.Option(
-            "--model",
-            help="Trained gain model: adds Figure 3. Repeat it (--model A --model B) to compare "
-            "models; the first is Figure 3's, the paper's.",
-        ),
-    ] = None,
-    predicted_radii: Annotated[
-        str, typer.Option("--predicted-radii", help="Radii of Figure 3 [m], comma-separated.")
-    ] = "0.12,0.45",
-    validation: Annotated[
-        Path | None,
-        typer.Option(
-            "--validation", help="JSON of `cbfsweep validate --json > FILE` (or a CSV of its rows)."
-        ),
-    ] = None,
-    search: Annotated[
-        Path | None,
-        typer.Option("--search", help="Table from `cbfsweep compare-search` (.csv)."),
-    ] = None,
-    search_plot: Annotated[
-        Path | None, typer.Option("--search-plot", help="Plot from `cbfsweep compare-search`.")
-    ] = None,
-    top_k: Annotated[
-        int, typer.Option("--top-k", min=1, max=MAX_COUNT, help="Runs per r_o in Table 1.")
-    ] = 5,
-    scenario_hash: Annotated[
-        str | None,
-        typer.Option(
-            "--scenario-hash",
-            help="Scenario to draw (default: the one with the most runs; "
-            "cbfsweep scenarios lists them).",
-        ),
-    ] = None,
-    scenario_file: Annotated[
-        Path | None,
-        typer.Option("--scenario", help="TOML file whose [scenario] names the scenario to draw."),
-    ] = None,
+    model: ModelOption = None,
+    predicted_radii: PredictedRadiiOption = "0.12,0.45",
+    validation: ValidationOption = None,
+    search: SearchOption = None,
+    search_plot: SearchPlotOption = None,
+    top_k: TopKOption = 5,
+    scenario_hash: ScenarioHashOption = None,
+    scenario_file: ScenarioFileOption = None,
     verbose: VerboseOption = False,
 ) -> None:
     """Write a self-contained HTML (and Markdown) report with the paper's figures.
