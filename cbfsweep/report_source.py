@@ -18,7 +18,7 @@ import pandas as pd
 from .config import Scenario
 from .dataset import resolve_scenario_hash, scenario_differences
 from .exceptions import ConfigError, StoreError
-from .score import ranked_runs, score_frame
+from .score import grid_run_ids, ranked_runs, score_frame
 from .store import Store
 
 logger = logging.getLogger(__name__)
@@ -146,11 +146,16 @@ def scenario_note(store: Store, key: str) -> str:
 
 
 def scored_runs(store: Store, scenario_hash: str | None = None) -> pd.DataFrame:
-    """The runs of one scenario (the largest one by default) with a ``score`` column.
+    """The grid runs of one scenario (the largest one by default) with a ``score`` column.
 
-    The score is the stored one (``cbfsweep score``; 0 for runs that are not good or have no
-    stored score) when the ``scores`` table holds any, else the default score computed in
-    memory (see :func:`score_source`).
+    Grid runs are those of ``cbfsweep run`` (:func:`cbfsweep.score.grid_run_ids`): a run that
+    only a search or ``validate`` added is not drawn. The score is the stored one
+    (``cbfsweep score``; 0 for runs that are not good or have no stored score) when the
+    ``scores`` table holds any, else the default score computed in memory over the scenario's
+    runs, as ``cbfsweep score`` would store it (see :func:`score_source`).
+
+    Raises:
+        StoreError: The database has no runs, the scenario none, or none of them is a grid run.
     """
     runs = store.runs_frame()
     if runs.empty:
@@ -164,4 +169,10 @@ def scored_runs(store: Store, scenario_hash: str | None = None) -> pd.DataFrame:
         runs["score"] = runs["run_id"].map(stored).fillna(0.0).astype(float)
     else:
         runs["score"] = score_frame(runs)
+    runs = runs[runs["run_id"].isin(grid_run_ids(store))]
+    if runs.empty:
+        raise StoreError(
+            f"{store.path}: scenario {key!r} has no grid runs (only runs a search or validate "
+            "added); run `cbfsweep run` on it first"
+        )
     return runs.reset_index(drop=True)

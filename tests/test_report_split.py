@@ -10,8 +10,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from typer.testing import CliRunner
 
 import cbfsweep
+from cbfsweep.cli import app
 from cbfsweep.report_source import scored_runs
 from cbfsweep.report_tables import best_table, provenance_table
 from cbfsweep.score import rank_runs
@@ -109,3 +111,29 @@ def test_best_table_breaks_ties_by_k1_then_k2_then_run_id():
     best = best_table(runs).iloc[0]
     assert (best["k1"], best["k2"], best["min_clearance"]) == (1.0, 2.0, 0.4)  # run "a"
     assert (best["runs"], best["good"], best["collided"]) == (5, 4, 1)
+
+
+def test_the_report_draws_only_the_grid_runs(smoke_db: Path, tmp_path: Path):
+    """Runs a search added are left out; they still count in the score's minima, as in
+    ``cbfsweep score``."""
+    path = tmp_path / smoke_db.name
+    shutil.copy(smoke_db, path)
+    shutil.copytree(Path(f"{smoke_db}-trajectories"), Path(f"{path}-trajectories"))
+    with Store.open(path, read_only=True) as store:
+        before = scored_runs(store)
+        r_o = float(before["r_o"].iloc[0])
+    result = CliRunner().invoke(
+        app,
+        [
+            *("search", "--db", str(path), "--r-o", f"{r_o}"),
+            *("--strategy", "random", "--budget", "2", "--seed", "1"),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    with Store.open(path, read_only=True) as store:
+        searched = set(store.runs_frame()["run_id"]) - set(before["run_id"])
+        after = scored_runs(store)
+    assert searched, "the search added no run off the grid"
+    assert set(after["run_id"]) == set(before["run_id"])
+    counts = ["r_o", "runs", "good", "collided", "stalled", "failed"]  # scores: see docstring
+    pd.testing.assert_frame_equal(best_table(after)[counts], best_table(before)[counts])
