@@ -92,7 +92,7 @@ class SearchSpace:
 
 @dataclass(frozen=True)
 class RunRow:
-    """What an evaluator knows of one run (the inputs of :func:`cbfsweep.score.scoring_inputs`).
+    """What an evaluator knows of one run (the score inputs of ``sql/queries/score_inputs.sql``).
 
     Attributes:
         run_id: Content-derived id of the run.
