@@ -18,6 +18,8 @@ import shutil
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+import pandas as pd
+
 from .config import Scenario
 from .report_figures import (
     figure_2_radius,
@@ -41,6 +43,7 @@ from .report_tables import (
 from .report_writer import Figure, Report, check_out_dir, write_pages, write_whole
 from .simulate import Simulator
 from .store import Store
+from .surrogate import GainModel
 
 Progress = Callable[[str], None]
 
@@ -126,50 +129,7 @@ def _write_report(
     source = score_source(store)
     training, training_caption = training_table(store, key, top_k)
     if inputs.models:
-        first_path, first = inputs.models[0]
-        say(f"figure 3: gains predicted by the {first.kind} model")
-        first_runs = predicted_runs(first, sim, predicted_radii)
-        caption, predicted = figure_predicted(
-            first, sim, out / "fig3_predicted.png", predicted_radii, first_runs
-        )
-        report.figures.append(
-            Figure("fig3_predicted.png", "Figure 3 — predicted gains in the loop", caption)
-        )
-        report.tables.append(
-            ("Runs with predicted gains", f"The {len(predicted)} runs of Figure 3.", predicted)
-        )
-        if len(inputs.models) > 1:
-            compared = [(first_path, first, first_runs)]
-            for path, gain_model in inputs.models[1:]:
-                say(f"comparison: gains predicted by the {gain_model.kind} model")
-                compared.append(
-                    (path, gain_model, predicted_runs(gain_model, sim, predicted_radii))
-                )
-            figure_model_gains(compared, training, out / "fig4_models.png")
-            kinds = ", ".join(f"{m.kind} ({p.name})" for p, m, _ in compared)
-            report.figures.append(
-                Figure(
-                    "fig4_models.png",
-                    "Gain models compared",
-                    f"κ1 and κ2 against r_o as each model predicts them ({kinds}; the first, "
-                    f"{first.kind}, is the paper's model of Figure 3), clipped to the grid's gain "
-                    "range, with Table 1's best gains per r_o as black dots. Markers are the "
-                    f"predictions at r_o = {', '.join(f'{r:g}' for r in predicted_radii)} m, "
-                    "simulated as in Figure 3: filled when the run was good, × when not.",
-                )
-            )
-            report.tables.append(
-                (
-                    "Gain models compared",
-                    "Each model's gains at the radii of Figure 3, simulated in the report's "
-                    "scenario. The model files do not store their leave-one-radius-out CV "
-                    "(`cbfsweep train --json` prints it), so the models are compared in the "
-                    f"loop: score is the paper's score ({source.effort}) normalised among the "
-                    "compared models' runs at the same r_o (1 = the least effort and the "
-                    "closest tracking of them; 0 = not a good run).",
-                    model_comparison(compared, source.effort),
-                )
-            )
+        _add_models(report, inputs.models, sim, training, predicted_radii, source.effort, say)
     say("score heatmaps")
     figure_heatmaps(runs, out / "heatmaps.png")
     report.figures.append(
@@ -191,6 +151,68 @@ def _write_report(
         )
     )
     report.tables.append((f"Training table (top {top_k} per r_o)", training_caption, training))
+    _add_inputs(report, inputs)
+    report.tables.append(("Provenance", "Sweeps stored in the database.", provenance_table(store)))
+    write_pages(report, store.path)
+    return report
+
+
+def _add_models(
+    report: Report,
+    models: Sequence[tuple[Path, GainModel]],
+    sim: Simulator,
+    training: pd.DataFrame,
+    predicted_radii: tuple[float, ...],
+    effort: str,
+    say: Progress,
+) -> None:
+    """Figure 3 (the first model) and, with several models, their comparison."""
+    first_path, first = models[0]
+    say(f"figure 3: gains predicted by the {first.kind} model")
+    first_runs = predicted_runs(first, sim, predicted_radii)
+    caption, predicted = figure_predicted(
+        first, sim, report.out_dir / "fig3_predicted.png", predicted_radii, first_runs
+    )
+    report.figures.append(
+        Figure("fig3_predicted.png", "Figure 3 — predicted gains in the loop", caption)
+    )
+    report.tables.append(
+        ("Runs with predicted gains", f"The {len(predicted)} runs of Figure 3.", predicted)
+    )
+    if len(models) > 1:
+        compared = [(first_path, first, first_runs)]
+        for path, gain_model in models[1:]:
+            say(f"comparison: gains predicted by the {gain_model.kind} model")
+            compared.append((path, gain_model, predicted_runs(gain_model, sim, predicted_radii)))
+        figure_model_gains(compared, training, report.out_dir / "fig4_models.png")
+        kinds = ", ".join(f"{m.kind} ({p.name})" for p, m, _ in compared)
+        report.figures.append(
+            Figure(
+                "fig4_models.png",
+                "Gain models compared",
+                f"κ1 and κ2 against r_o as each model predicts them ({kinds}; the first, "
+                f"{first.kind}, is the paper's model of Figure 3), clipped to the grid's gain "
+                "range, with Table 1's best gains per r_o as black dots. Markers are the "
+                f"predictions at r_o = {', '.join(f'{r:g}' for r in predicted_radii)} m, "
+                "simulated as in Figure 3: filled when the run was good, × when not.",
+            )
+        )
+        report.tables.append(
+            (
+                "Gain models compared",
+                "Each model's gains at the radii of Figure 3, simulated in the report's "
+                "scenario. The model files do not store their leave-one-radius-out CV "
+                "(`cbfsweep train --json` prints it), so the models are compared in the "
+                f"loop: score is the paper's score ({effort}) normalised among the "
+                "compared models' runs at the same r_o (1 = the least effort and the "
+                "closest tracking of them; 0 = not a good run).",
+                model_comparison(compared, effort),
+            )
+        )
+
+
+def _add_inputs(report: Report, inputs: ReportInputs) -> None:
+    """The sections of the other commands' outputs: search comparison, validation."""
     if inputs.search is not None:
         table = search_summary(inputs.search)
         report.tables.append(
@@ -201,7 +223,7 @@ def _write_report(
             )
         )
     if inputs.search_plot is not None:
-        shutil.copyfile(inputs.search_plot, out / "search_compare.png")
+        shutil.copyfile(inputs.search_plot, report.out_dir / "search_compare.png")
         report.figures.append(
             Figure(
                 "search_compare.png",
@@ -220,6 +242,3 @@ def _write_report(
                 table,
             )
         )
-    report.tables.append(("Provenance", "Sweeps stored in the database.", provenance_table(store)))
-    write_pages(report, store.path)
-    return report
