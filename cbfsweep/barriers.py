@@ -1,4 +1,9 @@
-"""What "safe" means: a spherical keep-out zone and its exponential CBF constraint.
+"""What "safe" means: spherical keep-out zones and their exponential CBF constraints.
+
+Every protected sphere i on the robot (centre p_i, radius r_i) and every obstacle j (centre
+c_j(t), radius r_j, constant velocity ċ_j, so c̈_j = 0) give one barrier
+h_ij = |p_i − c_j|² − (r_i + r_j + r_pad)² (:class:`SphereBarriers`). The paper's single
+end-effector sphere and static obstacle is the case of one pair, described first:
 
 h(p) = |p − p_o|² − r_m², r_m = r_o + r_ee + r_pad, so h ≥ 0 keeps the end-effector
 sphere of radius r_ee at least r_pad away from the obstacle of radius r_o.
@@ -18,6 +23,7 @@ J M⁻¹ (τ_nom − C q̇ − G) = J a_ref, which is why p̈_nom needs no extra
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -91,3 +97,148 @@ def ecbf_constraint(
     h_ddot_nom = 2.0 * float(p_dot @ p_dot) + float(S @ p_ddot_nom)
     A = (S @ J) @ M_inv
     return A, h_ddot_nom + k2 * h_dot + k1 * h, h
+
+
+@dataclass(frozen=True)
+class MovingSphere:
+    """An obstacle: a sphere whose centre moves at constant velocity.
+
+    c(t) = centre + velocity · (t − t0): it is at ``centre`` at time ``t0``.
+
+    Attributes:
+        centre: Centre at ``t0`` [m], 3 floats.
+        radius: Radius [m].
+        velocity: Constant velocity [m/s], 3 floats; all zero for a static obstacle.
+        t0: When the centre is at ``centre`` [s].
+    """
+
+    centre: tuple[float, float, float]
+    radius: float
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    t0: float = 0.0
+
+    @property
+    def moving(self) -> bool:
+        return any(self.velocity)
+
+    def centre_at(self, t: float) -> tuple[float, float, float]:
+        """c(t) [m]."""
+        if not self.moving:
+            return self.centre
+        dt = t - self.t0
+        c, w = self.centre, self.velocity
+        return (c[0] + w[0] * dt, c[1] + w[1] * dt, c[2] + w[2] * dt)
+
+    def centres(self, t: Vector) -> Matrix:
+        """c(t) at each time of ``t`` [s], shape (len(t), 3) [m]."""
+        return np.asarray(self.centre) + np.outer(np.asarray(t) - self.t0, self.velocity)
+
+
+Point = tuple[float, float, float]
+
+
+class BarrierRows(NamedTuple):
+    """The barrier terms of every (body, obstacle) pair at one state, pair k = (i, j).
+
+    Attributes:
+        h: h_k [m²]. h_dot: ḣ_k [m²/s]. b: ḧ_nom + κ2 ḣ + κ1 h, the bound of row k [m²/s²].
+        gradient: S_k = 2 (p_i − c_j), the row's gradient in the point's position [m].
+    """
+
+    h: list[float]
+    h_dot: list[float]
+    b: list[float]
+    gradient: list[Point]
+
+
+class SphereBarriers:
+    """One ECBF row for each (body sphere i, obstacle j) pair.
+
+    With d = p_i − c_j, ḋ = ṗ_i − ċ_j and d̈_nom = p̈_i,nom − c̈_j (c̈_j = 0):
+
+        h      = |d|² − (r_i + r_j + r_pad)²
+        ḣ      = 2 dᵀ ḋ
+        ḧ_nom  = 2 |ḋ|² + 2 dᵀ d̈_nom
+        ḧ      = ḧ_nom − 2 dᵀ J_i M⁻¹ τ_qp
+
+    so each pair is the row A_k τ_qp ≤ b_k with A_k = 2 dᵀ J_i M⁻¹ and
+    b_k = ḧ_nom + κ2 ḣ + κ1 h. Pairs are ordered obstacle by obstacle, body by body
+    (k = j · n_bodies + i). The arithmetic is on Python floats in the same order for one pair
+    as :func:`ecbf_constraint`, which is the paper's single row.
+
+    Args:
+        body_radii: r_i of each body sphere [m].
+        obstacles: The obstacles (their radii r_j; obstacle 0's is the run's r_o).
+        r_pad: Padding [m].
+        k1: Gain on h [1/s²]. k2: Gain on ḣ [1/s].
+    """
+
+    def __init__(
+        self,
+        body_radii: list[float],
+        obstacles: list[MovingSphere],
+        r_pad: float,
+        k1: float,
+        k2: float,
+    ) -> None:
+        self.obstacles = list(obstacles)
+        self.n_bodies = len(body_radii)
+        self.k1, self.k2 = float(k1), float(k2)
+        self.pairs = [(i, j) for j in range(len(obstacles)) for i in range(len(body_radii))]
+        radii = [(body_radii[i] + obstacles[j].radius) + r_pad for i, j in self.pairs]
+        self.r_m2 = [r * r for r in radii]
+        self.moving = any(o.moving for o in obstacles)
+
+    def __len__(self) -> int:
+        return len(self.pairs)
+
+    def rows(
+        self, t: float, p: list[Point], p_dot: list[Point], p_ddot: list[Point]
+    ) -> BarrierRows:
+        """The terms of every pair at time t [s].
+
+        Args:
+            p: Each body sphere's centre [m]. p_dot: Its velocity J_i q̇ [m/s].
+            p_ddot: Its nominal acceleration J_i a_ref + J̇_i q̇ [m/s²].
+        """
+        k1, k2, moving = self.k1, self.k2, self.moving
+        h_out: list[float] = []
+        h_dot_out: list[float] = []
+        b_out: list[float] = []
+        grad_out: list[Point] = []
+        r_m2 = self.r_m2
+        k = 0
+        for obstacle in self.obstacles:
+            c_x, c_y, c_z = obstacle.centre_at(t)
+            w_x, w_y, w_z = obstacle.velocity
+            for i in range(self.n_bodies):
+                p_x, p_y, p_z = p[i]
+                v_x, v_y, v_z = p_dot[i]
+                a_x, a_y, a_z = p_ddot[i]
+                d_x, d_y, d_z = p_x - c_x, p_y - c_y, p_z - c_z
+                if moving:
+                    v_x, v_y, v_z = v_x - w_x, v_y - w_y, v_z - w_z
+                h = d_x * d_x + d_y * d_y + d_z * d_z - r_m2[k]
+                h_dot = 2.0 * (d_x * v_x + d_y * v_y + d_z * v_z)
+                h_ddot = 2.0 * (
+                    v_x * v_x + v_y * v_y + v_z * v_z + d_x * a_x + d_y * a_y + d_z * a_z
+                )
+                h_out.append(h)
+                h_dot_out.append(h_dot)
+                b_out.append(h_ddot + k2 * h_dot + k1 * h)
+                grad_out.append((2.0 * d_x, 2.0 * d_y, 2.0 * d_z))
+                k += 1
+        return BarrierRows(h_out, h_dot_out, b_out, grad_out)
+
+    def constraint_matrix(self, rows: BarrierRows, J: list[Matrix], M_inv: Matrix) -> Matrix:
+        """A, shape (pairs, nv): A_k = S_k J_i M⁻¹ [m²/(N·m·s²)].
+
+        Args:
+            rows: :meth:`rows` of this state.
+            J: Each body sphere's translational Jacobian, world-aligned, (3, nv) [m/rad].
+            M_inv: Inverse joint-space inertia, (nv, nv).
+        """
+        SJ = np.array(
+            [np.asarray(rows.gradient[k]).dot(J[i]) for k, (i, _) in enumerate(self.pairs)]
+        )
+        return SJ.dot(M_inv)

@@ -25,7 +25,7 @@ import numpy.typing as npt
 import qpsolvers
 import scipy.sparse as sp
 
-from .exceptions import SolverError
+from .exceptions import ScenarioError, SolverError
 
 logger = logging.getLogger(__name__)
 
@@ -35,6 +35,11 @@ Matrix = npt.NDArray[np.float64]
 CLOSED_FORM = "closed-form"
 AUTO = "auto"
 DEFAULT_SOLVER = "clarabel"
+#: The dense solver of the closed-form path when a step has more than one violated row (or a
+#: closed-form step whose other rows would not hold): fast on these small dense QPs.
+MULTI_ROW_SOLVER = "daqp"
+#: A row a·x ≤ b counts as satisfied by a closed-form step within this slack [m²/s²].
+ROW_SLACK = 1e-9
 
 #: |a_f|² below this [(m²/(N·m·s²))²] makes a violated constraint unsatisfiable.
 INFEASIBLE_NORM2 = 1e-20
@@ -110,6 +115,41 @@ def build_qp(
         A_eq[np.arange(len(locked)), list(locked)] = 1.0
         b_eq = np.zeros(len(locked))
     return QP(H=2.0 * np.eye(n), c=np.zeros(n), G=G, h_qp=h_qp, A_eq=A_eq, b_eq=b_eq)
+
+
+def build_qp_rows(
+    A: Matrix,
+    b: Vector,
+    locked: tuple[int, ...] = (),
+    tau_nom: Vector | None = None,
+    effort_limit: Vector | None = None,
+) -> QP:
+    """Assemble the QP of one step with several ECBF rows A x ≤ b, shape (m, nv) and (m,)
+    (dense, for the solvers and for tests); otherwise as :func:`build_qp`."""
+    n = A.shape[1]
+    one = build_qp(np.zeros(n), 0.0, locked, tau_nom, effort_limit)
+    G = np.vstack([A, one.G[1:]])
+    h_qp = np.concatenate([np.asarray(b, dtype=float), one.h_qp[1:]])
+    return QP(H=one.H, c=one.c, G=G, h_qp=h_qp, A_eq=one.A_eq, b_eq=one.b_eq)
+
+
+def locked_indices(joint_names: list[str], locked: tuple[str, ...]) -> tuple[int, ...]:
+    """Velocity indices of the joints named in ``locked``.
+
+    Args:
+        joint_names: Names of the robot's joints in velocity order (one velocity each).
+        locked: Joint names to hold at τ_qp = 0.
+
+    Raises:
+        ScenarioError: A name is not a joint of the robot (the message lists them).
+    """
+    unknown = [name for name in locked if name not in joint_names]
+    if unknown:
+        raise ScenarioError(
+            f"locked_joints: {', '.join(unknown)} not among the robot's joints "
+            f"({', '.join(joint_names)})"
+        )
+    return tuple(sorted(joint_names.index(name) for name in locked))
 
 
 def resolve_solver(name: str, *, effort_limits: bool) -> str:
@@ -211,6 +251,59 @@ class SafetyFilter:
             x[self.free] = af * (b / norm2)
             return x, QpStatus.ACTIVE
         return self._solve_with_backend(a, b, tau_nom)
+
+    def solve_rows(self, A: Matrix, b: Vector, tau_nom: Vector) -> tuple[Vector, QpStatus]:
+        """τ_qp for several ECBF rows A τ_qp ≤ b (one per body–obstacle pair).
+
+        If every b ≥ 0 (and no effort limits), τ_qp = 0 is the exact optimum and no solver
+        runs. On the closed-form path, one violated row whose closed-form step leaves every
+        other row satisfied (within :data:`ROW_SLACK`) is exact too; otherwise (and always
+        with a named solver) the QP goes to qpsolvers: the chosen solver, or
+        :data:`MULTI_ROW_SOLVER` on the closed-form path.
+
+        Args:
+            A: Rows, shape (m, nv). b: Bounds, shape (m,). tau_nom: shape (nv,) [N·m].
+        """
+        if len(b) == 1:
+            return self.solve(A[0], float(b[0]), tau_nom)
+        if self.solver == CLOSED_FORM:
+            violated = [k for k in range(len(b)) if not b[k] >= 0.0]
+            if not violated:
+                return self._zero, QpStatus.INACTIVE
+            if len(violated) == 1:
+                x, status = self.solve(A[violated[0]], float(b[violated[0]]), tau_nom)
+                if status == QpStatus.ACTIVE and bool(np.all(A.dot(x) <= b + ROW_SLACK)):
+                    return x, status
+            return self._solve_dense(A, b, tau_nom, MULTI_ROW_SOLVER)
+        return self._solve_dense(A, b, tau_nom, self.solver)
+
+    def _solve_dense(
+        self, A: Matrix, b: Vector, tau_nom: Vector, solver: str
+    ) -> tuple[Vector, QpStatus]:
+        qp = build_qp_rows(A, b, self.locked, tau_nom, self.effort_limit)
+        if solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers:
+            G: Matrix | sp.csc_matrix = sp.csc_matrix(qp.G)
+            H: Matrix | sp.csc_matrix = sp.csc_matrix(qp.H)
+            A_eq: Matrix | sp.csc_matrix | None = (
+                sp.csc_matrix(qp.A_eq) if qp.A_eq is not None else None
+            )
+        else:
+            G, H, A_eq = qp.G, qp.H, qp.A_eq
+        problem = qpsolvers.Problem(H, qp.c, G, qp.h_qp, A_eq, qp.b_eq)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                solution = qpsolvers.solve_problem(
+                    problem, solver=solver, **SOLVER_SETTINGS.get(solver, {})
+                )
+            except Exception as exc:  # solver crash is data inside a run
+                logger.debug("solver %s raised %s", solver, exc)
+                return self._zero, QpStatus.FAILED
+        x = solution.x
+        if not solution.found or x is None or not np.all(np.isfinite(x)):
+            return self._zero, QpStatus.FAILED
+        active = bool(np.any(b < 0.0)) or bool(np.any(np.abs(x) > 1e-9))
+        return np.asarray(x, dtype=float), QpStatus.ACTIVE if active else QpStatus.INACTIVE
 
     def _solve_with_backend(self, a: Vector, b: float, tau_nom: Vector) -> tuple[Vector, QpStatus]:
         n = self.nv

@@ -44,6 +44,119 @@ def _finite(name: str, value: float, *, positive: bool = False, unit: str = "") 
         raise ConfigError(f"{label} must be positive, got {value!r}")
 
 
+#: Values of ``Scenario.bodies`` that name a sphere model (else a tuple of body spheres).
+BODY_MODES = ("ee", "arm")
+#: Robots of example-robot-data that ``Scenario.robot`` can name.
+ROBOTS = ("ur10", "ur5", "panda")
+#: Most obstacles and body spheres a scenario may hold (the QP has one row per pair).
+MAX_OBSTACLES = 16
+MAX_BODIES = 64
+
+
+def _vector3(name: str, value: Any, unit: str = "m") -> tuple[float, float, float]:
+    values = tuple(value) if isinstance(value, (list, tuple)) else None
+    if values is None or len(values) != 3:
+        raise ConfigError(f"{name} must have 3 components [{unit}], got {value!r}")
+    for i, x in enumerate(values):
+        _finite(f"{name}[{i}]", x, unit=unit)
+    return (float(values[0]), float(values[1]), float(values[2]))
+
+
+@dataclass(frozen=True)
+class ObstacleSpec:
+    """One spherical obstacle of a scenario (a ``[[scenario.obstacles]]`` table).
+
+    Its centre is either fixed in the world (``centre``) or on the nominal end-effector path
+    at ``phase · t_move`` plus ``offset``. With a ``velocity`` it moves at that constant
+    velocity and passes its given point at t = 0 (``centre``) or at t = phase · t_move
+    (``phase``): c(t) = c₀ + velocity · (t − t₀).
+
+    Attributes:
+        radius: Radius [m]; None for obstacle 0, whose radius is each run's r_o.
+        centre: World position [m], or None when ``phase`` places it.
+        phase: In [0, 1], or None when ``centre`` places it.
+        offset: Added to the path point of ``phase`` [m].
+        velocity: Constant velocity [m/s].
+    """
+
+    radius: float | None = None
+    centre: tuple[float, float, float] | None = None
+    phase: float | None = None
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    velocity: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    def __post_init__(self) -> None:
+        if self.radius is not None:
+            _finite("obstacle radius", self.radius, positive=True, unit="m")
+            object.__setattr__(self, "radius", float(self.radius))
+        if (self.centre is None) == (self.phase is None):
+            raise ConfigError("an obstacle needs exactly one of centre = [x, y, z] or phase")
+        if self.centre is not None:
+            object.__setattr__(self, "centre", _vector3("obstacle centre", self.centre))
+            if any(self.offset):
+                raise ConfigError("an obstacle's offset goes with phase, not with centre")
+        if self.phase is not None:
+            _finite("obstacle phase", self.phase)
+            if not 0.0 <= self.phase <= 1.0:
+                raise ConfigError(f"obstacle phase must be in [0, 1], got {self.phase}")
+            object.__setattr__(self, "phase", float(self.phase))
+        object.__setattr__(self, "offset", _vector3("obstacle offset", self.offset))
+        object.__setattr__(self, "velocity", _vector3("obstacle velocity", self.velocity, "m/s"))
+
+    @property
+    def moving(self) -> bool:
+        """Whether the obstacle moves."""
+        return any(self.velocity)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (fields left at None are left out)."""
+        out: dict[str, Any] = {}
+        if self.radius is not None:
+            out["radius"] = self.radius
+        if self.centre is not None:
+            out["centre"] = list(self.centre)
+        else:
+            out["phase"] = self.phase
+            out["offset"] = list(self.offset)
+        out["velocity"] = list(self.velocity)
+        return out
+
+
+@dataclass(frozen=True)
+class BodySpec:
+    """One sphere on the robot that the filter keeps out of every obstacle.
+
+    Attributes:
+        frame: A Pinocchio frame of the robot.
+        offset: The sphere's centre in the frame's coordinates [m].
+        radius: Its radius [m].
+    """
+
+    frame: str
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    radius: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.frame, str) or not self.frame:
+            raise ConfigError(f"a body's frame must be a non-empty string, got {self.frame!r}")
+        object.__setattr__(self, "offset", _vector3(f"body offset ({self.frame})", self.offset))
+        _finite(f"body radius ({self.frame})", self.radius, positive=True, unit="m")
+        object.__setattr__(self, "radius", float(self.radius))
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"frame": self.frame, "offset": list(self.offset), "radius": self.radius}
+
+
+#: Fields added after the paper's scenario: left out of :meth:`Scenario.as_dict` while they
+#: hold their default, so the hash (and every run id) of an older scenario does not change.
+_EXTENSION_DEFAULTS: dict[str, Any] = {
+    "robot": "",
+    "bodies": "ee",
+    "obstacles": (),
+    "locked_joints": None,
+}
+
+
 @dataclass(frozen=True)
 class Scenario:
     """Everything about one experiment except the obstacle radius and the two ECBF gains.
@@ -72,6 +185,15 @@ class Scenario:
         integrator: ``"semi-implicit-euler"`` or ``"rk4"`` (zero-order hold on the torque).
         reach_tol: A run has reached its goal when the final end-effector error is at most
             this [m].
+        robot: ``"ur10"``, ``"ur5"`` or ``"panda"`` of example-robot-data (instead of
+            ``urdf``); empty: ``urdf``, or the UR10.
+        bodies: The spheres on the robot that the filter protects: ``"ee"`` (the paper's
+            one sphere of radius ``r_ee`` at ``frame``), ``"arm"`` (the robot's builtin
+            whole-arm model, :mod:`cbfsweep.bodies`) or a tuple of :class:`BodySpec`.
+        obstacles: The obstacles (:class:`ObstacleSpec`); obstacle 0 is the swept one (its
+            radius is r_o). Empty: one obstacle at ``obstacle_phase`` / ``obstacle_offset``.
+        locked_joints: Names of the joints held at τ_qp = 0; None: the three wrists of a UR
+            arm when ``wrist_lock`` (the paper's constraint), nothing on other arms.
     """
 
     urdf: str = ""
@@ -94,8 +216,13 @@ class Scenario:
     log_dt: float = 1e-2
     integrator: str = "semi-implicit-euler"
     reach_tol: float = 0.02
+    robot: str = ""
+    bodies: str | tuple[BodySpec, ...] = "ee"
+    obstacles: tuple[ObstacleSpec, ...] = ()
+    locked_joints: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:
+        self._check_extensions()
         if not isinstance(self.frame, str) or not self.frame:
             raise ConfigError(f"frame must be a non-empty string, got {self.frame!r}")
         if len(self.gravity) != 3:
@@ -138,6 +265,60 @@ class Scenario:
         if self.dt > 0.02:
             raise ConfigError(f"dt must be at most 0.02 s for a stable simulation, got {self.dt}")
 
+    def _check_extensions(self) -> None:
+        """Validate robot, bodies, obstacles and locked joints."""
+        if self.robot not in ("", *ROBOTS):
+            raise ConfigError(f"robot must be one of {', '.join(ROBOTS)}, got {self.robot!r}")
+        if self.robot and self.urdf:
+            raise ConfigError("give the robot as robot = ... or as urdf = ..., not both")
+        if isinstance(self.bodies, str):
+            if self.bodies not in BODY_MODES:
+                raise ConfigError(
+                    f"bodies must be one of {', '.join(BODY_MODES)} or a list of "
+                    f"{{frame, offset, radius}} tables, got {self.bodies!r}"
+                )
+        else:
+            bodies = tuple(self.bodies)
+            if not bodies or len(bodies) > MAX_BODIES:
+                raise ConfigError(f"bodies must hold 1 to {MAX_BODIES} spheres, got {len(bodies)}")
+            if not all(isinstance(b, BodySpec) for b in bodies):
+                raise ConfigError("bodies must be BodySpec tables {frame, offset, radius}")
+            object.__setattr__(self, "bodies", bodies)
+        obstacles = tuple(self.obstacles)
+        if len(obstacles) > MAX_OBSTACLES:
+            raise ConfigError(f"at most {MAX_OBSTACLES} obstacles, got {len(obstacles)}")
+        if not all(isinstance(o, ObstacleSpec) for o in obstacles):
+            raise ConfigError("obstacles must be ObstacleSpec tables")
+        if obstacles:
+            if obstacles[0].radius is not None:
+                raise ConfigError(
+                    "obstacle 0 is the swept one: its radius is each run's r_o; leave out its "
+                    "radius"
+                )
+            missing = [i for i, o in enumerate(obstacles[1:], 1) if o.radius is None]
+            if missing:
+                raise ConfigError(f"obstacle {missing[0]} needs a radius [m]")
+            if self.obstacle_phase != 0.5 or any(self.obstacle_offset):
+                raise ConfigError(
+                    "obstacle_phase / obstacle_offset place obstacle 0 when there is no "
+                    "[[scenario.obstacles]] list; with one, give obstacle 0 there"
+                )
+        object.__setattr__(self, "obstacles", obstacles)
+        if self.locked_joints is not None:
+            names = tuple(self.locked_joints)
+            if not all(isinstance(n, str) and n for n in names):
+                raise ConfigError(f"locked_joints must be joint names, got {names!r}")
+            if len(set(names)) != len(names):
+                raise ConfigError(f"locked_joints names a joint twice: {names!r}")
+            object.__setattr__(self, "locked_joints", names)
+
+    def obstacle_specs(self) -> tuple[ObstacleSpec, ...]:
+        """Every obstacle, obstacle 0 first (from ``obstacle_phase`` / ``obstacle_offset``
+        when the scenario has no ``obstacles`` list)."""
+        if self.obstacles:
+            return self.obstacles
+        return (ObstacleSpec(phase=self.obstacle_phase, offset=self.obstacle_offset),)
+
     def _check_size(self) -> None:
         """Refuse a run of no control step, or one whose arrays exceed :data:`MAX_RUN_BYTES`."""
         steps = self.t_end / self.dt  # inf when it overflows: refused below
@@ -172,6 +353,16 @@ class Scenario:
         out["gravity"] = list(self.gravity)
         out["q0"] = list(self.q0)
         out["obstacle_offset"] = list(self.obstacle_offset)
+        for name, default in _EXTENSION_DEFAULTS.items():
+            value = getattr(self, name)
+            if value == default:
+                del out[name]
+            elif name == "bodies" and not isinstance(value, str):
+                out[name] = [b.as_dict() for b in value]
+            elif name == "obstacles":
+                out[name] = [o.as_dict() for o in value]
+            elif name == "locked_joints":
+                out[name] = list(value)
         return out
 
     def replace(self, **changes: Any) -> Scenario:
@@ -201,6 +392,9 @@ def scenario_from_dict(values: dict[str, Any], *, source: str = "scenario") -> S
     kwargs: dict[str, Any] = {}
     defaults = Scenario()
     for name, value in values.items():
+        if name in ("bodies", "obstacles", "locked_joints"):
+            kwargs[name] = _extension_value(source, name, value)
+            continue
         default = getattr(defaults, name)
         if isinstance(default, bool):
             if not isinstance(value, bool):
@@ -230,6 +424,42 @@ def scenario_from_dict(values: dict[str, Any], *, source: str = "scenario") -> S
 
 #: Largest TOML file read [bytes]: scenarios and grids are a few hundred bytes.
 MAX_TOML_BYTES = 1 << 20
+
+
+def _tables(source: str, name: str, value: Any, keys: tuple[str, ...]) -> list[dict[str, Any]]:
+    """A list of TOML tables with only ``keys``."""
+    if not isinstance(value, (list, tuple)) or not all(isinstance(t, dict) for t in value):
+        raise ConfigError(f"{source}: {name} must be a list of tables ([[scenario.{name}]])")
+    for i, table in enumerate(value):
+        unknown = sorted(set(table) - set(keys))
+        if unknown:
+            raise ConfigError(
+                f"{source}: {name}[{i}]: unknown key(s) {', '.join(unknown)}; "
+                f"available: {', '.join(keys)}"
+            )
+    return list(value)
+
+
+def _extension_value(source: str, name: str, value: Any) -> Any:
+    """``bodies``, ``obstacles`` or ``locked_joints`` from their TOML / JSON form."""
+    try:
+        if name == "bodies":
+            if isinstance(value, str):
+                return value
+            tables = _tables(source, name, value, ("frame", "offset", "radius"))
+            return tuple(BodySpec(**t) for t in tables)
+        if name == "obstacles":
+            keys = ("radius", "centre", "phase", "offset", "velocity")
+            return tuple(ObstacleSpec(**t) for t in _tables(source, name, value, keys))
+        if value is None:
+            return None
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+            raise ConfigError(f"locked_joints must be a list of joint names, got {value!r}")
+        return tuple(value)
+    except ConfigError as exc:
+        raise ConfigError(f"{source}: {exc}") from None
+    except TypeError as exc:
+        raise ConfigError(f"{source}: {name}: {exc}") from None
 
 
 def read_toml(path: Path | str) -> dict[str, Any]:
@@ -313,7 +543,10 @@ def scenario_hash(scenario: Scenario) -> str:
 #: Version of what a run computes. Bump it with any change that alters a run's numbers (even in
 #: the last digit): it is part of every run_id, so a database resumed after such a change
 #: simulates the runs anew instead of mixing results of two versions of the simulator.
-SIMULATION_VERSION = 2
+#: 3: the loop calls the barrier and filter objects (several bodies and obstacles); the paper
+#: scenario's metrics moved by at most 1.2e-14 relative (rounding of A = S J M⁻¹), every
+#: outcome of the 1764-run paper sweep is unchanged (docs/performance.md).
+SIMULATION_VERSION = 3
 
 
 def run_id(scenario: Scenario, spec: RunSpec, solver: str) -> str:
@@ -335,9 +568,15 @@ def run_id(scenario: Scenario, spec: RunSpec, solver: str) -> str:
 
 
 __all__ = [
+    "BODY_MODES",
     "INTEGRATORS",
+    "MAX_BODIES",
+    "MAX_OBSTACLES",
     "MAX_RUN_BYTES",
+    "ROBOTS",
     "SIMULATION_VERSION",
+    "BodySpec",
+    "ObstacleSpec",
     "RunSpec",
     "Scenario",
     "load_scenario",

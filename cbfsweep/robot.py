@@ -105,7 +105,14 @@ class Robot:
     """
 
     def __init__(self, scenario: Scenario) -> None:
-        path = Path(scenario.urdf) if scenario.urdf else ur10_urdf_path()
+        if scenario.urdf:
+            path = Path(scenario.urdf)
+        elif scenario.robot:
+            from .bodies import builtin_urdf
+
+            path = builtin_urdf(scenario.robot)
+        else:
+            path = ur10_urdf_path()
         if not path.is_file():
             raise ConfigError(f"urdf: no such file {path}")
         with _native_stderr_captured() as native:
@@ -136,6 +143,12 @@ class Robot:
             raise ConfigError(
                 f"q0 has {len(scenario.q0)} entries but the robot has {self.model.nq} joints"
             )
+        for j in range(1, self.model.njoints):
+            if self.model.joints[j].nv != 1:
+                raise ConfigError(
+                    f"only joints of one degree of freedom are supported; {self.model.names[j]} "
+                    f"has {self.model.joints[j].nv}"
+                )
         self.model.gravity.linear = np.asarray(scenario.gravity, dtype=float)
         self.frame_id: int = self.model.getFrameId(scenario.frame)
         self.data: pin.Data = self.model.createData()
@@ -145,6 +158,53 @@ class Robot:
             effort=np.array(self.model.effortLimit, dtype=float),
         )
         logger.debug("loaded %s (nq=%d), frame %s", path, self.model.nq, scenario.frame)
+
+    @property
+    def joint_names(self) -> list[str]:
+        """The joints' names in velocity order (one velocity each)."""
+        names = [""] * self.nv
+        for j in range(1, self.model.njoints):
+            names[self.model.joints[j].idx_v] = self.model.names[j]
+        return names
+
+    @property
+    def is_builtin_ur(self) -> bool:
+        """Whether this is a UR arm of example-robot-data (its file name says so)."""
+        return self.urdf_path.name.startswith(("ur5", "ur10"))
+
+    def point_frame(self, frame: str, offset: tuple[float, float, float]) -> int:
+        """The id of a frame at ``offset`` [m] in ``frame``'s coordinates (added if new).
+
+        Raises:
+            ConfigError: ``frame`` is not a frame of the robot (the message lists them).
+        """
+        if not self.model.existFrame(frame):
+            names = [f.name for f in self.model.frames if f.name != "universe"]
+            raise ConfigError(
+                f"body frame {frame!r} is not in {self.urdf_path.name}; "
+                f"available: {', '.join(names)}"
+            )
+        parent_id = self.model.getFrameId(frame)
+        if not any(offset):
+            return parent_id
+        name = f"cbfsweep:{frame}+{offset[0]!r},{offset[1]!r},{offset[2]!r}"
+        if not self.model.existFrame(name):
+            parent = self.model.frames[parent_id]
+            placement = parent.placement * pin.SE3(np.eye(3), np.asarray(offset, dtype=float))
+            self.model.addFrame(
+                pin.Frame(name, parent.parentJoint, parent_id, placement, pin.FrameType.OP_FRAME)
+            )
+            self.data = self.model.createData()
+        return int(self.model.getFrameId(name))
+
+    def frame_positions(self, q: Vector, frame_ids: list[int]) -> list[tuple[float, float, float]]:
+        """World positions of the frames ``frame_ids`` at ``q`` [m]."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        out = []
+        for i in frame_ids:
+            x, y, z = self.data.oMf[i].translation.tolist()
+            out.append((x, y, z))
+        return out
 
     def position(self, q: Vector) -> Vector:
         """End-effector position p(q) [m], shape (3,)."""

@@ -23,14 +23,14 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from .barriers import SphereObstacle, ecbf_constraint
+from .barriers import MovingSphere, SphereBarriers, SphereObstacle, ecbf_constraint
+from .body_frames import UR_WRISTS, body_frames
 from .cbf import (
     AUTO,
     CLOSED_FORM,
-    INFEASIBLE_NORM2,
     QpStatus,
     SafetyFilter,
-    locked_joints,
+    locked_indices,
     resolve_solver,
 )
 from .config import RunSpec, Scenario, run_id
@@ -49,8 +49,9 @@ Array = npt.NDArray[np.float64]
 class Simulator:
     """Runs one scenario for any obstacle radius and gains; build once per process.
 
-    Everything that does not depend on (r_o, κ1, κ2) is computed here once: the robot,
-    the reference at every step, its end-effector path, and the obstacle centre.
+    Everything that does not depend on (r_o, κ1, κ2) is computed here once: the robot and
+    its protected spheres, the locked joints, the reference at every step, its end-effector
+    path, and the obstacles.
 
     Args:
         scenario: The experiment.
@@ -62,9 +63,21 @@ class Simulator:
         self.scenario = scenario
         self.robot = robot if robot is not None else Robot(scenario)
         self.solver = resolve_solver(solver, effort_limits=scenario.torque_limits)
-        self.locked = locked_joints(self.robot.nv, scenario.wrist_lock)
-        if scenario.wrist_lock and self.robot.nv < 4:
-            raise ScenarioError("wrist_lock needs at least 4 joints")
+        self.locked = self._locked_joints()
+        self.bodies = body_frames(self.robot, scenario)
+
+    def _locked_joints(self) -> tuple[int, ...]:
+        """Velocity indices held at τ_qp = 0: ``locked_joints``, else with ``wrist_lock``
+        the three wrists of a UR arm (the paper's constraint) and nothing on other arms."""
+        sc, robot = self.scenario, self.robot
+        names = robot.joint_names
+        if sc.locked_joints is not None:
+            return locked_indices(names, sc.locked_joints)
+        if not sc.wrist_lock:
+            return ()
+        if all(w in names for w in UR_WRISTS):
+            return locked_indices(names, UR_WRISTS)
+        return ()  # other arms lock nothing unless locked_joints names the joints
 
     @cached_property
     def reference(self) -> tuple[Array, Array, Array, Array]:
@@ -79,15 +92,41 @@ class Simulator:
         q_all = desired_joint_motion(self.scenario, t_all).q
         return self.robot.positions(q_all)
 
+    def path_point(self, phase: float) -> Array:
+        """The nominal end-effector position at ``phase · t_move`` [m], shape (3,)."""
+        t_c = np.array([phase * self.scenario.t_move])
+        return self.robot.position(desired_joint_motion(self.scenario, t_c).q[0])
+
     @cached_property
     def obstacle_centre(self) -> Array:
-        """Obstacle centre: p_d at ``obstacle_phase · t_move`` plus ``obstacle_offset`` [m]."""
-        t_c = np.array([self.scenario.obstacle_phase * self.scenario.t_move])
-        on_path = self.robot.position(desired_joint_motion(self.scenario, t_c).q[0])
-        return on_path + np.asarray(self.scenario.obstacle_offset)
+        """Obstacle 0's centre (at its reference time) [m], shape (3,)."""
+        spec = self.scenario.obstacle_specs()[0]
+        if spec.centre is not None:
+            return np.asarray(spec.centre, dtype=float)
+        assert spec.phase is not None
+        return self.path_point(spec.phase) + np.asarray(spec.offset)
+
+    def obstacles(self, r_o: float) -> list[MovingSphere]:
+        """Every obstacle of a run with obstacle 0 of radius r_o [m]."""
+        out = []
+        for j, spec in enumerate(self.scenario.obstacle_specs()):
+            if spec.centre is not None:
+                centre, t0 = np.asarray(spec.centre, dtype=float), 0.0
+            else:
+                assert spec.phase is not None
+                t0 = spec.phase * self.scenario.t_move
+                centre = self.obstacle_centre if j == 0 else self.path_point(spec.phase)
+                if j != 0:
+                    centre = centre + np.asarray(spec.offset)
+            radius = r_o if j == 0 else spec.radius
+            assert radius is not None
+            x, y, z = (float(c) for c in centre)
+            out.append(MovingSphere((x, y, z), float(radius), spec.velocity, t0))
+        return out
 
     def obstacle(self, r_o: float) -> SphereObstacle:
-        """The obstacle of radius r_o [m] at :attr:`obstacle_centre`."""
+        """Obstacle 0 of radius r_o [m] at :attr:`obstacle_centre`, with the end-effector
+        sphere's clearance radii (for figures and the paper's single barrier)."""
         return SphereObstacle(
             centre=self.obstacle_centre,
             r_o=r_o,
@@ -95,15 +134,22 @@ class Simulator:
             r_pad=self.scenario.r_pad,
         )
 
+    def barriers(self, spec: RunSpec) -> SphereBarriers:
+        """The barrier rows of a run: every body sphere against every obstacle."""
+        return SphereBarriers(
+            [body.radius for body in self.bodies],
+            self.obstacles(spec.r_o),
+            self.scenario.r_pad,
+            spec.k1,
+            spec.k2,
+        )
+
     def control_terms(
         self, t: float, q: Array, v: Array, spec: RunSpec
     ) -> tuple[Array, Array, float, float]:
-        """The readable (unfused) version of one step's control: (τ_nom, A, b, h).
-
-        Built from :mod:`cbfsweep.controller` and :mod:`cbfsweep.barriers`; the hot loop of
-        :meth:`run` computes the same quantities in fused form, and the tests hold the two
-        equal.
-        """
+        """One step's control from the textbook formulas (unfused): (τ_nom, A, b, h) of the
+        paper's single end-effector row, from :mod:`cbfsweep.controller` and
+        :func:`cbfsweep.barriers.ecbf_constraint`; the tests hold :meth:`run` to it."""
         ref = desired_joint_motion(self.scenario, np.array([t]))
         robot = self.robot
         a_ref = reference_acceleration(
@@ -126,50 +172,54 @@ class Simulator:
         return tau_nom, A, b, h
 
     def check(self, spec: RunSpec) -> None:
-        """Refuse a run whose start pose is already inside the barrier sphere."""
-        obstacle = self.obstacle(spec.r_o)
-        h0 = obstacle.barrier(self.desired_path[0])
-        if h0 <= 0.0:
-            raise ScenarioError(
-                f"r_o = {spec.r_o} m: the obstacle (barrier radius {obstacle.r_m:.3f} m) already "
-                f"contains the start pose, {math.sqrt(max(h0 + obstacle.r_m**2, 0.0)):.3f} m "
-                "from its centre; use a smaller r_o"
-            )
+        """Refuse a run whose start pose is already inside a barrier sphere."""
+        q0 = np.asarray(self.scenario.q0, dtype=float)
+        points = self.robot.frame_positions(q0, [body.frame_id for body in self.bodies])
+        rows = self.barriers(spec).rows(0.0, points, [(0.0, 0.0, 0.0)] * len(points), points)
+        for k, h0 in enumerate(rows.h):
+            if h0 <= 0.0:
+                i, j = self.barriers(spec).pairs[k]
+                body = self.bodies[i]
+                r_m = math.sqrt(self.barriers(spec).r_m2[k])
+                raise ScenarioError(
+                    f"r_o = {spec.r_o} m: obstacle {j} (barrier radius {r_m:.3f} m around "
+                    f"body {body.name}) already contains the start pose, "
+                    f"{math.sqrt(max(h0 + r_m**2, 0.0)):.3f} m from its centre; use a smaller r_o"
+                )
 
     def run(self, spec: RunSpec) -> RunResult:
         """Simulate one run and compute its metrics.
 
-        Each step k computes, in fused form (the readable versions are in the modules named
-        and in :meth:`control_terms`; a test holds the two equal):
+        Each control step k (t_k = k·dt) does, with the torque held over the step:
 
             a_ref = q̈_d − K_d(q̇ − q̇_d) − K_p(q − q_d) = f_k − (K_d q̇ + K_p q)   (controller)
             τ_nom = M a_ref + C q̇ + G                                           (controller)
-            d = p − p_o,  h = |d|² − r_m²,  ḣ = 2 dᵀ J q̇                         (barriers)
-            ḧ_nom = 2|J q̇|² + 2 dᵀ(J a_ref + J̇ q̇),  b = ḧ_nom + κ2 ḣ + κ1 h
-            A = 2 dᵀ J M⁻¹;  τ_qp = A_f b / |A_f|² on the free joints f if b < 0, else 0  (cbf)
+            rows (h, ḣ, b) of every body–obstacle pair     (barriers.SphereBarriers.rows)
+            τ_qp = 0 if every b ≥ 0, else the QP        (cbf.SafetyFilter.solve_rows)
             τ = τ_nom − τ_qp,   a = M⁻¹(τ − C q̇ − G)                    (plant, applied τ)
             q̇ ← q̇ + a dt,  q ← q + q̇ dt                            (semi-implicit Euler)
 
-        with f_k = q̈_d + K_d q̇_d + K_p q_d precomputed for every step. For speed the loop
-        keeps 3-vectors as Python floats, reads M, C q̇ + G, G, M⁻¹ and p through live views
-        of Pinocchio's data (:func:`_live_views`), multiplies arrays by arrays rather than by
-        Python floats, and stores only what the metrics and the trajectory need;
-        docs/performance.md gives what each of these buys.
+        with f_k = q̈_d + K_d q̇_d + K_p q_d precomputed for every step. Pinocchio gives M,
+        C q̇ + G, G, M⁻¹ (one ``computeAllTerms`` pass with a = 0, then ``computeMinverse``) and
+        each body sphere's position, Jacobian and drift J̇ q̇. For speed the loop reads those
+        through live views of Pinocchio's data (:func:`_live_views`), multiplies arrays by
+        arrays rather than by Python floats, and stores only what the metrics and the
+        trajectory need; docs/performance.md gives what each of these buys.
         """
         self.check(spec)
         started = time.perf_counter()
         sc = self.scenario
-        model, frame_id = self.robot.model, self.robot.frame_id
+        model = self.robot.model
         data = model.createData()
         nv = self.robot.nv
         t_ref, q_ref, v_ref, a_ref_d = self.reference
         steps, dt = sc.steps, sc.dt
         kp, kd = sc.kp, sc.kd
-        k1, k2 = spec.k1, spec.k2
-        obstacle = self.obstacle(spec.r_o)
-        centre, r_m = obstacle.centre, obstacle.r_m
+        barriers = self.barriers(spec)
+        obstacles = barriers.obstacles
         effort_limit = self.robot.limits.effort if sc.torque_limits else None
         qp = SafetyFilter(nv, self.locked, self.solver, effort_limit)
+        skip_when_safe = qp.solver == CLOSED_FORM
         rk4 = sc.integrator == "rk4"
         log_every = sc.log_every
         world = pin.LOCAL_WORLD_ALIGNED
@@ -178,86 +228,69 @@ class Simulator:
         frame_jacobian = pin.getFrameJacobian
         frame_drift = pin.getFrameClassicalAcceleration
         inverse_inertia = pin.computeMinverse
-        M, nle, grav, M_inv, p = _live_views(data, frame_id)
+        frame_ids = [body.frame_id for body in self.bodies]
+        M, nle, grav, M_inv, positions = _live_views(data, frame_ids)
         M_dot, M_inv_dot = M.dot, M_inv.dot
+        ee = self.bodies_ee_index
 
         # a_ref = a_d − kd(v − v_d) − kp(q − q_d) = feedforward − (kd v + kp q)
         feedforward = a_ref_d + kd * v_ref + kp * q_ref
         # array × array is about twice as fast as array × Python float here
         kp_, kd_, dt_ = np.full(nv, kp), np.full(nv, kd), np.full(nv, dt)
-        c_x, c_y, c_z = (float(x) for x in centre)
-        r_m2 = r_m * r_m
-        n_free = len(qp.free)
-        # Inline closed form when the free joints come first (the wrist lock); else qp.solve.
-        closed_form = qp.solver == CLOSED_FORM and bool(np.array_equal(qp.free, np.arange(n_free)))
-        M_inv_free = M_inv[:, :n_free]  # a live view too
         P = np.empty((steps + 1, 3))
         V = np.empty((steps, nv))
         Q = np.empty((steps, nv))
         TAU = np.empty((steps, nv))
         TAU_QP = np.zeros((steps, nv))
-        TAU_QP_free = TAU_QP[:, :n_free]
         GRAV = np.empty((steps, nv))
         H = np.empty(steps)
         STATUS = np.zeros(steps, dtype=np.int8)
+        bodies_log = np.empty((steps, len(frame_ids), 3)) if len(frame_ids) > 1 else None
         finite = True
         done = steps
-        active, failed = QpStatus.ACTIVE, QpStatus.FAILED
+        active = QpStatus.ACTIVE
 
         q = np.array(sc.q0, dtype=float)
         v = np.zeros(nv)
         for k in range(steps):
             all_terms(model, data, q, v)
-            frame_placement(model, data, frame_id)
-            J3 = frame_jacobian(model, data, frame_id, world)[:3]
-            drift = frame_drift(model, data, frame_id, world).linear
+            for frame_id in frame_ids:
+                frame_placement(model, data, frame_id)
+            J = [frame_jacobian(model, data, frame_id, world)[:3] for frame_id in frame_ids]
+            drift = [frame_drift(model, data, frame_id, world).linear for frame_id in frame_ids]
             if not rk4:  # the Euler plant needs M⁻¹ at every step, RK4 (ABA) only for the QP
                 inverse_inertia(model, data, q)
 
             a_ref = feedforward[k] - (kd_ * v + kp_ * q)
             tau = M_dot(a_ref) + nle
-            p_x, p_y, p_z = p.tolist()
-            d_x, d_y, d_z = p_x - c_x, p_y - c_y, p_z - c_z
-            pv_x, pv_y, pv_z = J3.dot(v).tolist()
-            pa_x, pa_y, pa_z = J3.dot(a_ref).tolist()
-            dr_x, dr_y, dr_z = drift.tolist()
-            h = d_x * d_x + d_y * d_y + d_z * d_z - r_m2
-            h_dot = 2.0 * (d_x * pv_x + d_y * pv_y + d_z * pv_z)
-            h_ddot = 2.0 * (
-                pv_x * pv_x
-                + pv_y * pv_y
-                + pv_z * pv_z
-                + d_x * (pa_x + dr_x)
-                + d_y * (pa_y + dr_y)
-                + d_z * (pa_z + dr_z)
+            points = [p.tolist() for p in positions]
+            rows = barriers.rows(
+                t_ref[k],
+                points,
+                [J_i.dot(v).tolist() for J_i in J],
+                [
+                    (J_i.dot(a_ref) + drift_i).tolist()
+                    for J_i, drift_i in zip(J, drift, strict=True)
+                ],
             )
-            b = h_ddot + k2 * h_dot + k1 * h
-            if not b >= 0.0 or not closed_form:  # a NaN b goes on, and fails
+            b = rows.b
+            if not skip_when_safe or not all(b_k >= 0.0 for b_k in b):  # NaN goes on, fails
                 if rk4:
                     inverse_inertia(model, data, q)
-                SJ = np.array([2.0 * d_x, 2.0 * d_y, 2.0 * d_z]).dot(J3)
-                if closed_form:
-                    A_free = SJ.dot(M_inv_free)
-                    norm2 = A_free.dot(A_free)
-                    if norm2 > INFEASIBLE_NORM2:
-                        tau_qp_free = A_free * (b / norm2)
-                        tau[:n_free] -= tau_qp_free
-                        TAU_QP_free[k] = tau_qp_free
-                        STATUS[k] = active
-                    else:
-                        STATUS[k] = failed
-                else:
-                    tau_qp, status = qp.solve(SJ.dot(M_inv), b, tau)
-                    if status == active:
-                        tau = tau - tau_qp
-                        TAU_QP[k] = tau_qp
-                    STATUS[k] = status
+                A = barriers.constraint_matrix(rows, J, M_inv)
+                tau_qp, status = qp.solve_rows(A, np.array(b), tau)
+                if status == active:
+                    tau = tau - tau_qp
+                    TAU_QP[k] = tau_qp
+                STATUS[k] = status
 
-            P[k] = p
+            P[k] = points[ee]
+            if bodies_log is not None:
+                bodies_log[k] = points
             V[k] = v
             TAU[k] = tau
             GRAV[k] = grav
-            H[k] = h
+            H[k] = min(rows.h)
 
             if k % log_every == 0:
                 Q[k] = q
@@ -275,12 +308,12 @@ class Simulator:
 
         if finite:
             pin.framesForwardKinematics(model, data, q)
-            P[steps] = data.oMf[frame_id].translation
+            P[steps] = data.oMf[frame_ids[ee]].translation
         else:
             P[done] = np.nan
         wall = time.perf_counter() - started
         metrics = self._metrics(
-            obstacle,
+            obstacles,
             P[: done + 1],
             V[:done],
             TAU[:done],
@@ -313,9 +346,14 @@ class Simulator:
             columns=trajectory_columns(nv),
         )
 
+    @cached_property
+    def bodies_ee_index(self) -> int:
+        """Index of the end-effector sphere among :attr:`bodies`."""
+        return next(i for i, body in enumerate(self.bodies) if body.is_end_effector)
+
     def _metrics(
         self,
-        obstacle: SphereObstacle,
+        obstacles: list[MovingSphere],
         P: Array,
         V: Array,
         TAU: Array,
@@ -328,9 +366,14 @@ class Simulator:
     ) -> Metrics:
         sc = self.scenario
         dt = sc.dt
+        t = np.arange(len(P), dtype=np.float64) * dt
         with np.errstate(invalid="ignore"):
-            dist = np.linalg.norm(P - obstacle.centre, axis=1)
-            min_clearance = float(np.nanmin(dist) - obstacle.r_o - obstacle.r_ee)
+            min_clearance = math.inf
+            for obstacle in obstacles:
+                centres = obstacle.centres(t) if obstacle.moving else np.asarray(obstacle.centre)
+                dist = np.linalg.norm(P - centres, axis=1)
+                clearance = float(np.nanmin(dist) - obstacle.radius - sc.r_ee)
+                min_clearance = min(min_clearance, clearance)
             p_d = self.desired_path[: len(P)]
             sep = np.linalg.norm(P[:steps] - p_d[:steps], axis=1)
             end_error = float(np.linalg.norm(P[-1] - self.desired_path[-1])) if finite else math.inf
@@ -395,18 +438,23 @@ def simulate(
     return Simulator(scenario, solver, robot).run(spec)
 
 
-def _live_views(data: pin.Data, frame_id: int) -> tuple[Array, Array, Array, Array, Array]:
-    """Views of M, C q̇ + G, G, M⁻¹ and the frame position that Pinocchio overwrites in place.
+def _live_views(
+    data: pin.Data, frame_ids: list[int]
+) -> tuple[Array, Array, Array, Array, list[Array]]:
+    """Views of M, C q̇ + G, G, M⁻¹ and each frame's position that Pinocchio overwrites in place.
 
     Taking them once saves creating a new view at every access (about 0.3 µs each). The
     bindings must return views into ``data``, not copies; checked here so that a change in
     Pinocchio cannot silently freeze these values.
     """
-    views = (data.M, data.nle, data.g, data.Minv, data.oMf[frame_id].translation)
-    again = (data.M, data.nle, data.g, data.Minv, data.oMf[frame_id].translation)
-    if not all(np.shares_memory(a, b) for a, b in zip(views, again, strict=True)):
+    views = (data.M, data.nle, data.g, data.Minv)
+    again = (data.M, data.nle, data.g, data.Minv)
+    positions = [data.oMf[i].translation for i in frame_ids]
+    positions_again = [data.oMf[i].translation for i in frame_ids]
+    pairs = [*zip(views, again, strict=True), *zip(positions, positions_again, strict=True)]
+    if not all(np.shares_memory(a, b) for a, b in pairs):
         raise RuntimeError(
             f"pinocchio {pin.__version__} returns copies of data.M/nle/g/Minv/oMf, but the "
             "simulation loop needs views into data (as pin 4.1 returns)"
         )
-    return views
+    return (*views, positions)
