@@ -279,3 +279,15 @@ def test_any_search_options_give_an_answer_or_one_error_line_and_change_nothing(
         payload = json.loads(out)
         assert payload["found_good"] is (code == 0)
     assert _tree_digest(db.parent) == before
+
+
+def test_tune_greedy_on_a_single_radius_is_one_error_line(tmp_path: Path) -> None:
+    """Leave-one-radius-out needs another radius: one line and exit 2, not an IndexError."""
+    path = tmp_path / "one_radius.sqlite"
+    with Store.create_or_open(path) as store:
+        grid = [RunSpec(RADII[0], k1, k2) for k1, k2 in itertools.product(GAINS, GAINS)]
+        write_sweep(store, "fixture", grid, Scenario())
+    code, out, err = run_main(["compare-search", "--db", str(path), "--tune-greedy"])
+    assert code == 2 and out == ""
+    assert err.startswith("cbfsweep: error: ") and err.count("\n") == 1
+    assert "at least 2 radii" in err and "has 1" in err

@@ -15,6 +15,7 @@ from cbfsweep.grids import Grid
 from cbfsweep.search import Gains, make_strategy, run_search
 from cbfsweep.search.compare import benchmark, measure, summarise, tune_greedy
 from cbfsweep.search.evaluate import SimulationEvaluator
+from cbfsweep.search.greedy import GreedyParams
 from cbfsweep.search.oracle import GridOracle
 from cbfsweep.simulate import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.store import RunRecord, Store
@@ -158,7 +159,7 @@ def test_benchmark_measures_regret_on_the_grid_scale(oracle: GridOracle) -> None
 
 
 def test_measure_scores_the_answer_on_the_grid(oracle: GridOracle) -> None:
-    result = run_search(make_strategy("greedy", gamma=2.0), oracle, 0.3)
+    result = run_search(make_strategy("greedy", params=GreedyParams(gamma=2.0)), oracle, 0.3)
     trial = measure(result, oracle.grid_scores(0.3))
     grid = oracle.grid_scores(0.3)
     assert trial.grid_best == pytest.approx(grid.max())
@@ -172,7 +173,9 @@ def test_search_runs_share_run_ids_with_the_grid_both_ways(tmp_path: Path) -> No
     path = tmp_path / "shared.sqlite"
     with Store.create_or_open(path) as store:
         evaluator = SimulationEvaluator(store, scenario, strategy="greedy")
-        result = run_search(make_strategy("greedy", gamma=9.0), evaluator, 0.1, budget=4)
+        result = run_search(
+            make_strategy("greedy", params=GreedyParams(gamma=9.0)), evaluator, 0.1, budget=4
+        )
         evaluator.close()
         proposed = [(s.proposal.k1, s.proposal.k2) for s in result.history.steps]
         assert proposed == [(1.0, 1.0), (1.0, 10.0), (10.0, 1.0), (10.0, 10.0)]
@@ -182,7 +185,9 @@ def test_search_runs_share_run_ids_with_the_grid_both_ways(tmp_path: Path) -> No
         summary = run_sweep(store, Grid("mini", (0.1,), (1.0, 10.0), (1.0, 10.0)), scenario)
         assert (summary.reused, summary.simulated) == (4, 0)
         again = SimulationEvaluator(store, scenario, strategy="greedy")
-        repeat = run_search(make_strategy("greedy", gamma=9.0), again, 0.1, budget=4)
+        repeat = run_search(
+            make_strategy("greedy", params=GreedyParams(gamma=9.0)), again, 0.1, budget=4
+        )
         again.close()
         assert repeat.new_runs == 0
         assert repeat.best == result.best

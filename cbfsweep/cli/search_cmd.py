@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import contextlib
 import logging
+from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -15,15 +17,33 @@ from ..exceptions import ConfigError
 from ..search import (
     DEFAULT_BUDGET,
     STRATEGIES,
-    Evaluator,
     History,
-    SearchResult,
     Step,
     check_budget,
     make_strategy,
-    run_search,
-    training_table,
 )
+from ..search.compare import (
+    SUMMARY_COLUMNS,
+    TUNE_GAMMAS,
+    context_markdown,
+    markdown_table,
+    plot_curves,
+    summary_cells,
+)
+from ..search.greedy import GreedyParams
+from ..search.modes import (
+    ORACLE_RULE,
+    AllRadiiAnswer,
+    Comparison,
+    RadiusAnswer,
+    SearchSettings,
+    Tuning,
+    compare_strategies,
+    search_oracle,
+    search_simulated,
+    write_training_table,
+)
+from ..search.modes import tune as tune_search
 from ..search.oracle import GridOracle
 from ..store import Store
 from ..sweep import check_specs
@@ -44,8 +64,6 @@ from .common import (
     strict_float,
     write_atomically,
 )
-
-ORACLE_RULE = "each proposal is answered by the grid run of the same r_o nearest in log-κ space"
 
 GammaOption = Annotated[
     float | None,
@@ -104,21 +122,31 @@ def _quiet_optuna(verbose: bool) -> None:
     optuna.logging.set_verbosity(logging.DEBUG if verbose else logging.WARNING)
 
 
-def _check_strategy_options(
+def _settings(
     strategy: str,
+    budget: int | None,
+    seed: int,
+    effort: str,
     gamma: float | None,
     i: int | None,
     j: int | None,
     ratio: float | None,
-    seed: int = 0,
-) -> None:
+) -> SearchSettings:
+    """The search settings of the options, checked before any work."""
     if strategy not in STRATEGIES:
         raise ConfigError(f"unknown strategy {strategy!r}; available: {', '.join(STRATEGIES)}")
     options = (("--gamma", gamma), ("--i", i), ("--j", j), ("--ratio", ratio))
     given = [name for name, value in options if value is not None]
     if strategy != "greedy" and given:
         raise ConfigError(f"{', '.join(given)}: Algorithm 1 options, for --strategy greedy only")
-    make_strategy(strategy, seed=seed, gamma=gamma, i=i, j=j, ratio=ratio)  # before any work
+    make_strategy(strategy, seed=seed, params=GreedyParams.from_options(gamma, i, j, ratio))
+    check_budget(budget)
+    if budget is None and strategy != "greedy":
+        budget = DEFAULT_BUDGET
+    History(effort)  # validates the effort
+    return SearchSettings(
+        strategy, budget, seed, effort, {"gamma": gamma, "i": i, "j": j, "ratio": ratio}
+    )
 
 
 def _open_oracle(
@@ -132,38 +160,6 @@ def _open_oracle(
     except BaseException:
         store.close()
         raise
-
-
-def _payload(result: SearchResult, oracle: GridOracle | None, effort: str) -> dict[str, Any]:
-    payload: dict[str, Any] = {
-        "r_o": result.r_o,
-        "strategy": result.strategy,
-        "k1": result.best.k1,
-        "k2": result.best.k2,
-        "score": result.best.score,
-        "simulations": result.simulations,
-        "new_runs": result.new_runs,
-        "proposals": result.proposals,
-        "run_id": result.best.run_id,
-        "outcome": result.outcome,
-        "found_good": result.found_good,
-        "stop_reason": result.stop_reason,
-        "oracle": oracle is not None,
-    }
-    if oracle is not None:
-        grid = oracle.grid_scores(result.r_o, effort)
-        best = float(grid.max())
-        found = float(grid[result.best.run_id])
-        payload.update(
-            {
-                "oracle_rule": ORACLE_RULE,
-                "grid_runs": len(grid),
-                "grid_score": found,
-                "grid_best": best,
-                "regret": 1.0 - found / best if best > 0 else None,
-            }
-        )
-    return payload
 
 
 def _describe(payload: dict[str, Any]) -> str:
@@ -248,11 +244,7 @@ def search(
     if strategy in ("tpe", "cmaes"):
         _quiet_optuna(verbose)
     with cli_errors():
-        _check_strategy_options(strategy, gamma, i, j, ratio, seed)
-        check_budget(budget)
-        if budget is None and strategy != "greedy":
-            budget = DEFAULT_BUDGET
-        History(effort)  # validates the effort
+        settings = _settings(strategy, budget, seed, effort, gamma, i, j, ratio)
         if all_radii == (r_o is not None):
             raise ConfigError("give exactly one of --r-o R and --all-radii")
         if r_o is not None and not r_o > 0:
@@ -264,153 +256,93 @@ def search(
                 raise ConfigError(f"--top-k must be a positive integer, got {top_k}")
             out = out or Path("data") / f"search_{strategy}_top{top_k}.csv"
             check_output_path(out, (".csv", ".parquet"), option="--out")
-        settings = {"budget": budget, "seed": seed, "gamma": gamma, "i": i, "j": j, "ratio": ratio}
-        oracle: GridOracle | None = None
-        store: Store | None = None
         if oracle_mode:
             opened, oracle = _open_oracle(db, scenario, scenario_key, solver)
             opened.close()  # the oracle holds the grid in memory
             radii = list(oracle.radii) if all_radii else [float(r_o)]  # type: ignore[arg-type]
             for radius in radii:
                 oracle.grid_points(radius)  # refuses a radius the sweep lacks, up front
+            answers = search_oracle(oracle, radii, settings)
         else:
-            from ..grids import BUILTIN
-
-            if all_radii and grid not in BUILTIN:
-                raise ConfigError(f"unknown grid {grid!r}; available: {', '.join(BUILTIN)}")
-            radii = list(BUILTIN[grid].radii) if all_radii else [float(r_o)]  # type: ignore[arg-type]
-            chosen_scenario = load_scenario(scenario)
-            # every radius, the solver and the robot, before the database is opened for writing
-            check_specs(chosen_scenario, solver or AUTO, [RunSpec(r, 1.0, 1.0) for r in radii])
-            store = Store.create_or_open(db)
-        try:
-            results = []
-            for radius in radii:
-                if oracle is not None:
-                    results.append(
-                        run_search(
-                            make_strategy(strategy, seed=seed, gamma=gamma, i=i, j=j, ratio=ratio),
-                            oracle,
-                            radius,
-                            budget=budget,
-                            effort=effort,
-                        )
-                    )
-                    continue
-                from ..search.evaluate import SimulationEvaluator
-
-                assert store is not None
-                simulation = SimulationEvaluator(
-                    store, chosen_scenario, solver or AUTO, strategy=strategy, settings=settings
-                )
-                results.append(
-                    _simulate_search(
-                        strategy,
-                        simulation,
-                        radius,
-                        budget,
-                        effort,
-                        seed,
-                        gamma,
-                        i,
-                        j,
-                        ratio,
-                        quiet=json_out,
-                    )
-                )
-                simulation.close()  # marks the search's sweep finished (not after Ctrl-C)
-        finally:
-            if store is not None:
-                store.close()
-        payloads = [_payload(r, oracle, effort) for r in results]
-        table = None
+            answers = _simulate(db, grid, all_radii, r_o, scenario, solver, settings, json_out)
         if all_radii:
-            from ..dataset import write_dataset
-
             assert out is not None
-            table = training_table(results, top_k)
-            if len(table):
-                write_dataset(table, out)
-            else:  # no radius has a good run: nothing to train on, and exit code 1 below
-                out = None
-    _print_search(payloads, all_radii, json_out, oracle_mode, db, strategy, out, top_k, table)
-    if not all(p["found_good"] for p in payloads):
+            result = write_training_table(answers, settings, top_k, out, oracle_mode)
+    if all_radii:
+        _print_all_radii(result, json_out, db, top_k)
+    else:
+        _print_one(answers[0], json_out, db)
+    found_good = result.found_good if all_radii else answers[0].found_good
+    if not found_good:
         raise typer.Exit(EXIT_NOT_GOOD)
 
 
-def _print_search(
-    payloads: list[dict[str, Any]],
-    all_radii: bool,
-    json_out: bool,
-    oracle_mode: bool,
+def _simulate(
     db: Path,
-    strategy: str,
-    out: Path | None,
-    top_k: int,
-    table: Any,
-) -> None:
-    if not all_radii:
-        if json_out:
-            print_json(payloads[0])
-        else:
-            console.print(_describe(payloads[0]))
-            if oracle_mode:
-                console.print(f"  oracle mode: {ORACLE_RULE} ({db})")
-        return
+    grid: str,
+    all_radii: bool,
+    r_o: float | None,
+    scenario: Path | None,
+    solver: str | None,
+    settings: SearchSettings,
+    quiet: bool,
+) -> list[RadiusAnswer]:
+    from ..grids import BUILTIN
+
+    if all_radii and grid not in BUILTIN:
+        raise ConfigError(f"unknown grid {grid!r}; available: {', '.join(BUILTIN)}")
+    radii = list(BUILTIN[grid].radii) if all_radii else [float(r_o)]  # type: ignore[arg-type]
+    chosen_scenario = load_scenario(scenario)
+    # every radius, the solver and the robot, before the database is opened for writing
+    check_specs(chosen_scenario, solver or AUTO, [RunSpec(r, 1.0, 1.0) for r in radii])
+    with Store.create_or_open(db) as store:
+        if quiet:
+            return search_simulated(store, chosen_scenario, solver or AUTO, radii, settings)
+        with err_console.status("search") as status:
+
+            def progress(radius: float) -> Callable[[Step, History], None]:
+                def update(step: Step, history: History) -> None:
+                    run = step.run
+                    status.update(
+                        f"r_o = {radius:g} m: {settings.strategy}, {history.simulations} "
+                        f"simulations; last κ1 = {run.k1:g}, κ2 = {run.k2:g} {run.status}"
+                    )
+
+                status.update(f"r_o = {radius:g} m: {settings.strategy} search")
+                return update
+
+            return search_simulated(
+                store, chosen_scenario, solver or AUTO, radii, settings, progress
+            )
+
+
+def _print_one(answer: RadiusAnswer, json_out: bool, db: Path) -> None:
+    payload = answer.as_dict()
     if json_out:
-        print_json(
-            {
-                "strategy": strategy,
-                "oracle": oracle_mode,
-                "out": None if out is None else str(out),
-                "simulations": sum(p["simulations"] for p in payloads),
-                "radii": payloads,
-            }
-        )
+        print_json(payload)
         return
-    for payload in payloads:
-        console.print(_describe(payload))
-    if oracle_mode:
+    console.print(_describe(payload))
+    if payload["oracle"]:
+        console.print(f"  oracle mode: {ORACLE_RULE} ({db})")
+
+
+def _print_all_radii(result: AllRadiiAnswer, json_out: bool, db: Path, top_k: int) -> None:
+    if json_out:
+        print_json(result.as_dict())
+        return
+    for answer in result.radii:
+        console.print(_describe(answer.as_dict()))
+    if result.oracle:
         console.print(f"oracle mode: {ORACLE_RULE} ({db})")
-    simulations = sum(p["simulations"] for p in payloads)
-    if out is None:
+    if result.out is None:
         console.print(
-            f"no radius has a good run: no training table written; {simulations} simulations"
+            f"no radius has a good run: no training table written; {result.simulations} simulations"
         )
         return
     console.print(
-        f"training table ({len(table)} rows, top {top_k} per r_o of the search's own runs) "
-        f"written to {out}; {simulations} simulations in all"
+        f"training table ({len(result.table)} rows, top {top_k} per r_o of the search's own runs) "
+        f"written to {result.out}; {result.simulations} simulations in all"
     )
-
-
-def _simulate_search(
-    strategy: str,
-    evaluator: Evaluator,
-    r_o: float,
-    budget: int | None,
-    effort: str,
-    seed: int,
-    gamma: float | None,
-    i: int | None,
-    j: int | None,
-    ratio: float | None,
-    *,
-    quiet: bool,
-) -> SearchResult:
-    chosen = make_strategy(strategy, seed=seed, gamma=gamma, i=i, j=j, ratio=ratio)
-    if quiet:
-        return run_search(chosen, evaluator, r_o, budget=budget, effort=effort)
-    with err_console.status(f"r_o = {r_o:g} m: {strategy} search") as status:
-
-        def progress(step: Step, history: History) -> None:
-            run = step.run
-            status.update(
-                f"r_o = {r_o:g} m: {strategy}, {history.simulations} simulations; last "
-                f"κ1 = {run.k1:g}, κ2 = {run.k2:g} {run.status}"
-            )
-
-        return run_search(chosen, evaluator, r_o, budget=budget, effort=effort, progress=progress)
 
 
 @app.command("compare-search")
@@ -459,147 +391,94 @@ def compare_search(
     configure_logging(verbose)
     _quiet_optuna(verbose)
     with cli_errors():
-        import pandas as pd
-
-        from ..search.compare import (
-            benchmark,
-            context_markdown,
-            greedy_goal,
-            grid_context,
-            markdown_table,
-            plot_curves,
-            summarise,
-        )
-
         names = [s.strip() for s in strategies.split(",") if s.strip()]
         if not names:
             raise ConfigError("--strategies is empty")
         for name in names:
             if name not in STRATEGIES:
                 raise ConfigError(f"unknown strategy {name!r}; available: {', '.join(STRATEGIES)}")
-        make_strategy("greedy", gamma=gamma, i=i, j=j, ratio=ratio)  # validates γ, i, j, ratio
-        check_budget(budget)
-        History(effort)
+        settings = _settings("greedy", budget, 0, effort, gamma, i, j, ratio)
         if not tune:
             check_output_path(out_dir / "search_compare.png", (".png",), option="--out-dir")
             check_output_path(out_dir / "search_compare.csv", (".csv",), option="--out-dir")
         store, oracle = _open_oracle(db, scenario, scenario_key, solver)
         store.close()
         if tune:
-            _tune(oracle, 1.3 if ratio is None else ratio, effort, json_out)
-            return
-        if json_out or markdown:
-            trials = benchmark(
-                oracle,
-                strategies=names,
-                seeds=seeds,
-                budget=budget,
-                effort=effort,
-                gamma=gamma,
-                i=i,
-                j=j,
-                ratio=ratio,
-            )
+            with err_console.status(f"tuning Algorithm 1 on {len(oracle.radii)} radii"):
+                tuning = tune_search(oracle, settings.params.ratio, effort)
         else:
-            with err_console.status("comparing") as status:
-                trials = benchmark(
+            quiet = json_out or markdown
+            with contextlib.nullcontext() if quiet else err_console.status("comparing") as status:
+                comparison = compare_strategies(
                     oracle,
-                    strategies=names,
+                    names,
                     seeds=seeds,
                     budget=budget,
                     effort=effort,
-                    gamma=gamma,
-                    i=i,
-                    j=j,
-                    ratio=ratio,
-                    progress=status.update,
+                    params=settings.params,
+                    progress=None if status is None else status.update,
                 )
-        summary = summarise(trials)
-        plot = write_atomically(
-            out_dir / "search_compare.png",
-            lambda path: plot_curves(trials, path),
-            option="--out-dir",
-        )
-        rows = pd.DataFrame([t.as_row() for t in trials])
-        csv = write_atomically(
-            out_dir / "search_compare.csv",
-            lambda path: rows.to_csv(path, index=False),
-            option="--out-dir",
-        )
-    sizes = {r: len(oracle.grid_points(r)) for r in oracle.radii}
-    context = grid_context(oracle, effort)
-    goal = greedy_goal(trials)
-    if json_out:
-        print_json(
-            {
-                "oracle_rule": ORACLE_RULE,
-                "grid_runs_per_r_o": {f"{r:g}": n for r, n in sizes.items()},
-                "summary": summary.to_dict("records"),
-                "grid": context.to_dict("records"),
-                "greedy_goal": goal,
-                "plot": str(plot),
-                "csv": str(csv),
-            }
-        )
-        return
-    if markdown:
-        typer.echo(markdown_table(summary))
+            plot = write_atomically(
+                out_dir / "search_compare.png",
+                lambda path: plot_curves(comparison.trials, path),
+                option="--out-dir",
+            )
+            rows = comparison.trials_frame()
+            csv = write_atomically(
+                out_dir / "search_compare.csv",
+                lambda path: rows.to_csv(path, index=False),
+                option="--out-dir",
+            )
+    if tune:
+        _print_tuning(tuning, json_out)
+    elif json_out:
+        print_json(comparison.as_dict(plot, csv))
+    elif markdown:
+        _print_comparison_markdown(comparison)
+    else:
+        _print_comparison(comparison, db, plot, csv)
+
+
+def _print_comparison_markdown(comparison: Comparison) -> None:
+    typer.echo(markdown_table(comparison.summary))
+    typer.echo("")
+    typer.echo(context_markdown(comparison.grid))
+    if comparison.greedy_goal:
         typer.echo("")
-        typer.echo(context_markdown(context))
-        if goal:
-            typer.echo("")
-            typer.echo(goal)
-        return
+        typer.echo(comparison.greedy_goal)
+
+
+def _print_comparison(comparison: Comparison, db: Path, plot: Path, csv: Path) -> None:
     table = Table(show_header=True, header_style="bold")
-    for column in (
-        "r_o",
-        "strategy",
-        "seeds",
-        "sims",
-        "regret mean",
-        "regret max",
-        "best visited",
-        "sims to 1 %",
-        "sims to 5 %",
-    ):
+    for column in SUMMARY_COLUMNS:
         table.add_column(column, justify="left" if column == "strategy" else "right")
-    for line in markdown_table(summary).splitlines()[2:]:
-        table.add_row(*[cell.strip() for cell in line.strip("|").split("|")])
+    for cells in summary_cells(comparison.summary):
+        table.add_row(*cells)
     console.print(table)
+    sizes = comparison.grid_runs_per_r_o
     console.print(
         f"oracle mode on {db} ({', '.join(f'{r:g}: {n}' for r, n in sizes.items())} grid runs "
         f"per r_o): {ORACLE_RULE}. Regret = 1 − grid score of the answer / grid best."
     )
-    if goal:
-        console.print(goal)
+    if comparison.greedy_goal:
+        console.print(comparison.greedy_goal)
     console.print(f"plot: {plot}; per-search rows: {csv}")
 
 
-def _tune(oracle: GridOracle, ratio: float, effort: str, json_out: bool) -> None:
-    from ..search.compare import TUNE_GAMMAS, TUNE_IS, TUNE_JS, tune_greedy
-
-    with err_console.status(f"tuning Algorithm 1 on {len(oracle.radii)} radii"):
-        summary, held_out = tune_greedy(oracle, ratio=ratio, effort=effort)
+def _print_tuning(tuning: Tuning, json_out: bool) -> None:
     if json_out:
-        print_json(
-            {
-                "tried": {"gamma": list(TUNE_GAMMAS), "i": list(TUNE_IS), "j": list(TUNE_JS)},
-                "ratio": ratio,
-                "summary": summary.to_dict("records"),
-                "held_out": held_out.to_dict("records"),
-            }
-        )
+        print_json(tuning.as_dict())
         return
-    n = len(oracle.radii)
+    ratio, n = tuning.ratio, tuning.radii
     lines = [
         f"Algorithm 1 tried with γ ∈ {{{', '.join(f'{g:g}' for g in TUNE_GAMMAS)}}}, "
-        f"i, j ∈ {{1, 2, 3}}, ratio {ratio:g}: radii passed = stopped within 49 simulations "
-        "with regret ≤ 5 %.",
+        f"i, j ∈ {{1, 2, 3}}, ratio {ratio:g}: radii passed = stopped within {DEFAULT_BUDGET} "
+        "simulations with regret ≤ 5 %.",
         "",
         "| γ | i | j | radii passed | sims mean | sims max | regret mean | regret max |",
         "|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
-    for row in summary.to_dict("records"):
+    for row in tuning.summary.to_dict("records"):
         lines.append(
             f"| {float(row['gamma']):g} | {int(row['i'])} | {int(row['j'])} "
             f"| {int(row['passed'])}/{n} | {float(row['sims_mean']):.1f} "
@@ -613,7 +492,7 @@ def _tune(oracle: GridOracle, ratio: float, effort: str, json_out: bool) -> None
         "| held-out r_o | γ | i | j | simulations | regret | passed |",
         "|---:|---:|---:|---:|---:|---:|---|",
     ]
-    for row in held_out.to_dict("records"):
+    for row in tuning.held_out.to_dict("records"):
         lines.append(
             f"| {float(row['r_o']):g} | {float(row['gamma']):g} | {int(row['i'])} "
             f"| {int(row['j'])} | {int(row['simulations'])} | {100 * float(row['regret']):.1f} % "

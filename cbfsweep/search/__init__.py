@@ -25,7 +25,7 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 import numpy.typing as npt
@@ -35,13 +35,18 @@ from ..dataset import DATASET_COLUMNS
 from ..exceptions import ConfigError
 from ..score import best_first, check_effort, normalised_scores, rank_runs
 
+if TYPE_CHECKING:
+    from .greedy import GreedyParams
+
 logger = logging.getLogger(__name__)
 
 #: Names accepted by :func:`make_strategy` (and ``cbfsweep search --strategy``).
 STRATEGIES = ("greedy", "random", "tpe", "cmaes")
-#: Budget of the strategies that have no stopping rule of their own: a quarter of the 196 runs
-#: per radius of the paper grid.
-DEFAULT_BUDGET = 49
+#: Runs per radius of the paper grid (14 values of κ1 × 14 of κ2).
+PAPER_GRID_RUNS = 196
+#: Budget of the strategies that have no stopping rule of their own: a quarter of the runs
+#: per radius of the paper grid (49).
+DEFAULT_BUDGET = PAPER_GRID_RUNS // 4
 #: A search stops after this many proposals per unit of budget even if most were repeats.
 PROPOSALS_PER_SIMULATION = 20
 
@@ -92,7 +97,7 @@ class SearchSpace:
 
 @dataclass(frozen=True)
 class RunRow:
-    """What an evaluator knows of one run (the score inputs of ``sql/queries/score_inputs.sql``).
+    """What an evaluator knows of one run (the inputs of :func:`cbfsweep.score.scoring_inputs`).
 
     Attributes:
         run_id: Content-derived id of the run.
@@ -301,12 +306,14 @@ def run_search(
         budget: Most simulations (distinct proposals) to spend; ``None``: no limit.
         effort: Effort column of the score (``ctrl_effort`` or ``ctrl_effort_dyn``).
         max_proposals: Most proposals (repeats included); default
-            ``PROPOSALS_PER_SIMULATION × budget`` (or ``× 196`` without a budget).
+            ``PROPOSALS_PER_SIMULATION × budget`` (or ``× PAPER_GRID_RUNS`` without a budget).
         progress: Called after each step with the step and the history.
     """
     budget = check_budget(budget)
     if max_proposals is None:
-        max_proposals = PROPOSALS_PER_SIMULATION * (budget if budget is not None else 196)
+        max_proposals = PROPOSALS_PER_SIMULATION * (
+            budget if budget is not None else PAPER_GRID_RUNS
+        )
     history = History(effort)
     cache: dict[tuple[float, float], RunRow] = {}
     trace: list[Incumbent] = []
@@ -400,15 +407,12 @@ def make_strategy(
     *,
     space: SearchSpace | None = None,
     seed: int = 0,
-    gamma: float | None = None,
-    i: int | None = None,
-    j: int | None = None,
-    ratio: float | None = None,
+    params: GreedyParams | None = None,
 ) -> Strategy:
     """Build a strategy by name (``greedy``, ``random``, ``tpe``, ``cmaes``).
 
-    ``gamma``, ``i``, ``j`` and ``ratio`` are Algorithm 1's parameters (greedy only; ``None``
-    keeps the documented default); ``seed`` drives the stochastic strategies.
+    ``params`` are Algorithm 1's parameters (greedy only; ``None``: the documented defaults);
+    ``seed`` drives the stochastic strategies.
     """
     space = space if space is not None else SearchSpace()
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
@@ -418,14 +422,7 @@ def make_strategy(
     if name == "greedy":
         from .greedy import GreedyParams, GreedySearch
 
-        defaults = GreedyParams()
-        params = GreedyParams(
-            gamma=defaults.gamma if gamma is None else gamma,
-            i=defaults.i if i is None else i,
-            j=defaults.j if j is None else j,
-            ratio=defaults.ratio if ratio is None else ratio,
-        )
-        return GreedySearch(params, space)
+        return GreedySearch(params if params is not None else GreedyParams(), space)
     if name == "random":
         from .random_search import RandomSearch
 
@@ -437,6 +434,7 @@ def make_strategy(
 
 __all__ = [
     "DEFAULT_BUDGET",
+    "PAPER_GRID_RUNS",
     "STRATEGIES",
     "Evaluator",
     "Gains",

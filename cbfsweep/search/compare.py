@@ -32,6 +32,7 @@ import pandas as pd
 
 from ..exceptions import ConfigError
 from . import DEFAULT_BUDGET, STRATEGIES, SearchResult, check_budget, make_strategy, run_search
+from .greedy import GreedyParams
 from .oracle import GridOracle
 
 logger = logging.getLogger(__name__)
@@ -137,10 +138,7 @@ def benchmark(
     budget: int = DEFAULT_BUDGET,
     greedy_budget: int | None = None,
     effort: str = "ctrl_effort",
-    gamma: float | None = None,
-    i: int | None = None,
-    j: int | None = None,
-    ratio: float | None = None,
+    params: GreedyParams | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> list[Trial]:
     """Every strategy on every radius of ``oracle`` (stochastic ones with seeds 0 … seeds−1).
@@ -153,7 +151,7 @@ def benchmark(
         budget: Simulations allowed to the strategies without a stopping rule.
         greedy_budget: Simulations allowed to greedy (default: none, its own stopping rule).
         effort: Effort column of the score.
-        gamma, i, j, ratio: Algorithm 1's parameters (None: defaults).
+        params: Algorithm 1's parameters (None: defaults).
         progress: Called with a short label before each search.
     """
     if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
@@ -171,7 +169,7 @@ def benchmark(
             for seed in range(1 if name in DETERMINISTIC else seeds):
                 if progress is not None:
                     progress(f"r_o={r_o:g} {name} seed {seed}")
-                strategy = make_strategy(name, seed=seed, gamma=gamma, i=i, j=j, ratio=ratio)
+                strategy = make_strategy(name, seed=seed, params=params)
                 result = run_search(
                     strategy,
                     oracle,
@@ -260,7 +258,9 @@ def context_markdown(context: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def greedy_goal(trials: Sequence[Trial], quarter: int = 49, tolerance: float = 0.05) -> str:
+def greedy_goal(
+    trials: Sequence[Trial], quarter: int = DEFAULT_BUDGET, tolerance: float = 0.05
+) -> str:
     """One sentence: the radii where greedy's answer is / is not within ``tolerance`` of the
     grid best with at most ``quarter`` simulations (its own stopping rule)."""
     mine = [t for t in trials if t.strategy == "greedy"]
@@ -288,28 +288,55 @@ def _cell(median: float, reached: int, seeds: int) -> str:
     return text if reached == seeds else f"{text} ({reached}/{seeds})"
 
 
-def markdown_table(summary: pd.DataFrame) -> str:
-    """The summary as a Markdown table (regret in %; "never": not within δ in any seed)."""
-    lines = [
-        "| r_o [m] | strategy | seeds | simulations | regret mean | regret max "
-        "| best visited: regret mean | sims to 1 % | sims to 5 % |",
-        "|---:|---|---:|---:|---:|---:|---:|---:|---:|",
-    ]
+#: Column headers of the summary as :func:`summary_cells` gives it (the rich table's).
+SUMMARY_COLUMNS = (
+    "r_o",
+    "strategy",
+    "seeds",
+    "sims",
+    "regret mean",
+    "regret max",
+    "best visited",
+    "sims to 1 %",
+    "sims to 5 %",
+)
+
+
+def summary_cells(summary: pd.DataFrame) -> list[list[str]]:
+    """The summary as text cells, one list per row (:data:`SUMMARY_COLUMNS`; regret in %;
+    "never": not within δ in any seed)."""
+    rows = []
     for row in summary.to_dict("records"):
         seeds = int(row["seeds"])
         mean, worst = float(row["regret_mean"]), float(row["regret_max"])
         visited = float(row["visited_regret_mean"])
         regret = (
-            "n/a | n/a | n/a"
+            ["n/a", "n/a", "n/a"]
             if math.isnan(mean)
-            else f"{100 * mean:.1f} % | {100 * worst:.1f} % | {100 * visited:.1f} %"
+            else [f"{100 * mean:.1f} %", f"{100 * worst:.1f} %", f"{100 * visited:.1f} %"]
         )
-        lines.append(
-            f"| {float(row['r_o']):g} | {row['strategy']} | {seeds} "
-            f"| {float(row['simulations']):.1f} | {regret} "
-            f"| {_cell(float(row['to_1pct']), int(row['reached_1pct']), seeds)} "
-            f"| {_cell(float(row['to_5pct']), int(row['reached_5pct']), seeds)} |"
+        rows.append(
+            [
+                f"{float(row['r_o']):g}",
+                str(row["strategy"]),
+                str(seeds),
+                f"{float(row['simulations']):.1f}",
+                *regret,
+                _cell(float(row["to_1pct"]), int(row["reached_1pct"]), seeds),
+                _cell(float(row["to_5pct"]), int(row["reached_5pct"]), seeds),
+            ]
         )
+    return rows
+
+
+def markdown_table(summary: pd.DataFrame) -> str:
+    """The summary as a Markdown table (the cells of :func:`summary_cells`)."""
+    lines = [
+        "| r_o [m] | strategy | seeds | simulations | regret mean | regret max "
+        "| best visited: regret mean | sims to 1 % | sims to 5 % |",
+        "|---:|---|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    lines += ["| " + " | ".join(cells) + " |" for cells in summary_cells(summary)]
     return "\n".join(lines)
 
 
@@ -323,7 +350,9 @@ def _mean_curve(curves: Sequence[tuple[float, ...]], length: int) -> np.ndarray:
     return np.asarray(np.nanmean(padded, axis=0), dtype=float)
 
 
-def plot_curves(trials: Sequence[Trial], path: Path | str, *, quarter: int = 49) -> Path:
+def plot_curves(
+    trials: Sequence[Trial], path: Path | str, *, quarter: int = DEFAULT_BUDGET
+) -> Path:
     """Best-score-so-far (incumbent's grid score / grid best) against simulations, per r_o.
 
     One panel per radius; stochastic strategies show the mean over seeds (a seed that stopped
@@ -364,7 +393,7 @@ def plot_curves(trials: Sequence[Trial], path: Path | str, *, quarter: int = 49)
     axes.flat[0].legend(fontsize=7, loc="lower right")
     fig.suptitle(
         "Grid score of the incumbent / grid best vs simulations (oracle mode; dotted: 95 %, "
-        "dashed: 49 simulations)"
+        f"dashed: {quarter} simulations)"
     )
     fig.tight_layout()
     return save(fig, path)
@@ -382,8 +411,8 @@ def tune_greedy(
     gammas: Sequence[float] = TUNE_GAMMAS,
     i_values: Sequence[int] = TUNE_IS,
     j_values: Sequence[int] = TUNE_JS,
-    ratio: float = 1.3,
-    quarter: int = 49,
+    ratio: float = GreedyParams.ratio,
+    quarter: int = DEFAULT_BUDGET,
     tolerance: float = 0.05,
     effort: str = "ctrl_effort",
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -395,13 +424,23 @@ def tune_greedy(
     lowest mean regret, then the fewest mean simulations); and, per radius, the (γ, i, j)
     that the same ranking picks from the *other* radii and how it does on the held-out one
     (leave-one-radius-out).
+
+    Raises:
+        ConfigError: The sweep has fewer than 2 radii (leave-one-radius-out needs another one).
     """
+    if len(oracle.radii) < 2:
+        raise ConfigError(
+            "tuning Algorithm 1 picks (γ, i, j) on the other radii of each one (leave one radius "
+            f"out), so it needs a sweep of at least 2 radii; this one has {len(oracle.radii)} "
+            f"(r_o = {', '.join(f'{r:g}' for r in oracle.radii)} m)"
+        )
     rows = []
     for gamma in gammas:
         for i in i_values:
             for j in j_values:
                 for r_o in oracle.radii:
-                    strategy = make_strategy("greedy", gamma=gamma, i=i, j=j, ratio=ratio)
+                    params = GreedyParams(gamma=gamma, i=i, j=j, ratio=ratio)
+                    strategy = make_strategy("greedy", params=params)
                     result = run_search(strategy, oracle, r_o, effort=effort)
                     trial = measure(result, oracle.grid_scores(r_o, effort))
                     rows.append(

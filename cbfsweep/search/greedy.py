@@ -71,6 +71,23 @@ class GreedyParams:
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r) or r <= 0:
             raise ConfigError(f"ratio (κ2/κ1 that ends a κ1) must be a positive number, got {r!r}")
 
+    @classmethod
+    def from_options(
+        cls,
+        gamma: float | None = None,
+        i: int | None = None,
+        j: int | None = None,
+        ratio: float | None = None,
+    ) -> GreedyParams:
+        """The parameters with each ``None`` replaced by its default (``--gamma`` … unset)."""
+        defaults = cls()
+        return cls(
+            gamma=defaults.gamma if gamma is None else gamma,
+            i=defaults.i if i is None else i,
+            j=defaults.j if j is None else j,
+            ratio=defaults.ratio if ratio is None else ratio,
+        )
+
 
 @dataclass
 class GreedySearch:
