@@ -157,8 +157,43 @@ def check_file(path: Path) -> None:
         raise StoreError(f"{path}: not an SQLite database, so not a cbfsweep results database")
 
 
-def check_database(connection: sqlite3.Connection, path: Path) -> dict[str, str]:
+#: Older schema versions this cbfsweep upgrades (``sql/migrations/<v>_to_<v+1>.sql``) when it
+#: opens them for writing, and reads as they are.
+MIGRATIONS = ("1",)
+
+
+def _objects_of(version: str) -> tuple[str, ...]:
+    """The tables and indexes of an older schema version (migrations add columns only)."""
+    return schema_facts()[1]
+
+
+def _migrate(
+    connection: sqlite3.Connection, path: Path, version: str, rows: dict[str, str]
+) -> dict[str, str]:
+    """Upgrade a database of an older schema version in one transaction; its new meta rows."""
+    current = version
+    while current in MIGRATIONS:
+        target = str(int(current) + 1)
+        script = SQL_DIR / "migrations" / f"{current}_to_{target}.sql"
+        try:
+            text = script.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise StoreError(f"cannot read the migration {script}: {exc}") from None
+        with sqlite_errors(f"{path}: upgrading from schema version {current} failed"):
+            connection.executescript(f"BEGIN IMMEDIATE;\n{text}\nCOMMIT;")
+        logger.info("%s: upgraded from schema version %s to %s", path, current, target)
+        current = target
+    with sqlite_errors(f"{path}: reading meta failed"):
+        return dict(connection.execute("SELECT key, value FROM meta").fetchall())
+
+
+def check_database(
+    connection: sqlite3.Connection, path: Path, *, writable: bool = False
+) -> dict[str, str]:
     """Refuse a foreign, other-version, damaged or incomplete database; its ``meta`` rows.
+
+    A database of an older schema version in :data:`MIGRATIONS` is upgraded when ``writable``
+    and read as it is otherwise.
 
     Foreign (no ``meta`` table, or another application_id), damaged (SQLite reports
     corruption, ``PRAGMA quick_check`` is not ``ok``, or a table of the schema is missing) and
@@ -180,7 +215,13 @@ def check_database(connection: sqlite3.Connection, path: Path) -> dict[str, str]
             f"(meta application_id {rows.get('application_id')!r}, expected {APPLICATION_ID!r})"
         )
     expected, objects, _ = schema_facts()
-    if rows.get("schema_version") != expected:
+    version = rows.get("schema_version")
+    if version in MIGRATIONS and version != expected:
+        if writable:
+            rows = _migrate(connection, path, version, rows)
+        else:  # read as it is: the columns it lacks read as NULL
+            objects = tuple(o for o in objects if o in _objects_of(version))
+    elif version != expected:
         raise StoreError(
             f"{path}: cbfsweep database of schema version {rows.get('schema_version')}, but this "
             f"cbfsweep reads version {expected}; use a new --db file or the cbfsweep that wrote it"

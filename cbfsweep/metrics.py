@@ -9,6 +9,7 @@ end-effector position ``p_ee_*``, the desired one ``p_d_*`` and the barrier valu
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -78,6 +79,15 @@ class Metrics:
         max_effort_ratio: max_k,i |τ_i| / URDF effort limit.
         steps: Control steps simulated.
         wall_time_s: Wall-clock time of the run [s].
+        min_clearance_arm: min over body spheres i, obstacles j and steps of
+            |p_i − c_j| − r_i − r_j [m] (the end-effector sphere is body 0, so this is at most
+            ``min_clearance``).
+        collided_arm: min_clearance_arm < 0.
+        closest_body: The body sphere of min_clearance_arm (its frame, and offset if any).
+        closest_obstacle: The obstacle of min_clearance_arm (0 is the swept one).
+        min_clearance_mesh: min over the logged samples of the signed distance from the URDF
+            collision meshes of the protected links to every obstacle [m] (coal; negative: a
+            mesh enters an obstacle); NaN where not computed (a robot without a builtin model).
     """
 
     min_clearance: float
@@ -97,6 +107,11 @@ class Metrics:
     max_effort_ratio: float
     steps: int
     wall_time_s: float
+    min_clearance_arm: float = math.nan
+    collided_arm: bool = False
+    closest_body: str = ""
+    closest_obstacle: int = 0
+    min_clearance_mesh: float = math.nan
 
     @property
     def outcome(self) -> str:

@@ -22,6 +22,9 @@ STATUSES = ("good", "collided", "stalled", "diverged", "failed")
 
 METRIC_COLUMNS: tuple[str, ...] = tuple(f.name for f in fields(Metrics))
 
+#: The metrics added by schema version 2 (whole-arm safety): after ``created_at`` in the
+#: table and in exports, as ``ALTER TABLE`` adds them to a version-1 database.
+ARM_METRIC_COLUMNS: tuple[str, ...] = METRIC_COLUMNS[METRIC_COLUMNS.index("wall_time_s") + 1 :]
 RUN_COLUMNS: tuple[str, ...] = (
     "run_id",
     "sweep_id",
@@ -32,8 +35,9 @@ RUN_COLUMNS: tuple[str, ...] = (
     "k2",
     "status",
     "error",
-    *METRIC_COLUMNS,
+    *(c for c in METRIC_COLUMNS if c not in ARM_METRIC_COLUMNS),
     "created_at",
+    *ARM_METRIC_COLUMNS,
 )
 
 _BOOL_COLUMNS = tuple(f.name for f in fields(Metrics) if f.type in ("bool", bool))
@@ -158,4 +162,12 @@ def typed_frame(rows: list[dict[str, Any]]) -> pd.DataFrame:
     return frame
 
 
-__all__ = ["METRIC_COLUMNS", "RUN_COLUMNS", "STATUSES", "RunRecord", "python_row", "typed_frame"]
+__all__ = [
+    "ARM_METRIC_COLUMNS",
+    "METRIC_COLUMNS",
+    "RUN_COLUMNS",
+    "STATUSES",
+    "RunRecord",
+    "python_row",
+    "typed_frame",
+]

@@ -245,7 +245,7 @@ class Simulator:
         GRAV = np.empty((steps, nv))
         H = np.empty(steps)
         STATUS = np.zeros(steps, dtype=np.int8)
-        bodies_log = np.empty((steps, len(frame_ids), 3)) if len(frame_ids) > 1 else None
+        bodies_log = np.empty((steps + 1, len(frame_ids), 3)) if len(frame_ids) > 1 else None
         finite = True
         done = steps
         active = QpStatus.ACTIVE
@@ -309,11 +309,17 @@ class Simulator:
         if finite:
             pin.framesForwardKinematics(model, data, q)
             P[steps] = data.oMf[frame_ids[ee]].translation
+            if bodies_log is not None:
+                bodies_log[steps] = [data.oMf[i].translation for i in frame_ids]
         else:
             P[done] = np.nan
+            if bodies_log is not None:
+                bodies_log[done] = np.nan
+        arm = bodies_log[: done + 1] if bodies_log is not None else P[: done + 1, None, :]
         wall = time.perf_counter() - started
         metrics = self._metrics(
             obstacles,
+            arm,
             P[: done + 1],
             V[:done],
             TAU[:done],
@@ -354,6 +360,7 @@ class Simulator:
     def _metrics(
         self,
         obstacles: list[MovingSphere],
+        arm: Array,
         P: Array,
         V: Array,
         TAU: Array,
@@ -377,6 +384,7 @@ class Simulator:
             p_d = self.desired_path[: len(P)]
             sep = np.linalg.norm(P[:steps] - p_d[:steps], axis=1)
             end_error = float(np.linalg.norm(P[-1] - self.desired_path[-1])) if finite else math.inf
+            arm_clearance, closest_body, closest_obstacle = self._arm_clearance(obstacles, arm, t)
         failures = np.flatnonzero(STATUS == QpStatus.FAILED)
         limits = self.robot.limits
         collided = bool(min_clearance < 0.0)
@@ -399,7 +407,34 @@ class Simulator:
             max_effort_ratio=float(np.nanmax(np.abs(TAU) / limits.effort)),
             steps=steps,
             wall_time_s=wall,
+            min_clearance_arm=arm_clearance,
+            collided_arm=bool(arm_clearance < 0.0),
+            closest_body=self.bodies[closest_body].name,
+            closest_obstacle=closest_obstacle,
         )
+
+    def _arm_clearance(
+        self, obstacles: list[MovingSphere], arm: Array, t: Array
+    ) -> tuple[float, int, int]:
+        """(min_i,j,k |p_i(t_k) − c_j(t_k)| − r_i − r_j, its body i, its obstacle j).
+
+        Args:
+            arm: Each body sphere's centre at each step, shape (steps + 1, bodies, 3) [m].
+            t: The step times, shape (steps + 1,) [s].
+        """
+        radii = np.array([body.radius for body in self.bodies])
+        best, best_body, best_obstacle = math.inf, 0, 0
+        for j, obstacle in enumerate(obstacles):
+            centres = obstacle.centres(t[: len(arm)]) if obstacle.moving else obstacle.centre
+            gap = np.linalg.norm(arm - np.asarray(centres).reshape(-1, 1, 3), axis=2)
+            clearance = gap - obstacle.radius - radii  # as min_clearance: (|d| − r_o) − r_ee
+            if np.isnan(clearance).all():
+                continue
+            k = int(np.nanargmin(clearance))
+            value = float(clearance.flat[k])
+            if value < best:
+                best, best_body, best_obstacle = value, k % len(radii), j
+        return best if math.isfinite(best) else math.nan, best_body, best_obstacle
 
 
 def _rk4_step(

@@ -193,7 +193,7 @@ class Store:
         except sqlite3.Error as exc:
             raise StoreError(f"{path}: cannot open: {sqlite_reason(exc)}") from None
         try:
-            meta = check_database(connection, path)
+            meta = check_database(connection, path, writable=True)
             with sqlite_errors(f"{path}: cannot open for writing"):
                 connection.execute("PRAGMA foreign_keys = ON")
                 connection.execute("PRAGMA journal_mode = WAL")

@@ -1,4 +1,5 @@
--- cbfsweep results database, schema version 1.
+-- cbfsweep results database, schema version 2 (version 1 is upgraded by
+-- sql/migrations/1_to_2.sql when it is opened for writing, and read as it is).
 -- The single source of truth for the tables: cbfsweep.store applies this file to a new
 -- database and checks `meta` when it opens one. Columns and units: docs/results.md.
 -- A change to any table is a new schema_version.
@@ -8,7 +9,7 @@ CREATE TABLE meta (
     value TEXT NOT NULL
 );
 INSERT INTO meta (key, value) VALUES ('application_id', 'cbfsweep');
-INSERT INTO meta (key, value) VALUES ('schema_version', '1');
+INSERT INTO meta (key, value) VALUES ('schema_version', '2');
 -- The folder of the Parquet trajectories beside the database ({name} = the database's file
 -- name, so x.sqlite and x.db never share one). A database without this row (made before it
 -- existed) uses the database's name with the suffix .parquet; the row adds no table, so the
@@ -71,7 +72,13 @@ CREATE TABLE runs (
     max_effort_ratio   REAL,
     steps              INTEGER,
     wall_time_s        REAL,
-    created_at         TEXT NOT NULL
+    created_at         TEXT NOT NULL,
+    -- schema version 2: whole-arm safety (NULL in runs stored by version 1)
+    min_clearance_arm  REAL,
+    collided_arm       INTEGER CHECK (collided_arm IN (0, 1)),
+    closest_body       TEXT,
+    closest_obstacle   INTEGER,
+    min_clearance_mesh REAL
 );
 CREATE INDEX runs_by_gains ON runs (scenario_hash, r_o, k1, k2);
 CREATE INDEX runs_by_status ON runs (status);

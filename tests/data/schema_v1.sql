@@ -1,0 +1,94 @@
+-- cbfsweep results database, schema version 1.
+-- The single source of truth for the tables: cbfsweep.store applies this file to a new
+-- database and checks `meta` when it opens one. Columns and units: docs/results.md.
+-- A change to any table is a new schema_version.
+
+CREATE TABLE meta (
+    key   TEXT PRIMARY KEY,
+    value TEXT NOT NULL
+);
+INSERT INTO meta (key, value) VALUES ('application_id', 'cbfsweep');
+INSERT INTO meta (key, value) VALUES ('schema_version', '1');
+-- The folder of the Parquet trajectories beside the database ({name} = the database's file
+-- name, so x.sqlite and x.db never share one). A database without this row (made before it
+-- existed) uses the database's name with the suffix .parquet; the row adds no table, so the
+-- schema version is unchanged.
+INSERT INTO meta (key, value) VALUES ('trajectory_dir', '{name}-trajectories');
+
+-- Every scenario a run was simulated with, by content hash (config.scenario_hash).
+CREATE TABLE scenarios (
+    scenario_hash TEXT PRIMARY KEY,
+    scenario_json TEXT NOT NULL
+);
+
+-- One row per `cbfsweep run` (or per search); rerunning an interrupted sweep resumes its row
+-- (finished_at stays NULL until every run is stored). The runs it simulated have
+-- runs.sweep_id = id; sweep_runs lists the runs it simulated or reused.
+CREATE TABLE sweeps (
+    id            INTEGER PRIMARY KEY AUTOINCREMENT,
+    grid_name     TEXT NOT NULL,
+    grid_json     TEXT NOT NULL,
+    scenario_hash TEXT NOT NULL REFERENCES scenarios (scenario_hash),
+    scenario_json TEXT NOT NULL,
+    solver        TEXT NOT NULL,
+    packages_json TEXT NOT NULL,
+    git_revision  TEXT,
+    machine       TEXT NOT NULL,
+    backend       TEXT NOT NULL,
+    jobs          INTEGER NOT NULL,
+    n_runs        INTEGER NOT NULL CHECK (n_runs >= 0),
+    started_at    TEXT NOT NULL,
+    finished_at   TEXT
+);
+
+-- One row per distinct run (content-derived run_id); shared by every sweep that contains it.
+-- Metric columns are NULL for a run with status 'failed' (and NULL stands for NaN).
+CREATE TABLE runs (
+    run_id             TEXT PRIMARY KEY,
+    sweep_id           INTEGER NOT NULL REFERENCES sweeps (id),
+    scenario_hash      TEXT NOT NULL REFERENCES scenarios (scenario_hash),
+    solver             TEXT NOT NULL,
+    r_o                REAL NOT NULL CHECK (r_o > 0),
+    k1                 REAL NOT NULL CHECK (k1 > 0),
+    k2                 REAL NOT NULL CHECK (k2 > 0),
+    status             TEXT NOT NULL
+        CHECK (status IN ('good', 'collided', 'stalled', 'diverged', 'failed')),
+    error              TEXT,
+    min_clearance      REAL,
+    collided           INTEGER CHECK (collided IN (0, 1)),
+    min_h              REAL,
+    end_error          REAL,
+    reached            INTEGER CHECK (reached IN (0, 1)),
+    finite             INTEGER CHECK (finite IN (0, 1)),
+    good_run           INTEGER NOT NULL CHECK (good_run IN (0, 1)),
+    ctrl_effort        REAL,
+    ctrl_effort_dyn    REAL,
+    track_sep          REAL,
+    qp_active_fraction REAL,
+    qp_failures        INTEGER,
+    qp_first_failure_t REAL,
+    max_velocity_ratio REAL,
+    max_effort_ratio   REAL,
+    steps              INTEGER,
+    wall_time_s        REAL,
+    created_at         TEXT NOT NULL
+);
+CREATE INDEX runs_by_gains ON runs (scenario_hash, r_o, k1, k2);
+CREATE INDEX runs_by_status ON runs (status);
+
+-- Which runs belong to which sweep (a run reused by a later sweep is linked to it too).
+CREATE TABLE sweep_runs (
+    sweep_id INTEGER NOT NULL REFERENCES sweeps (id),
+    run_id   TEXT NOT NULL REFERENCES runs (run_id),
+    PRIMARY KEY (sweep_id, run_id)
+) WITHOUT ROWID;
+CREATE INDEX sweep_runs_by_run ON sweep_runs (run_id);
+
+-- The normalised score of a run (written by the scoring step, see docs/scoring.md).
+CREATE TABLE scores (
+    run_id    TEXT PRIMARY KEY REFERENCES runs (run_id),
+    score     REAL NOT NULL,
+    effort    TEXT NOT NULL,
+    normalise TEXT NOT NULL,
+    scored_at TEXT NOT NULL
+);
