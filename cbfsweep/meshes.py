@@ -5,14 +5,20 @@ far too slow for the control loop (one coal mesh-sphere distance costs ~12 µs, 
 ~100 µs), but cheap enough to check the logged samples of a run (docs/scenario.md, section
 "Whole-arm sphere models").
 
-Signed distance. coal treats a mesh (a ``BVHModel``) as a soup of triangles, not as a solid:
-the value of a mesh-sphere pair is ``min over triangles T of dist(c, T) − r``, with ``c`` and
-``r`` the obstacle's centre and radius. It is the gap when positive; when negative, the
-obstacle's surface crosses the mesh's, and ``−value`` is how deep the obstacle reaches past
+Signed distance. A link's collision geometry counts as the soup of its surface triangles, not
+as a solid: the value of a link-sphere pair is ``min over triangles T of dist(c, T) − r``, with
+``c`` and ``r`` the obstacle's centre and radius. It is the gap when positive; when negative,
+the obstacle's surface crosses the link's, and ``−value`` is how deep the obstacle reaches past
 the nearest triangle, measured from its centre (for a sphere against a triangle that is the
 penetration depth). A sphere wholly inside a link's closed surface, touching no triangle,
 would count as clear; an obstacle cannot get there without crossing the surface first, and
 the logged samples are 10 ms apart.
+
+coal (``coal.distance``) gives that value exactly when it is positive. When a mesh and the
+sphere overlap, coal returns the penetration of the first overlapping triangle its traversal
+meets, which is not the deepest (measured: −0.049 m where the deepest triangle gives −0.082
+m); so a negative coal value is replaced by the point-triangle minimum computed here over
+the geometry's triangles (:func:`point_triangle_distance`).
 """
 
 from __future__ import annotations
@@ -120,8 +126,9 @@ def uncovered_triangles(
 
     Proof by subdivision: a triangle whose three corners lie in one ball lies in it (a ball
     is convex); any other is cut in two at the middle of its longest edge, until every piece
-    is inside one ball or a piece's longest edge is below ``min_edge`` [m] (then the triangle
-    it came from is reported). An empty result proves the cover of every point.
+    is inside one ball, or one of its corners is in no ball, or its longest edge is below
+    ``min_edge`` [m] (in the last two cases the triangle it came from is reported). An empty
+    result proves the cover of every point.
 
     Args:
         triangles: Shape (n, 3, 3) [m].
@@ -132,20 +139,25 @@ def uncovered_triangles(
     r2 = (np.asarray(radii, dtype=float) + 1e-12) ** 2
     pieces = np.asarray(triangles, dtype=float).reshape(-1, 3, 3)
     owner = np.arange(len(pieces))
-    failed: list[npt.NDArray[np.int64]] = []
+    dead = np.zeros(len(pieces), dtype=bool)  # triangles with a point shown outside
     chunk = max(1, 2_000_000 // (9 * max(1, len(centres))))
     while len(pieces):
         inside = np.zeros(len(pieces), dtype=bool)
+        bare = np.zeros(len(pieces), dtype=bool)
         for start in range(0, len(pieces), chunk):
             block = pieces[start : start + chunk]
-            d2 = ((block[:, :, None, :] - centres[None, None]) ** 2).sum(axis=-1)
-            inside[start : start + chunk] = (d2 <= r2).all(axis=1).any(axis=1)
-        pieces, owner = pieces[~inside], owner[~inside]
+            held = ((block[:, :, None, :] - centres[None, None]) ** 2).sum(axis=-1) <= r2
+            inside[start : start + chunk] = held.all(axis=1).any(axis=1)
+            # A corner in no ball is a point of the triangle outside the union: no need to cut.
+            bare[start : start + chunk] = (~held.any(axis=2)).any(axis=1)
+        dead[owner[bare]] = True
+        keep = ~inside & ~dead[owner]
+        pieces, owner = pieces[keep], owner[keep]
         # Edge k joins corners k and k+1 (mod 3).
         edges = np.linalg.norm(pieces[:, [1, 2, 0]] - pieces, axis=-1)
         longest = edges.argmax(axis=1)
         small = edges.max(axis=1, initial=0.0) < min_edge
-        failed.append(owner[small])
+        dead[owner[small]] = True
         pieces, owner, longest = pieces[~small], owner[~small], longest[~small]
         rows = np.arange(len(pieces))
         a = pieces[rows, longest]
@@ -154,7 +166,7 @@ def uncovered_triangles(
         mid = (a + b) / 2
         pieces = np.concatenate([np.stack([a, mid, c], 1), np.stack([mid, b, c], 1)])
         owner = np.concatenate([owner, owner])
-    return np.unique(np.concatenate(failed)) if failed else np.zeros(0, dtype=np.int64)
+    return np.flatnonzero(dead)
 
 
 def point_triangle_distance(points: Array, triangles: Array) -> Array:
@@ -268,6 +280,7 @@ class MeshClearance:
         self._object_links = [model.frames[o.parentFrame].name for o in objects]
         self._joints = sorted({o.parentJoint for o in objects})
         self._object_joint = [self._joints.index(o.parentJoint) for o in objects]
+        self._triangles = [geometry_triangles(o) for o in objects]
         self._object_placements = [
             (np.array(o.placement.rotation), np.array(o.placement.translation)) for o in objects
         ]
@@ -287,7 +300,7 @@ class MeshClearance:
     ) -> list[tuple[int, Array, float]]:
         """(parent joint, centre in the joint's coordinates [m], radius [m]) of each ball."""
         name = robot_name(urdf_path)
-        if name is not None and set(links) <= set(protected_links(name)):
+        if name is not None and set(links) <= set(protected_links(name)) and builtin_bodies(name):
             balls = []
             for body in builtin_bodies(name):
                 frame = model.frames[model.getFrameId(body.frame)]
@@ -362,10 +375,16 @@ class MeshClearance:
         for k, obj in enumerate(self._objects):
             j = self._object_joint[k]
             R_g, p_g = self._object_placements[k]
-            pose = coal.Transform3s(rotation[j] @ R_g, rotation[j] @ p_g + translation[j])
+            R, p = rotation[j] @ R_g, rotation[j] @ p_g + translation[j]
+            pose = coal.Transform3s(R, p)
             self._result.clear()
             value = coal.distance(obj.geometry, pose, obstacle, sphere_pose, self._request,
                                   self._result)  # fmt: skip
+            if value < 0:
+                # coal's mesh traversal stops at the first penetrating triangle it meets (it
+                # prunes every box not nearer than the value found), so it is not the deepest.
+                local = (centre - p) @ R  # R⁻¹ (c − p)
+                value = point_triangle_distance(local, self._triangles[k])[0] - obstacle.radius
             if value < best:
                 best, best_object = value, k
         return float(best), best_object

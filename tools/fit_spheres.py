@@ -18,9 +18,9 @@ For each robot (ur10, ur5, panda) and each protected link (cbfsweep.bodies.PROTE
    prune() drops balls whose samples the others can take, re-centred and grown, while each
    grown ball still sticks out at most the tolerance ("sticks out": the largest distance from
    a point of the ball to the link's solid, measured over 200 points of its surface).
-4. Centres are rounded to the mm, each radius recomputed from the rounded centre and rounded up
-   to the mm; while the proof of step 2 finds a triangle not covered, every radius of the
-   link grows by 1 mm.
+4. Centres are rounded to the mm, each radius grown by the centre's move and rounded up to the
+   mm (the rounded ball holds the fitted one); while the proof of step 2 finds a triangle not
+   covered, every radius of the link grows by 1 mm.
 
 It prints the table to paste into cbfsweep/bodies.py (_TABLES), then per robot the sphere count
 and the worst over-approximation.
@@ -305,14 +305,18 @@ def fit_robot(robot: str, tolerance: float, spacing: float) -> list[tuple[str, l
         solid = Solid(triangles)
         balls = fit_link(points, solid, tolerance, spacing)
         rounded = [np.round(c, 3) for c, _ in balls]
-        owner = np.argmin([np.linalg.norm(points - c, axis=1) - r for c, r in balls], axis=0)
+        # The rounded ball holds the fitted one: |c' − c| + r ≤ r'.
         radii_mm = [
-            ceil_mm(np.linalg.norm(points[owner == j] - c, axis=1).max() + 1e-4)
-            for j, c in enumerate(rounded)
+            ceil_mm(r + float(np.linalg.norm(c_mm - c)) + 1e-4)
+            for (c, r), c_mm in zip(balls, rounded, strict=True)
         ]
+        grown = 0
         while len(uncovered_triangles(triangles, np.array(rounded), np.array(radii_mm))):
             radii_mm = [round(r + 0.001, 3) for r in radii_mm]
+            grown += 1
         worst = max(solid.excess(c, r) for c, r in zip(rounded, radii_mm, strict=True))
+        print(f"# {robot} {link}: {len(balls)} spheres, grown {grown} mm for the cover, "
+              f"worst excess {worst:.4f} m", file=sys.stderr)  # fmt: skip
         spheres = [(tuple(float(x) for x in c), r) for c, r in zip(rounded, radii_mm, strict=True)]
         fitted.append((link, spheres, worst))
     return fitted
