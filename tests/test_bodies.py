@@ -250,3 +250,34 @@ def test_any_urdf_falls_back_to_one_ball_per_geometry(
         other.min_clearance(qs, centres, radii)[:4]
         == clearance.min_clearance(qs, centres, radii)[:4]
     )
+
+
+def test_point_triangle_distance_matches_dense_sampling() -> None:
+    rng = np.random.default_rng(5)
+    triangles = rng.normal(size=(40, 3, 3))
+    points = rng.normal(size=(60, 3)) * 2
+    exact = point_triangle_distance(points, triangles)
+    uv = rng.random((20000, 2))
+    flip = uv.sum(axis=1) > 1
+    uv[flip] = 1 - uv[flip]
+    a, b, c = triangles[:, 0, None], triangles[:, 1, None], triangles[:, 2, None]
+    samples = (a + (b - a) * uv[None, :, :1] + (c - a) * uv[None, :, 1:]).reshape(-1, 3)
+    sampled = np.array([np.linalg.norm(samples - p, axis=1).min() for p in points])
+    assert (exact <= sampled + 1e-12).all()  # no sample is nearer than the exact closest point
+    assert (sampled - exact).max() < 0.03  # and dense samples come close to it
+    # On a triangle's plane, inside it: zero; beyond a corner: the distance to that corner.
+    tri = np.array([[[0.0, 0, 0], [1, 0, 0], [0, 1, 0]]])
+    inside = point_triangle_distance(np.array([[0.2, 0.2, 0.0]]), tri)[0]
+    assert inside == pytest.approx(0, abs=1e-15)
+    assert point_triangle_distance(np.array([[2.0, -1.0, 0.0]]), tri)[0] == pytest.approx(2**0.5)
+
+
+def test_a_triangle_whose_corners_are_covered_may_still_stick_out() -> None:
+    # Two unit balls 3 apart: a long thin triangle from one to the other has its corners in
+    # the balls and its middle in neither; the vertex check passes, the proof does not.
+    centres = np.array([[0.0, 0, 0], [3.0, 0, 0]])
+    radii = np.array([1.0, 1.0])
+    triangle = np.array([[[0.0, 0, 0], [3.0, 0, 0], [0.0, 0.1, 0]]])
+    assert not outside(triangle[0], centres, radii).any()
+    assert list(uncovered_triangles(triangle, centres, radii)) == [0]
+    assert len(uncovered_triangles(triangle, centres, np.array([1.6, 1.6]))) == 0
