@@ -226,7 +226,8 @@ class MeshDistance(NamedTuple):
         sample: Index of the sample that attains it.
         link: The link that attains it.
         obstacle: Index of the obstacle that attains it.
-        evaluated: (sample, obstacle) pairs at which coal ran.
+        evaluated: Geometry-obstacle distances computed (coal calls); the brute force makes
+            n · m · (number of geometries).
     """
 
     distance: float
@@ -280,14 +281,22 @@ class MeshClearance:
         self._object_links = [model.frames[o.parentFrame].name for o in objects]
         self._joints = sorted({o.parentJoint for o in objects})
         self._object_joint = [self._joints.index(o.parentJoint) for o in objects]
+        self._joint_objects = [
+            [k for k, j in enumerate(self._object_joint) if j == joint]
+            for joint in range(len(self._joints))
+        ]
         self._triangles = [geometry_triangles(o) for o in objects]
         self._object_placements = [
             (np.array(o.placement.rotation), np.array(o.placement.translation)) for o in objects
         ]
         balls = self._cover_balls(model, Path(urdf_path), links, objects)
-        for joint, _, _ in balls:
-            if joint not in self._joints:
-                self._joints.append(joint)
+        # The bound of a joint's geometries uses the balls on that joint (the builtin models
+        # cover each link with spheres on its own joint); a joint without any gets one ball
+        # per geometry.
+        balls = [b for b in balls if b[0] in self._joints]
+        for obj in objects:
+            if not any(b[0] == obj.parentJoint for b in balls):
+                balls += self._vertex_balls([obj])
         self._ball_joint = np.array([self._joints.index(j) for j, _, _ in balls])
         self._ball_offset = np.array([o for _, o, _ in balls], dtype=float)
         self._ball_radius = np.array([r for _, _, r in balls], dtype=float)
@@ -307,6 +316,11 @@ class MeshClearance:
                 centre = frame.placement.act(np.array(body.offset))
                 balls.append((int(frame.parentJoint), np.array(centre), body.radius))
             return balls
+        return MeshClearance._vertex_balls(objects)
+
+    @staticmethod
+    def _vertex_balls(objects: list[pin.GeometryObject]) -> list[tuple[int, Array, float]]:
+        """One ball per geometry around all its vertices (it holds their convex hull)."""
         balls = []
         for obj in objects:
             corners = geometry_triangles(obj).reshape(-1, 3)
@@ -354,13 +368,22 @@ class MeshClearance:
         """
         qs, centres, radii = self._check(qs, centres, radii)
         rotations, translations = self._joint_poses(qs)
-        return self._bounds(rotations, translations, centres, radii)
+        return np.asarray(self._bounds(rotations, translations, centres, radii).min(axis=2))
 
     def _bounds(self, rotations: Array, translations: Array, centres: Array, radii: Array) -> Array:
+        """Lower bounds per (sample, obstacle, joint of ``self._joints``) [m], (n, m, J).
+
+        The bound of joint J uses the balls on J, which hold J's geometries; a joint without
+        geometry gets +inf.
+        """
         R = rotations[:, self._ball_joint]  # (n, B, 3, 3)
         balls = np.einsum("nbij,bj->nbi", R, self._ball_offset) + translations[:, self._ball_joint]
         gaps = np.linalg.norm(balls[:, :, None, :] - centres[:, None, :, :], axis=-1)
-        return np.asarray((gaps - self._ball_radius[None, :, None]).min(axis=1) - radii[None, :])
+        gaps = gaps - self._ball_radius[None, :, None] - radii[None, None, :]  # (n, B, m)
+        out = np.full((len(rotations), len(radii), len(self._joints)), np.inf)
+        for j in set(self._object_joint):
+            out[:, :, j] = gaps[:, self._ball_joint == j, :].min(axis=1)
+        return out
 
     def _mesh_distance(
         self,
@@ -368,12 +391,13 @@ class MeshClearance:
         translation: Array,
         centre: Array,
         obstacle: coal.Sphere,
+        joint: int,
     ) -> tuple[float, int]:
-        """(min signed distance [m], object index) of the meshes at one sample to one sphere."""
+        """(min signed distance [m], object index) of joint ``joint``'s geometries to a sphere."""
         sphere_pose = coal.Transform3s(np.eye(3), centre)
         best, best_object = np.inf, -1
-        for k, obj in enumerate(self._objects):
-            j = self._object_joint[k]
+        for k in self._joint_objects[joint]:
+            obj, j = self._objects[k], joint
             R_g, p_g = self._object_placements[k]
             R, p = rotation[j] @ R_g, rotation[j] @ p_g + translation[j]
             pose = coal.Transform3s(R, p)
@@ -394,9 +418,10 @@ class MeshClearance:
     ) -> MeshDistance:
         """The minimum signed mesh-to-sphere distance over samples, links and obstacles.
 
-        Branch and bound, exact: coal runs at the (sample, obstacle) pairs in increasing order
-        of their :meth:`sphere_bounds`, and stops at the first whose bound is not below the
-        smallest mesh distance found; no later pair can be nearer.
+        Branch and bound, exact: coal runs for the (sample, obstacle, joint) triples in
+        increasing order of their sphere bound (the balls on a joint hold the geometries on
+        it), and stops at the first whose bound is not below the smallest mesh distance found;
+        no later triple can be nearer.
 
         Args:
             qs: Logged configurations, shape (n, nq) [rad].
@@ -412,15 +437,15 @@ class MeshClearance:
         best = (np.inf, -1, -1, -1)
         evaluated = 0
         for flat in order:
-            s, j = divmod(int(flat), len(radii))
-            if not exhaustive and bounds[s, j] >= best[0]:
+            s, j, joint = np.unravel_index(int(flat), bounds.shape)
+            if bounds[s, j, joint] == np.inf or (not exhaustive and bounds[s, j, joint] >= best[0]):
                 break
             value, k = self._mesh_distance(rotations[s], translations[s], centres[s, j],
-                                           spheres[j])  # fmt: skip
-            evaluated += 1
+                                           spheres[j], int(joint))  # fmt: skip
+            evaluated += len(self._joint_objects[joint])
             if value < best[0]:
-                best = (value, s, k, j)
+                best = (value, int(s), k, int(j))
         distance, sample, k, obstacle = best
-        logger.debug("mesh clearance %.4f m after %d of %d pairs", distance, evaluated,
-                     bounds.size)  # fmt: skip
+        logger.debug("mesh clearance %.4f m after %d of %d coal calls", distance, evaluated,
+                     len(qs) * len(radii) * len(self._objects))  # fmt: skip
         return MeshDistance(float(distance), sample, self._object_links[k], obstacle, evaluated)

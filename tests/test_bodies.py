@@ -136,6 +136,21 @@ def test_every_vertex_and_triangle_is_covered(arm: tuple[str, Arm]) -> None:
         assert len(uncovered_triangles(triangles, centres, radii)) == 0
 
 
+def test_each_link_is_covered_by_the_spheres_on_its_joint(arm: tuple[str, Arm]) -> None:
+    """What MeshClearance's per-joint bound needs (ee_link: the wrist_3_link sphere)."""
+    name, model_arm = arm
+    bodies = builtin_bodies(name)
+    pin.framesForwardKinematics(model_arm.model, model_arm.data, np.zeros(model_arm.model.nq))
+    joint_of = {b: model_arm.model.frames[model_arm.model.getFrameId(b.frame)].parentJoint
+                for b in bodies}  # fmt: skip
+    for link in PROTECTED_LINKS[name]:
+        joint = model_arm.model.frames[model_arm.model.getFrameId(link)].parentJoint
+        mine = tuple(b for b in bodies if joint_of[b] == joint)
+        centres, radii = world_spheres(model_arm, mine)
+        triangles = world_triangles(model_arm, (link,))
+        assert len(uncovered_triangles(triangles, centres, radii)) == 0, link
+
+
 def test_a_shrunk_model_fails_the_cover(arm: tuple[str, Arm]) -> None:
     name, model_arm = arm
     pin.framesForwardKinematics(model_arm.model, model_arm.data, np.zeros(model_arm.model.nq))
@@ -182,8 +197,8 @@ def test_branch_and_bound_equals_brute_force(ur10: tuple[Arm, MeshClearance]) ->
     radii = np.array([0.2, 0.1])
     bounded = clearance.min_clearance(qs, centres, radii)
     brute = clearance.min_clearance(qs, centres, radii, exhaustive=True)
-    assert brute.evaluated == 600
-    assert bounded.evaluated < 100
+    assert brute.evaluated == 600 * 6  # every sample, obstacle and geometry
+    assert bounded.evaluated < 200
     assert bounded[:4] == brute[:4]
     expected = exact_distance(arm, qs[brute.sample], centres[brute.sample, brute.obstacle],
                               radii[brute.obstacle])  # fmt: skip
