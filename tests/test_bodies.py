@@ -296,3 +296,18 @@ def test_a_triangle_whose_corners_are_covered_may_still_stick_out() -> None:
     assert not outside(triangle[0], centres, radii).any()
     assert list(uncovered_triangles(triangle, centres, radii)) == [0]
     assert len(uncovered_triangles(triangle, centres, np.array([1.6, 1.6]))) == 0
+
+
+def test_mesh_scale_is_applied_to_the_triangles(tmp_path: Path) -> None:
+    urdf = builtin_urdf("ur10")
+    mesh = 'collision/forearm.stl"'
+    text = urdf.read_text()
+    assert text.count(mesh) == 1
+    scaled = tmp_path / "scaled.urdf"
+    scaled.write_text(text.replace(mesh, mesh + ' scale="2 2 2"'))
+    model = pin.buildModelFromUrdf(str(urdf))
+    plain_geom, scaled_geom = load_collision(model, urdf), load_collision(model, scaled)
+    (i,) = link_geometries(model, plain_geom, "forearm_link")
+    plain = geometry_triangles(plain_geom.geometryObjects[i])
+    (i,) = link_geometries(model, scaled_geom, "forearm_link")
+    assert np.allclose(geometry_triangles(scaled_geom.geometryObjects[i]), 2 * plain)
