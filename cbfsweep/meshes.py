@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from .bodies import builtin_bodies, mesh_package_dir, protected_links, robot_name
+from .bodies import builtin_bodies, builtin_urdf, mesh_package_dir, protected_links, robot_name
 from .exceptions import ConfigError
 
 logger = logging.getLogger(__name__)
@@ -247,9 +247,10 @@ class MeshClearance:
         package_dirs: As for :func:`load_collision`.
 
     The exact bound that makes :meth:`min_clearance` fast needs balls that cover the meshes:
-    the builtin sphere model when ``urdf_path`` is one of its robots and ``links`` are among
-    its protected links (the cover is proven by tests/test_bodies.py), otherwise one ball per
-    geometry around all its vertices (it holds their convex hull, hence the geometry).
+    the builtin sphere model when ``urdf_path`` is one of its robots' installed URDF (same
+    name and content) and ``links`` are among its protected links (the cover is proven by
+    tests/test_bodies.py), otherwise one ball per geometry around all its vertices (it holds
+    their convex hull, hence the geometry).
     """
 
     def __init__(
@@ -309,7 +310,14 @@ class MeshClearance:
     ) -> list[tuple[int, Array, float]]:
         """(parent joint, centre in the joint's coordinates [m], radius [m]) of each ball."""
         name = robot_name(urdf_path)
-        if name is not None and set(links) <= set(protected_links(name)) and builtin_bodies(name):
+        # The builtin model covers the meshes of the installed URDF only: an edited file of
+        # the same name could have other ones.
+        if (
+            name is not None
+            and set(links) <= set(protected_links(name))
+            and builtin_bodies(name)
+            and urdf_path.read_bytes() == builtin_urdf(name).read_bytes()
+        ):
             balls = []
             for body in builtin_bodies(name):
                 frame = model.frames[model.getFrameId(body.frame)]

@@ -311,3 +311,22 @@ def test_mesh_scale_is_applied_to_the_triangles(tmp_path: Path) -> None:
     plain = geometry_triangles(plain_geom.geometryObjects[i])
     (i,) = link_geometries(model, scaled_geom, "forearm_link")
     assert np.allclose(geometry_triangles(scaled_geom.geometryObjects[i]), 2 * plain)
+
+
+def test_an_edited_urdf_of_a_builtin_name_does_not_use_the_builtin_spheres(
+    ur10: tuple[Arm, MeshClearance], tmp_path: Path
+) -> None:
+    arm, _ = ur10
+    edited = tmp_path / "ur10_robot.urdf"
+    mesh = 'collision/forearm.stl"'
+    edited.write_text(arm.urdf.read_text().replace(mesh, mesh + ' scale="2 2 2"'))
+    assert robot_name(edited) == "ur10"
+    bigger = MeshClearance(arm.model, edited, PROTECTED_LINKS["ur10"])
+    qs = joint_line(50)
+    centres = np.broadcast_to(np.array([0.9, 0.5, 0.9]), (50, 1, 3))
+    radii = np.array([0.1])
+    assert (
+        bigger.min_clearance(qs, centres, radii)[:4]
+        == bigger.min_clearance(qs, centres, radii, exhaustive=True)[:4]
+    )
+    assert len(bigger._ball_radius) == 6  # one ball per geometry, not the 24 builtin spheres
