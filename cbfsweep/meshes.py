@@ -405,13 +405,12 @@ class MeshClearance:
         sphere_pose = coal.Transform3s(np.eye(3), centre)
         best, best_object = np.inf, -1
         for k in self._joint_objects[joint]:
-            obj, j = self._objects[k], joint
             R_g, p_g = self._object_placements[k]
-            R, p = rotation[j] @ R_g, rotation[j] @ p_g + translation[j]
+            R, p = rotation[joint] @ R_g, rotation[joint] @ p_g + translation[joint]
             pose = coal.Transform3s(R, p)
             self._result.clear()
-            value = coal.distance(obj.geometry, pose, obstacle, sphere_pose, self._request,
-                                  self._result)  # fmt: skip
+            value = coal.distance(self._objects[k].geometry, pose, obstacle, sphere_pose,
+                                  self._request, self._result)  # fmt: skip
             if value < 0:
                 # coal's mesh traversal stops at the first penetrating triangle it meets (it
                 # prunes every box not nearer than the value found), so it is not the deepest.
@@ -435,7 +434,8 @@ class MeshClearance:
             qs: Logged configurations, shape (n, nq) [rad].
             centres: Each obstacle's centre at each sample, shape (n, m, 3) [m].
             radii: Obstacle radii, shape (m,) [m].
-            exhaustive: Run coal at every pair (the brute force the bound is tested against).
+            exhaustive: Run coal at every sample, obstacle and geometry (the brute force the
+                bound is tested against).
         """
         qs, centres, radii = self._check(qs, centres, radii)
         rotations, translations = self._joint_poses(qs)
