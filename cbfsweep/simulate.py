@@ -14,6 +14,7 @@ The loop fuses these calls for speed; the readable formulas live in the modules 
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
@@ -24,6 +25,7 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from .barriers import MovingSphere, SphereBarriers, SphereObstacle, ecbf_constraint
+from .bodies import protected_links, robot_name
 from .body_frames import UR_WRISTS, body_frames
 from .cbf import (
     AUTO,
@@ -36,6 +38,7 @@ from .cbf import (
 from .config import RunSpec, Scenario, run_id
 from .controller import computed_torque, reference_acceleration
 from .exceptions import ScenarioError
+from .meshes import MeshClearance
 from .metrics import TRAJECTORY_COLUMNS as TRAJECTORY_COLUMNS  # re-exported for callers
 from .metrics import Metrics, RunResult, trajectory_columns
 from .robot import Robot
@@ -331,6 +334,10 @@ class Simulator:
             wall,
         )
         idx = np.arange(0, done, log_every)
+        if finite:
+            metrics = dataclasses.replace(
+                metrics, min_clearance_mesh=self.mesh_clearance(Q[idx], t_ref[idx], obstacles)
+            )
         trajectory = np.column_stack(
             [
                 t_ref[idx],
@@ -351,6 +358,25 @@ class Simulator:
             trajectory=trajectory,
             columns=trajectory_columns(nv),
         )
+
+    @cached_property
+    def _meshes(self) -> MeshClearance | None:
+        """The collision meshes of the robot's protected links (None without a builtin model)."""
+        name = self.scenario.robot or robot_name(self.robot.urdf_path)
+        if name is None:
+            return None
+        return MeshClearance(self.robot.model, self.robot.urdf_path, protected_links(name))
+
+    def mesh_clearance(self, qs: Array, t: Array, obstacles: list[MovingSphere]) -> float:
+        """min over the samples ``qs`` (shape (n, nv), at times ``t`` [s]) of the signed
+        distance from the protected links' collision meshes to every obstacle [m]; NaN for a
+        robot without a builtin model (:mod:`cbfsweep.meshes`, exact branch and bound)."""
+        meshes = self._meshes
+        if meshes is None or len(qs) == 0:
+            return math.nan
+        centres = np.stack([o.centres(t) for o in obstacles], axis=1)
+        radii = np.array([o.radius for o in obstacles])
+        return meshes.min_clearance(qs, centres, radii).distance
 
     @cached_property
     def bodies_ee_index(self) -> int:

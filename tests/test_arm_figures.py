@@ -1,0 +1,41 @@
+"""Whole-arm figures: their data agree with the run's metrics, and they draw."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from cbfsweep.arm_figures import body_clearance, draw_body_clearance, draw_whole_arm
+from cbfsweep.config import BodySpec, ObstacleSpec, RunSpec, Scenario
+from cbfsweep.figures import save
+from cbfsweep.simulate import Simulator
+
+SCENARIO = Scenario(
+    t_end=6.0,
+    t_move=5.0,
+    bodies=(BodySpec("forearm_link", (0.0, 0.0, 0.1), 0.08),),
+    obstacles=(
+        ObstacleSpec(phase=0.5),
+        ObstacleSpec(radius=0.1, phase=0.3, offset=(0.0, 0.3, 0.0), velocity=(0.0, -0.1, 0.0)),
+    ),
+)
+
+
+def test_body_clearance_agrees_with_the_metrics_and_draws(tmp_path: Path):
+    sim = Simulator(SCENARIO)
+    result = sim.run(RunSpec(0.2, 10.0, 10.0))
+    data = body_clearance(sim, result.trajectory_columns(), 0.2)
+    assert data.clearance.shape == (len(result.trajectory), 2)
+    # the metric is over every control step, the figure over the logged samples
+    logged_min = float(np.nanmin(data.clearance))
+    assert result.metrics.min_clearance_arm <= logged_min + 1e-12
+    assert logged_min - result.metrics.min_clearance_arm < 5e-3
+    # body 0 is the end-effector sphere: its logged clearance is the end effector's
+    assert np.nanmin(data.clearance[:, 0]) >= result.metrics.min_clearance - 1e-12
+    # the moving obstacle's centre moves by velocity × time between samples
+    step = data.centres[1, 1] - data.centres[0, 1]
+    assert np.allclose(step, np.array([0.0, -0.1, 0.0]) * (data.t[1] - data.t[0]))
+    for name, fig in (("arm", draw_whole_arm(data)), ("clearance", draw_body_clearance(data))):
+        path = save(fig, tmp_path / f"{name}.png")
+        assert path.stat().st_size > 10_000
