@@ -194,13 +194,20 @@ def test_ur_locks_its_wrists_by_name_and_other_arms_lock_nothing():
 
 
 def test_arm_mode_protects_more_than_the_end_effector():
-    from cbfsweep.bodies import builtin_bodies
-
-    if not builtin_bodies("ur10"):  # TODO(lead): remove once tools/fit_spheres.py's tables land
-        pytest.skip("the builtin UR10 sphere table is not filled in yet")
     sim = Simulator(Scenario(bodies="arm"))
     assert sim.bodies[0].is_end_effector and len(sim.bodies) > 3
     assert len(body_frames(sim.robot, Scenario())) == 1
+
+
+def test_a_whole_arm_run_with_conservative_gains_keeps_every_sphere_and_mesh_clear():
+    """At r_o = 0.6 m the paper's end-effector filter lets the upper arm's mesh into the
+    obstacle; with bodies = "arm" and conservative gains no sphere and no mesh touches it."""
+    spec = RunSpec(0.6, 15.0, 5.0)  # a good run of the paper sweep (tests/data/paper_cells)
+    ee = Simulator(Scenario()).run(spec).metrics
+    arm = Simulator(Scenario(bodies="arm")).run(spec).metrics
+    assert ee.min_clearance_mesh < 0.0  # the paper's filter: the arm enters the obstacle
+    assert not arm.collided_arm and arm.min_clearance_arm >= 0.0
+    assert arm.min_clearance_mesh >= arm.min_clearance_arm  # the spheres cover the meshes
 
 
 def test_a_panda_simulates_with_its_own_columns():
