@@ -1,9 +1,9 @@
 """The training table of the gain-prediction model: the paper's Table 1.
 
 For every obstacle radius r_o, the ``k`` best good runs by score, with the columns
-``r_o, k1, k2, score, rank`` (rank 1 = best). The ranking is the SQL query
-``sql/queries/top_k.sql``: score descending, ties broken by the smaller κ1, then the smaller
-κ2, then run_id, so the table never depends on the order runs were inserted.
+``r_o, k1, k2, score, rank`` (rank 1 = best). The ranking is :func:`cbfsweep.score.ranked_runs`
+of the grid runs: score descending, ties broken by the smaller κ1, then the smaller κ2, then
+run_id, so the table never depends on the order runs were inserted.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from pyarrow import ArrowException
 from .config import Scenario, load_scenario
 from .config import scenario_hash as hash_of_scenario
 from .exceptions import ConfigError, StoreError
-from .score import ResultsStore
+from .score import ResultsStore, grid_gain_range, ranked_runs
 
 if TYPE_CHECKING:
     from .store import Store
@@ -61,7 +61,7 @@ def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> 
             "%d runs have no score (added after the last `cbfsweep score`); they are left out",
             int(scored["stale"]),
         )
-    frame = store.query("top_k", {"k": k, "scenario_hash": scenario_hash})
+    frame = ranked_runs(store, rank_max=k, scenario_hash=scenario_hash)
     hashes = sorted(frame["scenario_hash"].unique())
     if scenario_hash is None and len(hashes) > 1:
         raise ConfigError(
@@ -168,18 +168,6 @@ def dataset_sha256(table: pd.DataFrame) -> str:
     canonical = validate_dataset(table)
     text = canonical.to_csv(index=False, lineterminator="\n")
     return hashlib.sha256(text.encode()).hexdigest()
-
-
-def grid_gain_range(store: ResultsStore) -> tuple[float, float]:
-    """(κ_min, κ_max) over both gains of every run in the database (``gain_range.sql``).
-
-    Raises:
-        StoreError: The database has no runs.
-    """
-    row = store.query("gain_range", {}).iloc[0]
-    if int(row["runs"]) == 0:
-        raise StoreError("the database has no runs, so no gain range")
-    return float(row["k_min"]), float(row["k_max"])
 
 
 def database_scenario_hash(store: ResultsStore, scenario_hash: str | None = None) -> str:

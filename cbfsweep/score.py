@@ -246,11 +246,62 @@ class ScoreSummary:
     scored_at: str
 
 
-def scoring_inputs(store: ResultsStore) -> pd.DataFrame:
-    """Every run with the columns the score needs (``sql/queries/score_inputs.sql``)."""
-    frame = store.query("score_inputs", {})
-    frame["good_run"] = frame["good_run"].fillna(0).astype(bool)
+def judged_runs(
+    store: ResultsStore,
+    *,
+    scenario_hash: str | None = None,
+    grid_only: bool = False,
+    ranked_only: bool = False,
+    rank_max: int | None = None,
+) -> pd.DataFrame:
+    """Runs with ``good_run``, ``grid_run`` (bool), their stored ``score`` and ``rank``.
+
+    The one query of the rules (``sql/queries/ranked_runs.sql``, the SQL twin of
+    :func:`good_mask`, :func:`grid_run_ids` and :func:`rank_runs`). ``rank`` is NaN for a run
+    that is not ranked; ``score`` NaN for a run with no stored score.
+
+    Args:
+        store: A results database.
+        scenario_hash: One scenario (``None``: every one).
+        grid_only: Only the grid runs.
+        ranked_only: Only the ranked runs (good, with a positive stored score).
+        rank_max: Only ranks 1..rank_max (implies ``ranked_only``).
+    """
+    if rank_max is not None and (isinstance(rank_max, bool) or rank_max < 1):
+        raise ConfigError(f"rank_max must be at least 1, got {rank_max}")
+    frame = store.query(
+        "ranked_runs",
+        {
+            "scenario_hash": scenario_hash,
+            "grid_only": int(grid_only),
+            "ranked_only": int(ranked_only or rank_max is not None),
+            "rank_max": rank_max,
+            "search_prefix": SEARCH_SWEEP_PREFIX,
+            "held_out_prefix": HELD_OUT_SWEEP_PREFIX,
+        },
+    )
+    for column in ("good_run", "grid_run"):
+        frame[column] = frame[column].fillna(0).astype(bool)
     return frame
+
+
+def scoring_inputs(store: ResultsStore) -> pd.DataFrame:
+    """Every run with the columns the score needs (:func:`judged_runs` of every run)."""
+    return judged_runs(store)
+
+
+def grid_gain_range(store: ResultsStore, scenario_hash: str | None = None) -> tuple[float, float]:
+    """(κ_min, κ_max) over both gains of the grid runs (of one scenario, or of all).
+
+    Raises:
+        StoreError: No grid run (of that scenario).
+    """
+    runs = judged_runs(store, scenario_hash=scenario_hash, grid_only=True)
+    if runs.empty:
+        which = f"scenario {scenario_hash}" if scenario_hash else "the database"
+        raise StoreError(f"{which} has no grid runs, so no gain range")
+    gains = runs[["k1", "k2"]].to_numpy(float)
+    return float(gains.min()), float(gains.max())
 
 
 def write_scores(
@@ -287,15 +338,21 @@ def outcome_counts(store: ResultsStore) -> pd.DataFrame:
     return store.query("outcome_counts", {})
 
 
-def ranked_runs(store: ResultsStore, rank_max: int | None = None) -> pd.DataFrame:
-    """Good scored runs per (scenario_hash, r_o), best first, with their ``rank`` (1 = best).
+def ranked_runs(
+    store: ResultsStore, rank_max: int | None = None, scenario_hash: str | None = None
+) -> pd.DataFrame:
+    """Good scored grid runs per (scenario_hash, r_o), best first, with their ``rank`` (1 = best).
 
-    Ties in score go to the smaller κ1, then the smaller κ2, then run_id
-    (``sql/queries/ranked_runs.sql``).
+    The stored ranking: :data:`RANK_ORDER` over the stored scores of the grid runs
+    (:func:`judged_runs`; the same order as :func:`rank_runs`). ``rank_max`` keeps ranks
+    1..rank_max (the training table of ``cbfsweep dataset --top-k``), ``scenario_hash`` one
+    scenario.
     """
-    if rank_max is not None and rank_max < 1:
-        raise ConfigError(f"rank_max must be at least 1, got {rank_max}")
-    return store.query("ranked_runs", {"rank_max": rank_max})
+    frame = judged_runs(
+        store, scenario_hash=scenario_hash, grid_only=True, ranked_only=True, rank_max=rank_max
+    )
+    frame["rank"] = frame["rank"].astype(int)
+    return frame.reset_index(drop=True)
 
 
 # --- how much the effort definition changes the ranking -------------------------------------

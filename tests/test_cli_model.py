@@ -12,6 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
+from cbfsweep.score import ranked_runs
 from cbfsweep.simulate import Metrics
 from cbfsweep.store import Store
 from cbfsweep.surrogate import GainModel
@@ -118,7 +119,7 @@ def test_dataset_is_the_ranked_good_runs(scored_db: Path, tmp_path: Path):
     table = pd.read_parquet(out)
     assert list(table.columns) == ["r_o", "k1", "k2", "score", "rank"]
     with Store.open(scored_db) as store:
-        ranked = store.query("ranked_runs", {"rank_max": 2})
+        ranked = ranked_runs(store, rank_max=2)
         good = store.runs_frame(status="good")
     assert table[["r_o", "k1", "k2", "rank"]].values.tolist() == (
         ranked[["r_o", "k1", "k2", "rank"]].values.tolist()

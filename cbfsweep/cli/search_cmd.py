@@ -110,6 +110,64 @@ SolverOption = Annotated[
 ]
 
 
+SearchROOption = Annotated[
+    float | None, typer.Option("--r-o", parser=strict_float, help="Obstacle radius \\[m], > 0.")
+]
+SearchAllRadiiOption = Annotated[
+    bool, typer.Option("--all-radii", help="Search every r_o of the grid; write the table.")
+]
+SearchStrategyOption = Annotated[
+    str, typer.Option("--strategy", help="greedy (Algorithm 1), random, tpe or cmaes.")
+]
+SearchBudgetOption = Annotated[
+    int | None,
+    typer.Option(
+        "--budget",
+        max=MAX_COUNT,
+        help=f"Most simulations (greedy: none; others: {DEFAULT_BUDGET} by default).",
+    ),
+]
+SearchOracleModeOption = Annotated[
+    bool, typer.Option("--oracle", help="Answer from the database's grid, do not simulate.")
+]
+SearchSeedOption = Annotated[
+    int, typer.Option("--seed", max=MAX_SEED, help="Seed of random, tpe and cmaes.")
+]
+SearchGridOption = Annotated[
+    str, typer.Option("--grid", help="--all-radii without --oracle: radii of this grid.")
+]
+SearchOutOption = Annotated[
+    Path | None,
+    typer.Option("--out", help="--all-radii: training table (.csv/.parquet)."),
+]
+SearchTopKOption = Annotated[
+    int, typer.Option("--top-k", max=MAX_COUNT, help="--all-radii: runs kept per r_o.")
+]
+CompareSeedsOption = Annotated[
+    int, typer.Option("--seeds", max=MAX_COUNT, help="Seeds per stochastic strategy.")
+]
+CompareBudgetOption = Annotated[
+    int,
+    typer.Option("--budget", max=MAX_COUNT, help="Simulations allowed to random, tpe and cmaes."),
+]
+CompareStrategiesOption = Annotated[
+    str, typer.Option("--strategies", help="Comma-separated strategies to compare.")
+]
+CompareOutDirOption = Annotated[
+    Path, typer.Option("--out-dir", help="Folder of search_compare.png and .csv.")
+]
+CompareMarkdownOption = Annotated[
+    bool, typer.Option("--markdown", help="Print the table as Markdown.")
+]
+CompareTuneOption = Annotated[
+    bool,
+    typer.Option(
+        "--tune-greedy",
+        help="Instead: Algorithm 1 for every tried (γ, i, j) on every r_o, best first.",
+    ),
+]
+
+
 def _quiet_optuna(verbose: bool) -> None:
     """Optuna logs every trial at INFO on its own handler; keep it to warnings.
 
@@ -192,44 +250,20 @@ def _describe(payload: dict[str, Any]) -> str:
 @app.command()
 def search(
     db: DbOption,
-    r_o: Annotated[
-        float | None, typer.Option("--r-o", parser=strict_float, help="Obstacle radius \\[m], > 0.")
-    ] = None,
-    all_radii: Annotated[
-        bool, typer.Option("--all-radii", help="Search every r_o of the grid; write the table.")
-    ] = False,
-    strategy: Annotated[
-        str, typer.Option("--strategy", help="greedy (Algorithm 1), random, tpe or cmaes.")
-    ] = "greedy",
-    budget: Annotated[
-        int | None,
-        typer.Option(
-            "--budget",
-            max=MAX_COUNT,
-            help=f"Most simulations (greedy: none; others: {DEFAULT_BUDGET} by default).",
-        ),
-    ] = None,
-    oracle_mode: Annotated[
-        bool, typer.Option("--oracle", help="Answer from the database's grid, do not simulate.")
-    ] = False,
-    seed: Annotated[
-        int, typer.Option("--seed", max=MAX_SEED, help="Seed of random, tpe and cmaes.")
-    ] = 0,
+    r_o: SearchROOption = None,
+    all_radii: SearchAllRadiiOption = False,
+    strategy: SearchStrategyOption = "greedy",
+    budget: SearchBudgetOption = None,
+    oracle_mode: SearchOracleModeOption = False,
+    seed: SearchSeedOption = 0,
     gamma: GammaOption = None,
     i: IOption = None,
     j: JOption = None,
     ratio: RatioOption = None,
     effort: EffortOption = "ctrl_effort",
-    grid: Annotated[
-        str, typer.Option("--grid", help="--all-radii without --oracle: radii of this grid.")
-    ] = "paper",
-    out: Annotated[
-        Path | None,
-        typer.Option("--out", help="--all-radii: training table (.csv/.parquet)."),
-    ] = None,
-    top_k: Annotated[
-        int, typer.Option("--top-k", max=MAX_COUNT, help="--all-radii: runs kept per r_o.")
-    ] = 5,
+    grid: SearchGridOption = "paper",
+    out: SearchOutOption = None,
+    top_k: SearchTopKOption = 5,
     scenario: ScenarioOption = None,
     scenario_key: ScenarioHashOption = None,
     solver: SolverOption = None,
@@ -348,21 +382,10 @@ def _print_all_radii(result: AllRadiiAnswer, json_out: bool, db: Path, top_k: in
 @app.command("compare-search")
 def compare_search(
     db: DbOption,
-    seeds: Annotated[
-        int, typer.Option("--seeds", max=MAX_COUNT, help="Seeds per stochastic strategy.")
-    ] = 5,
-    budget: Annotated[
-        int,
-        typer.Option(
-            "--budget", max=MAX_COUNT, help="Simulations allowed to random, tpe and cmaes."
-        ),
-    ] = DEFAULT_BUDGET,
-    strategies: Annotated[
-        str, typer.Option("--strategies", help="Comma-separated strategies to compare.")
-    ] = ",".join(STRATEGIES),
-    out_dir: Annotated[
-        Path, typer.Option("--out-dir", help="Folder of search_compare.png and .csv.")
-    ] = Path("results/search"),
+    seeds: CompareSeedsOption = 5,
+    budget: CompareBudgetOption = DEFAULT_BUDGET,
+    strategies: CompareStrategiesOption = ",".join(STRATEGIES),
+    out_dir: CompareOutDirOption = Path("results/search"),
     gamma: GammaOption = None,
     i: IOption = None,
     j: JOption = None,
@@ -371,16 +394,8 @@ def compare_search(
     scenario: ScenarioOption = None,
     scenario_key: ScenarioHashOption = None,
     solver: SolverOption = None,
-    markdown: Annotated[
-        bool, typer.Option("--markdown", help="Print the table as Markdown.")
-    ] = False,
-    tune: Annotated[
-        bool,
-        typer.Option(
-            "--tune-greedy",
-            help="Instead: Algorithm 1 for every tried (γ, i, j) on every r_o, best first.",
-        ),
-    ] = False,
+    markdown: CompareMarkdownOption = False,
+    tune: CompareTuneOption = False,
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
@@ -391,12 +406,7 @@ def compare_search(
     configure_logging(verbose)
     _quiet_optuna(verbose)
     with cli_errors():
-        names = [s.strip() for s in strategies.split(",") if s.strip()]
-        if not names:
-            raise ConfigError("--strategies is empty")
-        for name in names:
-            if name not in STRATEGIES:
-                raise ConfigError(f"unknown strategy {name!r}; available: {', '.join(STRATEGIES)}")
+        names = _strategy_names(strategies)
         settings = _settings("greedy", budget, 0, effort, gamma, i, j, ratio)
         if not tune:
             check_output_path(out_dir / "search_compare.png", (".png",), option="--out-dir")
@@ -418,17 +428,7 @@ def compare_search(
                     params=settings.params,
                     progress=None if status is None else status.update,
                 )
-            plot = write_atomically(
-                out_dir / "search_compare.png",
-                lambda path: plot_curves(comparison.trials, path),
-                option="--out-dir",
-            )
-            rows = comparison.trials_frame()
-            csv = write_atomically(
-                out_dir / "search_compare.csv",
-                lambda path: rows.to_csv(path, index=False),
-                option="--out-dir",
-            )
+            plot, csv = _write_comparison(comparison, out_dir)
     if tune:
         _print_tuning(tuning, json_out)
     elif json_out:
@@ -437,6 +437,32 @@ def compare_search(
         _print_comparison_markdown(comparison)
     else:
         _print_comparison(comparison, db, plot, csv)
+
+
+def _strategy_names(strategies: str) -> list[str]:
+    names = [s.strip() for s in strategies.split(",") if s.strip()]
+    if not names:
+        raise ConfigError("--strategies is empty")
+    for name in names:
+        if name not in STRATEGIES:
+            raise ConfigError(f"unknown strategy {name!r}; available: {', '.join(STRATEGIES)}")
+    return names
+
+
+def _write_comparison(comparison: Comparison, out_dir: Path) -> tuple[Path, Path]:
+    """The figure and the per-search rows of ``compare-search``, each written atomically."""
+    plot = write_atomically(
+        out_dir / "search_compare.png",
+        lambda path: plot_curves(comparison.trials, path),
+        option="--out-dir",
+    )
+    rows = comparison.trials_frame()
+    csv = write_atomically(
+        out_dir / "search_compare.csv",
+        lambda path: rows.to_csv(path, index=False),
+        option="--out-dir",
+    )
+    return plot, csv
 
 
 def _print_comparison_markdown(comparison: Comparison) -> None:
