@@ -21,6 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 from .config import Scenario
+from .report_arm import add_whole_arm
 from .report_figures import (
     figure_2_radius,
     figure_fixed_gains,
@@ -151,6 +152,8 @@ def _write_report(
         )
     )
     report.tables.append((f"Training table (top {top_k} per r_o)", training_caption, training))
+    say("whole-arm safety")
+    add_whole_arm(report, store, runs, sim)
     _add_inputs(report, inputs)
     report.tables.append(("Provenance", "Sweeps stored in the database.", provenance_table(store)))
     write_pages(report, store.path)
