@@ -1,14 +1,16 @@
 """Grids -> runs: simulate what the store lacks in joblib workers and store it as it arrives.
 
-:func:`evaluate` is the engine every strategy shares (the grid sweep and the searches): given
-run specs it skips the run_ids already stored, simulates the rest (one simulation per joblib
-task; each worker process builds one :class:`~cbfsweep.simulate.Simulator` per scenario and
-solver and reuses it), and the parent process — the only writer — stores the results in
-batches, one transaction each, as they arrive. Every run is deterministic, so the rows never
-depend on ``jobs``, the backend or the completion order; an interrupted call is finished by
-calling it again. :func:`run_sweep` adds the bookkeeping of one grid sweep (``sweeps`` row,
-"nothing to do"). See ``docs/results.md``.
-"""
+Preparation happens once: :func:`plan_runs` checks the solver, the robot, the radii and the
+jobs/backend and computes the run ids, giving an immutable :class:`RunPlan`. :func:`execute`,
+the engine every strategy shares (the grid sweep, the searches, validate), then looks up the
+run ids already stored, starts (or resumes) the ``sweeps`` row, simulates the rest (one
+simulation per joblib task; each worker process builds one
+:class:`~cbfsweep.simulate.Simulator` per scenario and solver and reuses it), and the parent
+process — the only writer — stores the results in batches, one transaction each, as they
+arrive. Every run is deterministic, so the rows never depend on ``jobs``, the backend or the
+completion order; an interrupted call is finished by calling it again. :func:`sweep_grid` is
+the bookkeeping of one grid sweep ("nothing to do"); :func:`evaluate` and :func:`run_sweep`
+are plan-and-execute for callers without a plan. See ``docs/results.md``."""
 
 from __future__ import annotations
 
@@ -23,7 +25,7 @@ import time
 import traceback
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -361,18 +363,12 @@ class _BatchWriter:
             self.store.write_results(batch, self.sweep_id)
 
 
-def _execute(
-    todo: Sequence[tuple[str, RunSpec]],
-    scenario: Scenario,
-    solver: str,
-    key: str,
-    jobs: int,
-    backend: str,
-    scheduler: Any,
-) -> Iterator[RunRecord]:
+def _execute(todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str) -> Iterator[RunRecord]:
     """The records of ``todo``, in completion order."""
     if not todo:
         return
+    scenario, solver = plan.scenario, plan.solver
+    jobs, backend = plan.execution.jobs, plan.execution.backend
     if backend == "loky" and (jobs == 1 or len(todo) == 1):
         for rid, spec in todo:
             yield simulate_one(scenario, solver, spec, rid, key)
@@ -387,7 +383,7 @@ def _execute(
             yield from parallel(tasks)
         return
     tasks = (delayed(simulate_one)(scenario, solver, spec, rid, key) for rid, spec in todo)
-    client, own_client = dask_client(scheduler)
+    client, own_client = dask_client(plan.execution.scheduler)
     try:
         with parallel_config(backend="dask", client=client):
             parallel = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
@@ -429,50 +425,160 @@ def dask_client(scheduler: Any) -> tuple[Any, bool]:
 
 
 @dataclass(frozen=True)
-class _Evaluation:
+class Execution:
+    """Where the runs of a plan are simulated.
+
+    Attributes:
+        jobs: loky: worker processes (1 = in this process, -1 = all cores; None: 1).
+            dask: concurrent tasks (None: -1 = every worker thread of the cluster).
+            In a :class:`RunPlan`, the effective value (:func:`effective_jobs`).
+        backend: ``loky`` or ``dask``.
+        scheduler: dask: a scheduler address or a ``distributed.Client`` (None: the
+            current client).
+    """
+
+    jobs: int | None = None
+    backend: str = "loky"
+    scheduler: Any = None
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """Runs checked and identified, ready to :func:`execute`: what :func:`plan_runs` returns.
+
+    Attributes:
+        scenario: The experiment of every run.
+        solver: The resolved QP path (never ``auto``).
+        specs: The runs asked for, in order (duplicates kept).
+        run_ids: Their run ids, in the same order.
+        execution: Backend, scheduler and the effective ``jobs``.
+    """
+
+    scenario: Scenario
+    solver: str
+    specs: tuple[RunSpec, ...]
+    run_ids: tuple[str, ...]
+    execution: Execution
+
+    @property
+    def unique(self) -> dict[str, RunSpec]:
+        """The distinct runs, by run id, in the order first asked for."""
+        return dict(zip(self.run_ids, self.specs, strict=True))
+
+    def with_scheduler(self, scheduler: Any) -> RunPlan:
+        """The same plan run on ``scheduler`` (a ``distributed.Client`` made by the caller)."""
+        return replace(self, execution=replace(self.execution, scheduler=scheduler))
+
+
+def plan_runs(
+    scenario: Scenario,
+    specs: Sequence[RunSpec],
+    solver: str = AUTO,
+    *,
+    execution: Execution = Execution(),
+) -> RunPlan:
+    """Check ``specs`` once and compute their run ids; nothing is simulated or written.
+
+    Raises:
+        ConfigError: Invalid backend or jobs, a scheduler without the dask backend, an
+            unknown solver, a robot whose joint count the store cannot hold, or a radius whose
+            obstacle contains the start pose (ScenarioError).
+    """
+    n_jobs = effective_jobs(execution.backend, execution.jobs)
+    if execution.scheduler is not None and execution.backend != "dask":
+        raise ConfigError("--scheduler needs --backend dask")
+    resolved = check_specs(scenario, solver, specs)
+    return RunPlan(
+        scenario,
+        resolved,
+        tuple(specs),
+        tuple(run_id(scenario, spec, resolved) for spec in specs),
+        replace(execution, jobs=n_jobs),
+    )
+
+
+@dataclass(frozen=True)
+class NewSweep:
+    """The ``sweeps`` row :func:`execute` records (or resumes) for its runs.
+
+    Attributes:
+        name: Grid name of the sweep.
+        grid_json: What the sweep ran (None: the name and the plan's distinct specs).
+        reuse_finished: When every run is stored and a finished sweep of the same grid_json,
+            scenario and solver exists, write nothing and report that sweep (nothing to do).
+    """
+
+    name: str
+    grid_json: str | None = None
+    reuse_finished: bool = False
+
+    def json_of(self, plan: RunPlan) -> str:
+        if self.grid_json is not None:
+            return self.grid_json
+        return json.dumps(
+            {"name": self.name, "specs": [[s.r_o, s.k1, s.k2] for s in plan.unique.values()]},
+            separators=(",", ":"),
+        )
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """What :func:`execute` did.
+
+    Attributes:
+        sweep_id: The sweep the runs are attached to.
+        rows: The stored ``runs`` row of every spec of the plan, in order.
+        reused: Distinct runs already stored when the call started.
+        simulated: Runs simulated by this call.
+        nothing_to_do: The sweep was finished before and every run stored: nothing written.
+    """
+
+    sweep_id: int
     rows: list[dict[str, Any]]
     reused: int
     simulated: int
+    nothing_to_do: bool = False
 
 
-def _evaluate(
+def execute(
     store: Store,
-    scenario: Scenario,
-    specs: Sequence[RunSpec],
-    solver: str,
+    plan: RunPlan,
     *,
-    jobs: int | None,
-    backend: str,
-    scheduler: Any,
-    progress: ProgressCallback | None,
-    sweep_id: int | None,
-    commit_every: float,
-    batch_max: int,
-    name: str,
+    sweep: int | NewSweep,
+    progress: ProgressCallback | None = None,
+    commit_every: float = 2.0,
+    batch_max: int = 64,
     retry_failed: bool = False,
-) -> _Evaluation:
-    n_jobs = effective_jobs(backend, jobs)
-    resolved = check_specs(scenario, solver, specs)
-    ids = [run_id(scenario, spec, resolved) for spec in specs]
-    unique = dict(zip(ids, specs, strict=True))
-    key = store.add_scenario(scenario)
+) -> Evaluation:
+    """Look up the stored runs of ``plan`` once, simulate the rest and store them.
+
+    ``sweep``: the id of a ``sweeps`` row to attach the runs to (its caller finishes it), or
+    the :class:`NewSweep` this call records, resumes and finishes. The rest of the arguments
+    are those of :func:`evaluate`.
+    """
+    unique = plan.unique
     existing = store.existing_run_ids(unique, include_failed=not retry_failed)
-    own_sweep = sweep_id is None
-    if sweep_id is None:
-        grid_json = json.dumps(
-            {"name": name, "specs": [[s.r_o, s.k1, s.k2] for s in unique.values()]},
-            separators=(",", ":"),
-        )
+    if isinstance(sweep, NewSweep):
+        grid_json = sweep.json_of(plan)
+        if sweep.reuse_finished and len(existing) == len(unique):
+            previous = store.matching_sweep(grid_json, scenario_hash(plan.scenario), plan.solver)
+            if previous is not None and previous[1] is not None:
+                stored = store.runs_by_id(unique)
+                rows = [stored[rid] for rid in plan.run_ids]
+                return Evaluation(previous[0], rows, len(existing), 0, nothing_to_do=True)
         sweep_id = start_sweep(
             store,
-            name=name,
+            name=sweep.name,
             grid_json=grid_json,
-            scenario=scenario,
-            solver=resolved,
+            scenario=plan.scenario,
+            solver=plan.solver,
             n_runs=len(unique),
-            backend=backend,
-            jobs=n_jobs,
+            backend=plan.execution.backend,
+            jobs=plan.execution.jobs or 1,
         )
+    else:
+        sweep_id = sweep
+    key = store.add_scenario(plan.scenario)
     store.link_runs(sweep_id, existing)
     counts = Counter(row["status"] for row in store.runs_by_id(existing).values())
     todo = [(rid, spec) for rid, spec in unique.items() if rid not in existing]
@@ -481,8 +587,8 @@ def _evaluate(
         len(unique),
         len(existing),
         len(todo),
-        backend,
-        n_jobs,
+        plan.execution.backend,
+        plan.execution.jobs,
     )
 
     def report(simulated: int) -> None:
@@ -493,7 +599,7 @@ def _evaluate(
     writer = _BatchWriter(store, sweep_id, commit_every, batch_max)
     simulated = 0
     try:
-        for record in _execute(todo, scenario, resolved, key, n_jobs, backend, scheduler):
+        for record in _execute(todo, plan, key):
             if record.status in ("failed", "diverged"):
                 logger.warning(
                     "run r_o=%g k1=%g k2=%g %s: %s",
@@ -509,10 +615,10 @@ def _evaluate(
             report(simulated)
     finally:
         writer.flush()
-    if own_sweep:
+    if isinstance(sweep, NewSweep):
         store.finish_sweep(sweep_id)
     stored = store.runs_by_id(unique)
-    return _Evaluation([stored[rid] for rid in ids], len(existing), simulated)
+    return Evaluation(sweep_id, [stored[rid] for rid in plan.run_ids], len(existing), simulated)
 
 
 def evaluate(
@@ -532,6 +638,8 @@ def evaluate(
     retry_failed: bool = False,
 ) -> list[dict[str, Any]]:
     """The stored ``runs`` rows of ``specs``, simulating (and storing) those not stored yet.
+
+    :func:`plan_runs` then :func:`execute`, for a caller that has no plan.
 
     Args:
         store: An open results database; this process is its writer.
@@ -563,21 +671,58 @@ def evaluate(
         StoreError: The database could not be written.
         KeyboardInterrupt: After storing every result received; call again to resume.
     """
-    return _evaluate(
+    plan = plan_runs(scenario, specs, solver, execution=Execution(jobs, backend, scheduler))
+    return execute(
         store,
-        scenario,
-        specs,
-        solver,
-        jobs=jobs,
-        backend=backend,
-        scheduler=scheduler,
+        plan,
+        sweep=NewSweep(name) if sweep_id is None else sweep_id,
         progress=progress,
-        sweep_id=sweep_id,
         commit_every=commit_every,
         batch_max=batch_max,
-        name=name,
         retry_failed=retry_failed,
     ).rows
+
+
+def sweep_grid(
+    store: Store,
+    grid: Grid,
+    plan: RunPlan,
+    *,
+    progress: ProgressCallback | None = None,
+    commit_every: float = 2.0,
+    retry_failed: bool = False,
+) -> SweepSummary:
+    """Run the runs of ``plan`` (``grid``'s specs) not stored yet, as the sweep of ``grid``.
+
+    When every run is stored and the same sweep (grid, scenario, solver) finished before,
+    nothing is simulated or written and ``nothing_to_do`` is True. ``retry_failed``: also
+    simulate again the stored runs of status ``failed``.
+    """
+    started = time.perf_counter()
+    result = execute(
+        store,
+        plan,
+        sweep=NewSweep(grid.name, grid.to_json(), reuse_finished=True),
+        progress=progress,
+        commit_every=commit_every,
+        retry_failed=retry_failed,
+    )
+    # nothing to do: the runs counted once each, as the stored runs of the grid
+    rows = (
+        list({row["run_id"]: row for row in result.rows}.values())
+        if result.nothing_to_do
+        else result.rows
+    )
+    return SweepSummary(
+        result.sweep_id,
+        grid.name,
+        len(plan.unique),
+        result.reused,
+        result.simulated,
+        dict(Counter(row["status"] for row in rows)),
+        time.perf_counter() - started,
+        nothing_to_do=result.nothing_to_do,
+    )
 
 
 def run_sweep(
@@ -595,79 +740,32 @@ def run_sweep(
 ) -> SweepSummary:
     """Run every run of ``grid`` not stored yet, recording (or resuming) its ``sweeps`` row.
 
-    When every run is stored and the same sweep (grid, scenario, solver) finished before,
-    nothing is simulated or written and ``nothing_to_do`` is True. ``retry_failed``: also
-    simulate again the stored runs of status ``failed``.
+    :func:`plan_runs` then :func:`sweep_grid`, for a caller that has no plan.
     """
-    started = time.perf_counter()
-    n_jobs = effective_jobs(backend, jobs)
-    specs = grid.specs()
-    resolved = check_specs(scenario, solver, specs)
-    ids = [run_id(scenario, spec, resolved) for spec in specs]
-    existing = store.existing_run_ids(ids, include_failed=not retry_failed)
-    previous = store.matching_sweep(grid.to_json(), scenario_hash(scenario), resolved)
-    if len(existing) == len(set(ids)) and previous is not None and previous[1] is not None:
-        counts = Counter(row["status"] for row in store.runs_by_id(ids).values())
-        return SweepSummary(
-            previous[0],
-            grid.name,
-            len(set(ids)),
-            len(existing),
-            0,
-            dict(counts),
-            time.perf_counter() - started,
-            nothing_to_do=True,
-        )
-    sweep_id = start_sweep(
-        store,
-        name=grid.name,
-        grid_json=grid.to_json(),
-        scenario=scenario,
-        solver=resolved,
-        n_runs=len(set(ids)),
-        backend=backend,
-        jobs=n_jobs,
-    )
-    result = _evaluate(
-        store,
-        scenario,
-        specs,
-        resolved,
-        jobs=n_jobs,
-        backend=backend,
-        scheduler=scheduler,
-        progress=progress,
-        sweep_id=sweep_id,
-        commit_every=commit_every,
-        batch_max=64,
-        name=grid.name,
-        retry_failed=retry_failed,
-    )
-    store.finish_sweep(sweep_id)
-    counts = Counter(row["status"] for row in result.rows)
-    return SweepSummary(
-        sweep_id,
-        grid.name,
-        len(set(ids)),
-        result.reused,
-        result.simulated,
-        dict(counts),
-        time.perf_counter() - started,
-        nothing_to_do=False,
+    plan = plan_runs(scenario, grid.specs(), solver, execution=Execution(jobs, backend, scheduler))
+    return sweep_grid(
+        store, grid, plan, progress=progress, commit_every=commit_every, retry_failed=retry_failed
     )
 
 
 __all__ = [
     "BACKENDS",
+    "Evaluation",
+    "Execution",
+    "NewSweep",
+    "RunPlan",
     "SweepProgress",
     "SweepSummary",
     "check_specs",
     "dask_client",
     "evaluate",
+    "execute",
+    "plan_runs",
     "provenance",
     "run_sweep",
     "simulate_one",
     "start_sweep",
+    "sweep_grid",
     "watch_parent",
     "worker_simulator",
 ]

@@ -12,7 +12,8 @@ import pytest
 from model_db import FakeRun, build_db
 from typer.testing import CliRunner
 
-from cbfsweep.cli import app, model_cmd
+from cbfsweep import validate
+from cbfsweep.cli import app
 from cbfsweep.config import RunSpec, Scenario, run_id, scenario_hash
 from cbfsweep.exceptions import ConfigError, ModelError
 from cbfsweep.score import write_scores
@@ -210,7 +211,7 @@ def test_validate_runs_in_the_model_s_scenario(files: dict[str, Path], monkeypat
         seen.append(scenario)
         return []
 
-    monkeypatch.setattr(model_cmd, "validate_model", fake_validate)
+    monkeypatch.setattr(validate, "validate_model", fake_validate)
     result = runner.invoke(
         app,
         ["validate", "--model", str(files["model"]), "--db", str(files["db"]), "--json"],

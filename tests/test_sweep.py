@@ -412,11 +412,11 @@ def test_foreign_and_wrong_schema_databases_are_refused(tmp_path: Path):
     text.write_text("not a database")
     future = tmp_path / "future.sqlite"
     with Store.create_or_open(future) as store:
-        store.connection.execute("UPDATE meta SET value = '2' WHERE key = 'schema_version'")
+        store.connection.execute("UPDATE meta SET value = '99' WHERE key = 'schema_version'")
     for db, message in [
         (other, "not a cbfsweep results database"),
         (text, "not an SQLite database"),
-        (future, "schema version 2"),
+        (future, "schema version 99"),
     ]:
         before = db.read_bytes()
         for args in (["run", "--grid", "smoke"], ["runs"], ["export", "--out", "x.csv"]):
@@ -443,3 +443,48 @@ def test_dask_local_cluster_gives_the_same_rows_as_loky(
         )
         assert store.sweeps_frame().loc[0, "backend"] == "dask"
     assert rows_equal(rows, short_serial)
+
+
+def test_a_run_is_prepared_once(tmp_path: Path, monkeypatch):
+    """One `cbfsweep run`: the specs checked, jobs resolved, stored ids looked up and the
+    sweep row started once each (plan_runs, then execute)."""
+    from cbfsweep import sweep
+
+    calls: dict[str, int] = {}
+
+    def counted(owner: Any, name: str) -> None:
+        original = getattr(owner, name)
+
+        def wrapper(*args: Any, **kwargs: Any) -> Any:
+            calls[name] = calls.get(name, 0) + 1
+            return original(*args, **kwargs)
+
+        monkeypatch.setattr(owner, name, wrapper)
+
+    for name in ("check_specs", "effective_jobs", "start_sweep"):
+        counted(sweep, name)
+    counted(Store, "existing_run_ids")
+    db = tmp_path / "once.sqlite"
+    grid = tmp_path / "grid.toml"
+    grid.write_text(
+        '[grid]\nname = "once"\nr_o = [0.2]\nk1 = [10.0]\nk2 = [10.0, 20.0]\n'
+        "[scenario]\nt_end = 3.0\nt_move = 2.5\n"
+    )
+    result = runner.invoke(app, ["run", "--grid", str(grid), "--db", str(db)])
+    assert result.exit_code == 0, result.output
+    assert calls == {"check_specs": 1, "effective_jobs": 1, "start_sweep": 1, "existing_run_ids": 1}
+    calls.clear()
+    again = runner.invoke(app, ["run", "--grid", str(grid), "--db", str(db)])
+    assert "nothing to do" in again.stdout
+    assert calls == {"check_specs": 1, "effective_jobs": 1, "existing_run_ids": 1}
+
+
+def test_a_plan_is_immutable_and_carries_the_resolved_settings():
+    from cbfsweep.sweep import Execution, plan_runs
+
+    specs = [RunSpec(0.2, 10.0, 10.0), RunSpec(0.2, 10.0, 10.0), RunSpec(0.2, 20.0, 10.0)]
+    plan = plan_runs(SHORT, specs, execution=Execution(jobs=None, backend="loky"))
+    assert plan.solver != "auto" and plan.execution.jobs == 1
+    assert len(plan.run_ids) == 3 and len(plan.unique) == 2
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        plan.solver = "x"  # type: ignore[misc]

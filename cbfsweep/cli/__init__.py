@@ -1,6 +1,7 @@
 """The ``cbfsweep`` command line: the only place that prints, draws progress and maps errors.
 
-Each command group lives in its own module and registers itself on :data:`app`.
+Each command module has its own ``typer.Typer()`` (``app``); :data:`app` merges them with
+``add_typer`` and no group name, so every command keeps its own name (``cbfsweep run``).
 """
 
 from __future__ import annotations
@@ -30,13 +31,18 @@ def _root(ctx: typer.Context) -> None:
         raise typer.Exit(EXIT_BAD_INPUT)
 
 
-# Command groups register themselves on `app` when imported.
-from . import simulate_cmd  # noqa: E402,F401,I001
-from . import sweep_cmd  # noqa: E402,F401
-from . import model_cmd  # noqa: E402,F401
-from . import scenarios_cmd  # noqa: E402,F401
-from . import search_cmd  # noqa: E402,F401
-from . import report_cmd  # noqa: E402,F401
+from . import (  # noqa: E402
+    model_cmd,
+    report_cmd,
+    scenarios_cmd,
+    search_cmd,
+    simulate_cmd,
+    sweep_cmd,
+)
+
+for _module in (simulate_cmd, sweep_cmd, model_cmd, scenarios_cmd, search_cmd, report_cmd):
+    if _module.app is not app:  # a module still registering on the root app itself
+        app.add_typer(_module.app)
 
 
 def main() -> None:

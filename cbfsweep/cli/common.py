@@ -113,7 +113,14 @@ def check_output_path(path: Path, suffixes: Sequence[str] = (), *, option: str) 
     return path
 
 
+#: Where ``run``, ``runs`` and ``export`` keep the results when ``--db`` is not given.
+DEFAULT_DB = Path("results/paper.sqlite")
+#: ``--db`` of the commands that work on a swept database (required: no default).
 DbOption = Annotated[Path, typer.Option("--db", help="Results database (cbfsweep run).")]
+#: ``--db`` of ``run``, ``runs`` and ``export`` (their default is :data:`DEFAULT_DB`).
+SweepDbOption = Annotated[
+    Path, typer.Option("--db", help="Results database (SQLite; trajectories in DB-trajectories/).")
+]
 JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
 VerboseOption = Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")]
 

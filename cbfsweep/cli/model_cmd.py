@@ -18,12 +18,9 @@ from rich.markup import escape
 from rich.table import Table
 
 from ..cbf import AUTO
-from ..config import RunSpec, Scenario, load_scenario
-from ..config import scenario_hash as hash_of_scenario
+from ..config import RunSpec, load_scenario
 from ..dataset import (
     FORMATS,
-    grid_gain_range,
-    read_dataset,
     resolve_scenario_hash,
     top_k,
     write_dataset,
@@ -32,6 +29,7 @@ from ..exceptions import ConfigError
 from ..score import (
     EFFORTS,
     NORMALISATIONS,
+    ScoreSummary,
     outcome_counts,
     ranked_runs,
     ranking_agreement,
@@ -43,17 +41,12 @@ from ..store import Store
 from ..surrogate import (
     MODEL_KINDS,
     MODEL_SUFFIX,
-    PAPER_GAIN_RANGE,
     TARGET_SPACES,
     GainModel,
     GainPrediction,
-    cv_summary,
-    fit_model,
-    leave_one_radius_out,
     parse_radii,
 )
-from ..validate import LOCAL_FACTOR, simulated_cv, validate_model
-from . import app
+from ..validate import LOCAL_FACTOR, Training, Validation, train_in_database, validate_in_database
 from .common import (
     MAX_COUNT,
     MAX_SEED,
@@ -68,6 +61,9 @@ from .common import (
     strict_float,
 )
 from .simulate_cmd import print_summary, result_payload
+
+#: This module's commands, merged into the root ``cbfsweep`` app (no group name).
+app = typer.Typer()
 
 ScenarioHashOption = Annotated[
     str | None,
@@ -140,6 +136,18 @@ def score(
             counts = outcome_counts(store)
             best = ranked_runs(store, rank_max=1)
             agreement = ranking_agreement(scoring_inputs(store)) if compare else None
+    _print_scores(summary, counts, best, agreement, json_out)
+
+
+def _print_scores(
+    summary: ScoreSummary,
+    counts: pd.DataFrame,
+    best: pd.DataFrame,
+    agreement: pd.DataFrame | None,
+    json_out: bool,
+) -> None:
+    """The JSON object or the table of ``score``: outcomes and the best run per r_o."""
+    effort, normalise = summary.effort, summary.normalise
     table = counts.merge(
         best[["scenario_hash", "r_o", "k1", "k2", "score", "run_id"]],
         on=["scenario_hash", "r_o"],
@@ -287,49 +295,30 @@ def train(
     with cli_errors():
         _choice("--model", model, MODEL_KINDS)
         _choice("--target-space", target_space, TARGET_SPACES)
-        if simulate_cv and db is None:
-            raise ConfigError("--simulate-cv needs --db, the sweep the table was taken from")
-        if scenario_hash is not None and db is None:
-            raise ConfigError("--scenario-hash needs --db, the database that holds the scenario")
         check_output_path(out, (MODEL_SUFFIX,), option="--out")
-        table = read_dataset(dataset_path)
-        gain_range = PAPER_GAIN_RANGE
-        key: str | None = None
-        scenario_obj: Scenario | None = None
-        if db is not None:
-            with Store.open(db, read_only=True) as store:
-                gain_range = grid_gain_range(store)
-                key = resolve_scenario_hash(store, scenario_hash, scenario_file)
-                scenario_obj = store.scenario(key)
-        elif scenario_file is not None:
-            scenario_obj = load_scenario(scenario_file)
-        fitted = fit_model(
-            table, model, seed, target_space, gain_range, str(dataset_path), scenario_obj
+        training = train_in_database(
+            dataset_path,
+            model,
+            seed=seed,
+            target_space=target_space,
+            db=db,
+            simulate_cv=simulate_cv,
+            jobs=jobs,
+            scenario_hash_option=scenario_hash,
+            scenario_file=scenario_file,
         )
-        folds = (
-            leave_one_radius_out(table, model, seed, target_space)
-            if table["r_o"].nunique() >= 3
-            else None
-        )
-        closed = None
-        if simulate_cv and folds is not None and db is not None and scenario_obj is not None:
-            with Store.open(db, read_only=True) as store:
-                runs = scoring_inputs(store)
-                effort = _scored_effort(store)
-            closed = simulated_cv(
-                folds,
-                runs[runs["scenario_hash"] == key],
-                scenario_obj,
-                gain_range=gain_range,
-                jobs=jobs,
-                effort=effort,
-            )
-        summary = cv_summary(folds) if folds is not None else None
-        if summary is not None and closed is not None:
-            summary["good_folds"] = int(closed["good_run"].sum())
-            summary["score_vs_grid"] = float(closed["score_vs_grid"].fillna(0.0).mean())
-        fitted = fitted.with_cv(summary, folds, closed)
-        fitted.save(out)
+        training.model.save(out)
+    _print_training(training, out, f"{model} ({target_space} targets, seed {seed})", json_out)
+
+
+def _print_training(training: Training, out: Path, what: str, json_out: bool) -> None:
+    """The JSON object or the lines and CV table of ``train``."""
+    fitted, folds, closed, summary = (
+        training.model,
+        training.folds,
+        training.simulated,
+        training.summary,
+    )
     if json_out:
         print_json(
             {
@@ -343,7 +332,7 @@ def train(
         return
     meta = fitted.metadata
     console.print(
-        f"trained {model} ({target_space} targets, seed {seed}) on {meta.dataset_rows} rows, "
+        f"trained {what} on {meta.dataset_rows} rows, "
         f"r_o ∈ [{meta.r_o_range[0]:g}, {meta.r_o_range[1]:g}] m; gains clipped to "
         f"[{meta.gain_range[0]:g}, {meta.gain_range[1]:g}]; wrote {out}"
     )
@@ -357,6 +346,25 @@ def train(
     if folds is None or summary is None:
         console.print("[yellow]fewer than three radii: no cross-validation[/]")
         return
+    console.print(_cv_table(folds, closed))
+    line = (
+        f"LORO: MAE vs best κ1 {summary['mae_k1']:.2f}, κ2 {summary['mae_k2']:.2f}; "
+        f"RMSE vs top-k κ1 {summary['rmse_k1']:.2f}, κ2 {summary['rmse_k2']:.2f}; "
+        f"mean |log ratio| {summary['log_err']:.3f}"
+    )
+    if "coverage" in summary:
+        line += f"; 95 % interval covers the best gains at {summary['coverage']:.0%} of radii"
+    console.print(line)
+    if closed is not None:
+        console.print(
+            f"simulated: {summary['good_folds']}/{len(closed)} held-out radii are good runs; "
+            f"mean score vs the swept grid {summary['score_vs_grid']:.3f} "
+            "(1 = as good as the best swept gains of that radius)"
+        )
+
+
+def _cv_table(folds: pd.DataFrame, closed: pd.DataFrame | None) -> Table:
+    """The leave-one-radius-out table: one row per fold (and its simulated outcome)."""
     columns = ["r_o [m]", "κ1", "best κ1", "κ2", "best κ2", "|log r|"]
     if "covered" in folds:
         columns.append("in 95%")
@@ -379,27 +387,7 @@ def train(
             colour = "green" if sim["good_run"] else "red"
             cells += [f"[{colour}]{sim['outcome']}[/]", f"{sim['score_vs_grid']:.3f}"]
         view.add_row(*cells)
-    console.print(view)
-    line = (
-        f"LORO: MAE vs best κ1 {summary['mae_k1']:.2f}, κ2 {summary['mae_k2']:.2f}; "
-        f"RMSE vs top-k κ1 {summary['rmse_k1']:.2f}, κ2 {summary['rmse_k2']:.2f}; "
-        f"mean |log ratio| {summary['log_err']:.3f}"
-    )
-    if "coverage" in summary:
-        line += f"; 95 % interval covers the best gains at {summary['coverage']:.0%} of radii"
-    console.print(line)
-    if closed is not None:
-        console.print(
-            f"simulated: {summary['good_folds']}/{len(closed)} held-out radii are good runs; "
-            f"mean score vs the swept grid {summary['score_vs_grid']:.3f} "
-            "(1 = as good as the best swept gains of that radius)"
-        )
-
-
-def _scored_effort(store: Store) -> str:
-    """The effort the database's scores were computed with (ctrl_effort if unscored)."""
-    settings = store.query("score_settings", {})
-    return str(settings["effort"].iloc[0]) if len(settings) else "ctrl_effort"
+    return view
 
 
 def _prediction_lines(prediction: GainPrediction, kind: str) -> list[str]:
@@ -504,38 +492,27 @@ def validate(
     with cli_errors():
         values = parse_radii(radii)
         gain_model = GainModel.load(model_path)
-        given: Scenario | None = None
-        with Store.open(db, read_only=True) as store:
-            effort = _scored_effort(store)
-            if (
-                scenario_hash is not None
-                or scenario_file is not None
-                or gain_model.metadata.trained_scenario is None
-            ):
-                given = store.scenario(resolve_scenario_hash(store, scenario_hash, scenario_file))
-        scenario_obj = gain_model.scenario_for(given, "--scenario-hash/--scenario")
-        key = hash_of_scenario(scenario_obj)
-        results = validate_model(
+        validation = validate_in_database(
+            db,
             gain_model,
             values,
-            scenario_obj,
+            scenario_hash_option=scenario_hash,
+            scenario_file=scenario_file,
             solver=solver,
             jobs=jobs,
             factor=factor,
-            effort=effort,
         )
-    failures = [r for r in results if not r.good_run]
+    _print_validation(validation, json_out)
+    if validation.failures:
+        raise typer.Exit(1)
+
+
+def _print_validation(validation: Validation, json_out: bool) -> None:
+    """The JSON object or the table of ``validate``."""
+    results, failures = validation.radii, validation.failures
+    key, effort, factor = validation.scenario_hash, validation.effort, validation.factor
     if json_out:
-        print_json(
-            {
-                "model": gain_model.kind,
-                "scenario_hash": key,
-                "effort": effort,
-                "factor": factor,
-                "all_good": not failures,
-                "radii": [r.as_dict() for r in results],
-            }
-        )
+        print_json(validation.as_dict())
     else:
         view = _table(
             "r_o [m]", "κ1", "κ2", "outcome", "clearance", "rel. score", "good nbrs", "best nbr"
@@ -572,7 +549,8 @@ def validate(
             + ("; ‡ gains clipped" if any(r.prediction.clipped for r in results) else "")
         )
         console.print(
-            f"{gain_model.kind} model, scenario {key}, local grid ×{factor:g}, score on {effort}"
+            f"{validation.model_kind} model, scenario {key}, local grid ×{factor:g}, "
+            f"score on {effort}"
         )
         console.print(view)
         if failures:
@@ -580,5 +558,3 @@ def validate(
             console.print(f"[bold red]NOT every radius is a good run: {bad}[/]")
         else:
             console.print(f"[bold green]every one of the {len(results)} radii is a good run[/]")
-    if failures:
-        raise typer.Exit(1)

@@ -11,8 +11,10 @@ from rich.markup import escape
 from ..report import build_report
 from ..store import Store
 from ..surrogate import parse_radii
-from . import app
 from .common import MAX_COUNT, DbOption, VerboseOption, cli_errors, configure_logging, console
+
+#: This module's commands, merged into the root ``cbfsweep`` app (no group name).
+app = typer.Typer()
 
 
 ModelOption = Annotated[

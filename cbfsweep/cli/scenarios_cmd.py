@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from typing import Any
 
+import typer
 from rich import box
 from rich.markup import escape
 from rich.table import Table
@@ -12,7 +13,6 @@ from rich.table import Table
 from ..config import Scenario
 from ..dataset import scenario_differences, stored_scenarios
 from ..store import Store
-from . import app
 from .common import (
     DbOption,
     JsonOption,
@@ -22,6 +22,9 @@ from .common import (
     console,
     print_json,
 )
+
+#: This module's commands, merged into the root ``cbfsweep`` app (no group name).
+app = typer.Typer()
 
 
 def _value(value: Any) -> str:

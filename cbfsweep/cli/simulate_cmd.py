@@ -11,7 +11,6 @@ from rich.table import Table
 from ..cbf import AUTO
 from ..config import RunSpec, load_scenario
 from ..simulate import RunResult, Simulator
-from . import app
 from .common import (
     JsonOption,
     VerboseOption,
@@ -23,6 +22,9 @@ from .common import (
     strict_float,
     write_atomically,
 )
+
+#: This module's commands, merged into the root ``cbfsweep`` app (no group name).
+app = typer.Typer()
 
 #: What ``--plot`` writes: matplotlib picks the format by the suffix.
 PLOT_SUFFIXES = (".png", ".svg", ".pdf")

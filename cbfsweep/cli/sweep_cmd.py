@@ -31,16 +31,19 @@ from ..grids import BUILTIN, Grid, load_grid
 from ..store import EXPORT_FORMATS, STATUSES, Store
 from ..sweep import (
     BACKENDS,
+    Execution,
+    RunPlan,
     SweepProgress,
-    check_specs,
+    SweepSummary,
     dask_client,
-    effective_jobs,
-    run_sweep,
+    plan_runs,
+    sweep_grid,
 )
-from . import app
 from .common import (
+    DEFAULT_DB,
     MAX_COUNT,
     MAX_ROW_ID,
+    SweepDbOption,
     VerboseOption,
     check_output_path,
     cli_errors,
@@ -51,12 +54,10 @@ from .common import (
     strict_float,
 )
 
-DEFAULT_DB = Path("results/paper.sqlite")
-EXIT_INTERRUPTED = 130
+#: This module's commands, merged into the root ``cbfsweep`` app (no group name).
+app = typer.Typer()
 
-DbOption = Annotated[
-    Path, typer.Option("--db", help="Results database (SQLite; trajectories in DB-trajectories/).")
-]
+EXIT_INTERRUPTED = 130
 
 
 def _grid_and_scenario(grid_arg: str, scenario_file: Path | None) -> tuple[Grid, Scenario]:
@@ -138,6 +139,17 @@ class _ProgressView:
     def stop(self) -> None:
         self.progress.stop()
 
+    def interrupted_line(self) -> str:
+        """What an interrupted sweep says: how far it got, and how to resume."""
+        stored = ""
+        if self.last is not None:
+            done = self.last.reused + self.last.simulated
+            stored = f"{done} of {self.last.total} runs of grid {self.grid.name} stored; "
+        return (
+            f"interrupted: {stored}rerun the same command to resume "
+            f"(runs already in {self.db} are not simulated again)"
+        )
+
 
 @app.command("run")
 def run_command(
@@ -145,7 +157,7 @@ def run_command(
         str,
         typer.Option("--grid", help=f"{', '.join(BUILTIN)}, or a grid FILE.toml (docs/grids.md)."),
     ] = "paper",
-    db: DbOption = DEFAULT_DB,
+    db: SweepDbOption = DEFAULT_DB,
     jobs: Annotated[
         int | None,
         typer.Option(
@@ -181,48 +193,43 @@ def run_command(
     configure_logging(verbose)
     with cli_errors():
         the_grid, the_scenario = _grid_and_scenario(grid, scenario)
-        n_jobs = effective_jobs(backend, jobs)
-        if scheduler is not None and backend != "dask":
-            raise ConfigError("--scheduler needs --backend dask")
-        resolved = check_specs(the_scenario, solver, the_grid.specs())
+        plan = plan_runs(
+            the_scenario,
+            the_grid.specs(),
+            solver,
+            execution=Execution(jobs, backend, scheduler),
+        )
+        n_jobs = plan.execution.jobs or 1
         view = _ProgressView(err_console if json_out else console, the_grid, db, backend, n_jobs)
         with ExitStack() as stack:
-            client: Any = None
             if backend == "dask":  # refused before the database is opened: nothing written
                 client, own_client = dask_client(scheduler)
                 if own_client:
                     stack.callback(client.close)
+                plan = plan.with_scheduler(client)
             store = stack.enter_context(Store.create_or_open(db))
             stack.enter_context(_terminate_as_interrupt())
             try:
-                summary = run_sweep(
-                    store,
-                    the_grid,
-                    the_scenario,
-                    resolved,
-                    jobs=n_jobs,
-                    backend=backend,
-                    scheduler=client,
-                    progress=view,
-                    retry_failed=retry_failed,
+                summary = sweep_grid(
+                    store, the_grid, plan, progress=view, retry_failed=retry_failed
                 )
             except KeyboardInterrupt:
                 view.stop()
-                stored = ""
-                if view.last is not None:
-                    done = view.last.reused + view.last.simulated
-                    stored = f"{done} of {view.last.total} runs of grid {the_grid.name} stored; "
-                err_console.print(
-                    f"interrupted: {stored}rerun the same command to resume "
-                    f"(runs already in {db} are not simulated again)"
-                )
+                err_console.print(view.interrupted_line())
                 raise typer.Exit(EXIT_INTERRUPTED) from None
             finally:
                 view.stop()
+    _print_sweep(summary, plan, the_grid, db, json_out)
+
+
+def _print_sweep(
+    summary: SweepSummary, plan: RunPlan, the_grid: Grid, db: Path, json_out: bool
+) -> None:
+    """The JSON object or the closing line of ``run``."""
     payload: dict[str, Any] = {
         "db": str(db),
-        "solver": resolved,
-        "scenario_hash": scenario_hash(the_scenario),
+        "solver": plan.solver,
+        "scenario_hash": scenario_hash(plan.scenario),
         **summary.as_dict(),
     }
     if json_out:
@@ -250,7 +257,7 @@ def _json_rows(frame: pd.DataFrame) -> list[dict[str, Any]]:
 
 @app.command("runs")
 def runs_command(
-    db: DbOption = DEFAULT_DB,
+    db: SweepDbOption = DEFAULT_DB,
     r_o: Annotated[
         float | None, typer.Option("--r-o", parser=strict_float, help="Only this radius [m].")
     ] = None,
@@ -300,7 +307,7 @@ def runs_command(
 @app.command("export")
 def export_command(
     out: Annotated[Path, typer.Option("--out", help="Output file: .parquet or .csv.")],
-    db: DbOption = DEFAULT_DB,
+    db: SweepDbOption = DEFAULT_DB,
     run_id: Annotated[
         str | None, typer.Option("--run-id", help="Export this run's trajectory instead.")
     ] = None,
