@@ -32,11 +32,11 @@ ROBOTS = ("ur10", "ur5", "panda")
 
 #: Sphere count per robot and link, as docs/scenario.md gives them.
 COUNTS = {
-    "ur10": {"upper_arm_link": 14, "forearm_link": 7, "wrist_1_link": 1, "wrist_2_link": 1,
+    "ur10": {"upper_arm_link": 15, "forearm_link": 7, "wrist_1_link": 1, "wrist_2_link": 1,
              "wrist_3_link": 1, "ee_link": 0},
     "ur5": {"upper_arm_link": 5, "forearm_link": 5, "wrist_1_link": 1, "wrist_2_link": 1,
             "wrist_3_link": 1, "ee_link": 0},
-    "panda": {"panda_link2": 2, "panda_link3": 2, "panda_link4": 2, "panda_link5": 3,
+    "panda": {"panda_link2": 2, "panda_link3": 2, "panda_link4": 3, "panda_link5": 4,
               "panda_link6": 2, "panda_link7": 2, "panda_hand": 3, "panda_leftfinger": 1,
               "panda_rightfinger": 1},
 }  # fmt: skip

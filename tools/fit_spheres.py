@@ -17,7 +17,8 @@ For each robot (ur10, ur5, panda) and each protected link (cbfsweep.bodies.PROTE
    (proof in fit_link). A greedy set cover picks candidates until every sample is held, then
    prune() drops balls whose samples the others can take, re-centred and grown, while each
    grown ball still sticks out at most the tolerance ("sticks out": the largest distance from
-   a point of the ball to the link's solid, measured over 200 points of its surface).
+   a point of the ball to the link's solid, measured over 600 points of its surface; the
+   figures printed at the end over 3000).
 4. Centres are rounded to the mm, each radius grown by the centre's move and rounded up to the
    mm (the rounded ball holds the fitted one); while the proof of step 2 finds a triangle not
    covered, every radius of the link grows by 1 mm.
@@ -106,7 +107,9 @@ def directions(n: int) -> np.ndarray:
     return np.stack([s * np.cos(phi), s * np.sin(phi), z], axis=1)
 
 
-BALL_POINTS = directions(200)
+#: Points of a ball's surface where the fit measures its excess, and where the table's is.
+BALL_POINTS = directions(600)
+REPORT_POINTS = directions(3000)
 
 
 def winding_number(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
@@ -166,14 +169,21 @@ class Solid:
         self.triangles = triangles
         self.bvh = triangle_bvh(triangles)
 
-    def excess(self, centre: np.ndarray, radius: float, tolerance: float = 0.0) -> float:
-        """How far the ball sticks out of the solid [m], to within ``tolerance / 2``.
+    def excess(
+        self,
+        centre: np.ndarray,
+        radius: float,
+        tolerance: float = 0.0,
+        where: np.ndarray = BALL_POINTS,
+    ) -> float:
+        """How far the ball sticks out of the solid [m].
 
-        Max over 200 points of the ball's surface of their distance to the mesh, counting only
-        points outside it (winding number < 0.5); points nearer than tolerance / 2 to the
-        surface count as outside without the (costly) inside test.
+        Max over the points ``where`` (unit vectors) of the ball's surface of their distance to
+        the mesh, counting only points outside it (winding number < 0.5). Points nearer than
+        ``tolerance / 2`` to the surface count as outside without the (costly) inside test,
+        which can only overstate a figure below ``tolerance / 2``.
         """
-        points = centre + radius * BALL_POINTS
+        points = centre + radius * where
         distance = surface_distance(points, self.bvh)
         far = distance > tolerance / 2
         near_max = float(distance[~far].max(initial=0.0))
@@ -245,9 +255,10 @@ def prune(
     """Drop balls while the others can grow to hold their samples within the tolerance.
 
     The set cover's bound depth(c) + t is tight across a tube but not along it, so a ball's
-    samples can often go to its neighbours, each grown to hold those nearest to it, and the
-    grown balls measured (:func:`excess`) still within the tolerance. Smallest balls first;
-    repeat until no ball can go.
+    samples can often go to its neighbours (each sample to the one that needs to grow least),
+    grown about their centres or re-centred on what they then hold, and every changed ball
+    measured (:meth:`Solid.excess`) still within the tolerance. Smallest balls first; repeat
+    until no ball can go.
     """
     keep = [j for j in range(len(centres)) if (owner == j).any()]
     dropped = True
@@ -258,16 +269,30 @@ def prune(
             mine = points[owner == j]
             growth = cdist(mine, centres[others]) - radii[others]
             target = np.array(others)[growth.argmin(axis=1)]
-            new_centres, new_radii = centres.copy(), radii.copy()
-            for i in set(target.tolist()):
+            takers = sorted(set(target.tolist()))
+            # Either the takers only grow about their centres, or each is re-centred on the
+            # samples it then holds; every ball that moves or grows is measured.
+            grown_radii = radii.copy()
+            for i in takers:
+                reach = np.linalg.norm(mine[target == i] - centres[i], axis=1).max()
+                grown_radii[i] = max(radii[i], reach)
+            moved_centres, moved_radii = centres.copy(), radii.copy()
+            for i in takers:
                 held = np.concatenate([points[owner == i], mine[target == i]])
-                new_centres[i], new_radii[i] = enclosing_ball(held, centres[i])
-            grown = [i for i in others if new_radii[i] > radii[i]]
-            if all(
-                solid.excess(new_centres[i], new_radii[i], tolerance) <= tolerance for i in grown
-            ):
-                owner[np.flatnonzero(owner == j)] = target
-                centres, radii, keep, dropped = new_centres, new_radii, others, True
+                moved_centres[i], moved_radii[i] = enclosing_ball(held, centres[i])
+            options = [
+                (centres, grown_radii, [i for i in takers if grown_radii[i] > radii[i]]),
+                (moved_centres, moved_radii, takers),
+            ]
+            for new_centres, new_radii, changed in options:
+                if all(
+                    solid.excess(new_centres[i], new_radii[i], tolerance) <= tolerance
+                    for i in changed
+                ):
+                    owner[np.flatnonzero(owner == j)] = target
+                    centres, radii, keep, dropped = new_centres, new_radii, others, True
+                    break
+            if dropped:
                 break
     if len(keep) > MAX_SPHERES_PER_LINK:
         raise SystemExit(f"{len(keep)} spheres for one link; raise --tolerance")
@@ -314,7 +339,9 @@ def fit_robot(robot: str, tolerance: float, spacing: float) -> list[tuple[str, l
         while len(uncovered_triangles(triangles, np.array(rounded), np.array(radii_mm))):
             radii_mm = [round(r + 0.001, 3) for r in radii_mm]
             grown += 1
-        worst = max(solid.excess(c, r) for c, r in zip(rounded, radii_mm, strict=True))
+        worst = max(
+            solid.excess(c, r, where=REPORT_POINTS) for c, r in zip(rounded, radii_mm, strict=True)
+        )
         print(f"# {robot} {link}: {len(balls)} spheres, grown {grown} mm for the cover, "
               f"worst excess {worst:.4f} m", file=sys.stderr)  # fmt: skip
         spheres = [(tuple(float(x) for x in c), r) for c, r in zip(rounded, radii_mm, strict=True)]
