@@ -41,8 +41,7 @@ from . import (  # noqa: E402
 )
 
 for _module in (simulate_cmd, sweep_cmd, model_cmd, scenarios_cmd, search_cmd, report_cmd):
-    if _module.app is not app:  # a module still registering on the root app itself
-        app.add_typer(_module.app)
+    app.add_typer(_module.app)
 
 
 def main() -> None:

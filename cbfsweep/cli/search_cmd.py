@@ -47,7 +47,6 @@ from ..search.modes import tune as tune_search
 from ..search.oracle import GridOracle
 from ..store import Store
 from ..sweep import check_specs
-from . import app
 from .common import (
     EXIT_NOT_GOOD,
     MAX_COUNT,
@@ -64,6 +63,9 @@ from .common import (
     strict_float,
     write_atomically,
 )
+
+#: This module's commands, merged into the root ``cbfsweep`` app (no group name).
+app = typer.Typer()
 
 GammaOption = Annotated[
     float | None,
