@@ -102,8 +102,8 @@ test: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q
 
 lint: $(STAMP)
-	$(BIN)/ruff check cbfsweep tests benchmarks
-	$(BIN)/ruff format --check cbfsweep tests benchmarks
+	$(BIN)/ruff check cbfsweep tests benchmarks tools
+	$(BIN)/ruff format --check cbfsweep tests benchmarks tools
 	$(BIN)/mypy
 
 bench: $(STAMP)

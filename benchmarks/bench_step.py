@@ -41,9 +41,9 @@ import numpy.typing as npt
 import pinocchio as pin
 import qpsolvers
 
-from cbfsweep.config import RunSpec, Scenario
-from cbfsweep.robot import Robot
-from cbfsweep.simulate import Simulator
+from cbfsweep.core.config import RunSpec, Scenario
+from cbfsweep.core.robot import Robot
+from cbfsweep.core.simulate import Simulator
 
 Array = npt.NDArray[np.float64]
 

@@ -132,7 +132,7 @@ def sweep(grid: str, db: Path, jobs: int) -> dict[str, Any]:
         raise SystemExit(f"{' '.join(command)} failed with exit code {process.returncode}")
     summary = json.loads(out)
     n = summary["simulated"]
-    from cbfsweep.store import trajectory_dir
+    from cbfsweep.results.store import trajectory_dir
 
     sidecars = [p for p in db.parent.glob(db.name + "-*") if p.is_file()]  # -wal, -shm
     sqlite_bytes = _size(db) + sum(_size(p) for p in sidecars)
@@ -154,7 +154,7 @@ def sweep(grid: str, db: Path, jobs: int) -> dict[str, Any]:
 def one_radius_grid(folder: Path, r_o: float, half: int) -> str:
     """Half ``half`` (0 or 1) of the paper's gain pairs at one radius: every other κ1, all κ2."""
     sys.path.insert(0, str(ROOT))
-    from cbfsweep.grids import PAPER_GAINS
+    from cbfsweep.pipeline.grids import PAPER_GAINS
 
     path = folder / f"paper_r{r_o:g}_{half}.toml"
     k1s = ", ".join(f"{g:g}" for g in PAPER_GAINS[half::2])

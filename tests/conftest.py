@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cbfsweep.config import Scenario
-from cbfsweep.robot import Robot
-from cbfsweep.simulate import Simulator
+from cbfsweep.core.config import Scenario
+from cbfsweep.core.robot import Robot
+from cbfsweep.core.simulate import Simulator
 
 
 @pytest.fixture(scope="session")
@@ -38,9 +38,9 @@ def smoke_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
     Shared by the tests of the session: copy it before changing it.
     """
-    from cbfsweep.grids import load_grid
-    from cbfsweep.store import Store
-    from cbfsweep.sweep import run_sweep
+    from cbfsweep.pipeline.grids import load_grid
+    from cbfsweep.pipeline.sweep import run_sweep
+    from cbfsweep.results.store import Store
 
     path = tmp_path_factory.mktemp("smoke") / "smoke.sqlite"
     with Store.create_or_open(path) as store:

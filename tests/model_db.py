@@ -1,6 +1,6 @@
 """A fixture results database with hand-chosen metrics, for the scoring and dataset tests.
 
-Built with the real schema and :class:`cbfsweep.store.Store`, so the queries under test run
+Built with the real schema and :class:`cbfsweep.results.store.Store`, so the queries under test run
 against the same tables as on a swept database; no simulation is needed.
 """
 
@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cbfsweep.config import RunSpec, Scenario, run_id, scenario_hash
-from cbfsweep.simulate import TRAJECTORY_COLUMNS, Metrics
-from cbfsweep.store import RunRecord, Store
+from cbfsweep.core.config import RunSpec, Scenario, run_id, scenario_hash
+from cbfsweep.core.simulate import TRAJECTORY_COLUMNS, Metrics
+from cbfsweep.results.store import RunRecord, Store
 
 
 @dataclass(frozen=True)

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cbfsweep.arm_figures import body_clearance, draw_body_clearance, draw_whole_arm
-from cbfsweep.config import BodySpec, ObstacleSpec, RunSpec, Scenario
-from cbfsweep.figures import save
-from cbfsweep.simulate import Simulator
+from cbfsweep.core.config import BodySpec, ObstacleSpec, RunSpec, Scenario
+from cbfsweep.core.simulate import Simulator
+from cbfsweep.render.arm_figures import body_clearance, draw_body_clearance, draw_whole_arm
+from cbfsweep.render.figures import save
 
 SCENARIO = Scenario(
     t_end=6.0,

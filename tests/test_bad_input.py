@@ -41,9 +41,18 @@ class Option:
     info: typer.models.OptionInfo
 
 
+def _commands() -> list[typer.models.CommandInfo]:
+    """Every command of the app: the root's and those of each merged command module."""
+    commands = list(app.registered_commands)
+    for group in app.registered_groups:
+        assert group.typer_instance is not None
+        commands += group.typer_instance.registered_commands
+    return commands
+
+
 def _options() -> list[Option]:
     found = []
-    for command in app.registered_commands:
+    for command in _commands():
         assert command.callback is not None
         name = command.name or command.callback.__name__.replace("_", "-")
         hints = typing.get_type_hints(command.callback, include_extras=True)
@@ -68,7 +77,7 @@ def _required(command: str, skip: str = "") -> list[str]:
     """Placeholder values for the required options of ``command`` (parsing fails first)."""
     callback = next(
         c.callback
-        for c in app.registered_commands
+        for c in _commands()
         if (c.name or c.callback.__name__.replace("_", "-")) == command  # type: ignore[union-attr]
     )
     assert callback is not None
@@ -251,7 +260,7 @@ def _bad_outputs(tmp_path: Path, suffix: str) -> list[tuple[str, str]]:
 
 @pytest.fixture()
 def _no_simulation(monkeypatch: pytest.MonkeyPatch) -> None:
-    from cbfsweep.simulate import Simulator
+    from cbfsweep.core.simulate import Simulator
 
     def refuse(*args: object, **kwargs: object) -> None:
         raise AssertionError("simulated before the output path was checked")
@@ -382,9 +391,9 @@ def test_a_python_warning_before_an_error_is_not_an_extra_stderr_line(tmp_path: 
 def test_native_stderr_is_captured_during_loading_and_restored_after(
     tmp_path: Path, capfd: pytest.CaptureFixture[str]
 ):
-    from cbfsweep.config import Scenario
+    from cbfsweep.core.config import Scenario
+    from cbfsweep.core.robot import Robot
     from cbfsweep.exceptions import ConfigError
-    from cbfsweep.robot import Robot
 
     urdf = tmp_path / "bad.urdf"
     urdf.write_text(URDFS["no_limits"])
@@ -407,7 +416,7 @@ def test_a_full_disk_while_plotting_leaves_the_old_file_and_one_line(
 ):
     import errno
 
-    from cbfsweep import figures
+    from cbfsweep.render import figures
 
     def full_disk(fig: object, path: Path | str, dpi: int = 120) -> Path:
         Path(path).write_bytes(b"half a png")

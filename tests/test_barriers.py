@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from cbfsweep.barriers import SphereObstacle, ecbf_constraint
-from cbfsweep.robot import Robot
+from cbfsweep.core.barriers import SphereObstacle, ecbf_constraint
+from cbfsweep.core.robot import Robot
 
 
 def test_h_derivatives_match_finite_differences(robot: Robot, rng: np.random.Generator):

@@ -10,7 +10,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cbfsweep.bodies import (
+from cbfsweep.core.bodies import (
     PROTECTED_LINKS,
     BodySphere,
     builtin_bodies,
@@ -18,8 +18,7 @@ from cbfsweep.bodies import (
     protected_links,
     robot_name,
 )
-from cbfsweep.exceptions import ConfigError
-from cbfsweep.meshes import (
+from cbfsweep.core.meshes import (
     MeshClearance,
     geometry_triangles,
     link_geometries,
@@ -27,6 +26,7 @@ from cbfsweep.meshes import (
     point_triangle_distance,
     uncovered_triangles,
 )
+from cbfsweep.exceptions import ConfigError
 
 ROBOTS = ("ur10", "ur5", "panda")
 

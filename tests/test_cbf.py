@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cbfsweep.cbf import (
+from cbfsweep.core.cbf import (
     CLOSED_FORM,
     QpStatus,
     SafetyFilter,
@@ -13,9 +13,9 @@ from cbfsweep.cbf import (
     locked_joints,
     resolve_solver,
 )
-from cbfsweep.config import RunSpec
+from cbfsweep.core.config import RunSpec
+from cbfsweep.core.simulate import Simulator
 from cbfsweep.exceptions import SolverError
-from cbfsweep.simulate import Simulator
 
 LOCK = locked_joints(6, True)
 

@@ -12,10 +12,10 @@ import pytest
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
-from cbfsweep.score import ranked_runs
-from cbfsweep.simulate import Metrics
-from cbfsweep.store import Store
-from cbfsweep.surrogate import GainModel
+from cbfsweep.core.simulate import Metrics
+from cbfsweep.pipeline.surrogate import GainModel
+from cbfsweep.results.score import ranked_runs
+from cbfsweep.results.store import Store
 
 runner = CliRunner()
 

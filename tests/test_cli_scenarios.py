@@ -11,11 +11,11 @@ from model_db import FakeRun, build_db
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
-from cbfsweep.config import Scenario, scenario_hash
-from cbfsweep.dataset import resolve_scenario_hash
+from cbfsweep.core.config import Scenario, scenario_hash
 from cbfsweep.exceptions import ConfigError
-from cbfsweep.score import write_scores
-from cbfsweep.store import Store
+from cbfsweep.pipeline.dataset import resolve_scenario_hash
+from cbfsweep.results.score import write_scores
+from cbfsweep.results.store import Store
 
 runner = CliRunner()
 

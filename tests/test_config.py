@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from cbfsweep.config import RunSpec, Scenario, load_scenario, run_id
+from cbfsweep.core.config import RunSpec, Scenario, load_scenario, run_id
 from cbfsweep.exceptions import ConfigError
 
 
@@ -85,7 +85,7 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from toml_strategies import VALUES, toml_table  # noqa: E402
 
-from cbfsweep.config import MAX_RUN_BYTES, run_memory_bytes, scenario_from_dict  # noqa: E402
+from cbfsweep.core.config import MAX_RUN_BYTES, run_memory_bytes, scenario_from_dict  # noqa: E402
 
 FIELDS = [f.name for f in dataclasses.fields(Scenario)]
 

@@ -9,8 +9,9 @@ import pandas as pd
 import pytest
 from model_db import FakeRun, build_db
 
-from cbfsweep.config import Scenario
-from cbfsweep.dataset import (
+from cbfsweep.core.config import Scenario
+from cbfsweep.exceptions import ConfigError, StoreError
+from cbfsweep.pipeline.dataset import (
     DATASET_COLUMNS,
     database_scenario_hash,
     dataset_sha256,
@@ -19,9 +20,8 @@ from cbfsweep.dataset import (
     top_k,
     write_dataset,
 )
-from cbfsweep.exceptions import ConfigError, StoreError
-from cbfsweep.score import score_frame, write_scores
-from cbfsweep.store import Store
+from cbfsweep.results.score import score_frame, write_scores
+from cbfsweep.results.store import Store
 
 GAINS = (1.0, 5.0, 10.0, 30.0, 100.0)
 

@@ -24,8 +24,8 @@ from test_search_oracle import GAINS, RADII, write_sweep
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
-from cbfsweep.config import RunSpec, Scenario
-from cbfsweep.store import Store
+from cbfsweep.core.config import RunSpec, Scenario
+from cbfsweep.results.store import Store
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"

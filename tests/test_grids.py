@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pytest
 
-from cbfsweep.config import Scenario, load_scenario, run_id
+from cbfsweep.core.config import Scenario, load_scenario, run_id
 from cbfsweep.exceptions import ConfigError
-from cbfsweep.grids import (
+from cbfsweep.pipeline.grids import (
     BUILTIN,
     PAPER_GAINS,
     PAPER_RADII,
@@ -164,7 +164,7 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 from toml_strategies import toml_table  # noqa: E402
 
-from cbfsweep.grids import _GRID_KEYS, MAX_AXIS_VALUES, MAX_GRID_RUNS  # noqa: E402
+from cbfsweep.pipeline.grids import _GRID_KEYS, MAX_AXIS_VALUES, MAX_GRID_RUNS  # noqa: E402
 
 
 @pytest.mark.parametrize(

@@ -16,9 +16,9 @@ import pytest
 from model_db import FakeRun, build_db
 
 from cbfsweep.cli import main
-from cbfsweep.score import write_scores
-from cbfsweep.store import Store
-from cbfsweep.surrogate import fit_model
+from cbfsweep.pipeline.surrogate import fit_model
+from cbfsweep.results.score import write_scores
+from cbfsweep.results.store import Store
 
 HUGE = str(10**30)
 

@@ -12,7 +12,7 @@ from typer.testing import CliRunner
 
 from cbfsweep.cli import app
 from cbfsweep.exceptions import ModelError
-from cbfsweep.surrogate import MODEL_FORMAT, MODEL_FORMAT_VERSION, GainModel
+from cbfsweep.pipeline.surrogate import MODEL_FORMAT, MODEL_FORMAT_VERSION, GainModel
 
 runner = CliRunner()
 

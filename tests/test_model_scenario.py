@@ -12,13 +12,13 @@ import pytest
 from model_db import FakeRun, build_db
 from typer.testing import CliRunner
 
-from cbfsweep import validate
 from cbfsweep.cli import app
-from cbfsweep.config import RunSpec, Scenario, run_id, scenario_hash
+from cbfsweep.core.config import RunSpec, Scenario, run_id, scenario_hash
 from cbfsweep.exceptions import ConfigError, ModelError
-from cbfsweep.score import write_scores
-from cbfsweep.store import Store
-from cbfsweep.surrogate import GainModel, ModelMetadata, fit_model
+from cbfsweep.pipeline import validate
+from cbfsweep.pipeline.surrogate import GainModel, ModelMetadata, fit_model
+from cbfsweep.results.score import write_scores
+from cbfsweep.results.store import Store
 
 runner = CliRunner()
 

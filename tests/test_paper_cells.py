@@ -14,8 +14,8 @@ from pathlib import Path
 
 import pytest
 
-from cbfsweep.config import RunSpec
-from cbfsweep.simulate import Simulator
+from cbfsweep.core.config import RunSpec
+from cbfsweep.core.simulate import Simulator
 
 CELLS = json.loads((Path(__file__).parent / "data" / "paper_cells.json").read_text())["runs"]
 

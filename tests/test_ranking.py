@@ -1,6 +1,6 @@
 """One owner per rule: a good run, a grid run and the ranking, in Python and SQL alike.
 
-``cbfsweep.score`` states each rule once in Python (``good_mask``, ``grid_run_ids``,
+``cbfsweep.results.score`` states each rule once in Python (``good_mask``, ``grid_run_ids``,
 ``rank_runs``) and once in SQL (``sql/queries/ranked_runs.sql``, read by ``judged_runs``);
 these tests hold the twins equal on real databases, and check that every consumer (dataset,
 the report's Table 1, the oracle, a search's incumbent) ranks by the stored score.
@@ -20,9 +20,9 @@ from model_db import FakeRun, _metrics, build_db
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
-from cbfsweep.dataset import top_k
-from cbfsweep.report import training_table
-from cbfsweep.score import (
+from cbfsweep.pipeline.dataset import top_k
+from cbfsweep.render.report import training_table
+from cbfsweep.results.score import (
     HELD_OUT_SWEEP_PREFIX,
     SEARCH_SWEEP_PREFIX,
     best_first,
@@ -34,8 +34,8 @@ from cbfsweep.score import (
     ranked_runs,
     write_scores,
 )
+from cbfsweep.results.store import Store
 from cbfsweep.search.oracle import GridOracle
-from cbfsweep.store import Store
 
 # every outcome at two radii, ties in score (equal metrics) broken by κ1 then κ2
 GRID = [

@@ -15,17 +15,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
 
-from cbfsweep import report as report_module
-from cbfsweep import report_figures, report_inputs, report_source, report_writer
 from cbfsweep.cli import app
-from cbfsweep.config import Scenario, load_scenario, scenario_hash
-from cbfsweep.dataset import grid_gain_range, top_k
+from cbfsweep.core.config import Scenario, load_scenario, scenario_hash
 from cbfsweep.exceptions import ConfigError
-from cbfsweep.report import build_report
-from cbfsweep.report_source import scored_runs
-from cbfsweep.report_tables import best_table
-from cbfsweep.store import Store, trajectory_dir
-from cbfsweep.surrogate import fit_model
+from cbfsweep.pipeline.dataset import grid_gain_range, top_k
+from cbfsweep.pipeline.surrogate import fit_model
+from cbfsweep.render import report as report_module
+from cbfsweep.render import report_figures, report_inputs, report_source, report_writer
+from cbfsweep.render.report import build_report
+from cbfsweep.render.report_source import scored_runs
+from cbfsweep.render.report_tables import best_table
+from cbfsweep.results.store import Store, trajectory_dir
 
 runner = CliRunner()
 

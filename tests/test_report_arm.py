@@ -8,9 +8,9 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from cbfsweep.report import build_report
-from cbfsweep.report_arm import arm_safety_table
-from cbfsweep.store import Store
+from cbfsweep.render.report import build_report
+from cbfsweep.render.report_arm import arm_safety_table
+from cbfsweep.results.store import Store
 
 
 def test_whole_arm_section_counts_what_is_stored(smoke_db: Path, tmp_path: Path):

@@ -14,16 +14,15 @@ from typer.testing import CliRunner
 
 import cbfsweep
 from cbfsweep.cli import app
-from cbfsweep.report_source import scored_runs
-from cbfsweep.report_tables import best_table, provenance_table
-from cbfsweep.score import rank_runs
-from cbfsweep.store import Store
+from cbfsweep.render.report_source import scored_runs
+from cbfsweep.render.report_tables import best_table, provenance_table
+from cbfsweep.results.score import rank_runs
+from cbfsweep.results.store import Store
 
 PACKAGE = Path(cbfsweep.__file__).parent
 #: The modules that render a report: they read the store only through its public methods.
 RENDER_MODULES = [
-    *sorted(PACKAGE.glob("report*.py")),
-    PACKAGE / "figures.py",
+    *sorted((PACKAGE / "render").glob("*.py")),
     PACKAGE / "cli" / "report_cmd.py",
 ]
 SQL_TEXT = re.compile(r"\b(SELECT|INSERT|UPDATE|DELETE|CREATE)\b.*\b(FROM|INTO|SET|TABLE)\b", re.I)

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cbfsweep.config import Scenario
+from cbfsweep.core.config import Scenario
+from cbfsweep.core.robot import Robot
 from cbfsweep.exceptions import ConfigError
-from cbfsweep.robot import Robot
 
 
 def random_states(rng: np.random.Generator, n: int) -> list[tuple[np.ndarray, np.ndarray]]:

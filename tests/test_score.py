@@ -12,14 +12,14 @@ import pytest
 from model_db import FakeRun, build_db
 
 from cbfsweep.exceptions import ConfigError, StoreError
-from cbfsweep.score import (
+from cbfsweep.results.score import (
     outcome_counts,
     ranked_runs,
     ranking_agreement,
     scoring_inputs,
     write_scores,
 )
-from cbfsweep.store import Store
+from cbfsweep.results.store import Store
 
 # r_o = 0.1: two good runs (efforts 100, 200; tsep 2, 1), one collided (cheap but worthless),
 # one failed; r_o = 0.2: one good, one stalled.

@@ -6,7 +6,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cbfsweep.score import normalised_scores, score_frame
+from cbfsweep.results.score import normalised_scores, score_frame
 
 
 def test_hand_computed_example():

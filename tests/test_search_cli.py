@@ -14,9 +14,9 @@ from test_search_oracle import GAINS, RADII, write_sweep
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
-from cbfsweep.config import RunSpec, Scenario
-from cbfsweep.dataset import read_dataset
-from cbfsweep.store import Store
+from cbfsweep.core.config import RunSpec, Scenario
+from cbfsweep.pipeline.dataset import read_dataset
+from cbfsweep.results.store import Store
 
 runner = CliRunner()
 

@@ -9,17 +9,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cbfsweep.config import RunSpec, Scenario, run_id
+from cbfsweep.core.config import RunSpec, Scenario, run_id
+from cbfsweep.core.simulate import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.exceptions import ConfigError
-from cbfsweep.grids import Grid
+from cbfsweep.pipeline.grids import Grid
+from cbfsweep.pipeline.sweep import run_sweep, start_sweep
+from cbfsweep.results.store import RunRecord, Store
 from cbfsweep.search import Gains, make_strategy, run_search
 from cbfsweep.search.compare import benchmark, measure, summarise, tune_greedy
 from cbfsweep.search.evaluate import SimulationEvaluator
 from cbfsweep.search.greedy import GreedyParams
 from cbfsweep.search.oracle import GridOracle
-from cbfsweep.simulate import TRAJECTORY_COLUMNS, Metrics
-from cbfsweep.store import RunRecord, Store
-from cbfsweep.sweep import run_sweep, start_sweep
 
 GAINS = (1.0, 3.0, 5.0, 10.0)
 RADII = (0.2, 0.3)

@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from cbfsweep.cbf import QpStatus, SafetyFilter
-from cbfsweep.config import RunSpec, Scenario
+from cbfsweep.core.cbf import QpStatus, SafetyFilter
+from cbfsweep.core.config import RunSpec, Scenario
+from cbfsweep.core.simulate import TRAJECTORY_COLUMNS, Simulator
+from cbfsweep.core.trajectory import desired_joint_motion
 from cbfsweep.exceptions import ScenarioError
-from cbfsweep.simulate import TRAJECTORY_COLUMNS, Simulator
-from cbfsweep.trajectory import desired_joint_motion
 
 
 def joint_matrix(cols: dict[str, np.ndarray], name: str) -> np.ndarray:

@@ -12,10 +12,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cbfsweep.config import RunSpec, Scenario, scenario_hash
+from cbfsweep.core.config import RunSpec, Scenario, scenario_hash
+from cbfsweep.core.simulate import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.exceptions import StoreError
-from cbfsweep.simulate import TRAJECTORY_COLUMNS, Metrics
-from cbfsweep.store import (
+from cbfsweep.results.store import (
     METRIC_COLUMNS,
     RUN_COLUMNS,
     RunRecord,

@@ -10,8 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from cbfsweep.records import ARM_METRIC_COLUMNS, RUN_COLUMNS
-from cbfsweep.store import Store, expected_schema_version
+from cbfsweep.results.records import ARM_METRIC_COLUMNS, RUN_COLUMNS
+from cbfsweep.results.store import Store, expected_schema_version
 
 V1_SCHEMA = (Path(__file__).parent / "data" / "schema_v1.sql").read_text()
 

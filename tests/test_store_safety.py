@@ -25,11 +25,12 @@ from model_db import FakeRun, build_db
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
-from cbfsweep.config import RunSpec, Scenario, run_id, scenario_hash
+from cbfsweep.core.config import RunSpec, Scenario, run_id, scenario_hash
+from cbfsweep.core.simulate import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.exceptions import StoreError
-from cbfsweep.grids import Grid
-from cbfsweep.simulate import TRAJECTORY_COLUMNS, Metrics
-from cbfsweep.store import (
+from cbfsweep.pipeline.grids import Grid
+from cbfsweep.pipeline.sweep import run_sweep
+from cbfsweep.results.store import (
     RESERVED_SUFFIXES,
     RunRecord,
     Store,
@@ -37,8 +38,7 @@ from cbfsweep.store import (
     trajectory_dir,
     transaction,
 )
-from cbfsweep.sweep import run_sweep
-from cbfsweep.trajectories import footer_names
+from cbfsweep.results.trajectories import footer_names
 
 SCENARIO = Scenario(t_end=3.0, t_move=2.5)
 METRICS = Metrics(
@@ -265,7 +265,7 @@ def test_a_damaged_database_is_refused_with_the_reason_and_left_unchanged(
 
 _HOLDER = """
 import sys
-from cbfsweep.store import Store
+from cbfsweep.results.store import Store
 store = Store.open(sys.argv[1])
 print("holding", flush=True)
 sys.stdin.readline()

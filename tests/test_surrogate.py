@@ -12,7 +12,7 @@ import pytest
 import skops.io as sio
 
 from cbfsweep.exceptions import ConfigError, ModelError
-from cbfsweep.surrogate import (
+from cbfsweep.pipeline.surrogate import (
     MODEL_KINDS,
     GainModel,
     ModelMetadata,

@@ -24,12 +24,12 @@ import pytest
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
-from cbfsweep.config import RunSpec, Scenario
-from cbfsweep.grids import BUILTIN
-from cbfsweep.robot import ur10_urdf_path
-from cbfsweep.simulate import Simulator
-from cbfsweep.store import Store, trajectory_dir
-from cbfsweep.sweep import SweepProgress, effective_jobs, evaluate
+from cbfsweep.core.config import RunSpec, Scenario
+from cbfsweep.core.robot import ur10_urdf_path
+from cbfsweep.core.simulate import Simulator
+from cbfsweep.pipeline.grids import BUILTIN
+from cbfsweep.pipeline.sweep import SweepProgress, effective_jobs, evaluate
+from cbfsweep.results.store import Store, trajectory_dir
 
 pytestmark = pytest.mark.slow
 
@@ -145,7 +145,7 @@ def _count_rows(db: Path) -> int:
 HOLDING_RUN = """
 import os, sys, time
 from pathlib import Path
-from cbfsweep import store
+from cbfsweep.results import store
 from cbfsweep.cli import main
 
 HELD, flag = int(os.environ["HELD"]), Path(os.environ["HELD_FLAG"])
@@ -448,7 +448,7 @@ def test_dask_local_cluster_gives_the_same_rows_as_loky(
 def test_a_run_is_prepared_once(tmp_path: Path, monkeypatch):
     """One `cbfsweep run`: the specs checked, jobs resolved, stored ids looked up and the
     sweep row started once each (plan_runs, then execute)."""
-    from cbfsweep import sweep
+    from cbfsweep.pipeline import sweep
 
     calls: dict[str, int] = {}
 
@@ -480,7 +480,7 @@ def test_a_run_is_prepared_once(tmp_path: Path, monkeypatch):
 
 
 def test_a_plan_is_immutable_and_carries_the_resolved_settings():
-    from cbfsweep.sweep import Execution, plan_runs
+    from cbfsweep.pipeline.sweep import Execution, plan_runs
 
     specs = [RunSpec(0.2, 10.0, 10.0), RunSpec(0.2, 10.0, 10.0), RunSpec(0.2, 20.0, 10.0)]
     plan = plan_runs(SHORT, specs, execution=Execution(jobs=None, backend="loky"))

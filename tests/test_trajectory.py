@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from cbfsweep.config import Scenario
-from cbfsweep.robot import Robot
-from cbfsweep.trajectory import desired_joint_motion, quintic
+from cbfsweep.core.config import Scenario
+from cbfsweep.core.robot import Robot
+from cbfsweep.core.trajectory import desired_joint_motion, quintic
 
 
 def test_quintic_boundary_conditions():

@@ -10,20 +10,20 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from cbfsweep import score
-from cbfsweep.config import RunSpec, Scenario
-from cbfsweep.dataset import top_k
+from cbfsweep.core.config import RunSpec, Scenario
+from cbfsweep.core.simulate import Simulator
 from cbfsweep.exceptions import ConfigError
-from cbfsweep.score import HELD_OUT_SWEEP_PREFIX, normalised_scores, write_scores
-from cbfsweep.simulate import Simulator
-from cbfsweep.store import Store
-from cbfsweep.surrogate import fit_model
-from cbfsweep.validate import (
+from cbfsweep.pipeline.dataset import top_k
+from cbfsweep.pipeline.surrogate import fit_model
+from cbfsweep.pipeline.validate import (
     local_grid,
     simulate_held_out,
     simulated_cv,
     validate_in_database,
 )
+from cbfsweep.results import score
+from cbfsweep.results.score import HELD_OUT_SWEEP_PREFIX, normalised_scores, write_scores
+from cbfsweep.results.store import Store
 
 
 @pytest.fixture()

@@ -11,10 +11,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cbfsweep.barriers import MovingSphere, SphereBarriers
-from cbfsweep.body_frames import body_frames
-from cbfsweep.cbf import QpStatus, SafetyFilter, build_qp_rows
-from cbfsweep.config import (
+from cbfsweep.core.barriers import MovingSphere, SphereBarriers
+from cbfsweep.core.body_frames import body_frames
+from cbfsweep.core.cbf import QpStatus, SafetyFilter, build_qp_rows
+from cbfsweep.core.config import (
     BodySpec,
     ObstacleSpec,
     RunSpec,
@@ -23,9 +23,9 @@ from cbfsweep.config import (
     scenario_from_dict,
     scenario_hash,
 )
+from cbfsweep.core.robot import Robot
+from cbfsweep.core.simulate import Simulator
 from cbfsweep.exceptions import ConfigError, ScenarioError
-from cbfsweep.robot import Robot
-from cbfsweep.simulate import Simulator
 
 PANDA_Q0 = (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.0, 0.0)
 

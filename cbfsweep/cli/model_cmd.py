@@ -17,16 +17,32 @@ from rich import box
 from rich.markup import escape
 from rich.table import Table
 
-from ..cbf import AUTO
-from ..config import RunSpec, load_scenario
-from ..dataset import (
+from ..core.cbf import AUTO
+from ..core.config import RunSpec, load_scenario
+from ..core.simulate import Simulator
+from ..exceptions import ConfigError
+from ..pipeline.dataset import (
     FORMATS,
     resolve_scenario_hash,
     top_k,
     write_dataset,
 )
-from ..exceptions import ConfigError
-from ..score import (
+from ..pipeline.surrogate import (
+    MODEL_KINDS,
+    MODEL_SUFFIX,
+    TARGET_SPACES,
+    GainModel,
+    GainPrediction,
+    parse_radii,
+)
+from ..pipeline.validate import (
+    LOCAL_FACTOR,
+    Training,
+    Validation,
+    train_in_database,
+    validate_in_database,
+)
+from ..results.score import (
     EFFORTS,
     NORMALISATIONS,
     ScoreSummary,
@@ -36,17 +52,7 @@ from ..score import (
     scoring_inputs,
     write_scores,
 )
-from ..simulate import Simulator
-from ..store import Store
-from ..surrogate import (
-    MODEL_KINDS,
-    MODEL_SUFFIX,
-    TARGET_SPACES,
-    GainModel,
-    GainPrediction,
-    parse_radii,
-)
-from ..validate import LOCAL_FACTOR, Training, Validation, train_in_database, validate_in_database
+from ..results.store import Store
 from .common import (
     MAX_COUNT,
     MAX_SEED,

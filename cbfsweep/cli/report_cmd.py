@@ -8,9 +8,9 @@ from typing import Annotated
 import typer
 from rich.markup import escape
 
-from ..report import build_report
-from ..store import Store
-from ..surrogate import parse_radii
+from ..pipeline.surrogate import parse_radii
+from ..render.report import build_report
+from ..results.store import Store
 from .common import MAX_COUNT, DbOption, VerboseOption, cli_errors, configure_logging, console
 
 #: This module's commands, merged into the root ``cbfsweep`` app (no group name).

@@ -10,9 +10,9 @@ from rich import box
 from rich.markup import escape
 from rich.table import Table
 
-from ..config import Scenario
-from ..dataset import scenario_differences, stored_scenarios
-from ..store import Store
+from ..core.config import Scenario
+from ..pipeline.dataset import scenario_differences, stored_scenarios
+from ..results.store import Store
 from .common import (
     DbOption,
     JsonOption,

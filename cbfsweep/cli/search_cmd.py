@@ -11,9 +11,12 @@ from typing import Annotated, Any
 import typer
 from rich.table import Table
 
-from ..cbf import AUTO
-from ..config import RunSpec, load_scenario, scenario_hash
+from ..core.cbf import AUTO
+from ..core.config import RunSpec, load_scenario, scenario_hash
 from ..exceptions import ConfigError
+from ..pipeline.sweep import check_specs
+from ..render.search_figures import plot_curves
+from ..results.store import Store
 from ..search import (
     DEFAULT_BUDGET,
     STRATEGIES,
@@ -27,7 +30,6 @@ from ..search.compare import (
     TUNE_GAMMAS,
     context_markdown,
     markdown_table,
-    plot_curves,
     summary_cells,
 )
 from ..search.greedy import GreedyParams
@@ -45,8 +47,6 @@ from ..search.modes import (
 )
 from ..search.modes import tune as tune_search
 from ..search.oracle import GridOracle
-from ..store import Store
-from ..sweep import check_specs
 from .common import (
     EXIT_NOT_GOOD,
     MAX_COUNT,
@@ -323,7 +323,7 @@ def _simulate(
     settings: SearchSettings,
     quiet: bool,
 ) -> list[RadiusAnswer]:
-    from ..grids import BUILTIN
+    from ..pipeline.grids import BUILTIN
 
     if all_radii and grid not in BUILTIN:
         raise ConfigError(f"unknown grid {grid!r}; available: {', '.join(BUILTIN)}")

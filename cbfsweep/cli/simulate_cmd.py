@@ -8,9 +8,9 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from ..cbf import AUTO
-from ..config import RunSpec, load_scenario
-from ..simulate import RunResult, Simulator
+from ..core.cbf import AUTO
+from ..core.config import RunSpec, load_scenario
+from ..core.simulate import RunResult, Simulator
 from .common import (
     JsonOption,
     VerboseOption,
@@ -117,7 +117,7 @@ def simulate(
         simulator = Simulator(load_scenario(scenario), solver)
         result = simulator.run(spec)
         if plot is not None:
-            from ..figures import PathCurve, draw_paths, save
+            from ..render.figures import PathCurve, draw_paths, save
 
             fig = draw_paths(
                 [

@@ -24,12 +24,11 @@ from rich.progress import (
 )
 from rich.table import Table
 
-from ..cbf import AUTO
-from ..config import Scenario, load_scenario, read_toml, scenario_hash
+from ..core.cbf import AUTO
+from ..core.config import Scenario, load_scenario, read_toml, scenario_hash
 from ..exceptions import ConfigError
-from ..grids import BUILTIN, Grid, load_grid
-from ..store import EXPORT_FORMATS, STATUSES, Store
-from ..sweep import (
+from ..pipeline.grids import BUILTIN, Grid, load_grid
+from ..pipeline.sweep import (
     BACKENDS,
     Execution,
     RunPlan,
@@ -39,6 +38,7 @@ from ..sweep import (
     plan_runs,
     sweep_grid,
 )
+from ..results.store import EXPORT_FORMATS, STATUSES, Store
 from .common import (
     DEFAULT_DB,
     MAX_COUNT,

@@ -4,7 +4,8 @@ Every strategy sits behind one small ask/tell interface (:class:`Strategy`): ``a
 the next gains (κ1, κ2) or ``None`` when it has finished, and ``tell(history)`` hands it the
 whole history after that proposal was run and *every* run of the search re-scored (the paper's
 Algorithm 1 re-scores "this and all previous runs" after each simulation; the score of
-:mod:`cbfsweep.score` is normalised by minima over the good runs seen so far, so earlier scores
+:mod:`cbfsweep.results.score` is normalised by minima over the good runs seen so far, so earlier
+scores
 change as runs arrive).
 
 Proposals are answered by an :class:`Evaluator`: either by simulating them as ordinary runs of
@@ -31,9 +32,9 @@ import numpy as np
 import numpy.typing as npt
 import pandas as pd
 
-from ..dataset import DATASET_COLUMNS
 from ..exceptions import ConfigError
-from ..score import best_first, check_effort, normalised_scores, rank_runs
+from ..pipeline.dataset import DATASET_COLUMNS
+from ..results.score import best_first, check_effort, normalised_scores, rank_runs
 
 if TYPE_CHECKING:
     from .greedy import GreedyParams
@@ -97,7 +98,8 @@ class SearchSpace:
 
 @dataclass(frozen=True)
 class RunRow:
-    """What an evaluator knows of one run (the inputs of :func:`cbfsweep.score.scoring_inputs`).
+    """What an evaluator knows of one run (the inputs of
+    :func:`cbfsweep.results.score.scoring_inputs`).
 
     Attributes:
         run_id: Content-derived id of the run.
@@ -151,7 +153,8 @@ class History:
     """Every step of a search and the current score of each, re-scored after each step.
 
     ``scores[n]`` is step n's score normalised over the distinct runs of the search so far
-    (score = good × (½·E_min/E + ½·T_min/T), minima over the good runs; :mod:`cbfsweep.score`).
+    (score = good × (½·E_min/E + ½·T_min/T), minima over the good runs;
+    :mod:`cbfsweep.results.score`).
     """
 
     effort: str = "ctrl_effort"
@@ -203,7 +206,7 @@ class History:
     def best_index(self, upto: int | None = None) -> int:
         """Index of the incumbent among the first ``upto`` steps (all by default).
 
-        The best by :func:`cbfsweep.score.best_first` (highest score, then the smaller κ1,
+        The best by :func:`cbfsweep.results.score.best_first` (highest score, then the smaller κ1,
         κ2, run id: the ranking of ``cbfsweep dataset``), and then the earlier step (within
         one search equal gains are the same run). Scores are the current ones.
         """
@@ -376,7 +379,7 @@ def training_table(results: Sequence[SearchResult], top_k: int = 5) -> pd.DataFr
     """The training table (``cbfsweep dataset``'s format) of searches, one per radius.
 
     For each search, its ``top_k`` best distinct good runs by their score among the search's
-    own runs (the scores Algorithm 1 works with), ranked by :func:`cbfsweep.score.rank_runs`
+    own runs (the scores Algorithm 1 works with), ranked by :func:`cbfsweep.results.score.rank_runs`
     (as ``cbfsweep dataset``). Columns ``r_o, k1, k2, score, rank``.
     """
     if isinstance(top_k, bool) or not isinstance(top_k, int) or top_k < 1:

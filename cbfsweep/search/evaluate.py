@@ -1,8 +1,8 @@
 """Answer proposals by simulating them as ordinary runs of a results database.
 
-Each proposal (κ1, κ2) at r_o becomes the :class:`~cbfsweep.config.RunSpec` (r_o, κ1, κ2) and
-goes through :func:`cbfsweep.sweep.evaluate`, the engine the grid sweep uses: its run id is
-:func:`cbfsweep.config.run_id` of the scenario, the resolved solver and the gains, so a run a
+Each proposal (κ1, κ2) at r_o becomes the :class:`~cbfsweep.core.config.RunSpec` (r_o, κ1, κ2) and
+goes through :func:`cbfsweep.pipeline.sweep.evaluate`, the engine the grid sweep uses: its run id is
+:func:`cbfsweep.core.config.run_id` of the scenario, the resolved solver and the gains, so a run a
 grid already stored is reused, and a run the search stores is reused by a later grid. The runs
 of one search are linked to one ``sweeps`` row named ``search:<strategy>``.
 """
@@ -17,17 +17,18 @@ from typing import Any
 
 import pandas as pd
 
-from ..cbf import AUTO, resolve_solver
-from ..config import RunSpec, Scenario, run_id
-from ..score import SEARCH_SWEEP_PREFIX, good_mask
-from ..store import Store
+from ..core.cbf import AUTO, resolve_solver
+from ..core.config import RunSpec, Scenario, run_id
+from ..results.score import SEARCH_SWEEP_PREFIX, good_mask
+from ..results.store import Store
 from . import Gains, RunRow
 
 logger = logging.getLogger(__name__)
 
 
 def row_from_store(row: Mapping[str, Any], good: bool) -> RunRow:
-    """A :class:`RunRow` from a stored ``runs`` row and its :func:`~cbfsweep.score.good_mask`."""
+    """A :class:`RunRow` from a stored ``runs`` row and its
+    :func:`~cbfsweep.results.score.good_mask`."""
     return RunRow(
         run_id=str(row["run_id"]),
         k1=float(row["k1"]),
@@ -74,7 +75,7 @@ class SimulationEvaluator:
 
     def _sweep(self, r_o: float) -> int:
         if self.sweep_id is None:
-            from ..sweep import start_sweep
+            from ..pipeline.sweep import start_sweep
 
             description = {"search": self.strategy, "r_o": r_o, **self.settings}
             self.sweep_id = start_sweep(
@@ -89,7 +90,7 @@ class SimulationEvaluator:
         return self.sweep_id
 
     def evaluate(self, r_o: float, gains: Sequence[Gains]) -> list[RunRow]:
-        from ..sweep import evaluate
+        from ..pipeline.sweep import evaluate
 
         specs = [RunSpec(r_o, g.k1, g.k2) for g in gains]
         ids = [run_id(self.scenario, spec, self.solver) for spec in specs]

@@ -17,9 +17,9 @@ from typing import Any
 
 import pandas as pd
 
-from ..config import Scenario
+from ..core.config import Scenario
 from ..exceptions import ConfigError
-from ..store import Store
+from ..results.store import Store
 from . import History, SearchResult, Step, make_strategy, run_search, training_table
 from .compare import (
     TUNE_GAMMAS,
@@ -202,7 +202,7 @@ def write_training_table(
     answers: Sequence[RadiusAnswer], settings: SearchSettings, top_k: int, out: Path, oracle: bool
 ) -> AllRadiiAnswer:
     """Write the searches' training table to ``out`` (none when no radius has a good run)."""
-    from ..dataset import write_dataset
+    from ..pipeline.dataset import write_dataset
 
     table = training_table([answer.result for answer in answers], top_k)
     written: Path | None = out

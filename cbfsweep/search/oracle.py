@@ -21,8 +21,14 @@ import numpy.typing as npt
 import pandas as pd
 
 from ..exceptions import ConfigError
-from ..score import RADIUS_TOLERANCE, check_effort, good_mask, grid_run_ids, normalised_scores
-from ..store import Store
+from ..results.score import (
+    RADIUS_TOLERANCE,
+    check_effort,
+    good_mask,
+    grid_run_ids,
+    normalised_scores,
+)
+from ..results.store import Store
 from . import Gains, RunRow
 
 #: Columns a runs table must have to answer proposals.
@@ -96,7 +102,7 @@ class GridOracle:
     ) -> GridOracle:
         """The grid runs of a results database, narrowed to one scenario and solver.
 
-        Only grid runs count (:func:`cbfsweep.score.grid_run_ids`): runs that only a search
+        Only grid runs count (:func:`cbfsweep.results.score.grid_run_ids`): runs that only a search
         (``search:…``, off-grid gains) or a validation (``validate:…``, held out) added are
         left out, so the oracle always answers from the grid. ``None`` accepts the only
         scenario (solver) present and refuses a database that holds several.

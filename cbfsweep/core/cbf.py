@@ -1,0 +1,334 @@
+"""The safety filter: build the ECBF QP, then solve it (the only module that imports qpsolvers).
+
+The QP of one control step, in our names (H, c, G, h_qp, A_eq, b_eq):
+
+    minimise    ½ xᵀ H x + cᵀ x        with H = 2 I, c = 0   (i.e. |τ_qp|²)
+    subject to  a·x ≤ b                 (the ECBF row, see :mod:`cbfsweep.core.barriers`)
+                x[locked] = 0           (wrist lock, optional)
+                τ_nom − x ∈ [−τ_max, τ_max]   (effort limits, optional)
+
+With only the ECBF row and the lock, the QP has the exact solution (on the free joints f)
+x_f = 0 if b ≥ 0, else x_f = a_f · b / |a_f|², and x = 0 on the locked joints. It is
+infeasible exactly when b < 0 and a_f = 0.
+"""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from dataclasses import dataclass
+from enum import IntEnum
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import qpsolvers
+import scipy.sparse as sp
+
+from ..exceptions import ScenarioError, SolverError
+
+logger = logging.getLogger(__name__)
+
+Vector = npt.NDArray[np.float64]
+Matrix = npt.NDArray[np.float64]
+
+CLOSED_FORM = "closed-form"
+AUTO = "auto"
+DEFAULT_SOLVER = "clarabel"
+#: The dense solver of the closed-form path when a step has more than one violated row (or a
+#: closed-form step whose other rows would not hold): fast on these small dense QPs.
+MULTI_ROW_SOLVER = "daqp"
+#: A row a·x ≤ b counts as satisfied by a closed-form step within this slack [m²/s²].
+ROW_SLACK = 1e-9
+
+#: |a_f|² below this [(m²/(N·m·s²))²] makes a violated constraint unsatisfiable.
+INFEASIBLE_NORM2 = 1e-20
+
+#: Tight tolerances so that every backend agrees with the closed form to 1e-6 relative.
+SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
+    "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
+    "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0},
+    "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True, "max_iter": 100000},
+    "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9},
+}
+
+
+class QpStatus(IntEnum):
+    """Outcome of one filter call."""
+
+    INACTIVE = 0  #: the nominal torque is safe; τ_qp = 0
+    ACTIVE = 1  #: the filter changed the torque
+    FAILED = 2  #: no solver could satisfy the constraints; τ_qp = 0 was applied and recorded
+
+
+@dataclass(frozen=True)
+class QP:
+    """One control step's QP in the form handed to a solver.
+
+    Attributes:
+        H: Hessian, shape (n, n). c: linear cost, shape (n,).
+        G: Inequality matrix, shape (m, n). h_qp: its bound, shape (m,).
+        A_eq: Equality matrix, shape (p, n), or None. b_eq: shape (p,), or None.
+    """
+
+    H: Matrix
+    c: Vector
+    G: Matrix
+    h_qp: Vector
+    A_eq: Matrix | None
+    b_eq: Vector | None
+
+
+def locked_joints(nv: int, wrist_lock: bool) -> tuple[int, ...]:
+    """Indices held at τ_qp = 0: the last three joints (the wrists) when ``wrist_lock``."""
+    return tuple(range(max(nv - 3, 0), nv)) if wrist_lock else ()
+
+
+def build_qp(
+    a: Vector,
+    b: float,
+    locked: tuple[int, ...] = (),
+    tau_nom: Vector | None = None,
+    effort_limit: Vector | None = None,
+) -> QP:
+    """Assemble the QP of one step (dense, for inspection and tests).
+
+    Args:
+        a: ECBF row A = S J M⁻¹, shape (nv,).
+        b: ECBF bound [m²/s²].
+        locked: Joint indices with τ_qp = 0.
+        tau_nom: Nominal torque [N·m], shape (nv,); needed with ``effort_limit``.
+        effort_limit: |τ_nom − τ_qp| ≤ effort_limit [N·m], shape (nv,), or None.
+    """
+    n = a.shape[0]
+    G = a.reshape(1, n)
+    h_qp = np.array([b])
+    if effort_limit is not None:
+        if tau_nom is None:
+            raise ValueError("effort limits need the nominal torque")
+        eye = np.eye(n)
+        G = np.vstack([G, eye, -eye])
+        h_qp = np.concatenate([h_qp, effort_limit + tau_nom, effort_limit - tau_nom])
+    A_eq = b_eq = None
+    if locked:
+        A_eq = np.zeros((len(locked), n))
+        A_eq[np.arange(len(locked)), list(locked)] = 1.0
+        b_eq = np.zeros(len(locked))
+    return QP(H=2.0 * np.eye(n), c=np.zeros(n), G=G, h_qp=h_qp, A_eq=A_eq, b_eq=b_eq)
+
+
+def build_qp_rows(
+    A: Matrix,
+    b: Vector,
+    locked: tuple[int, ...] = (),
+    tau_nom: Vector | None = None,
+    effort_limit: Vector | None = None,
+) -> QP:
+    """Assemble the QP of one step with several ECBF rows A x ≤ b, shape (m, nv) and (m,)
+    (dense, for the solvers and for tests); otherwise as :func:`build_qp`."""
+    n = A.shape[1]
+    one = build_qp(np.zeros(n), 0.0, locked, tau_nom, effort_limit)
+    G = np.vstack([A, one.G[1:]])
+    h_qp = np.concatenate([np.asarray(b, dtype=float), one.h_qp[1:]])
+    return QP(H=one.H, c=one.c, G=G, h_qp=h_qp, A_eq=one.A_eq, b_eq=one.b_eq)
+
+
+def locked_indices(joint_names: list[str], locked: tuple[str, ...]) -> tuple[int, ...]:
+    """Velocity indices of the joints named in ``locked``.
+
+    Args:
+        joint_names: Names of the robot's joints in velocity order (one velocity each).
+        locked: Joint names to hold at τ_qp = 0.
+
+    Raises:
+        ScenarioError: A name is not a joint of the robot (the message lists them).
+    """
+    unknown = [name for name in locked if name not in joint_names]
+    if unknown:
+        raise ScenarioError(
+            f"locked_joints: {', '.join(unknown)} not among the robot's joints "
+            f"({', '.join(joint_names)})"
+        )
+    return tuple(sorted(joint_names.index(name) for name in locked))
+
+
+def resolve_solver(name: str, *, effort_limits: bool) -> str:
+    """Turn a ``--solver`` value into the path that will run.
+
+    ``auto`` is the closed form when the QP has its shape (one inequality, equalities that
+    only remove variables), and :data:`DEFAULT_SOLVER` otherwise (effort limits on).
+    """
+    if name == AUTO:
+        return DEFAULT_SOLVER if effort_limits else CLOSED_FORM
+    if name == CLOSED_FORM:
+        if effort_limits:
+            raise SolverError(
+                "the closed form handles one inequality only; with torque_limits use a QP solver "
+                f"({', '.join(qpsolvers.available_solvers)}) or --solver auto"
+            )
+        return name
+    if name not in qpsolvers.available_solvers:
+        raise SolverError(
+            f"unknown or uninstalled QP solver {name!r}; available: "
+            f"{', '.join([AUTO, CLOSED_FORM, *qpsolvers.available_solvers])}"
+        )
+    return name
+
+
+class SafetyFilter:
+    """Solves the ECBF QP of each control step with one fixed solver path.
+
+    Matrices that do not change between steps (H, the lock, the sparse pattern of G) are
+    built once; only G's values and the bounds are written per step.
+
+    Args:
+        nv: Number of joints.
+        locked: Joint indices held at τ_qp = 0.
+        solver: A name accepted by :func:`resolve_solver`.
+        effort_limit: Enforce |τ| ≤ effort_limit [N·m], shape (nv,), or None.
+    """
+
+    def __init__(
+        self,
+        nv: int,
+        locked: tuple[int, ...],
+        solver: str = AUTO,
+        effort_limit: Vector | None = None,
+    ) -> None:
+        self.nv = nv
+        self.locked = locked
+        self.free = np.array([i for i in range(nv) if i not in locked], dtype=int)
+        self.effort_limit = effort_limit
+        self.solver = resolve_solver(solver, effort_limits=effort_limit is not None)
+        self._zero = np.zeros(nv)
+        if self.solver != CLOSED_FORM:
+            self._setup_solver()
+
+    def _setup_solver(self) -> None:
+        n = self.nv
+        m = 1 if self.effort_limit is None else 1 + 2 * n
+        self._sparse = self.solver in qpsolvers.sparse_solvers
+        self._settings = SOLVER_SETTINGS.get(self.solver, {})
+        G = np.zeros((m, n))
+        G[0, :] = 1.0  # pattern of the ECBF row; values are written per step
+        if self.effort_limit is not None:
+            G[1 : 1 + n] = np.eye(n)
+            G[1 + n :] = -np.eye(n)
+        self._h = np.zeros(m)
+        self._c = np.zeros(n)
+        if self._sparse:
+            self._H: Matrix | sp.csc_matrix = sp.csc_matrix(2.0 * np.eye(n))
+            self._G: Matrix | sp.csc_matrix = sp.csc_matrix(G)
+            # In CSC order, column j's first stored entry is row 0: the ECBF coefficient.
+            self._row0 = self._G.indptr[:-1].copy()
+        else:
+            self._H = 2.0 * np.eye(n)
+            self._G = G
+        self._A_eq: Matrix | sp.csc_matrix | None = None
+        self._b_eq: Vector | None = None
+        if self.locked:
+            A_eq = np.zeros((len(self.locked), n))
+            A_eq[np.arange(len(self.locked)), list(self.locked)] = 1.0
+            self._A_eq = sp.csc_matrix(A_eq) if self._sparse else A_eq
+            self._b_eq = np.zeros(len(self.locked))
+
+    def solve(self, a: Vector, b: float, tau_nom: Vector) -> tuple[Vector, QpStatus]:
+        """τ_qp [N·m], shape (nv,), and the status of this step.
+
+        Args:
+            a: ECBF row, shape (nv,).
+            b: ECBF bound.
+            tau_nom: Nominal torque [N·m], shape (nv,) (used with effort limits).
+        """
+        if self.solver == CLOSED_FORM:
+            if b >= 0.0:
+                return self._zero, QpStatus.INACTIVE
+            af = a[self.free]
+            norm2 = float(af @ af)
+            if norm2 <= INFEASIBLE_NORM2:
+                return self._zero, QpStatus.FAILED
+            x = np.zeros(self.nv)
+            x[self.free] = af * (b / norm2)
+            return x, QpStatus.ACTIVE
+        return self._solve_with_backend(a, b, tau_nom)
+
+    def solve_rows(self, A: Matrix, b: Vector, tau_nom: Vector) -> tuple[Vector, QpStatus]:
+        """τ_qp for several ECBF rows A τ_qp ≤ b (one per body–obstacle pair).
+
+        If every b ≥ 0 (and no effort limits), τ_qp = 0 is the exact optimum and no solver
+        runs. On the closed-form path, one violated row whose closed-form step leaves every
+        other row satisfied (within :data:`ROW_SLACK`) is exact too; otherwise (and always
+        with a named solver) the QP goes to qpsolvers: the chosen solver, or
+        :data:`MULTI_ROW_SOLVER` on the closed-form path.
+
+        Args:
+            A: Rows, shape (m, nv). b: Bounds, shape (m,). tau_nom: shape (nv,) [N·m].
+        """
+        if len(b) == 1:
+            return self.solve(A[0], float(b[0]), tau_nom)
+        if self.solver == CLOSED_FORM:
+            violated = [k for k in range(len(b)) if not b[k] >= 0.0]
+            if not violated:
+                return self._zero, QpStatus.INACTIVE
+            if len(violated) == 1:
+                x, status = self.solve(A[violated[0]], float(b[violated[0]]), tau_nom)
+                if status == QpStatus.ACTIVE and bool(np.all(A.dot(x) <= b + ROW_SLACK)):
+                    return x, status
+            return self._solve_dense(A, b, tau_nom, MULTI_ROW_SOLVER)
+        return self._solve_dense(A, b, tau_nom, self.solver)
+
+    def _solve_dense(
+        self, A: Matrix, b: Vector, tau_nom: Vector, solver: str
+    ) -> tuple[Vector, QpStatus]:
+        qp = build_qp_rows(A, b, self.locked, tau_nom, self.effort_limit)
+        if solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers:
+            G: Matrix | sp.csc_matrix = sp.csc_matrix(qp.G)
+            H: Matrix | sp.csc_matrix = sp.csc_matrix(qp.H)
+            A_eq: Matrix | sp.csc_matrix | None = (
+                sp.csc_matrix(qp.A_eq) if qp.A_eq is not None else None
+            )
+        else:
+            G, H, A_eq = qp.G, qp.H, qp.A_eq
+        problem = qpsolvers.Problem(H, qp.c, G, qp.h_qp, A_eq, qp.b_eq)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                solution = qpsolvers.solve_problem(
+                    problem, solver=solver, **SOLVER_SETTINGS.get(solver, {})
+                )
+            except Exception as exc:  # solver crash is data inside a run
+                logger.debug("solver %s raised %s", solver, exc)
+                return self._zero, QpStatus.FAILED
+        x = solution.x
+        if not solution.found or x is None or not np.all(np.isfinite(x)):
+            return self._zero, QpStatus.FAILED
+        active = bool(np.any(b < 0.0)) or bool(np.any(np.abs(x) > 1e-9))
+        return np.asarray(x, dtype=float), QpStatus.ACTIVE if active else QpStatus.INACTIVE
+
+    def _solve_with_backend(self, a: Vector, b: float, tau_nom: Vector) -> tuple[Vector, QpStatus]:
+        n = self.nv
+        if isinstance(self._G, sp.csc_matrix):
+            self._G.data[self._row0] = a
+        else:
+            self._G[0, :] = a
+        self._h[0] = b
+        if self.effort_limit is not None:
+            self._h[1 : 1 + n] = self.effort_limit + tau_nom
+            self._h[1 + n :] = self.effort_limit - tau_nom
+        problem = qpsolvers.Problem(self._H, self._c, self._G, self._h, self._A_eq, self._b_eq)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            try:
+                solution = qpsolvers.solve_problem(
+                    problem,
+                    solver=self.solver,
+                    **self._settings,
+                )
+            except Exception as exc:  # solver crash is data inside a run
+                logger.debug("solver %s raised %s", self.solver, exc)
+                return self._zero, QpStatus.FAILED
+        x = solution.x
+        if not solution.found or x is None or not np.all(np.isfinite(x)):
+            return self._zero, QpStatus.FAILED
+        active = b < 0.0 or (self.effort_limit is not None and bool(np.any(np.abs(x) > 1e-9)))
+        return np.asarray(x, dtype=float), QpStatus.ACTIVE if active else QpStatus.INACTIVE

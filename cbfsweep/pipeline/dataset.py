@@ -1,0 +1,262 @@
+"""The training table of the gain-prediction model: the paper's Table 1.
+
+For every obstacle radius r_o, the ``k`` best good runs by score, with the columns
+``r_o, k1, k2, score, rank`` (rank 1 = best). The ranking is
+:func:`cbfsweep.results.score.ranked_runs`
+of the grid runs: score descending, ties broken by the smaller κ1, then the smaller κ2, then
+run_id, so the table never depends on the order runs were inserted.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import logging
+import math
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+from pyarrow import ArrowException
+
+from ..core.config import Scenario, load_scenario
+from ..core.config import scenario_hash as hash_of_scenario
+from ..exceptions import ConfigError, StoreError
+from ..results.score import ResultsStore, grid_gain_range, ranked_runs
+
+if TYPE_CHECKING:
+    from ..results.store import Store
+
+logger = logging.getLogger(__name__)
+
+#: Columns of the training table, in order.
+DATASET_COLUMNS = ("r_o", "k1", "k2", "score", "rank")
+#: File formats the table can be written to and read from, by suffix.
+FORMATS = (".csv", ".parquet")
+
+
+def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> pd.DataFrame:
+    """The training table of a scored database.
+
+    Args:
+        store: A results database on which ``cbfsweep score`` has been run.
+        k: Number of runs kept per r_o (fewer where fewer runs were good).
+        scenario_hash: The scenario to export; needed only when the database holds several.
+
+    Returns:
+        Columns ``r_o, k1, k2, score, rank``, sorted by r_o then rank.
+
+    Raises:
+        ConfigError: ``k`` < 1, or the database holds several scenarios and none was chosen.
+        StoreError: The database has no scores, or no good run of the chosen scenario.
+    """
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ConfigError(f"top-k must be a positive integer, got {k!r}")
+    scored = store.query("score_count", {}).iloc[0]
+    if int(scored["scored"]) == 0:
+        raise StoreError("the database has no scores; run `cbfsweep score --db PATH` first")
+    if int(scored["stale"]) > 0:
+        logger.warning(
+            "%d runs have no score (added after the last `cbfsweep score`); they are left out",
+            int(scored["stale"]),
+        )
+    frame = ranked_runs(store, rank_max=k, scenario_hash=scenario_hash)
+    hashes = sorted(frame["scenario_hash"].unique())
+    if scenario_hash is None and len(hashes) > 1:
+        raise ConfigError(
+            f"the database holds {len(hashes)} scenarios; choose one with --scenario-hash or "
+            f"--scenario FILE (cbfsweep scenarios --db lists them): {', '.join(hashes)}"
+        )
+    if frame.empty:
+        which = f"scenario {scenario_hash}" if scenario_hash else "the database"
+        raise StoreError(f"{which} has no good scored run to put in the training table")
+    table = frame.loc[:, list(DATASET_COLUMNS)].reset_index(drop=True)
+    table["rank"] = table["rank"].astype(int)
+    return table
+
+
+def write_dataset(table: pd.DataFrame, path: Path | str) -> Path:
+    """Write the training table as CSV or Parquet (by suffix), atomically.
+
+    Raises:
+        ConfigError: The suffix is not ``.csv`` or ``.parquet``, or the file cannot be written.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in FORMATS:
+        raise ConfigError(f"{path}: the training table must end in .csv or .parquet")
+    table = validate_dataset(table, source=str(path))
+    if path.is_dir():
+        raise ConfigError(f"{path}: is a folder; give the training table's file name")
+    tmp = path.with_name(f".{path.name}.tmp")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        if suffix == ".csv":
+            table.to_csv(tmp, index=False)
+        else:
+            table.to_parquet(tmp, index=False)
+        os.replace(tmp, path)
+    except (OSError, ArrowException) as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+        raise ConfigError(f"{path}: cannot write: {reason}") from None
+    return path
+
+
+def read_dataset(path: Path | str) -> pd.DataFrame:
+    """Read and validate a training table written by :func:`write_dataset`.
+
+    Raises:
+        ConfigError: Missing or unreadable file, unknown format, or a table that fails
+            :func:`validate_dataset`.
+    """
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in FORMATS:
+        raise ConfigError(f"{path}: a training table must end in .csv or .parquet")
+    if not path.is_file():
+        raise ConfigError(f"{path}: no such file")
+    try:
+        table = pd.read_csv(path) if suffix == ".csv" else pd.read_parquet(path)
+    except pd.errors.EmptyDataError:
+        raise ConfigError(f"{path}: the training table is empty") from None
+    except Exception as exc:  # pandas/pyarrow raise many types for a corrupt file
+        raise ConfigError(f"{path}: cannot read the training table: {exc}") from None
+    return validate_dataset(table, source=str(path))
+
+
+def validate_dataset(table: pd.DataFrame, source: str = "training table") -> pd.DataFrame:
+    """Check the columns and values of a training table and return its canonical form.
+
+    The canonical form has exactly :data:`DATASET_COLUMNS` as float (``rank``: int) columns,
+    sorted by r_o then rank.
+
+    Raises:
+        ConfigError: Missing columns, no rows, non-numeric or non-finite values,
+            r_o ≤ 0, gains ≤ 0, or a rank below 1.
+    """
+    missing = [c for c in DATASET_COLUMNS if c not in table.columns]
+    if missing:
+        raise ConfigError(
+            f"{source}: missing column(s) {', '.join(missing)}; "
+            f"expected {', '.join(DATASET_COLUMNS)}, found {', '.join(map(str, table.columns))}"
+        )
+    if table.empty:
+        raise ConfigError(f"{source}: the training table has no rows")
+    out = pd.DataFrame(index=range(len(table)))
+    for column in DATASET_COLUMNS:
+        values = pd.to_numeric(table[column].reset_index(drop=True), errors="coerce")
+        array = values.to_numpy(dtype=float, na_value=math.nan)
+        if not np.all(np.isfinite(array)):
+            bad = int((~np.isfinite(array)).sum())
+            raise ConfigError(f"{source}: column {column} has {bad} missing or non-finite value(s)")
+        out[column] = array
+    for column, label in (("r_o", "r_o [m]"), ("k1", "k1"), ("k2", "k2")):
+        if (out[column] <= 0).any():
+            worst = float(out[column].min())
+            raise ConfigError(f"{source}: {label} must be positive, found {worst:g}")
+    if (out["rank"] < 1).any() or not np.all(out["rank"] == np.round(out["rank"])):
+        raise ConfigError(f"{source}: rank must hold integers ≥ 1")
+    out["rank"] = out["rank"].astype(int)
+    return out.sort_values(["r_o", "rank"], kind="stable").reset_index(drop=True)
+
+
+def dataset_sha256(table: pd.DataFrame) -> str:
+    """SHA-256 of the canonical form of a training table (the same for its CSV and Parquet)."""
+    canonical = validate_dataset(table)
+    text = canonical.to_csv(index=False, lineterminator="\n")
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def database_scenario_hash(store: ResultsStore, scenario_hash: str | None = None) -> str:
+    """The scenario of the database's runs: ``scenario_hash`` if given, else the only one.
+
+    Raises:
+        ConfigError: Several scenarios and none chosen, or the chosen one has no runs.
+        StoreError: The database has no runs.
+    """
+    frame = store.query("scenario_hashes", {})
+    hashes = list(frame["scenario_hash"])
+    if not hashes:
+        raise StoreError("the database has no runs")
+    if scenario_hash is not None:
+        if scenario_hash not in hashes:
+            raise ConfigError(
+                f"no runs of scenario {scenario_hash!r}; the database has: {', '.join(hashes)}"
+            )
+        return scenario_hash
+    if len(hashes) > 1:
+        raise ConfigError(
+            f"the database holds {len(hashes)} scenarios; choose one with --scenario-hash or "
+            f"--scenario FILE (cbfsweep scenarios --db lists them): {', '.join(hashes)}"
+        )
+    return str(hashes[0])
+
+
+def scenario_differences(scenario: Scenario, reference: Scenario) -> dict[str, tuple[Any, Any]]:
+    """The fields in which ``scenario`` differs from ``reference``: name -> (its, reference's).
+
+    Values are those of :meth:`Scenario.as_dict` (tuples as lists), in field order.
+    """
+    mine, theirs = scenario.as_dict(), reference.as_dict()
+    return {name: (mine[name], theirs[name]) for name in mine if mine[name] != theirs[name]}
+
+
+def stored_scenarios(store: Store) -> list[tuple[str, Scenario, int]]:
+    """(hash, scenario, run count) of every scenario the database's runs use, most runs first."""
+    frame = store.query("scenario_hashes", {})
+    return [
+        (str(key), store.scenario(str(key)), int(runs))
+        for key, runs in zip(frame["scenario_hash"], frame["runs"], strict=True)
+    ]
+
+
+def resolve_scenario_hash(
+    store: ResultsStore,
+    scenario_hash: str | None = None,
+    scenario_file: Path | str | None = None,
+) -> str:
+    """The scenario a command works on: ``--scenario-hash``, ``--scenario FILE``, or the only one.
+
+    A TOML file is read as :func:`cbfsweep.core.config.load_scenario` reads it and matched to the
+    database by its hash; given both, they must name the same scenario.
+
+    Raises:
+        ConfigError: The two options name different scenarios, a malformed file, a scenario
+            without runs in the database, or several scenarios and none chosen.
+        StoreError: The database has no runs.
+    """
+    if scenario_file is not None:
+        from_file = hash_of_scenario(load_scenario(scenario_file))
+        if scenario_hash is not None and scenario_hash != from_file:
+            raise ConfigError(
+                f"--scenario-hash {scenario_hash} and --scenario {scenario_file} (hash "
+                f"{from_file}) name different scenarios; give one of them"
+            )
+        hashes = list(store.query("scenario_hashes", {})["scenario_hash"])
+        if hashes and from_file not in hashes:
+            raise ConfigError(
+                f"{scenario_file}: the database has no runs of this scenario (hash {from_file}); "
+                f"it has: {', '.join(hashes)} (cbfsweep scenarios --db lists them)"
+            )
+        scenario_hash = from_file
+    return database_scenario_hash(store, scenario_hash)
+
+
+__all__ = [
+    "DATASET_COLUMNS",
+    "FORMATS",
+    "database_scenario_hash",
+    "dataset_sha256",
+    "grid_gain_range",
+    "read_dataset",
+    "resolve_scenario_hash",
+    "scenario_differences",
+    "stored_scenarios",
+    "top_k",
+    "validate_dataset",
+    "write_dataset",
+]

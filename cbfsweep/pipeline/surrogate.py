@@ -1,0 +1,734 @@
+"""The gain-prediction model: r_o [m] → (κ1, κ2), trained on the top-k table (the paper's NN).
+
+Three kinds, all scikit-learn estimators inside one
+``TransformedTargetRegressor(Pipeline(StandardScaler, model), target scaling)``:
+
+- ``mlp``: the paper's network, an ``MLPRegressor`` with tanh hidden units, input r_o, two
+  outputs κ1, κ2 whose targets are scaled to [0, 1] (``MinMaxScaler``); fitted with L-BFGS
+  and an L2 penalty from a seeded initialisation, so the same table and seed give the same
+  model.
+- ``gp``: a ``GaussianProcessRegressor`` (constant × RBF + white noise) on the same scaled
+  targets; it also gives a 95 % predictive interval per gain, mean ± 1.96 σ mapped back through
+  the target scaling (the white-noise term makes it an interval for a top-k run, not only for
+  the mean).
+- ``interp``: the baseline, piecewise-linear interpolation in r_o of the rank-1 (best) gains of
+  each radius, held constant outside the trained range.
+
+With ``target_space="log"`` the targets are log κ before the [0, 1] scaling (the grid is
+roughly logarithmic); the default ``linear`` is the paper's scaling.
+
+A model file (suffix ``.skops``) is a :mod:`skops.io` archive of a dict ``{"format",
+"format_version", "estimator", "metadata"}`` with the metadata as a JSON string. skops stores
+the estimator's parameters as ``.npy`` arrays plus a JSON schema of the objects, and on loading
+it builds only types it is told to trust: the ones skops itself trusts (scikit-learn estimators,
+numpy) and :data:`TRUSTED_TYPES`. A file naming any other type is refused before anything is
+built, so a shared model file cannot run code. A pickle (the joblib files of format version 1)
+can run code while it is read, so it is refused without being unpickled.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.metadata
+import json
+import logging
+import math
+import platform
+import warnings
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, replace
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+import pandas as pd
+import skops.io as sio
+from sklearn.base import BaseEstimator, RegressorMixin
+from sklearn.compose import TransformedTargetRegressor
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
+from sklearn.neural_network import MLPRegressor
+from sklearn.pipeline import Pipeline
+from sklearn.preprocessing import FunctionTransformer, MinMaxScaler, StandardScaler
+
+from .. import __version__
+from ..core.config import Scenario, scenario_from_dict, scenario_hash
+from ..exceptions import ConfigError, ModelError
+from .dataset import dataset_sha256, scenario_differences, validate_dataset
+
+logger = logging.getLogger(__name__)
+
+Array = npt.NDArray[np.float64]
+
+MODEL_KINDS = ("mlp", "gp", "interp")
+TARGET_SPACES = ("linear", "log")
+FEATURES = ("r_o",)
+TARGETS = ("k1", "k2")
+#: κ range of the paper grid [1, 100]: predictions are clipped to it when no other is given.
+PAPER_GAIN_RANGE = (1.0, 100.0)
+#: Hidden layers of the MLP (our choice; two small tanh layers suffice for a 1-D input).
+MLP_HIDDEN = (10, 10)
+#: L2 penalty of the MLP. Chosen among 1e-3, 0.1 and 1 by simulated leave-one-radius-out CV on
+#: the paper sweep: the top-5 table mixes two clusters of gains per radius, and the weaker
+#: penalties fit wiggles between them whose gains collide at a held-out radius (docs/scoring.md).
+MLP_ALPHA = 1.0
+#: z of the two-sided 95 % interval of a normal distribution.
+Z95 = 1.959963984540054
+
+MODEL_FORMAT = "cbfsweep-gain-model"
+#: 1: a joblib pickle (refused, it can run code); 2: a skops archive.
+MODEL_FORMAT_VERSION = 2
+#: Suffix of a model file.
+MODEL_SUFFIX = ".skops"
+#: Types a model file may hold beyond those skops trusts by default: the GP kernel and the
+#: interpolation baseline. Any other type in a file is refused before the file is loaded.
+TRUSTED_TYPES = (
+    "cbfsweep.pipeline.surrogate.BestGainInterpolator",
+    "sklearn.gaussian_process.kernels.ConstantKernel",
+    "sklearn.gaussian_process.kernels.Product",
+    "sklearn.gaussian_process.kernels.RBF",
+    "sklearn.gaussian_process.kernels.Sum",
+    "sklearn.gaussian_process.kernels.WhiteKernel",
+)
+#: First bytes of a zip archive (a skops file is one).
+_ZIP_MAGIC = b"PK\x03\x04"
+#: First bytes of a pickle (protocol ≥ 2) and of joblib's compressed pickles.
+_PICKLE_MAGICS = (b"\x80", b"\x78", b"\x1f\x8b", b"BZh", b"\xfd7zXZ", b"]\x00\x00", b'\x04"M\x18')
+_PICKLE_SUFFIXES = (".joblib", ".pkl", ".pickle")
+
+
+class BestGainInterpolator(RegressorMixin, BaseEstimator):
+    """Piecewise-linear interpolation of y over a single feature, constant outside its range.
+
+    Rows with the same feature value are averaged. Fit it on the rank-1 rows only to get
+    "the best gains of the nearest radii".
+    """
+
+    def fit(self, X: Array, y: Array) -> BestGainInterpolator:
+        x = np.asarray(X, dtype=float).reshape(len(X), -1)[:, 0]
+        targets = np.asarray(y, dtype=float).reshape(len(x), -1)
+        knots = np.unique(x)
+        self.x_ = knots
+        self.y_ = np.stack([targets[x == knot].mean(axis=0) for knot in knots])
+        self.n_features_in_ = 1
+        return self
+
+    def predict(self, X: Array) -> Array:
+        x = np.asarray(X, dtype=float).reshape(len(X), -1)[:, 0]
+        columns = [np.interp(x, self.x_, self.y_[:, j]) for j in range(self.y_.shape[1])]
+        return np.stack(columns, axis=1)
+
+
+@dataclass(frozen=True)
+class ModelMetadata:
+    """What a model file says about itself.
+
+    Attributes:
+        kind: ``mlp``, ``gp`` or ``interp``.
+        seed: Seed of the fit.
+        target_space: ``linear`` or ``log`` (targets before the [0, 1] scaling).
+        features: Input names, ``("r_o",)``.
+        targets: Output names, ``("k1", "k2")``.
+        dataset_sha256: SHA-256 of the canonical training table (:func:`dataset_sha256`).
+        dataset_rows: Rows of the training table.
+        r_o_values: Distinct radii of the training table [m].
+        gain_range: (κ_min, κ_max) of the sweep grid; predictions are clipped to it.
+        versions: Package versions at training time.
+        created_at: UTC time stamp (ISO 8601).
+        dataset_path: Where the training table was read from, if known.
+        scenario_hash: Hash of the scenario the training runs were simulated with ("" when
+            the model was trained without one: ``train`` without ``--db`` or ``--scenario``).
+        scenario: That scenario, every field (:meth:`Scenario.as_dict`), or None.
+        cv: Leave-one-radius-out summary (:func:`cv_summary`: ``mae_k1, mae_k2, rmse_k1,
+            rmse_k2, log_err``, ``coverage`` for ``gp``; with ``train --simulate-cv`` also
+            ``good_folds`` and ``score_vs_grid``), or None when not cross-validated (fewer
+            than three radii).
+        cv_folds: One record per held-out radius (:func:`leave_one_radius_out`), or None.
+        cv_simulated: One record per simulated fold (``cbfsweep.pipeline.validate.simulated_cv``),
+        or
+            None without ``--simulate-cv``.
+    """
+
+    kind: str
+    seed: int
+    target_space: str
+    features: tuple[str, ...]
+    targets: tuple[str, ...]
+    dataset_sha256: str
+    dataset_rows: int
+    r_o_values: tuple[float, ...]
+    gain_range: tuple[float, float]
+    versions: dict[str, str] = field(default_factory=dict)
+    created_at: str = ""
+    dataset_path: str = ""
+    scenario_hash: str = ""
+    scenario: dict[str, Any] | None = None
+    cv: dict[str, float] | None = None
+    cv_folds: list[dict[str, Any]] | None = None
+    cv_simulated: list[dict[str, Any]] | None = None
+
+    def __post_init__(self) -> None:
+        if self.kind not in MODEL_KINDS:
+            raise ModelError(
+                f"model kind must be one of {', '.join(MODEL_KINDS)}, got {self.kind!r}"
+            )
+        if self.target_space not in TARGET_SPACES:
+            raise ModelError(
+                f"target space must be one of {', '.join(TARGET_SPACES)}, got {self.target_space!r}"
+            )
+        if not self.r_o_values:
+            raise ModelError("a model must have been trained on at least one radius")
+        lo, hi = self.gain_range
+        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+            raise ModelError(f"gain range must satisfy 0 < min ≤ max, got {self.gain_range}")
+        if self.scenario is not None:
+            try:
+                trained = scenario_from_dict(dict(self.scenario), source="the model's scenario")
+            except (ConfigError, TypeError, ValueError) as exc:
+                raise ModelError(str(exc)) from None
+            if scenario_hash(trained) != self.scenario_hash:
+                raise ModelError(
+                    f"the model's scenario has hash {scenario_hash(trained)}, "
+                    f"not the {self.scenario_hash!r} it records"
+                )
+
+    @property
+    def trained_scenario(self) -> Scenario | None:
+        """The scenario of the training runs, or None when the model does not record one."""
+        if self.scenario is None:
+            return None
+        return scenario_from_dict(dict(self.scenario), source="the model's scenario")
+
+    @property
+    def r_o_range(self) -> tuple[float, float]:
+        """(min, max) of the trained radii [m]."""
+        return min(self.r_o_values), max(self.r_o_values)
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict (tuples become lists), with ``r_o_range``."""
+        out = asdict(self)
+        for key in ("features", "targets", "r_o_values", "gain_range"):
+            out[key] = list(out[key])
+        out["r_o_range"] = list(self.r_o_range)
+        return out
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> ModelMetadata:
+        """Inverse of :meth:`as_dict`."""
+        values = {k: v for k, v in values.items() if k != "r_o_range"}
+        try:
+            return cls(
+                **{
+                    **values,
+                    "features": tuple(values["features"]),
+                    "targets": tuple(values["targets"]),
+                    "r_o_values": tuple(float(r) for r in values["r_o_values"]),
+                    "gain_range": (float(values["gain_range"][0]), float(values["gain_range"][1])),
+                }
+            )
+        except (KeyError, TypeError, IndexError, ValueError) as exc:
+            raise ModelError(f"the model's metadata is incomplete or malformed: {exc}") from None
+
+
+@dataclass(frozen=True)
+class GainPrediction:
+    """The gains a model proposes for one radius.
+
+    Attributes:
+        r_o: Obstacle radius [m].
+        k1: κ1 [1/s²] after clipping to the grid's gain range.
+        k2: κ2 [1/s] after clipping.
+        raw_k1: κ1 as the model predicted it (may be outside the range, or ±inf).
+        raw_k2: κ2 as predicted.
+        k1_interval: 95 % predictive interval of κ1 (``gp`` only), clipped to the gain range.
+        k2_interval: Same for κ2.
+        clipped: Names of the gains that were clipped (``k1``, ``k2``).
+        extrapolated: r_o is outside the trained range.
+    """
+
+    r_o: float
+    k1: float
+    k2: float
+    raw_k1: float
+    raw_k2: float
+    k1_interval: tuple[float, float] | None
+    k2_interval: tuple[float, float] | None
+    clipped: tuple[str, ...]
+    extrapolated: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain JSON-able dict."""
+        out = asdict(self)
+        out["clipped"] = list(self.clipped)
+        for key in ("k1_interval", "k2_interval"):
+            if out[key] is not None:
+                out[key] = list(out[key])
+        return out
+
+
+def _target_transformer(target_space: str) -> Pipeline:
+    steps: list[tuple[str, Any]] = []
+    if target_space == "log":
+        steps.append(("log", FunctionTransformer(np.log, np.exp, check_inverse=False)))
+    steps.append(("unit", MinMaxScaler(feature_range=(0.0, 1.0))))
+    return Pipeline(steps)
+
+
+def build_estimator(kind: str, seed: int = 0, target_space: str = "linear") -> Any:
+    """An unfitted estimator of the given kind (see the module docstring)."""
+    if kind not in MODEL_KINDS:
+        raise ConfigError(f"model must be one of {', '.join(MODEL_KINDS)}, got {kind!r}")
+    if target_space not in TARGET_SPACES:
+        raise ConfigError(
+            f"target space must be one of {', '.join(TARGET_SPACES)}, got {target_space!r}"
+        )
+    model: Any
+    if kind == "mlp":
+        model = MLPRegressor(
+            hidden_layer_sizes=MLP_HIDDEN,
+            activation="tanh",
+            solver="lbfgs",
+            alpha=MLP_ALPHA,
+            max_iter=5000,
+            random_state=seed,
+        )
+    elif kind == "gp":
+        kernel = ConstantKernel(0.1, (1e-3, 1e2)) * RBF(1.0, (5e-2, 1e2)) + WhiteKernel(
+            1e-2, (1e-6, 1.0)
+        )
+        model = GaussianProcessRegressor(
+            kernel=kernel, normalize_y=True, n_restarts_optimizer=4, random_state=seed
+        )
+    else:
+        model = BestGainInterpolator()
+    return TransformedTargetRegressor(
+        regressor=Pipeline([("scale", StandardScaler()), ("model", model)]),
+        transformer=_target_transformer(target_space),
+        check_inverse=False,
+    )
+
+
+def training_rows(table: pd.DataFrame, kind: str) -> tuple[Array, Array]:
+    """(X, y) a model of ``kind`` is fitted on: every row, or the rank-1 rows for ``interp``."""
+    if kind == "interp":
+        table = table[table["rank"] == table.groupby("r_o")["rank"].transform("min")]
+    X = table[list(FEATURES)].to_numpy(float)
+    y = table[list(TARGETS)].to_numpy(float)
+    return X, y
+
+
+def _fit(estimator: Any, X: Array, y: Array) -> Any:
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", ConvergenceWarning)
+        estimator.fit(X, y)
+    for warning in caught:
+        if issubclass(warning.category, ConvergenceWarning):
+            logger.debug("fit: %s", warning.message)
+    return estimator
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a model file depends on."""
+    out = {"python": platform.python_version(), "cbfsweep": __version__}
+    for name in ("numpy", "scipy", "scikit-learn", "pandas", "joblib", "skops"):
+        try:
+            out[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            out[name] = "missing"
+    return out
+
+
+def _plain_records(frame: pd.DataFrame | None) -> list[dict[str, Any]] | None:
+    """Rows of a frame as dicts of plain Python values (JSON-able), or None."""
+    if frame is None:
+        return None
+    return [
+        {str(k): (v.item() if hasattr(v, "item") else v) for k, v in row.items()}
+        for row in frame.to_dict(orient="records")
+    ]
+
+
+class GainModel:
+    """A fitted gain-prediction model and its metadata.
+
+    Args:
+        estimator: A fitted estimator from :func:`build_estimator`.
+        metadata: What it was trained on.
+    """
+
+    def __init__(self, estimator: Any, metadata: ModelMetadata) -> None:
+        self.estimator = estimator
+        self.metadata = metadata
+
+    @property
+    def kind(self) -> str:
+        """``mlp``, ``gp`` or ``interp``."""
+        return self.metadata.kind
+
+    def with_cv(
+        self,
+        summary: dict[str, float] | None,
+        folds: pd.DataFrame | None,
+        simulated: pd.DataFrame | None = None,
+    ) -> GainModel:
+        """The same model whose metadata also carries its cross-validation figures."""
+        metadata = replace(
+            self.metadata,
+            cv=None if summary is None else dict(summary),
+            cv_folds=_plain_records(folds),
+            cv_simulated=_plain_records(simulated),
+        )
+        return GainModel(self.estimator, metadata)
+
+    def scenario_for(self, given: Scenario | None = None, source: str = "--scenario") -> Scenario:
+        """The scenario to run the model's gains in: its own, unless ``given`` (the same).
+
+        The model learned only r_o, which is not a scenario field: it is valid only for the
+        obstacle placement, path, robot and controller it was trained with, so a ``given``
+        scenario that differs from the recorded one in any field is refused. A model that
+        records no scenario runs in ``given``, or the default scenario with a warning.
+
+        Raises:
+            ConfigError: ``given`` differs from the model's scenario; the message names the
+                fields.
+        """
+        trained = self.metadata.trained_scenario
+        if trained is None:
+            if given is None:
+                logger.warning(
+                    "the model records no scenario (it was trained without --db or --scenario): "
+                    "assuming the default scenario"
+                )
+                return Scenario()
+            return given
+        if given is None:
+            return trained
+        learned = set(FEATURES)
+        differences = {
+            name: values
+            for name, values in scenario_differences(given, trained).items()
+            if name not in learned
+        }
+        if differences:
+            fields = ", ".join(
+                f"{name} ({mine!r}, trained with {theirs!r})"
+                for name, (mine, theirs) in differences.items()
+            )
+            raise ConfigError(
+                f"{source} differs from the scenario the model was trained on "
+                f"({self.metadata.scenario_hash}) in fields it did not learn: {fields}; "
+                "the model is valid only for its own scenario (omit the option to use it)"
+            )
+        return given
+
+    def predict_raw(self, r_o: Array) -> tuple[Array, Array | None, Array | None]:
+        """Unclipped predictions at radii r_o [m], shape (n,) -> (n, 2) each.
+
+        Returns:
+            (mean, lower, upper): κ1, κ2 per radius; the 95 % bounds for ``gp``, else None.
+        """
+        X = np.asarray(r_o, dtype=float).reshape(-1, 1)
+        with np.errstate(all="ignore"):
+            mean = np.asarray(self.estimator.predict(X), dtype=float).reshape(len(X), 2)
+            if self.kind != "gp":
+                return mean, None, None
+            mean_s, std_s = self.estimator.regressor_.predict(X, return_std=True)
+            mean_s = np.asarray(mean_s, dtype=float).reshape(len(X), 2)
+            std_s = np.asarray(std_s, dtype=float).reshape(len(X), 2)
+            transformer = self.estimator.transformer_
+            lower = transformer.inverse_transform(mean_s - Z95 * std_s)
+            upper = transformer.inverse_transform(mean_s + Z95 * std_s)
+        return mean, np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
+
+    def predict(self, r_o: float) -> GainPrediction:
+        """Gains for one radius, clipped to the grid's range; warns when extrapolating.
+
+        Raises:
+            ConfigError: r_o is not a positive finite number.
+            ModelError: The model predicts NaN (it cannot answer).
+        """
+        if isinstance(r_o, bool) or not isinstance(r_o, (int, float)) or not math.isfinite(r_o):
+            raise ConfigError(f"r_o [m] must be a finite number, got {r_o!r}")
+        if r_o <= 0:
+            raise ConfigError(f"r_o [m] must be positive, got {r_o!r}")
+        r_o = float(r_o)
+        mean, lower, upper = self.predict_raw(np.array([r_o]))
+        raw = mean[0]
+        if np.isnan(raw).any():
+            raise ModelError(f"the {self.kind} model predicts NaN gains at r_o = {r_o:g} m")
+        lo, hi = self.metadata.gain_range
+        gains = np.clip(raw, lo, hi)
+        clipped = tuple(name for name, a, b in zip(TARGETS, raw, gains, strict=True) if a != b)
+        if clipped:
+            logger.warning(
+                "predicted %s clipped to the grid's gain range [%g, %g]",
+                ", ".join(f"{n} = {v:g}" for n, v in zip(TARGETS, raw, strict=True)),
+                lo,
+                hi,
+            )
+        r_min, r_max = self.metadata.r_o_range
+        extrapolated = not (r_min <= r_o <= r_max)
+        if extrapolated:
+            logger.warning(
+                "r_o = %g m is outside the trained range [%g, %g] m: the prediction is an "
+                "extrapolation",
+                r_o,
+                r_min,
+                r_max,
+            )
+        intervals: list[tuple[float, float] | None] = [None, None]
+        if lower is not None and upper is not None:
+            for j in range(2):
+                a, b = sorted((float(lower[0, j]), float(upper[0, j])))
+                intervals[j] = (float(np.clip(a, lo, hi)), float(np.clip(b, lo, hi)))
+        return GainPrediction(
+            r_o=r_o,
+            k1=float(gains[0]),
+            k2=float(gains[1]),
+            raw_k1=float(raw[0]),
+            raw_k2=float(raw[1]),
+            k1_interval=intervals[0],
+            k2_interval=intervals[1],
+            clipped=clipped,
+            extrapolated=extrapolated,
+        )
+
+    def save(self, path: Path | str) -> Path:
+        """Write the model and its metadata as a skops archive (atomically).
+
+        Raises:
+            ModelError: The file cannot be written.
+        """
+        path = Path(path)
+        if not path.name or path.is_dir():
+            raise ModelError(f"{path}: is a folder; give the model file's name")
+        payload = {
+            "format": MODEL_FORMAT,
+            "format_version": MODEL_FORMAT_VERSION,
+            "estimator": self.estimator,
+            "metadata": json.dumps(self.metadata.as_dict(), allow_nan=True),
+        }
+        tmp = path.with_name(f".{path.name}.tmp")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            sio.dump(payload, tmp)
+            tmp.replace(path)
+        except OSError as exc:
+            with contextlib.suppress(OSError):
+                tmp.unlink(missing_ok=True)
+            raise ModelError(f"{path}: cannot write the model: {exc.strerror or exc}") from None
+        return path
+
+    @classmethod
+    def load(cls, path: Path | str) -> GainModel:
+        """Read a model file written by :meth:`save`, building only trusted types.
+
+        Raises:
+            ModelError: Missing file, a pickle, a file naming an untrusted type, not a
+                cbfsweep gain model, corrupt, or another format version.
+        """
+        path = Path(path)
+        if not path.is_file():
+            raise ModelError(f"{path}: no such model file")
+        try:
+            with path.open("rb") as stream:
+                head = stream.read(len(_ZIP_MAGIC))
+        except OSError as exc:
+            raise ModelError(f"{path}: cannot read the model: {exc.strerror or exc}") from None
+        if head != _ZIP_MAGIC:
+            if head.startswith(_PICKLE_MAGICS) or path.suffix.lower() in _PICKLE_SUFFIXES:
+                raise ModelError(
+                    f"{path}: pickle model files are not loaded because they can run code; "
+                    "retrain with cbfsweep train"
+                )
+            raise ModelError(f"{path}: not a readable cbfsweep gain model (not a skops file)")
+        try:
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always")
+                untrusted = sio.get_untrusted_types(file=path)
+                refused = sorted(set(untrusted) - set(TRUSTED_TYPES))
+                if refused:
+                    raise ModelError(
+                        f"{path}: the model file holds types that are not trusted, so it is not "
+                        f"loaded: {', '.join(refused)}"
+                    )
+                payload = sio.load(path, trusted=list(untrusted))
+        except ModelError:
+            raise
+        except Exception as exc:  # a corrupt or foreign archive raises anything
+            raise ModelError(
+                f"{path}: not a readable cbfsweep gain model ({type(exc).__name__}: {exc})"
+            ) from None
+        if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
+            raise ModelError(f"{path}: not a cbfsweep gain model (no '{MODEL_FORMAT}' header)")
+        if payload.get("format_version") != MODEL_FORMAT_VERSION:
+            raise ModelError(
+                f"{path}: model format version {payload.get('format_version')!r}, "
+                f"this cbfsweep reads version {MODEL_FORMAT_VERSION}"
+            )
+        try:
+            values = json.loads(payload.get("metadata") or "{}")
+        except (TypeError, ValueError) as exc:
+            raise ModelError(f"{path}: the model's metadata is not JSON: {exc}") from None
+        if not isinstance(values, dict):
+            raise ModelError(f"{path}: the model's metadata is not a JSON object")
+        metadata = ModelMetadata.from_dict(values)
+        for warning in caught:
+            logger.warning("%s: %s", path, warning.message)
+        estimator = payload.get("estimator")
+        if not hasattr(estimator, "predict"):
+            raise ModelError(f"{path}: the model file holds no estimator")
+        return cls(estimator, metadata)
+
+
+def fit_model(
+    table: pd.DataFrame,
+    kind: str = "mlp",
+    seed: int = 0,
+    target_space: str = "linear",
+    gain_range: tuple[float, float] = PAPER_GAIN_RANGE,
+    dataset_path: str = "",
+    scenario: Scenario | None = None,
+) -> GainModel:
+    """Fit a model of ``kind`` on a training table (columns r_o, k1, k2, score, rank).
+
+    ``scenario`` is the scenario the table's runs were simulated with; the model records it,
+    and is valid only for it (:meth:`GainModel.scenario_for`).
+
+    Raises:
+        ConfigError: Invalid table, kind or target space; fewer than two radii for
+            ``mlp``/``gp``.
+    """
+    table = validate_dataset(table)
+    radii = tuple(float(r) for r in np.unique(table["r_o"].to_numpy(float)))
+    if kind != "interp" and len(radii) < 2:
+        raise ConfigError(f"a {kind} model needs at least two radii, the table has {len(radii)}")
+    estimator = build_estimator(kind, seed, target_space)
+    X, y = training_rows(table, kind)
+    _fit(estimator, X, y)
+    metadata = ModelMetadata(
+        kind=kind,
+        seed=int(seed),
+        target_space=target_space,
+        features=FEATURES,
+        targets=TARGETS,
+        dataset_sha256=dataset_sha256(table),
+        dataset_rows=len(table),
+        r_o_values=radii,
+        gain_range=(float(gain_range[0]), float(gain_range[1])),
+        versions=package_versions(),
+        created_at=datetime.now(UTC).isoformat(timespec="seconds"),
+        dataset_path=dataset_path,
+        scenario_hash=scenario_hash(scenario) if scenario is not None else "",
+        scenario=scenario.as_dict() if scenario is not None else None,
+    )
+    return GainModel(estimator, metadata)
+
+
+def leave_one_radius_out(
+    table: pd.DataFrame,
+    kind: str = "mlp",
+    seed: int = 0,
+    target_space: str = "linear",
+) -> pd.DataFrame:
+    """Leave-one-radius-out cross-validation: refit without each radius, predict it.
+
+    Returns:
+        One row per held-out radius: ``r_o``, the prediction ``k1, k2`` (unclipped), the held-out
+        best gains ``best_k1, best_k2`` (rank 1), ``abs_err_k1/k2`` against them, ``rmse_k1/k2``
+        against every held-out top-k row, ``log_err`` = mean |log(pred/best)| over both gains,
+        and for ``gp`` whether the 95 % interval covers the best gains (``covered``).
+    """
+    table = validate_dataset(table)
+    radii = np.unique(table["r_o"].to_numpy(float))
+    if len(radii) < 3:
+        raise ConfigError(
+            f"cross-validation needs at least three radii, the table has {len(radii)}"
+        )
+    rows = []
+    for r_o in radii:
+        train = table[table["r_o"] != r_o]
+        test = table[table["r_o"] == r_o]
+        model = fit_model(train, kind, seed, target_space)
+        mean, lower, upper = model.predict_raw(np.array([r_o]))
+        pred = mean[0]
+        best = test.loc[test["rank"].idxmin(), list(TARGETS)].to_numpy(float)
+        held = test[list(TARGETS)].to_numpy(float)
+        with np.errstate(all="ignore"):
+            log_err = float(np.mean(np.abs(np.log(np.where(pred > 0, pred, np.nan) / best))))
+        row: dict[str, Any] = {
+            "r_o": float(r_o),
+            "k1": float(pred[0]),
+            "k2": float(pred[1]),
+            "best_k1": float(best[0]),
+            "best_k2": float(best[1]),
+            "abs_err_k1": float(abs(pred[0] - best[0])),
+            "abs_err_k2": float(abs(pred[1] - best[1])),
+            "rmse_k1": float(np.sqrt(np.mean((held[:, 0] - pred[0]) ** 2))),
+            "rmse_k2": float(np.sqrt(np.mean((held[:, 1] - pred[1]) ** 2))),
+            "log_err": log_err,
+        }
+        if lower is not None and upper is not None:
+            row["covered"] = bool(np.all((lower[0] <= best) & (best <= upper[0])))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def cv_summary(folds: pd.DataFrame) -> dict[str, float]:
+    """Mean absolute error against the best gains, mean RMSE and mean log error of the folds."""
+    out = {
+        "mae_k1": float(folds["abs_err_k1"].mean()),
+        "mae_k2": float(folds["abs_err_k2"].mean()),
+        "rmse_k1": float(folds["rmse_k1"].mean()),
+        "rmse_k2": float(folds["rmse_k2"].mean()),
+        "log_err": float(folds["log_err"].mean()),
+    }
+    if "covered" in folds:
+        out["coverage"] = float(folds["covered"].mean())
+    return out
+
+
+def parse_radii(text: str | Sequence[float]) -> tuple[float, ...]:
+    """Radii from ``"0.12,0.35"`` or a sequence; every one positive and finite [m].
+
+    Raises:
+        ConfigError: Empty, non-numeric, non-finite or non-positive entries.
+    """
+    items: list[Any] = (
+        [part.strip() for part in text.split(",") if part.strip()]
+        if isinstance(text, str)
+        else list(text)
+    )
+    if not items:
+        raise ConfigError("give at least one radius, e.g. --radii 0.12,0.35")
+    radii = []
+    for item in items:
+        try:
+            value = float(item)
+        except (TypeError, ValueError):
+            raise ConfigError(f"radius {item!r} is not a number") from None
+        if not math.isfinite(value) or value <= 0:
+            raise ConfigError(f"radii [m] must be positive and finite, got {item!r}")
+        radii.append(value)
+    return tuple(radii)
+
+
+__all__ = [
+    "MODEL_KINDS",
+    "MODEL_SUFFIX",
+    "PAPER_GAIN_RANGE",
+    "TARGET_SPACES",
+    "TRUSTED_TYPES",
+    "BestGainInterpolator",
+    "GainModel",
+    "GainPrediction",
+    "ModelMetadata",
+    "build_estimator",
+    "cv_summary",
+    "fit_model",
+    "leave_one_radius_out",
+    "parse_radii",
+]

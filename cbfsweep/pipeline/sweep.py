@@ -1,0 +1,772 @@
+"""Grids -> runs: simulate what the store lacks in joblib workers and store it as it arrives.
+
+Preparation happens once: :func:`plan_runs` checks the solver, the robot, the radii and the
+jobs/backend and computes the run ids, giving an immutable :class:`RunPlan`. :func:`execute`,
+the engine every strategy shares (the grid sweep, the searches, validate), then looks up the
+run ids already stored, starts (or resumes) the ``sweeps`` row, simulates the rest (one
+simulation per joblib task; each worker process builds one
+:class:`~cbfsweep.core.simulate.Simulator` per scenario and solver and reuses it), and the parent
+process — the only writer — stores the results in batches, one transaction each, as they
+arrive. Every run is deterministic, so the rows never depend on ``jobs``, the backend or the
+completion order; an interrupted call is finished by calling it again. :func:`sweep_grid` is
+the bookkeeping of one grid sweep ("nothing to do"); :func:`evaluate` and :func:`run_sweep`
+are plan-and-execute for callers without a plan. See ``docs/results.md``."""
+
+from __future__ import annotations
+
+import importlib.metadata
+import json
+import logging
+import os
+import platform
+import subprocess
+import threading
+import time
+import traceback
+from collections import Counter
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from joblib import Parallel, delayed, parallel_config
+
+from ..core.cbf import AUTO, resolve_solver
+from ..core.config import RunSpec, Scenario, run_id, scenario_hash
+from ..core.simulate import TRAJECTORY_COLUMNS, Simulator
+from ..exceptions import ConfigError
+from ..results.store import STATUSES, RunRecord, Store
+from .grids import Grid
+
+logger = logging.getLogger(__name__)
+
+BACKENDS = ("loky", "dask")
+#: Joints of the arms whose runs the store can hold (its trajectory columns).
+STORED_JOINTS = len([c for c in TRAJECTORY_COLUMNS if c.startswith("q_")])
+#: Packages whose versions each sweep records.
+RECORDED_PACKAGES = (
+    "cbfsweep",
+    "pin",
+    "numpy",
+    "scipy",
+    "qpsolvers",
+    "clarabel",
+    "daqp",
+    "pandas",
+    "pyarrow",
+    "joblib",
+    "dask",
+    "distributed",
+)
+
+
+@dataclass(frozen=True)
+class SweepProgress:
+    """Where an :func:`evaluate` call is, passed to its ``progress`` callback.
+
+    Attributes:
+        total: Distinct runs asked for.
+        reused: Of those, already stored when the call started (not simulated again).
+        to_run: Runs to simulate in this call (total − reused).
+        simulated: Runs simulated and handed to the store so far in this call.
+        counts: Runs per status so far, reused ones included (keys: :data:`STATUSES`).
+    """
+
+    total: int
+    reused: int
+    to_run: int
+    simulated: int
+    counts: dict[str, int] = field(default_factory=dict)
+
+    @property
+    def good(self) -> int:
+        return self.counts.get("good", 0)
+
+    @property
+    def collided(self) -> int:
+        return self.counts.get("collided", 0)
+
+    @property
+    def stalled(self) -> int:
+        return self.counts.get("stalled", 0)
+
+    @property
+    def failed(self) -> int:
+        """Runs that raised or diverged."""
+        return self.counts.get("failed", 0) + self.counts.get("diverged", 0)
+
+
+ProgressCallback = Callable[[SweepProgress], None]
+
+
+@dataclass(frozen=True)
+class SweepSummary:
+    """What :func:`run_sweep` did.
+
+    Attributes:
+        sweep_id: The ``sweeps`` row (the finished one when there was nothing to do).
+        grid: Grid name.
+        total: Distinct runs of the grid.
+        reused: Runs already stored before this call.
+        simulated: Runs simulated by this call.
+        counts: Runs of the grid per status.
+        wall_time_s: Duration of the call [s].
+        nothing_to_do: Every run was stored and the same sweep had finished before.
+    """
+
+    sweep_id: int
+    grid: str
+    total: int
+    reused: int
+    simulated: int
+    counts: dict[str, int]
+    wall_time_s: float
+    nothing_to_do: bool
+
+    def as_dict(self) -> dict[str, Any]:
+        return {
+            "sweep_id": self.sweep_id,
+            "grid": self.grid,
+            "total": self.total,
+            "reused": self.reused,
+            "simulated": self.simulated,
+            **{status: self.counts.get(status, 0) for status in STATUSES},
+            "wall_time_s": self.wall_time_s,
+            "runs_per_s": (
+                self.simulated / self.wall_time_s
+                if self.simulated and self.wall_time_s > 0
+                else None
+            ),
+            "nothing_to_do": self.nothing_to_do,
+        }
+
+
+# -- in the worker -----------------------------------------------------------------------
+
+_local = threading.local()
+
+
+def worker_simulator(scenario: Scenario, solver: str) -> Simulator:
+    """This thread's simulator of (scenario, solver), built on first use and then reused.
+
+    The one worker-side cache of the package (the sweep and :mod:`cbfsweep.pipeline.validate` use
+    it):
+    the robot is built once per worker, which also runs on one BLAS/OpenMP thread.
+    """
+    cache: dict[tuple[Scenario, str], Simulator] | None = getattr(_local, "simulators", None)
+    if cache is None:
+        cache = _local.simulators = {}
+        _limit_threads()
+    key = (scenario, solver)
+    if key not in cache:
+        if len(cache) >= 4:
+            cache.pop(next(iter(cache)))
+        cache[key] = Simulator(scenario, solver)
+    return cache[key]
+
+
+def _limit_threads() -> None:
+    """One BLAS/OpenMP thread per worker (loky sets OMP_NUM_THREADS=1 already; Dask does not)."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:  # pragma: no cover - scikit-learn depends on it
+        return
+    threadpool_limits(1)
+
+
+def _error_text(exc: BaseException) -> str:
+    frames = traceback.extract_tb(exc.__traceback__)
+    where = f" (at {Path(frames[-1].filename).name}:{frames[-1].lineno})" if frames else ""
+    return f"{type(exc).__name__}: {exc}{where}"
+
+
+_watched_parent: int | None = None
+
+
+def watch_parent(parent_pid: int) -> None:
+    """In a local worker process: exit soon after ``parent_pid`` (the sweep) dies.
+
+    A ``kill -9`` of the sweep gives its loky workers no chance to be told; without this they
+    (about 240 MB each) and loky's resource tracker lived on for minutes. A daemon thread
+    polls the parent pid every 0.5 s and ends the worker with ``os._exit`` once the worker
+    has been re-parented. Does nothing in the parent itself or when already watching.
+    """
+    global _watched_parent
+    if _watched_parent == parent_pid or os.getpid() == parent_pid:
+        return
+    _watched_parent = parent_pid
+
+    def watch() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(0.5)
+        os._exit(3)
+
+    threading.Thread(target=watch, name="cbfsweep-parent-watch", daemon=True).start()
+
+
+def simulate_one(
+    scenario: Scenario,
+    solver: str,
+    spec: RunSpec,
+    expected_id: str,
+    key: str,
+    parent_pid: int | None = None,
+) -> RunRecord:
+    """One task: simulate ``spec``; a run that raises becomes a ``failed`` record.
+
+    ``parent_pid``: the sweep's process, when this runs in a local worker process
+    (:func:`watch_parent`); None elsewhere (in the sweep's own process, or on Dask).
+    """
+    if parent_pid is not None:
+        watch_parent(parent_pid)
+    try:
+        result = worker_simulator(scenario, solver).run(spec)
+    except Exception as exc:
+        return RunRecord.failed(expected_id, key, solver, spec, _error_text(exc))
+    if result.run_id != expected_id:
+        return RunRecord.failed(
+            expected_id, key, solver, spec, f"run id mismatch: simulated {result.run_id}"
+        )
+    return RunRecord.from_result(result, key)
+
+
+# -- in the parent -----------------------------------------------------------------------
+
+
+def check_specs(scenario: Scenario, solver: str, specs: Sequence[RunSpec]) -> str:
+    """Refuse an unknown solver or a radius whose obstacle contains the start pose.
+
+    Also refuses a robot whose joint count the store's trajectory columns cannot hold.
+    Returns the resolved solver name. Nothing is simulated or written.
+    """
+    resolved = resolve_solver(solver, effort_limits=scenario.torque_limits)
+    simulator = worker_simulator(scenario, resolved)
+    if simulator.robot.nv != STORED_JOINTS:
+        raise ConfigError(
+            f"the results database stores {STORED_JOINTS}-joint arms; {scenario.urdf or 'the UR10'}"
+            f" has {simulator.robot.nv} joints (simulate it with `cbfsweep simulate`)"
+        )
+    for r_o in sorted({spec.r_o for spec in specs}):
+        simulator.check(RunSpec(r_o, 1.0, 1.0))
+    return resolved
+
+
+def provenance() -> tuple[dict[str, str], str | None, dict[str, Any]]:
+    """(package versions, git revision or None, machine) recorded with every sweep."""
+    packages = {"python": platform.python_version()}
+    for name in RECORDED_PACKAGES:
+        try:
+            packages[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+    machine = {
+        "hostname": platform.node(),
+        "platform": platform.platform(),
+        "machine": platform.machine(),
+        "cpus": os.cpu_count(),
+    }
+    return packages, _git_revision(), machine
+
+
+def _git_revision() -> str | None:
+    here = Path(__file__).resolve().parent
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(here), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return f"{head}+dirty" if dirty else head or None
+
+
+def start_sweep(
+    store: Store,
+    *,
+    name: str,
+    grid_json: str,
+    scenario: Scenario,
+    solver: str,
+    n_runs: int,
+    backend: str = "loky",
+    jobs: int = 1,
+) -> int:
+    """A ``sweeps`` row with this process's provenance (or the unfinished one to resume)."""
+    packages, git_revision, machine = provenance()
+    return store.begin_sweep(
+        grid_name=name,
+        grid_json=grid_json,
+        scenario=scenario,
+        solver=resolve_solver(solver, effort_limits=scenario.torque_limits),
+        n_runs=n_runs,
+        backend=backend,
+        jobs=jobs,
+        packages=packages,
+        git_revision=git_revision,
+        machine=machine,
+    )
+
+
+def effective_jobs(backend: str, jobs: int | None) -> int:
+    """The joblib n_jobs of a backend and a --jobs value (None: loky 1, dask -1 = all).
+
+    loky: more worker processes than cores only costs memory (about 240 MB each) and time,
+    so ``jobs`` above :func:`os.cpu_count` is clamped to it, with a warning. Dask: ``jobs``
+    is the number of concurrent tasks on the cluster, not bounded by this machine.
+    """
+    if backend not in BACKENDS:
+        raise ConfigError(f"backend must be one of {', '.join(BACKENDS)}, got {backend!r}")
+    if jobs is None:
+        return 1 if backend == "loky" else -1
+    if isinstance(jobs, bool) or not isinstance(jobs, int) or (jobs < 1 and jobs != -1):
+        raise ConfigError(f"jobs must be a positive integer or -1 (all cores), got {jobs!r}")
+    cores = os.cpu_count() or 1
+    if backend == "loky" and jobs > cores:
+        logger.warning("--jobs %d is more than the %d cores here: using %d", jobs, cores, cores)
+        return cores
+    return jobs
+
+
+class _BatchWriter:
+    """Collects records and stores them, one transaction per batch.
+
+    A batch is flushed when it holds ``batch_max`` records or its oldest record waited
+    ``commit_every`` seconds, and on :meth:`flush` (end of the call or an interruption).
+    """
+
+    def __init__(self, store: Store, sweep_id: int, commit_every: float, batch_max: int) -> None:
+        self.store, self.sweep_id = store, sweep_id
+        self.commit_every, self.batch_max = commit_every, batch_max
+        self.batch: list[RunRecord] = []
+        self.oldest = 0.0
+
+    def add(self, record: RunRecord) -> None:
+        if not self.batch:
+            self.oldest = time.monotonic()
+        self.batch.append(record)
+        if len(self.batch) >= self.batch_max or time.monotonic() - self.oldest >= self.commit_every:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.batch:
+            batch, self.batch = self.batch, []
+            self.store.write_results(batch, self.sweep_id)
+
+
+def _execute(todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str) -> Iterator[RunRecord]:
+    """The records of ``todo``, in completion order."""
+    if not todo:
+        return
+    scenario, solver = plan.scenario, plan.solver
+    jobs, backend = plan.execution.jobs, plan.execution.backend
+    if backend == "loky" and (jobs == 1 or len(todo) == 1):
+        for rid, spec in todo:
+            yield simulate_one(scenario, solver, spec, rid, key)
+        return
+    if backend == "loky":
+        parent = os.getpid()
+        tasks = (
+            delayed(simulate_one)(scenario, solver, spec, rid, key, parent) for rid, spec in todo
+        )
+        with parallel_config(backend="loky", inner_max_num_threads=1):
+            parallel = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
+            yield from parallel(tasks)
+        return
+    tasks = (delayed(simulate_one)(scenario, solver, spec, rid, key) for rid, spec in todo)
+    client, own_client = dask_client(plan.execution.scheduler)
+    try:
+        with parallel_config(backend="dask", client=client):
+            parallel = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
+            yield from parallel(tasks)
+    finally:
+        if own_client:
+            client.close()
+
+
+def dask_client(scheduler: Any) -> tuple[Any, bool]:
+    """(client, whether we created it) for a scheduler address, a Client, or the default.
+
+    Call it before opening the database for writing: a missing ``--scheduler`` or an
+    unreachable one is then refused before anything is written.
+
+    Raises:
+        ConfigError: dask is not installed, no scheduler was given and there is no current
+            client, or the scheduler cannot be reached.
+    """
+    try:
+        import distributed
+    except ImportError:
+        raise ConfigError(
+            "the dask backend needs the optional extra: pip install 'cbfsweep[dask]'"
+        ) from None
+    if isinstance(scheduler, distributed.Client):
+        return scheduler, False
+    if scheduler is None:
+        try:
+            return distributed.default_client(), False
+        except ValueError:
+            raise ConfigError(
+                "the dask backend needs --scheduler ADDRESS (e.g. tcp://host:8786)"
+            ) from None
+    try:
+        return distributed.Client(str(scheduler), timeout=30), True
+    except (OSError, TimeoutError) as exc:
+        raise ConfigError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+
+
+@dataclass(frozen=True)
+class Execution:
+    """Where the runs of a plan are simulated.
+
+    Attributes:
+        jobs: loky: worker processes (1 = in this process, -1 = all cores; None: 1).
+            dask: concurrent tasks (None: -1 = every worker thread of the cluster).
+            In a :class:`RunPlan`, the effective value (:func:`effective_jobs`).
+        backend: ``loky`` or ``dask``.
+        scheduler: dask: a scheduler address or a ``distributed.Client`` (None: the
+            current client).
+    """
+
+    jobs: int | None = None
+    backend: str = "loky"
+    scheduler: Any = None
+
+
+@dataclass(frozen=True)
+class RunPlan:
+    """Runs checked and identified, ready to :func:`execute`: what :func:`plan_runs` returns.
+
+    Attributes:
+        scenario: The experiment of every run.
+        solver: The resolved QP path (never ``auto``).
+        specs: The runs asked for, in order (duplicates kept).
+        run_ids: Their run ids, in the same order.
+        execution: Backend, scheduler and the effective ``jobs``.
+    """
+
+    scenario: Scenario
+    solver: str
+    specs: tuple[RunSpec, ...]
+    run_ids: tuple[str, ...]
+    execution: Execution
+
+    @property
+    def unique(self) -> dict[str, RunSpec]:
+        """The distinct runs, by run id, in the order first asked for."""
+        return dict(zip(self.run_ids, self.specs, strict=True))
+
+    def with_scheduler(self, scheduler: Any) -> RunPlan:
+        """The same plan run on ``scheduler`` (a ``distributed.Client`` made by the caller)."""
+        return replace(self, execution=replace(self.execution, scheduler=scheduler))
+
+
+def plan_runs(
+    scenario: Scenario,
+    specs: Sequence[RunSpec],
+    solver: str = AUTO,
+    *,
+    execution: Execution = Execution(),
+) -> RunPlan:
+    """Check ``specs`` once and compute their run ids; nothing is simulated or written.
+
+    Raises:
+        ConfigError: Invalid backend or jobs, a scheduler without the dask backend, an
+            unknown solver, a robot whose joint count the store cannot hold, or a radius whose
+            obstacle contains the start pose (ScenarioError).
+    """
+    n_jobs = effective_jobs(execution.backend, execution.jobs)
+    if execution.scheduler is not None and execution.backend != "dask":
+        raise ConfigError("--scheduler needs --backend dask")
+    resolved = check_specs(scenario, solver, specs)
+    return RunPlan(
+        scenario,
+        resolved,
+        tuple(specs),
+        tuple(run_id(scenario, spec, resolved) for spec in specs),
+        replace(execution, jobs=n_jobs),
+    )
+
+
+@dataclass(frozen=True)
+class NewSweep:
+    """The ``sweeps`` row :func:`execute` records (or resumes) for its runs.
+
+    Attributes:
+        name: Grid name of the sweep.
+        grid_json: What the sweep ran (None: the name and the plan's distinct specs).
+        reuse_finished: When every run is stored and a finished sweep of the same grid_json,
+            scenario and solver exists, write nothing and report that sweep (nothing to do).
+    """
+
+    name: str
+    grid_json: str | None = None
+    reuse_finished: bool = False
+
+    def json_of(self, plan: RunPlan) -> str:
+        if self.grid_json is not None:
+            return self.grid_json
+        return json.dumps(
+            {"name": self.name, "specs": [[s.r_o, s.k1, s.k2] for s in plan.unique.values()]},
+            separators=(",", ":"),
+        )
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """What :func:`execute` did.
+
+    Attributes:
+        sweep_id: The sweep the runs are attached to.
+        rows: The stored ``runs`` row of every spec of the plan, in order.
+        reused: Distinct runs already stored when the call started.
+        simulated: Runs simulated by this call.
+        nothing_to_do: The sweep was finished before and every run stored: nothing written.
+    """
+
+    sweep_id: int
+    rows: list[dict[str, Any]]
+    reused: int
+    simulated: int
+    nothing_to_do: bool = False
+
+
+def execute(
+    store: Store,
+    plan: RunPlan,
+    *,
+    sweep: int | NewSweep,
+    progress: ProgressCallback | None = None,
+    commit_every: float = 2.0,
+    batch_max: int = 64,
+    retry_failed: bool = False,
+) -> Evaluation:
+    """Look up the stored runs of ``plan`` once, simulate the rest and store them.
+
+    ``sweep``: the id of a ``sweeps`` row to attach the runs to (its caller finishes it), or
+    the :class:`NewSweep` this call records, resumes and finishes. The rest of the arguments
+    are those of :func:`evaluate`.
+    """
+    unique = plan.unique
+    existing = store.existing_run_ids(unique, include_failed=not retry_failed)
+    if isinstance(sweep, NewSweep):
+        grid_json = sweep.json_of(plan)
+        if sweep.reuse_finished and len(existing) == len(unique):
+            previous = store.matching_sweep(grid_json, scenario_hash(plan.scenario), plan.solver)
+            if previous is not None and previous[1] is not None:
+                stored = store.runs_by_id(unique)
+                rows = [stored[rid] for rid in plan.run_ids]
+                return Evaluation(previous[0], rows, len(existing), 0, nothing_to_do=True)
+        sweep_id = start_sweep(
+            store,
+            name=sweep.name,
+            grid_json=grid_json,
+            scenario=plan.scenario,
+            solver=plan.solver,
+            n_runs=len(unique),
+            backend=plan.execution.backend,
+            jobs=plan.execution.jobs or 1,
+        )
+    else:
+        sweep_id = sweep
+    key = store.add_scenario(plan.scenario)
+    store.link_runs(sweep_id, existing)
+    counts = Counter(row["status"] for row in store.runs_by_id(existing).values())
+    todo = [(rid, spec) for rid, spec in unique.items() if rid not in existing]
+    logger.info(
+        "%d runs: %d stored already, %d to simulate (%s, jobs=%d)",
+        len(unique),
+        len(existing),
+        len(todo),
+        plan.execution.backend,
+        plan.execution.jobs,
+    )
+
+    def report(simulated: int) -> None:
+        if progress is not None:
+            progress(SweepProgress(len(unique), len(existing), len(todo), simulated, dict(counts)))
+
+    report(0)
+    writer = _BatchWriter(store, sweep_id, commit_every, batch_max)
+    simulated = 0
+    try:
+        for record in _execute(todo, plan, key):
+            if record.status in ("failed", "diverged"):
+                logger.warning(
+                    "run r_o=%g k1=%g k2=%g %s: %s",
+                    record.spec.r_o,
+                    record.spec.k1,
+                    record.spec.k2,
+                    record.status,
+                    record.error,
+                )
+            writer.add(record)
+            simulated += 1
+            counts[record.status] += 1
+            report(simulated)
+    finally:
+        writer.flush()
+    if isinstance(sweep, NewSweep):
+        store.finish_sweep(sweep_id)
+    stored = store.runs_by_id(unique)
+    return Evaluation(sweep_id, [stored[rid] for rid in plan.run_ids], len(existing), simulated)
+
+
+def evaluate(
+    store: Store,
+    scenario: Scenario,
+    specs: Sequence[RunSpec],
+    solver: str = AUTO,
+    *,
+    jobs: int | None = None,
+    backend: str = "loky",
+    scheduler: Any = None,
+    progress: ProgressCallback | None = None,
+    sweep_id: int | None = None,
+    commit_every: float = 2.0,
+    batch_max: int = 64,
+    name: str = "evaluate",
+    retry_failed: bool = False,
+) -> list[dict[str, Any]]:
+    """The stored ``runs`` rows of ``specs``, simulating (and storing) those not stored yet.
+
+    :func:`plan_runs` then :func:`execute`, for a caller that has no plan.
+
+    Args:
+        store: An open results database; this process is its writer.
+        scenario: The experiment of every spec.
+        specs: Runs to evaluate; duplicates are simulated once.
+        solver: ``auto``, ``closed-form`` or a qpsolvers backend (resolved once, here).
+        jobs: loky: worker processes (1 = in this process, -1 = all cores; default 1).
+            dask: concurrent tasks (default -1 = every worker thread of the cluster).
+        backend: ``loky`` or ``dask``.
+        scheduler: dask: a scheduler address or a ``distributed.Client`` (default: the
+            current client).
+        progress: Called with a :class:`SweepProgress` at the start and after each run.
+        sweep_id: The ``sweeps`` row to attach the runs to; None records a sweep named
+            ``name`` for this call.
+        commit_every: Longest wait [s] of a result before its batch is committed.
+        batch_max: Largest batch (one transaction).
+        name: Grid name of the sweep recorded when ``sweep_id`` is None.
+        retry_failed: Simulate again the stored runs of status ``failed`` (a deterministic
+            failure fails again; use it after fixing its cause).
+
+    Returns:
+        One dict per spec, in order, with every ``runs`` column (flags as bool, NULL floats
+        as NaN). A run that raised has status ``failed`` and its ``error``; one whose state
+        became non-finite has status ``diverged``.
+
+    Raises:
+        ConfigError: Invalid solver, backend or jobs, or a radius whose obstacle contains the
+            start pose (ScenarioError) — before anything is simulated or written.
+        StoreError: The database could not be written.
+        KeyboardInterrupt: After storing every result received; call again to resume.
+    """
+    plan = plan_runs(scenario, specs, solver, execution=Execution(jobs, backend, scheduler))
+    return execute(
+        store,
+        plan,
+        sweep=NewSweep(name) if sweep_id is None else sweep_id,
+        progress=progress,
+        commit_every=commit_every,
+        batch_max=batch_max,
+        retry_failed=retry_failed,
+    ).rows
+
+
+def sweep_grid(
+    store: Store,
+    grid: Grid,
+    plan: RunPlan,
+    *,
+    progress: ProgressCallback | None = None,
+    commit_every: float = 2.0,
+    retry_failed: bool = False,
+) -> SweepSummary:
+    """Run the runs of ``plan`` (``grid``'s specs) not stored yet, as the sweep of ``grid``.
+
+    When every run is stored and the same sweep (grid, scenario, solver) finished before,
+    nothing is simulated or written and ``nothing_to_do`` is True. ``retry_failed``: also
+    simulate again the stored runs of status ``failed``.
+    """
+    started = time.perf_counter()
+    result = execute(
+        store,
+        plan,
+        sweep=NewSweep(grid.name, grid.to_json(), reuse_finished=True),
+        progress=progress,
+        commit_every=commit_every,
+        retry_failed=retry_failed,
+    )
+    # nothing to do: the runs counted once each, as the stored runs of the grid
+    rows = (
+        list({row["run_id"]: row for row in result.rows}.values())
+        if result.nothing_to_do
+        else result.rows
+    )
+    return SweepSummary(
+        result.sweep_id,
+        grid.name,
+        len(plan.unique),
+        result.reused,
+        result.simulated,
+        dict(Counter(row["status"] for row in rows)),
+        time.perf_counter() - started,
+        nothing_to_do=result.nothing_to_do,
+    )
+
+
+def run_sweep(
+    store: Store,
+    grid: Grid,
+    scenario: Scenario,
+    solver: str = AUTO,
+    *,
+    jobs: int | None = None,
+    backend: str = "loky",
+    scheduler: Any = None,
+    progress: ProgressCallback | None = None,
+    commit_every: float = 2.0,
+    retry_failed: bool = False,
+) -> SweepSummary:
+    """Run every run of ``grid`` not stored yet, recording (or resuming) its ``sweeps`` row.
+
+    :func:`plan_runs` then :func:`sweep_grid`, for a caller that has no plan.
+    """
+    plan = plan_runs(scenario, grid.specs(), solver, execution=Execution(jobs, backend, scheduler))
+    return sweep_grid(
+        store, grid, plan, progress=progress, commit_every=commit_every, retry_failed=retry_failed
+    )
+
+
+__all__ = [
+    "BACKENDS",
+    "Evaluation",
+    "Execution",
+    "NewSweep",
+    "RunPlan",
+    "SweepProgress",
+    "SweepSummary",
+    "check_specs",
+    "dask_client",
+    "evaluate",
+    "execute",
+    "plan_runs",
+    "provenance",
+    "run_sweep",
+    "simulate_one",
+    "start_sweep",
+    "sweep_grid",
+    "watch_parent",
+    "worker_simulator",
+]

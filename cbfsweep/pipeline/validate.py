@@ -1,0 +1,496 @@
+"""Closing the loop: simulate a gain model's predictions at held-out radii and judge them.
+
+For every radius r_o the model proposes (κ1, κ2); around it a 3 × 3 multiplicative
+neighbourhood {κ1/f, κ1, κ1·f} × {κ2/f, κ2, κ2·f} (clipped to the grid's gain range) is
+simulated too. The prediction's *relative score* is its normalised score within that local set
+(:func:`cbfsweep.results.score.normalised_scores`, minima over the local good runs) divided by the
+best
+score of the set: 1 means no neighbour beats it, 0 means it is not a good run.
+
+Every simulation goes through the sweep engine (:func:`cbfsweep.pipeline.sweep.plan_runs`,
+:func:`cbfsweep.pipeline.sweep.execute`) into the results database, under a sweep named
+``validate:<model kind>`` (:data:`cbfsweep.results.score.HELD_OUT_SWEEP_PREFIX`): a rerun simulates
+nothing, and these held-out runs never enter a training table. :func:`validate_in_database`
+and :func:`train_in_database` are what the ``validate`` and ``train`` commands call.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from ..core.config import RunSpec, Scenario, load_scenario, scenario_hash
+from ..core.simulate import Metrics
+from ..exceptions import CbfsweepError, ConfigError
+from ..results.score import (
+    HELD_OUT_SWEEP_PREFIX,
+    RADIUS_TOLERANCE,
+    check_effort,
+    normalised_scores,
+    scoring_inputs,
+)
+from ..results.store import METRIC_COLUMNS, Store
+from .dataset import grid_gain_range, read_dataset, resolve_scenario_hash
+from .surrogate import (
+    PAPER_GAIN_RANGE,
+    GainModel,
+    GainPrediction,
+    cv_summary,
+    fit_model,
+    leave_one_radius_out,
+)
+from .sweep import Execution, NewSweep, execute, plan_runs
+
+logger = logging.getLogger(__name__)
+
+#: Default ratio between neighbouring gains of the local grid.
+LOCAL_FACTOR = 1.5
+
+
+def local_grid(
+    k1: float, k2: float, factor: float = LOCAL_FACTOR, gain_range: tuple[float, float] = (0, 1e9)
+) -> tuple[tuple[float, float], ...]:
+    """The prediction first, then its multiplicative neighbours, clipped and without repeats.
+
+    Args:
+        k1: Predicted κ1 [1/s²].
+        k2: Predicted κ2 [1/s].
+        factor: Ratio between neighbours, > 1.
+        gain_range: (κ_min, κ_max) every gain is clipped to.
+
+    Returns:
+        Up to 9 distinct (κ1, κ2) pairs; element 0 is (k1, k2).
+    """
+    if not (math.isfinite(factor) and factor > 1.0):
+        raise ConfigError(f"the local grid factor must be > 1, got {factor!r}")
+    lo, hi = gain_range
+    pairs: list[tuple[float, float]] = [(k1, k2)]
+    for m1 in (1.0 / factor, 1.0, factor):
+        for m2 in (1.0 / factor, 1.0, factor):
+            pair = (float(np.clip(k1 * m1, lo, hi)), float(np.clip(k2 * m2, lo, hi)))
+            if pair not in pairs:
+                pairs.append(pair)
+    return tuple(pairs)
+
+
+def scored_effort(store: Store) -> str:
+    """The effort the database's scores were computed with (ctrl_effort if unscored)."""
+    settings = store.query("score_settings", {})
+    return str(settings["effort"].iloc[0]) if len(settings) else "ctrl_effort"
+
+
+def held_out_sweep(model_kind: str) -> str:
+    """The name of the sweep that holds the runs validating a model of ``model_kind``."""
+    return f"{HELD_OUT_SWEEP_PREFIX}{model_kind}"
+
+
+def metrics_of(row: dict[str, Any]) -> Metrics:
+    """The :class:`Metrics` of a stored ``runs`` row (of a run that did not fail)."""
+    return Metrics(**{name: row[name] for name in METRIC_COLUMNS})
+
+
+def simulate_held_out(
+    store: Store,
+    scenario: Scenario,
+    specs: Sequence[RunSpec],
+    *,
+    sweep: str,
+    solver: str = "auto",
+    jobs: int = 2,
+) -> list[Metrics]:
+    """Metrics of every run, in the order of ``specs``, through the sweep engine.
+
+    The runs the database lacks are simulated (``jobs`` loky workers, clamped to the cores)
+    and stored under the held-out sweep named ``sweep``; stored ones are reused.
+
+    Raises:
+        ConfigError: An unknown solver, or a radius whose obstacle contains the start pose.
+        CbfsweepError: A run raised (stored as ``failed``); names the run and the error.
+    """
+    plan = plan_runs(scenario, specs, solver, execution=Execution(jobs))
+    result = execute(store, plan, sweep=NewSweep(sweep, reuse_finished=True))
+    for row in result.rows:
+        if row["status"] == "failed":
+            raise CbfsweepError(
+                f"run r_o={row['r_o']:g} k1={row['k1']:g} k2={row['k2']:g} failed: {row['error']}"
+            )
+    return [metrics_of(row) for row in result.rows]
+
+
+@dataclass(frozen=True)
+class RadiusValidation:
+    """The verdict on one held-out radius.
+
+    Attributes:
+        prediction: What the model proposed (after clipping).
+        metrics: Metrics of the run with the predicted gains.
+        held_out: r_o was not one of the training radii.
+        local_gains: The (κ1, κ2) of the local grid; element 0 is the prediction.
+        local_good: Which local runs were good.
+        local_scores: Normalised scores within the local set.
+        relative_score: local_scores[0] / max(local_scores); 0 when the prediction is not
+            good, NaN when no local run is good.
+        best_k1: κ1 of the best local run (NaN when none is good).
+        best_k2: κ2 of the best local run.
+    """
+
+    prediction: GainPrediction
+    metrics: Metrics
+    held_out: bool
+    local_gains: tuple[tuple[float, float], ...]
+    local_good: tuple[bool, ...]
+    local_scores: tuple[float, ...]
+    relative_score: float
+    best_k1: float
+    best_k2: float
+
+    @property
+    def good_run(self) -> bool:
+        """The predicted gains gave a good run."""
+        return self.metrics.good_run
+
+    def as_dict(self) -> dict[str, object]:
+        """Plain JSON-able dict: r_o, k1, k2, outcome, good_run, relative score, local best."""
+        return {
+            **self.prediction.as_dict(),
+            "held_out": self.held_out,
+            "outcome": self.metrics.outcome,
+            "good_run": self.good_run,
+            "relative_score": self.relative_score,
+            "local_score": self.local_scores[0],
+            "local_good": int(sum(self.local_good)),
+            "local_runs": len(self.local_gains),
+            "best_k1": self.best_k1,
+            "best_k2": self.best_k2,
+            "metrics": self.metrics.as_dict(),
+        }
+
+
+def validate_model(
+    model: GainModel,
+    radii: Sequence[float],
+    scenario: Scenario,
+    *,
+    store: Store,
+    solver: str = "auto",
+    jobs: int = 2,
+    factor: float = LOCAL_FACTOR,
+    effort: str = "ctrl_effort",
+) -> list[RadiusValidation]:
+    """Simulate the model's gains and their local grid at every radius.
+
+    Args:
+        model: The gain model.
+        radii: Obstacle radii [m], ideally not among the training radii.
+        scenario: The scenario the model was trained on.
+        store: The results database the runs are stored in (and reused from).
+        solver: QP path of the simulations.
+        jobs: joblib (loky) workers.
+        factor: Ratio between neighbours of the local grid.
+        effort: Effort column of the local score (the one the training table was scored with).
+
+    Raises:
+        ConfigError: A radius ≤ 0, a factor ≤ 1, or an unknown effort.
+        ModelError: The model predicts NaN.
+    """
+    check_effort(effort)
+    trained = model.metadata.r_o_values
+    predictions = [model.predict(float(r_o)) for r_o in radii]
+    grids = [local_grid(p.k1, p.k2, factor, model.metadata.gain_range) for p in predictions]
+    specs = [
+        RunSpec(p.r_o, k1, k2)
+        for p, grid in zip(predictions, grids, strict=True)
+        for k1, k2 in grid
+    ]
+    logger.info("validating %d radii with %d simulations", len(radii), len(specs))
+    metrics = simulate_held_out(
+        store, scenario, specs, sweep=held_out_sweep(model.kind), solver=solver, jobs=jobs
+    )
+    out = []
+    start = 0
+    for prediction, grid in zip(predictions, grids, strict=True):
+        local = metrics[start : start + len(grid)]
+        start += len(grid)
+        good = np.array([m.good_run for m in local], dtype=bool)
+        scores = normalised_scores(
+            np.array([getattr(m, effort) for m in local], dtype=float),
+            np.array([m.track_sep for m in local], dtype=float),
+            good,
+        )
+        best = int(np.argmax(scores)) if good.any() else -1
+        relative = float(scores[0] / scores[best]) if best >= 0 else math.nan
+        held_out = not any(abs(prediction.r_o - r) <= RADIUS_TOLERANCE for r in trained)
+        if not held_out:
+            logger.warning("r_o = %g m is one of the training radii, not held out", prediction.r_o)
+        out.append(
+            RadiusValidation(
+                prediction=prediction,
+                metrics=local[0],
+                held_out=held_out,
+                local_gains=grid,
+                local_good=tuple(bool(g) for g in good),
+                local_scores=tuple(float(s) for s in scores),
+                relative_score=relative,
+                best_k1=grid[best][0] if best >= 0 else math.nan,
+                best_k2=grid[best][1] if best >= 0 else math.nan,
+            )
+        )
+    return out
+
+
+def simulated_cv(
+    folds: pd.DataFrame,
+    runs: pd.DataFrame,
+    scenario: Scenario,
+    *,
+    store: Store,
+    sweep: str,
+    gain_range: tuple[float, float],
+    solver: str = "auto",
+    jobs: int = 2,
+    effort: str = "ctrl_effort",
+) -> pd.DataFrame:
+    """Close the loop on leave-one-radius-out CV: simulate each fold's prediction.
+
+    Args:
+        folds: Output of :func:`cbfsweep.pipeline.surrogate.leave_one_radius_out` (r_o, k1, k2,
+        ...).
+        runs: The swept runs of the same scenario (columns r_o, good_run, track_sep and
+            ``effort``), e.g. :func:`cbfsweep.results.score.scoring_inputs` of one scenario.
+        scenario: The scenario of those runs.
+        store: The results database the runs are stored in (and reused from).
+        sweep: Name of the held-out sweep they are stored under.
+        gain_range: Predictions are clipped to it before simulating.
+        solver: QP path.
+        jobs: joblib workers.
+        effort: Effort column of the score.
+
+    Returns:
+        One row per fold: ``r_o, k1, k2`` (clipped), ``outcome``, ``good_run``,
+        ``min_clearance`` and ``score_vs_grid``: the run's score among the swept runs of its
+        radius plus itself (minima over all of their good runs) divided by the best score
+        there — 1 means it beats every swept gain pair, 0 that it is not a good run.
+    """
+    check_effort(effort)
+    lo, hi = gain_range
+    gains = np.clip(folds[["k1", "k2"]].to_numpy(float), lo, hi)
+    specs = [
+        RunSpec(float(r_o), float(k1), float(k2))
+        for r_o, (k1, k2) in zip(folds["r_o"].to_numpy(float), gains, strict=True)
+    ]
+    metrics = simulate_held_out(store, scenario, specs, sweep=sweep, solver=solver, jobs=jobs)
+    rows = []
+    for spec, m in zip(specs, metrics, strict=True):
+        group = runs[
+            np.isclose(runs["r_o"].to_numpy(float), spec.r_o, rtol=0, atol=RADIUS_TOLERANCE)
+        ]
+        scores = normalised_scores(
+            np.append(group[effort].to_numpy(float), getattr(m, effort)),
+            np.append(group["track_sep"].to_numpy(float), m.track_sep),
+            np.append(group["good_run"].to_numpy(bool), m.good_run),
+        )
+        best = float(scores.max())
+        rows.append(
+            {
+                "r_o": spec.r_o,
+                "k1": spec.k1,
+                "k2": spec.k2,
+                "outcome": m.outcome,
+                "good_run": m.good_run,
+                "min_clearance": m.min_clearance,
+                "score_vs_grid": float(scores[-1] / best) if best > 0 else math.nan,
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+@dataclass(frozen=True)
+class Validation:
+    """What ``cbfsweep validate`` reports: the verdict on every radius of one model.
+
+    Attributes:
+        model_kind: ``mlp``, ``gp`` or ``interp``.
+        scenario_hash: The scenario the runs ran in.
+        effort: The effort column of the local scores.
+        factor: Ratio between neighbours of the local grid.
+        radii: One verdict per radius, in the order given.
+    """
+
+    model_kind: str
+    scenario_hash: str
+    effort: str
+    factor: float
+    radii: list[RadiusValidation]
+
+    @property
+    def failures(self) -> list[RadiusValidation]:
+        """The radii whose predicted gains are not a good run."""
+        return [r for r in self.radii if not r.good_run]
+
+    def as_dict(self) -> dict[str, Any]:
+        """The JSON object of ``validate --json``."""
+        return {
+            "model": self.model_kind,
+            "scenario_hash": self.scenario_hash,
+            "effort": self.effort,
+            "factor": self.factor,
+            "all_good": not self.failures,
+            "radii": [r.as_dict() for r in self.radii],
+        }
+
+
+def validation_scenario(
+    store: Store,
+    model: GainModel,
+    scenario_hash_option: str | None = None,
+    scenario_file: Path | None = None,
+) -> Scenario:
+    """The scenario to validate ``model`` in: its own, or the one chosen in the database.
+
+    Raises:
+        ConfigError: The chosen scenario differs from the model's, or none can be chosen.
+    """
+    given: Scenario | None = None
+    if (
+        scenario_hash_option is not None
+        or scenario_file is not None
+        or model.metadata.trained_scenario is None
+    ):
+        given = store.scenario(resolve_scenario_hash(store, scenario_hash_option, scenario_file))
+    return model.scenario_for(given, "--scenario-hash/--scenario")
+
+
+def validate_in_database(
+    db: Path,
+    model: GainModel,
+    radii: Sequence[float],
+    *,
+    scenario_hash_option: str | None = None,
+    scenario_file: Path | None = None,
+    solver: str = "auto",
+    jobs: int = 2,
+    factor: float = LOCAL_FACTOR,
+) -> Validation:
+    """Validate ``model`` at ``radii`` with the effort ``db`` was scored with; store the runs.
+
+    ``db`` is opened for writing (its writer lock is held while the runs are simulated).
+    """
+    with Store.open(db) as store:
+        effort = scored_effort(store)
+        scenario = validation_scenario(store, model, scenario_hash_option, scenario_file)
+        results = validate_model(
+            model,
+            radii,
+            scenario,
+            store=store,
+            solver=solver,
+            jobs=jobs,
+            factor=factor,
+            effort=effort,
+        )
+    return Validation(model.kind, scenario_hash(scenario), effort, factor, results)
+
+
+@dataclass(frozen=True)
+class Training:
+    """What ``cbfsweep train`` did.
+
+    Attributes:
+        model: The fitted model, its metadata carrying the cross-validation figures.
+        folds: Leave-one-radius-out folds (None below three radii).
+        simulated: One row per fold simulated (``--simulate-cv``), else None.
+        summary: The CV figures (None without folds); with ``simulated``, also
+            ``good_folds`` and ``score_vs_grid``.
+    """
+
+    model: GainModel
+    folds: pd.DataFrame | None
+    simulated: pd.DataFrame | None
+    summary: dict[str, float] | None
+
+
+def train_in_database(
+    dataset_path: Path,
+    kind: str,
+    *,
+    seed: int = 0,
+    target_space: str = "linear",
+    db: Path | None = None,
+    simulate_cv: bool = False,
+    jobs: int = 2,
+    scenario_hash_option: str | None = None,
+    scenario_file: Path | None = None,
+) -> Training:
+    """Fit a model on a training table, cross-validate it and (``simulate_cv``) simulate the folds.
+
+    ``db``: the sweep the table came from: the gains' clipping range and the scenario; with
+    ``simulate_cv`` it is opened for writing and the fold runs are stored in it under the
+    held-out sweep ``validate:<kind>:cv``. Nothing is written to the model file here.
+
+    Raises:
+        ConfigError: ``simulate_cv`` or ``scenario_hash_option`` without ``db``; a bad table.
+    """
+    if simulate_cv and db is None:
+        raise ConfigError("--simulate-cv needs --db, the sweep the table was taken from")
+    if scenario_hash_option is not None and db is None:
+        raise ConfigError("--scenario-hash needs --db, the database that holds the scenario")
+    table = read_dataset(dataset_path)
+    gain_range = PAPER_GAIN_RANGE
+    scenario: Scenario | None = None
+    store = Store.open(db, read_only=not simulate_cv) if db is not None else None
+    try:
+        if store is not None:
+            gain_range = grid_gain_range(store)
+            key = resolve_scenario_hash(store, scenario_hash_option, scenario_file)
+            scenario = store.scenario(key)
+        elif scenario_file is not None:
+            scenario = load_scenario(scenario_file)
+        fitted = fit_model(table, kind, seed, target_space, gain_range, str(dataset_path), scenario)
+        enough = table["r_o"].nunique() >= 3
+        folds = leave_one_radius_out(table, kind, seed, target_space) if enough else None
+        closed = None
+        if simulate_cv and folds is not None and store is not None and scenario is not None:
+            runs = scoring_inputs(store)
+            closed = simulated_cv(
+                folds,
+                runs[runs["scenario_hash"] == key],
+                scenario,
+                store=store,
+                sweep=f"{held_out_sweep(kind)}:cv",
+                gain_range=gain_range,
+                jobs=jobs,
+                effort=scored_effort(store),
+            )
+    finally:
+        if store is not None:
+            store.close()
+    summary = cv_summary(folds) if folds is not None else None
+    if summary is not None and closed is not None:
+        summary["good_folds"] = int(closed["good_run"].sum())
+        summary["score_vs_grid"] = float(closed["score_vs_grid"].fillna(0.0).mean())
+    return Training(fitted.with_cv(summary, folds, closed), folds, closed, summary)
+
+
+__all__ = [
+    "LOCAL_FACTOR",
+    "RadiusValidation",
+    "Training",
+    "Validation",
+    "held_out_sweep",
+    "local_grid",
+    "metrics_of",
+    "scored_effort",
+    "simulate_held_out",
+    "simulated_cv",
+    "train_in_database",
+    "validate_in_database",
+    "validate_model",
+    "validation_scenario",
+]

@@ -1,0 +1,379 @@
+"""The SQLite file of a results database: its schema, named queries, checks and transactions.
+
+``sql/schema.sql`` is the single source of truth of the tables; ``sql/queries/<name>.sql`` holds
+every named query. A file that is missing, not SQLite, not a cbfsweep database, damaged or of
+another schema version is refused here, before anything reads or writes it, each with its own
+message; every SQLite error becomes a :class:`StoreError` in plain words.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+import re
+import sqlite3
+import sysconfig
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from urllib.parse import quote
+
+from ..exceptions import StoreError
+from .files import process_alive, remove_quietly
+
+logger = logging.getLogger(__name__)
+
+
+def _sql_dir() -> Path:
+    """``sql/`` of the source tree (editable install), else the one a wheel installed."""
+    in_tree = Path(__file__).resolve().parents[2] / "sql"
+    installed = Path(sysconfig.get_path("data")) / "share" / "cbfsweep" / "sql"
+    return in_tree if (in_tree / "schema.sql").is_file() or not installed.is_dir() else installed
+
+
+SQL_DIR = _sql_dir()
+
+SCHEMA_PATH = SQL_DIR / "schema.sql"
+
+QUERIES_DIR = SQL_DIR / "queries"
+
+APPLICATION_ID = "cbfsweep"
+
+_SQLITE_HEADER = b"SQLite format 3\x00"
+
+#: Endings of the files SQLite keeps beside a database: a database of such a name would be
+#: taken for (and overwritten as) another database's file.
+RESERVED_SUFFIXES = ("-wal", "-shm", "-journal", ".lock", "-trajectories")
+
+
+def schema_sql() -> str:
+    """The text of ``sql/schema.sql``."""
+    try:
+        return SCHEMA_PATH.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise StoreError(f"cannot read the database schema {SCHEMA_PATH}: {exc}") from None
+
+
+def expected_schema_version() -> str:
+    """The ``schema_version`` that ``sql/schema.sql`` writes (applied to a memory database)."""
+    return schema_facts()[0]
+
+
+@functools.cache
+def schema_facts() -> tuple[str, tuple[str, ...], dict[str, str]]:
+    """``schema_version``, the tables and indexes and the ``meta`` rows that
+    ``sql/schema.sql`` creates."""
+    memory = sqlite3.connect(":memory:")
+    try:
+        memory.executescript(schema_sql())
+        meta = dict(memory.execute("SELECT key, value FROM meta").fetchall())
+        version = meta["schema_version"]
+        names = memory.execute(
+            "SELECT name FROM sqlite_master WHERE type IN ('table', 'index') "
+            "AND name NOT LIKE 'sqlite_%' ORDER BY name"
+        ).fetchall()
+    finally:
+        memory.close()
+    return str(version), tuple(n for (n,) in names), meta
+
+
+def sqlite_reason(exc: sqlite3.Error) -> str:
+    """What went wrong, in plain words, followed by SQLite's own message."""
+    name = getattr(exc, "sqlite_errorname", None) or ""
+    plain = next((words for prefix, words in _PLAIN_REASONS if name.startswith(prefix)), None)
+    return f"{plain} (SQLite: {exc})" if plain else f"SQLite: {exc}"
+
+
+_PLAIN_REASONS = (
+    ("SQLITE_FULL", "the disk is full"),
+    ("SQLITE_IOERR", "an input/output error of the disk or file system"),
+    ("SQLITE_CORRUPT", "the database file is damaged"),
+    ("SQLITE_NOTADB", "the database file is damaged"),
+    ("SQLITE_READONLY", "the database is read-only"),
+    ("SQLITE_BUSY", "another process holds the database"),
+    ("SQLITE_LOCKED", "another connection holds the database"),
+    ("SQLITE_CANTOPEN", "SQLite cannot open the database or the files beside it"),
+    ("SQLITE_NOMEM", "out of memory"),
+)
+
+
+@contextmanager
+def sqlite_errors(what: str) -> Iterator[None]:
+    """Turn an ``sqlite3.Error`` into ``StoreError("<what>: <plain reason>")``."""
+    try:
+        yield
+    except sqlite3.Error as exc:
+        raise StoreError(f"{what}: {sqlite_reason(exc)}") from None
+
+
+def query_sql(name: str) -> str:
+    """The text of the named query ``sql/queries/<name>.sql``."""
+    path = QUERIES_DIR / f"{name}.sql"
+    if not path.is_file():
+        available = sorted(p.stem for p in QUERIES_DIR.glob("*.sql"))
+        raise StoreError(f"no named query {name!r}; available: {', '.join(available)}")
+    return path.read_text(encoding="utf-8")
+
+
+def sqlite_uri(path: Path | str, **params: str) -> str:
+    """The SQLite URI of ``path`` with query ``params`` (``mode="ro"``, ...).
+
+    The absolute path is percent-escaped byte by byte (``%``, ``#``, ``?``, spaces, non-ASCII,
+    ...), so any name a filesystem allows opens that file and no other.
+    """
+    escaped = quote(os.fsencode(Path(path).absolute()), safe="/")
+    query = "&".join(f"{key}={value}" for key, value in params.items())
+    return f"file:{escaped}?{query}" if query else f"file:{escaped}"
+
+
+def check_new_name(path: Path) -> None:
+    """Refuse to create a database whose name is that of another database's own file."""
+    if path.name.startswith(".") and CREATING.search(path.name):
+        raise StoreError(
+            f"{path}: a database name must not look like the temporary file of a database "
+            "being created (.<name>.creating-<pid>); choose another name"
+        )
+    for suffix in RESERVED_SUFFIXES:
+        if path.name.lower().endswith(suffix):
+            raise StoreError(
+                f"{path}: a database name must not end with {suffix!r}: that is the name of "
+                "a file SQLite or cbfsweep keeps beside another database; choose another name"
+            )
+
+
+def check_file(path: Path) -> None:
+    """Refuse (without opening it in SQLite) anything that is not an SQLite database file."""
+    if not path.exists():
+        raise StoreError(f"{path}: no such database (cbfsweep run --db {path} creates one)")
+    if not path.is_file():
+        raise StoreError(f"{path}: not a file")
+    try:
+        with path.open("rb") as handle:
+            header = handle.read(len(_SQLITE_HEADER))
+    except OSError as exc:
+        raise StoreError(f"{path}: cannot read: {exc}") from None
+    if header != _SQLITE_HEADER:
+        raise StoreError(f"{path}: not an SQLite database, so not a cbfsweep results database")
+
+
+#: Older schema versions this cbfsweep upgrades (``sql/migrations/<v>_to_<v+1>.sql``) when it
+#: opens them for writing, and reads as they are.
+MIGRATIONS = ("1",)
+
+
+def _objects_of(version: str) -> tuple[str, ...]:
+    """The tables and indexes of an older schema version (migrations add columns only)."""
+    return schema_facts()[1]
+
+
+def _migrate(
+    connection: sqlite3.Connection, path: Path, version: str, rows: dict[str, str]
+) -> dict[str, str]:
+    """Upgrade a database of an older schema version in one transaction; its new meta rows."""
+    current = version
+    while current in MIGRATIONS:
+        target = str(int(current) + 1)
+        script = SQL_DIR / "migrations" / f"{current}_to_{target}.sql"
+        try:
+            text = script.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise StoreError(f"cannot read the migration {script}: {exc}") from None
+        with sqlite_errors(f"{path}: upgrading from schema version {current} failed"):
+            connection.executescript(f"BEGIN IMMEDIATE;\n{text}\nCOMMIT;")
+        logger.info("%s: upgraded from schema version %s to %s", path, current, target)
+        current = target
+    with sqlite_errors(f"{path}: reading meta failed"):
+        return dict(connection.execute("SELECT key, value FROM meta").fetchall())
+
+
+def check_database(
+    connection: sqlite3.Connection, path: Path, *, writable: bool = False
+) -> dict[str, str]:
+    """Refuse a foreign, other-version, damaged or incomplete database; its ``meta`` rows.
+
+    A database of an older schema version in :data:`MIGRATIONS` is upgraded when ``writable``
+    and read as it is otherwise.
+
+    Foreign (no ``meta`` table, or another application_id), damaged (SQLite reports
+    corruption, ``PRAGMA quick_check`` is not ``ok``, or a table of the schema is missing) and
+    unreadable (read-only folder, I/O error) are told apart, each with its own message.
+    """
+    try:
+        rows = dict(connection.execute("SELECT key, value FROM meta").fetchall())
+    except sqlite3.DatabaseError as exc:
+        name = getattr(exc, "sqlite_errorname", None) or ""
+        if name == "SQLITE_ERROR" and "no such table" in str(exc):
+            raise StoreError(
+                f"{path}: an SQLite database but not a cbfsweep results database "
+                f"(it has no meta table)"
+            ) from None
+        raise refusal(path, exc) from None
+    if rows.get("application_id") != APPLICATION_ID:
+        raise StoreError(
+            f"{path}: an SQLite database but not a cbfsweep results database "
+            f"(meta application_id {rows.get('application_id')!r}, expected {APPLICATION_ID!r})"
+        )
+    expected, objects, _ = schema_facts()
+    version = rows.get("schema_version")
+    if version in MIGRATIONS and version != expected:
+        if writable:
+            rows = _migrate(connection, path, version, rows)
+        else:  # read as it is: the columns it lacks read as NULL
+            objects = tuple(o for o in objects if o in _objects_of(version))
+    elif version != expected:
+        raise StoreError(
+            f"{path}: cbfsweep database of schema version {rows.get('schema_version')}, but this "
+            f"cbfsweep reads version {expected}; use a new --db file or the cbfsweep that wrote it"
+        )
+    try:
+        problems = [r for (r,) in connection.execute("PRAGMA quick_check").fetchall()]
+        present = {n for (n,) in connection.execute("SELECT name FROM sqlite_master")}
+    except sqlite3.DatabaseError as exc:
+        raise refusal(path, exc) from None
+    if problems != ["ok"]:
+        raise StoreError(f"{path}: {DAMAGED} (PRAGMA quick_check: {problems[0]})")
+    missing = [n for n in objects if n not in present]
+    if missing:
+        raise StoreError(f"{path}: {DAMAGED} (missing from the schema: {', '.join(missing)})")
+    return rows
+
+
+DAMAGED = "the database file is damaged; restore it from a copy or sweep into a new --db file"
+
+
+def refusal(path: Path, exc: sqlite3.Error) -> StoreError:
+    """The error of a database that cannot be opened or checked, by what SQLite reports."""
+    name = getattr(exc, "sqlite_errorname", None) or ""
+    if name.startswith(("SQLITE_CORRUPT", "SQLITE_NOTADB")):
+        return StoreError(f"{path}: {DAMAGED} (SQLite: {exc})")
+    return StoreError(f"{path}: cannot read the database: {sqlite_reason(exc)}")
+
+
+def create_database(path: Path) -> None:
+    """Build a new database at ``path`` under a temporary name and hard-link it into place."""
+    temporary = path.with_name(f".{path.name}.creating-{os.getpid()}")
+    temporary.unlink(missing_ok=True)
+    try:
+        with sqlite3.connect(
+            sqlite_uri(temporary, mode="rwc"), uri=True, isolation_level=None
+        ) as connection:
+            connection.execute("PRAGMA journal_mode = WAL")
+            connection.executescript(f"BEGIN;\n{schema_sql()}\nCOMMIT;")
+        connection.close()
+        try:  # a hard link never replaces a database someone created meanwhile
+            os.link(temporary, path)
+            logger.info("created %s", path)
+        except FileExistsError:
+            pass
+        finally:
+            temporary.unlink(missing_ok=True)
+    except (sqlite3.Error, OSError) as exc:
+        for leftover in (temporary, *(Path(f"{temporary}{s}") for s in RESERVED_SUFFIXES[:3])):
+            remove_quietly(leftover)
+        reason = sqlite_reason(exc) if isinstance(exc, sqlite3.Error) else exc.strerror
+        raise StoreError(f"{path}: cannot create the database: {reason}") from None
+
+
+def check_writable(path: Path) -> None:
+    """Refuse a writer, before it takes the lock, where the file or its folder is read-only."""
+    if not os.access(path.parent, os.W_OK):
+        raise StoreError(
+            f"{path}: the folder {path.parent} is read-only, so the database cannot be written "
+            "(read-only commands such as runs, export and report work on it)"
+        )
+    if path.exists() and not os.access(path, os.W_OK):
+        raise StoreError(
+            f"{path}: the database file is read-only, so it cannot be written "
+            "(read-only commands such as runs, export and report work on it)"
+        )
+
+
+def connect_read_only(path: Path, uri: str) -> sqlite3.Connection:
+    try:
+        return sqlite3.connect(uri, uri=True, isolation_level=None, timeout=30.0)
+    except sqlite3.Error as exc:
+        raise refusal(path, exc) from None
+
+
+def connect_immutable(path: Path) -> sqlite3.Connection:
+    """A read-only folder: SQLite cannot make the ``-shm`` WAL index. Reading the file as
+    immutable is exact unless a ``-wal`` file holds changes not yet folded into it."""
+    wal = Path(f"{path}-wal")
+    if wal.exists() and wal.stat().st_size > 0:
+        raise StoreError(
+            f"{path}: {wal.name} holds changes not yet in the database file, and SQLite cannot "
+            "read them in this read-only folder; open the database once where it is writable"
+        )
+    logger.debug("%s: read-only folder, reading the file as immutable", path)
+    connection = connect_read_only(path, sqlite_uri(path, mode="ro", immutable="1"))
+    connection.execute("PRAGMA query_only = ON")
+    return connection
+
+
+@contextmanager
+def transaction(connection: sqlite3.Connection, failure: str) -> Iterator[None]:
+    """One write transaction: BEGIN IMMEDIATE, COMMIT, or ROLLBACK on any exception.
+
+    SQLite rolls back by itself after some errors (a full disk, an I/O error), so the rollback
+    runs only while a transaction is still open, and an error of the rollback never replaces
+    the error that caused it (it is logged).
+
+    Args:
+        connection: An open connection in autocommit mode (``isolation_level=None``).
+        failure: What failed, the start of the error message.
+
+    Raises:
+        StoreError: ``"<failure>: <plain reason> (SQLite: <error>)"`` when SQLite fails, with
+            the error that caused the failure (after the rollback).
+    """
+    with sqlite_errors(failure):
+        connection.execute("BEGIN IMMEDIATE")
+    try:
+        yield
+        connection.execute("COMMIT")
+    except BaseException as exc:
+        if connection.in_transaction:
+            try:
+                connection.execute("ROLLBACK")
+            except sqlite3.Error as rollback_error:
+                logger.warning("%s; the rollback failed too: %s", failure, rollback_error)
+        if isinstance(exc, sqlite3.Error):
+            raise StoreError(f"{failure}: {sqlite_reason(exc)}") from None
+        raise
+
+
+CREATING = re.compile(r"\.creating-(\d+)(-wal|-shm|-journal)?")
+
+
+def remove_stale_creations(path: Path) -> None:
+    """Delete ``.<name>.creating-<pid>`` (and its -wal/-shm/-journal) of processes that died.
+
+    They are what a crash or ``kill -9`` during :meth:`Store.create_or_open` leaves behind.
+    """
+    prefix = f".{path.name}"
+    try:
+        entries = [e.name for e in os.scandir(path.parent) if e.name.startswith(prefix)]
+    except OSError:
+        return
+    for name in entries:
+        match = CREATING.fullmatch(name[len(prefix) :])
+        if match and not process_alive(int(match[1])):
+            remove_quietly(path.parent / name)
+
+
+__all__ = [
+    "APPLICATION_ID",
+    "DAMAGED",
+    "QUERIES_DIR",
+    "RESERVED_SUFFIXES",
+    "SCHEMA_PATH",
+    "SQL_DIR",
+    "expected_schema_version",
+    "query_sql",
+    "schema_sql",
+    "sqlite_errors",
+    "sqlite_reason",
+    "sqlite_uri",
+    "transaction",
+]

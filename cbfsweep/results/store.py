@@ -1,0 +1,593 @@
+"""The results database: one SQLite file plus a folder of per-run Parquet trajectories.
+
+``results/paper.sqlite`` holds the tables of ``sql/schema.sql`` (the single source of truth);
+``results/paper.sqlite-trajectories/<run_id>.parquet`` holds each run's trajectory (a database
+made before the folder was named in ``meta``: ``results/paper.parquet/``). :class:`Store` is the
+one owner of the results: every query and every write goes through it. It is built from the
+modules below it: :mod:`cbfsweep.results.database` (the SQLite file: schema, checks, transactions),
+:mod:`cbfsweep.results.write_lock`, :mod:`cbfsweep.results.trajectories`,
+:mod:`cbfsweep.results.records` and
+:mod:`cbfsweep.results.files`. Layout, columns, units, writers, readers and resume semantics:
+``docs/results.md``.
+
+Invariants:
+- a row in ``runs`` always has its trajectory file (except status ``failed``, which has
+  none): the file is written under a temporary name, synced and renamed before the row's
+  transaction commits; a file deleted or copied over later is detected (its Parquet metadata
+  names its run), never served, and its run is simulated again by the next sweep;
+- a run_id is stored at most once: runs are shared across sweeps; a stored row is replaced
+  only by the retry of a ``failed`` run or the re-simulation of a run whose file was bad;
+- a file that is missing, not SQLite, not a cbfsweep database, damaged or of another schema
+  version is refused with :class:`StoreError` and never modified;
+- one writer at a time (:class:`WriteLock`); readers take no lock.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import os
+import re
+import sqlite3
+import time
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from ..core.config import Scenario, scenario_from_dict, scenario_hash
+from ..core.metrics import TRAJECTORY_COLUMNS, TRAJECTORY_UNITS
+from ..exceptions import StoreError
+from .database import (
+    APPLICATION_ID,
+    RESERVED_SUFFIXES,
+    check_database,
+    check_file,
+    check_new_name,
+    check_writable,
+    connect_immutable,
+    connect_read_only,
+    create_database,
+    expected_schema_version,
+    query_sql,
+    refusal,
+    remove_stale_creations,
+    schema_facts,
+    sqlite_errors,
+    sqlite_reason,
+    sqlite_uri,
+    transaction,
+)
+from .files import EXPORT_FORMATS, fsync_dir, write_frame
+from .files import process_alive as _process_alive  # noqa: F401  (report.py, until it moves)
+from .records import METRIC_COLUMNS, RUN_COLUMNS, STATUSES, RunRecord, python_row, typed_frame
+from .trajectories import (
+    TRAJECTORY_DIR_KEY,
+    folder_listing,
+    read_trajectory,
+    remove_stale_temporaries,
+    trajectory_folder,
+    trajectory_path,
+    trajectory_problem,
+    write_trajectory,
+)
+from .write_lock import WriteLock, lock_path
+
+logger = logging.getLogger(__name__)
+
+# A stored run is never changed, except a 'failed' one by a retry that did not fail, and one
+# whose trajectory file was found missing or another run's (_REPLACE_RUN) by its re-simulation.
+_INSERT_RUN = (
+    f"INSERT INTO runs ({', '.join(RUN_COLUMNS)}) "
+    f"VALUES ({', '.join(':' + c for c in RUN_COLUMNS)}) "
+    f"ON CONFLICT (run_id) DO UPDATE SET "
+    f"{', '.join(f'{c} = excluded.{c}' for c in RUN_COLUMNS if c != 'run_id')} "
+)
+
+_UPSERT_RUN = _INSERT_RUN + "WHERE runs.status = 'failed' AND excluded.status <> 'failed'"
+
+_REPLACE_RUN = _INSERT_RUN + "WHERE excluded.status <> 'failed'"
+
+RERUN_HINT = (
+    "rerun `cbfsweep run` with the same grid (or the search that made it) to re-simulate it"
+)
+
+_QUERY_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]*")
+
+_CHUNK = 500
+
+
+def now_utc() -> str:
+    """The current time as ISO 8601 UTC, to the millisecond."""
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+def trajectory_dir(db_path: Path | str) -> Path:
+    """The Parquet folder of a database, as :attr:`Store.trajectory_dir` finds it.
+
+    ``x/paper.sqlite`` -> ``x/paper.sqlite-trajectories`` for a database that names it in
+    ``meta`` (every database made by this version) and for a path with no database yet;
+    ``x/paper.parquet`` for one made by an earlier version (no ``meta`` row).
+    """
+    path = Path(db_path)
+    if path.is_file():
+        try:
+            with Store.open(path, read_only=True) as store:
+                return store.trajectory_dir
+        except StoreError:
+            pass  # not a cbfsweep database: it has no folder; name the one it would get
+    return trajectory_folder(path, schema_facts()[2])
+
+
+class Store:
+    """An open results database. Use :meth:`open` or :meth:`create_or_open`, then ``close``.
+
+    A writable store holds the database's write lock (:class:`WriteLock`) until ``close``: one
+    writer at a time, any number of readers (``read_only=True``, no lock).
+
+    Args:
+        path: The SQLite file.
+        connection: Its connection (autocommit; batches use explicit transactions).
+        meta: The ``meta`` rows (read from ``connection`` if None).
+        read_only: Opened for reading only (writes are refused).
+        lock: The write lock this store holds (None when read-only); released by ``close``.
+
+    Attributes:
+        trajectory_dir: The folder of the Parquet trajectories, as ``meta`` names it.
+    """
+
+    def __init__(
+        self,
+        path: Path,
+        connection: sqlite3.Connection,
+        *,
+        meta: Mapping[str, str] | None = None,
+        read_only: bool = False,
+        lock: WriteLock | None = None,
+    ) -> None:
+        self.path = path
+        self.connection = connection
+        self.read_only = read_only
+        self._lock = lock
+        if meta is None:
+            with sqlite_errors(f"{path}: reading meta failed"):
+                meta = dict(connection.execute("SELECT key, value FROM meta").fetchall())
+        self.trajectory_dir = trajectory_folder(path, meta)
+
+    # -- opening ---------------------------------------------------------------------------
+
+    @classmethod
+    def open(cls, path: Path | str, *, read_only: bool = False) -> Store:
+        """Open an existing cbfsweep database; refuse a missing, foreign or other-version file.
+
+        Args:
+            path: The SQLite file.
+            read_only: Only read (``runs``, ``export``, ``report``, ...): takes no lock, works
+                while another process writes, and on a read-only file, folder or mount.
+
+        Raises:
+            StoreError: The file is missing, not a cbfsweep database, damaged, of another
+                schema version; or (writing) read-only, or being written by another process
+                (the message names its pid).
+        """
+        path = Path(path)
+        check_file(path)
+        if read_only:
+            return cls._open_read_only(path)
+        check_writable(path)
+        lock = WriteLock.acquire(path)
+        try:
+            return cls._open_for_writing(path, lock)
+        except BaseException:
+            lock.release(refused=True)
+            raise
+
+    @classmethod
+    def _open_for_writing(cls, path: Path, lock: WriteLock) -> Store:
+        try:
+            connection = sqlite3.connect(
+                sqlite_uri(path, mode="rw"), uri=True, isolation_level=None, timeout=30.0
+            )
+        except sqlite3.Error as exc:
+            raise StoreError(f"{path}: cannot open: {sqlite_reason(exc)}") from None
+        try:
+            meta = check_database(connection, path, writable=True)
+            with sqlite_errors(f"{path}: cannot open for writing"):
+                connection.execute("PRAGMA foreign_keys = ON")
+                connection.execute("PRAGMA journal_mode = WAL")
+                connection.execute("PRAGMA synchronous = NORMAL")
+            store = cls(path, connection, meta=meta, lock=lock)
+        except BaseException:
+            connection.close()
+            raise
+        logger.debug("opened %s for writing", path)
+        store._remove_stale_temporaries()
+        return store
+
+    @classmethod
+    def _open_read_only(cls, path: Path) -> Store:
+        """A query-only connection; on a read-only file or folder ``mode=ro``, and where SQLite
+        cannot make the WAL index there (a read-only folder or mount) ``immutable=1``, which
+        is exact as long as no ``-wal`` file holds changes.
+
+        Where the file and folder are writable the connection is ``mode=rw`` with ``PRAGMA
+        query_only``: it cannot write either, and its close removes the ``-wal``/``-shm``
+        files as a writer's does (a ``mode=ro`` connection leaves them behind).
+        """
+        writable = os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)
+        mode = "rw" if writable else "ro"
+        connection = connect_read_only(path, sqlite_uri(path, mode=mode))
+        try:
+            connection.execute("PRAGMA query_only = ON")
+            try:
+                connection.execute("SELECT count(*) FROM sqlite_master").fetchone()
+            except sqlite3.OperationalError as exc:
+                if getattr(exc, "sqlite_errorname", "") != "SQLITE_CANTOPEN":
+                    raise refusal(path, exc) from None
+                connection.close()
+                connection = connect_immutable(path)
+            meta = check_database(connection, path)
+            store = cls(path, connection, meta=meta, read_only=True)
+        except BaseException:
+            connection.close()
+            raise
+        logger.debug("opened %s read-only", path)
+        return store
+
+    @classmethod
+    def create_or_open(cls, path: Path | str) -> Store:
+        """Open ``path`` for writing, or create it (and its folder) with ``sql/schema.sql``.
+
+        A new database is built under a temporary name and renamed, so a crash never leaves a
+        half-initialised file behind. The write lock is taken first, so two processes never
+        create or write the same database at once.
+        """
+        path = Path(path)
+        if path.exists():
+            return cls.open(path)
+        check_new_name(path)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise StoreError(f"{path}: cannot create its folder: {exc.strerror}") from None
+        check_writable(path)
+        lock = WriteLock.acquire(path)
+        try:
+            remove_stale_creations(path)
+            if not path.exists():
+                create_database(path)
+            return cls._open_for_writing(path, lock)
+        except BaseException:
+            lock.release(refused=True)
+            raise
+
+    def _remove_stale_temporaries(self) -> None:
+        """Delete trajectory files half-written by a process that no longer runs."""
+        remove_stale_temporaries(self.trajectory_dir)
+
+    def close(self) -> None:
+        """Close the connection (a WAL checkpoint folds the log into the file), then release
+        the write lock."""
+        try:
+            with sqlite_errors(f"{self.path}: closing failed"):
+                self.connection.close()
+        finally:
+            if self._lock is not None:
+                self._lock.release()
+                self._lock = None
+
+    def __enter__(self) -> Store:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _require_writable(self) -> None:
+        if self.read_only:
+            raise StoreError(f"{self.path}: opened read-only; Store.open(path) to write")
+
+    # -- reading ---------------------------------------------------------------------------
+
+    def query(
+        self, name_or_sql: str, params: Mapping[str, Any] | Sequence[Any] | None = None
+    ) -> pd.DataFrame:
+        """Run a named query (``sql/queries/<name>.sql``) or an SQL string; a DataFrame back."""
+        sql = query_sql(name_or_sql) if _QUERY_NAME.fullmatch(name_or_sql) else name_or_sql
+        try:
+            return pd.read_sql_query(sql, self.connection, params=params)
+        except (sqlite3.Error, pd.errors.DatabaseError) as exc:
+            raise StoreError(f"{self.path}: query failed: {exc}") from None
+
+    def _fetch(self, name: str, params: Mapping[str, Any]) -> list[dict[str, Any]]:
+        sql = query_sql(name)
+        with sqlite_errors(f"{self.path}: query {name} failed"):
+            cursor = self.connection.execute(sql, params)
+            rows = cursor.fetchall()
+        names = [d[0] for d in cursor.description]
+        return [dict(zip(names, row, strict=True)) for row in rows]
+
+    def runs_frame(
+        self, r_o: float | None = None, status: str | None = None, sweep_id: int | None = None
+    ) -> pd.DataFrame:
+        """Every column of the runs (optionally of one r_o [m], status, or sweep).
+
+        Dtypes: the metric flags are pandas ``boolean`` (NA for failed runs) except
+        ``good_run`` (bool), ``qp_failures``/``steps``/``sweep_id`` ``Int64``, other numbers
+        float64 (NaN where NULL).
+        """
+        if status is not None and status not in STATUSES:
+            raise StoreError(f"status must be one of {', '.join(STATUSES)}, got {status!r}")
+        if r_o is not None and (
+            isinstance(r_o, bool) or not isinstance(r_o, int | float) or not math.isfinite(r_o)
+        ):  # SQLite binds NaN as NULL, which the query reads as "no filter": every run
+            raise StoreError(f"the r_o filter must be a finite number [m], got {r_o!r}")
+        rows = self._fetch("runs", {"r_o": r_o, "status": status, "sweep_id": sweep_id})
+        return typed_frame(rows)
+
+    def runs_by_id(self, ids: Iterable[str]) -> dict[str, dict[str, Any]]:
+        """The runs rows of ``ids`` that exist, by run_id (Python values; NULL floats as NaN)."""
+        out: dict[str, dict[str, Any]] = {}
+        for chunk in _chunks(list(ids)):
+            for row in self._fetch("runs_by_id", {"ids": json.dumps(chunk)}):
+                out[row["run_id"]] = python_row(row)
+        return out
+
+    def existing_run_ids(self, ids: Iterable[str], *, include_failed: bool = True) -> set[str]:
+        """The subset of ``ids`` stored with what they need: what a sweep need not simulate.
+
+        A run that did not fail counts only if its trajectory file is there and holds that
+        run (its Parquet metadata ``run_id``; the footer alone is read): a run whose file is
+        missing or another run's is left out, so the sweep simulates it again and
+        :meth:`write_results` replaces it. Runs of status ``failed`` (no file) count unless
+        ``include_failed`` is False.
+        """
+        stored = self._stored_statuses(ids)
+        present = self._trajectory_names() if stored else set()
+        found: set[str] = set()
+        for run_id, status in stored.items():
+            if status == "failed":
+                if include_failed:
+                    found.add(run_id)
+                continue
+            problem = self.trajectory_problem(run_id, present)
+            if problem is None:
+                found.add(run_id)
+            else:
+                logger.warning("run %s: %s; it is simulated again", run_id, problem)
+        return found
+
+    def _stored_statuses(self, ids: Iterable[str]) -> dict[str, str]:
+        """Status by run_id of the stored runs among ``ids``."""
+        sql = "SELECT run_id, status FROM runs WHERE run_id IN (SELECT value FROM json_each(?))"
+        found: dict[str, str] = {}
+        with sqlite_errors(f"{self.path}: reading the stored run ids failed"):
+            for chunk in _chunks(list(ids)):
+                found.update(self.connection.execute(sql, (json.dumps(chunk),)).fetchall())
+        return found
+
+    def _trajectory_names(self) -> set[str]:
+        """The names in the trajectory folder (one directory listing instead of a stat each)."""
+        return folder_listing(self.trajectory_dir)
+
+    def trajectory_problem(self, run_id: str, names: set[str] | None = None) -> str | None:
+        """What is wrong with the trajectory file of a stored run, or None when it is its own
+        (:func:`cbfsweep.results.trajectories.trajectory_problem`)."""
+        return trajectory_problem(self.trajectory_path(run_id), run_id, names)
+
+    def trajectory_path(self, run_id: str) -> Path:
+        """Where the trajectory of ``run_id`` is (or would be) stored."""
+        return trajectory_path(self.trajectory_dir, run_id)
+
+    def trajectory(self, run_id: str) -> pd.DataFrame:
+        """The stored trajectory of a run: its robot's columns
+        (:func:`cbfsweep.core.metrics.trajectory_columns`), float64, SI units."""
+        rows = self.runs_by_id([run_id])
+        if run_id not in rows:
+            raise StoreError(f"{self.path}: no run with id {run_id!r}")
+        if rows[run_id]["status"] == "failed":
+            raise StoreError(f"run {run_id} failed ({rows[run_id]['error']}) and has no trajectory")
+        problem = self.trajectory_problem(run_id)
+        if problem is not None:
+            raise StoreError(f"{self.path}: run {run_id}: {problem}; {RERUN_HINT}")
+        return read_trajectory(self.trajectory_path(run_id), run_id)
+
+    def scenario(self, scenario_hash: str) -> Scenario:
+        """The scenario stored under ``scenario_hash``."""
+        with sqlite_errors(f"{self.path}: reading scenario {scenario_hash} failed"):
+            row = self.connection.execute(
+                "SELECT scenario_json FROM scenarios WHERE scenario_hash = ?", (scenario_hash,)
+            ).fetchone()
+        if row is None:
+            raise StoreError(f"{self.path}: no scenario with hash {scenario_hash!r}")
+        return scenario_from_dict(json.loads(row[0]), source=f"scenario {scenario_hash}")
+
+    def export_runs(
+        self,
+        out: Path | str,
+        r_o: float | None = None,
+        status: str | None = None,
+        sweep_id: int | None = None,
+    ) -> int:
+        """Write the runs (as :meth:`runs_frame`) to ``out`` (.parquet or .csv); the count."""
+        frame = self.runs_frame(r_o=r_o, status=status, sweep_id=sweep_id)
+        write_frame(frame, out)
+        return len(frame)
+
+    def export_trajectory(self, run_id: str, out: Path | str) -> int:
+        """Write one run's trajectory to ``out`` (.parquet or .csv); the number of samples."""
+        frame = self.trajectory(run_id)
+        write_frame(frame, out)
+        return len(frame)
+
+    def sweeps_frame(self) -> pd.DataFrame:
+        """Every sweep with its number of stored runs, newest first (``sweeps`` query)."""
+        return self.query("sweeps")
+
+    # -- writing ---------------------------------------------------------------------------
+
+    def _write(self, sql: str, rows: Sequence[Mapping[str, Any]] | Sequence[Sequence[Any]]) -> int:
+        """Run ``sql`` for each row in one transaction; the number of rows changed."""
+        self._require_writable()
+        with transaction(self.connection, f"{self.path}: write failed"):
+            before = self.connection.total_changes
+            self.connection.executemany(sql, rows)
+            return self.connection.total_changes - before
+
+    def add_scenario(self, scenario: Scenario) -> str:
+        """Store ``scenario`` if new; its hash."""
+        key = scenario_hash(scenario)
+        payload = json.dumps(scenario.as_dict(), sort_keys=True)
+        self._write(
+            "INSERT OR IGNORE INTO scenarios (scenario_hash, scenario_json) VALUES (?, ?)",
+            [(key, payload)],
+        )
+        return key
+
+    def begin_sweep(
+        self,
+        *,
+        grid_name: str,
+        grid_json: str,
+        scenario: Scenario,
+        solver: str,
+        n_runs: int,
+        backend: str,
+        jobs: int,
+        packages: Mapping[str, str],
+        git_revision: str | None,
+        machine: Mapping[str, Any],
+        resume: bool = True,
+    ) -> int:
+        """A new ``sweeps`` row, or (``resume``) the unfinished one of the same grid; its id."""
+        key = self.add_scenario(scenario)
+        if resume:
+            previous = self.matching_sweep(grid_json, key, solver)
+            if previous is not None and previous[1] is None:
+                logger.info("resuming sweep %d", previous[0])
+                return previous[0]
+        row = {
+            "grid_name": grid_name,
+            "grid_json": grid_json,
+            "scenario_hash": key,
+            "scenario_json": json.dumps(scenario.as_dict(), sort_keys=True),
+            "solver": solver,
+            "packages_json": json.dumps(dict(packages), sort_keys=True),
+            "git_revision": git_revision,
+            "machine": json.dumps(dict(machine), sort_keys=True),
+            "backend": backend,
+            "jobs": jobs,
+            "n_runs": n_runs,
+            "started_at": now_utc(),
+        }
+        columns = ", ".join(row)
+        self._write(
+            f"INSERT INTO sweeps ({columns}) VALUES ({', '.join(':' + c for c in row)})", [row]
+        )
+        with sqlite_errors(f"{self.path}: reading the new sweep's id failed"):
+            (sweep_id,) = self.connection.execute("SELECT max(id) FROM sweeps").fetchone()
+        return int(sweep_id)
+
+    def matching_sweep(
+        self, grid_json: str, scenario_hash: str, solver: str
+    ) -> tuple[int, str | None] | None:
+        """(id, finished_at) of the newest sweep of this grid, scenario and solver, or None."""
+        rows = self._fetch(
+            "matching_sweep",
+            {"grid_json": grid_json, "scenario_hash": scenario_hash, "solver": solver},
+        )
+        return (int(rows[0]["id"]), rows[0]["finished_at"]) if rows else None
+
+    def finish_sweep(self, sweep_id: int) -> None:
+        """Mark a sweep finished (every run of it is stored)."""
+        self._write("UPDATE sweeps SET finished_at = ? WHERE id = ?", [(now_utc(), sweep_id)])
+
+    def link_runs(self, sweep_id: int, ids: Iterable[str]) -> None:
+        """Record that the stored runs ``ids`` belong to sweep ``sweep_id`` too."""
+        self._write(
+            "INSERT OR IGNORE INTO sweep_runs (sweep_id, run_id) VALUES (?, ?)",
+            [(sweep_id, r) for r in ids],
+        )
+
+    def write_results(self, batch: Sequence[RunRecord], sweep_id: int) -> int:
+        """Store a batch of runs in one transaction; the number of rows added or replaced.
+
+        Each trajectory is written to a temporary name, fsynced and renamed (and the folder
+        fsynced) before the transaction that adds the rows commits. A run_id already stored is
+        left as it is (its Parquet file is rewritten with identical content), except that a
+        ``failed`` row is replaced by a run that did not fail (a retry), and so is a row whose
+        trajectory file was missing or another run's (:meth:`trajectory_problem`, checked
+        before anything is written).
+        """
+        self._require_writable()
+        if not batch:
+            return 0
+        started = time.perf_counter()
+        stored = self._stored_statuses(r.run_id for r in batch)
+        names = self._trajectory_names() if stored else set()
+        damaged = {
+            run_id
+            for run_id, status in stored.items()
+            if status != "failed" and self.trajectory_problem(run_id, names) is not None
+        }
+        written = [r for r in batch if r.trajectory is not None]
+        if written:
+            try:
+                self.trajectory_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise StoreError(f"{self.trajectory_dir}: cannot create: {exc.strerror}") from None
+            for record in written:
+                self._write_trajectory(record)
+            fsync_dir(self.trajectory_dir)
+        created_at = now_utc()
+        rows = [r.as_row(sweep_id, created_at) for r in batch]
+        kept = [row for row in rows if row["run_id"] not in damaged]
+        replaced = [row for row in rows if row["run_id"] in damaged]
+        with transaction(self.connection, f"{self.path}: writing {len(batch)} runs failed"):
+            before = self.connection.total_changes
+            self.connection.executemany(_UPSERT_RUN, kept)
+            self.connection.executemany(_REPLACE_RUN, replaced)
+            new = self.connection.total_changes - before
+            self.connection.executemany(
+                "INSERT OR IGNORE INTO sweep_runs (sweep_id, run_id) VALUES (?, ?)",
+                [(sweep_id, r.run_id) for r in batch],
+            )
+        logger.debug(
+            "stored %d runs (%d new) in %.3f s", len(batch), new, time.perf_counter() - started
+        )
+        return new
+
+    def _write_trajectory(self, record: RunRecord) -> None:
+        write_trajectory(self.trajectory_dir, record)
+
+
+def _chunks(items: list[str]) -> Iterator[list[str]]:
+    for start in range(0, len(items), _CHUNK):
+        yield items[start : start + _CHUNK]
+
+
+__all__ = [
+    "APPLICATION_ID",
+    "EXPORT_FORMATS",
+    "METRIC_COLUMNS",
+    "RESERVED_SUFFIXES",
+    "RUN_COLUMNS",
+    "STATUSES",
+    "TRAJECTORY_COLUMNS",
+    "TRAJECTORY_DIR_KEY",
+    "TRAJECTORY_UNITS",
+    "RunRecord",
+    "Store",
+    "WriteLock",
+    "expected_schema_version",
+    "lock_path",
+    "now_utc",
+    "query_sql",
+    "sqlite_reason",
+    "sqlite_uri",
+    "trajectory_dir",
+    "transaction",
+    "write_frame",
+]

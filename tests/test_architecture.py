@@ -1,0 +1,127 @@
+"""The layering of docs/architecture.md, read from the import graph with ``ast``.
+
+A lower layer never imports a higher one; SQL text and the database connection live only in
+the results layer; the results layer never loads the simulator (so ``cbfsweep runs`` does not
+load Pinocchio).
+"""
+
+from __future__ import annotations
+
+import ast
+import re
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "cbfsweep"
+
+#: Layer of each top-level part of the package, lowest first (docs/architecture.md).
+LAYERS = {
+    "exceptions": 0,
+    "__init__": 0,
+    "core": 1,
+    "results": 2,
+    "pipeline": 3,
+    "search": 4,
+    "render": 5,
+    "cli": 6,
+}
+#: What the results layer may take from core: configuration and records, not the simulator.
+RESULTS_MAY_IMPORT_FROM_CORE = {"cbfsweep.core.config", "cbfsweep.core.metrics"}
+#: SQL statements (our SQL is written in capitals; prose such as "select the best" is not).
+SQL = re.compile(
+    r"\b(SELECT\s.+\sFROM|INSERT\s+(OR\s+\w+\s+)?INTO|UPDATE\s+\w+\s+SET|DELETE\s+FROM"
+    r"|CREATE\s+(TABLE|INDEX|VIEW)|ALTER\s+TABLE)\b",
+    re.S,
+)
+
+
+def _module(path: Path, root: Path = PACKAGE) -> str:
+    parts = list(path.relative_to(root.parent).with_suffix("").parts)
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
+def _imports(path: Path, root: Path = PACKAGE) -> list[str]:
+    """Absolute names of the cbfsweep modules ``path`` imports (relative imports resolved)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    package = _module(path, root).split(".")
+    if path.name != "__init__.py":
+        package = package[:-1]
+    out = []
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package[: len(package) - node.level + 1]
+                name = ".".join(base + ([node.module] if node.module else []))
+            else:
+                name = node.module or ""
+            if name.startswith("cbfsweep"):
+                out.append(name)
+                out.extend(f"{name}.{alias.name}" for alias in node.names)
+        elif isinstance(node, ast.Import):
+            out.extend(a.name for a in node.names if a.name.startswith("cbfsweep"))
+    return out
+
+
+def _layer(module: str) -> int | None:
+    parts = module.split(".")
+    if len(parts) < 2:
+        return 0
+    return LAYERS.get(parts[1])
+
+
+SOURCES = sorted(PACKAGE.rglob("*.py"))
+
+
+def test_every_module_belongs_to_a_layer():
+    for path in SOURCES:
+        assert _layer(_module(path)) is not None, f"{path}: not in a layer of docs/architecture.md"
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_no_lower_layer_imports_a_higher_one(path: Path):
+    here = _layer(_module(path))
+    assert here is not None
+    for name in _imports(path):
+        there = _layer(name)
+        if there is None:
+            continue  # an attribute import such as `from . import __version__`
+        assert there <= here, f"{_module(path)} (layer {here}) imports {name} (layer {there})"
+
+
+def test_results_layer_does_not_load_the_simulator():
+    for path in (PACKAGE / "results").rglob("*.py"):
+        for name in _imports(path):
+            if name.startswith("cbfsweep.core"):
+                allowed = any(
+                    name == m or name.startswith(m + ".") for m in RESULTS_MAY_IMPORT_FROM_CORE
+                )
+                assert allowed, (
+                    f"{_module(path)} imports {name}: the results layer must not load the simulator"
+                )
+
+
+@pytest.mark.parametrize("path", SOURCES, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_sql_and_the_connection_live_only_in_the_results_layer(path: Path):
+    if _module(path).startswith("cbfsweep.results"):
+        return
+    tree = ast.parse(path.read_text(encoding="utf-8"))
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str):
+            assert not SQL.search(node.value), f"{path}:{node.lineno}: SQL text outside results/"
+        if isinstance(node, ast.Attribute) and node.attr == "connection":
+            pytest.fail(f"{path}:{node.lineno}: touches a database connection outside results/")
+        if isinstance(node, ast.Import | ast.ImportFrom):
+            names = [a.name for a in node.names] + [getattr(node, "module", None) or ""]
+            assert "sqlite3" not in names, f"{path}:{node.lineno}: imports sqlite3 outside results/"
+
+
+def test_the_checker_sees_a_violation(tmp_path: Path):
+    """The checker itself: an upward import, SQL text and a connection are each reported."""
+    fake = tmp_path / "cbfsweep" / "core" / "fake.py"
+    fake.parent.mkdir(parents=True)
+    fake.write_text("from ..cli import common\nQUERY = 'SELECT run_id FROM runs'\n")
+    names = _imports(fake, root=tmp_path / "cbfsweep")
+    assert "cbfsweep.cli.common" in names
+    assert _layer("cbfsweep.cli.common") > _layer("cbfsweep.core.fake")
+    assert SQL.search("SELECT run_id FROM runs") and not SQL.search("select the best gains from")
