@@ -337,14 +337,14 @@ def _grid_file(tmp_path: Path, name: str, body: str) -> str:
 
 
 def _panda_grid(tmp_path: Path) -> str:
-    """A grid file on the Panda (9 joints with its fingers): simulates, but cannot be stored."""
+    """A 1-run grid file on the Panda (9 joints with its fingers), 2 s long."""
     urdf = ur10_urdf_path().parents[2] / "panda_description" / "urdf" / "panda.urdf"
     q0 = [0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.0, 0.0]
     return _grid_file(
         tmp_path,
         "panda.toml",
         f"[grid]\nr_o=[0.1]\nk1=[1]\nk2=[1]\n[scenario]\nurdf='{urdf}'\n"
-        f"frame='panda_hand'\nq0={q0}\nwrist_lock=false\n",
+        f"frame='panda_hand'\nq0={q0}\nt_end=2.0\nt_move=1.5\n",
     )
 
 
@@ -389,7 +389,6 @@ def test_invalid_input_is_refused_before_any_run_db_untouched(reference: Path, t
         (["--grid", "smoke", "--backend", "ray"], "backend must be one of"),
         (["--grid", "smoke", "--backend", "dask"], "needs --scheduler"),
         (["--grid", "smoke", "--backend", "dask", "--scheduler", "tcp://127.0.0.1:9"], "reach"),
-        (["--grid", _panda_grid(tmp_path)], "stores 6-joint arms"),
     ]
     before = snapshot(reference)
     for args, message in cases:

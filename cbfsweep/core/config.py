@@ -365,6 +365,14 @@ class Scenario:
                 out[name] = list(value)
         return out
 
+    def field_values(self) -> dict[str, Any]:
+        """Every field in JSON form, also those :meth:`as_dict` leaves out at their default."""
+        out = self.as_dict()
+        for name, default in _EXTENSION_DEFAULTS.items():
+            if name not in out:
+                out[name] = list(default) if isinstance(default, tuple) else default
+        return out
+
     def replace(self, **changes: Any) -> Scenario:
         """A copy with ``changes`` applied and validated."""
         return scenario_from_dict({**self.as_dict(), **changes})

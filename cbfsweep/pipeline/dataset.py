@@ -199,9 +199,9 @@ def database_scenario_hash(store: ResultsStore, scenario_hash: str | None = None
 def scenario_differences(scenario: Scenario, reference: Scenario) -> dict[str, tuple[Any, Any]]:
     """The fields in which ``scenario`` differs from ``reference``: name -> (its, reference's).
 
-    Values are those of :meth:`Scenario.as_dict` (tuples as lists), in field order.
+    Values are those of :meth:`Scenario.field_values` (tuples as lists), in field order.
     """
-    mine, theirs = scenario.as_dict(), reference.as_dict()
+    mine, theirs = scenario.field_values(), reference.field_values()
     return {name: (mine[name], theirs[name]) for name in mine if mine[name] != theirs[name]}
 
 

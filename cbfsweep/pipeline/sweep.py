@@ -33,7 +33,7 @@ from joblib import Parallel, delayed, parallel_config
 
 from ..core.cbf import AUTO, resolve_solver
 from ..core.config import RunSpec, Scenario, run_id, scenario_hash
-from ..core.simulate import TRAJECTORY_COLUMNS, Simulator
+from ..core.simulate import Simulator
 from ..exceptions import ConfigError
 from ..results.store import STATUSES, RunRecord, Store
 from .grids import Grid
@@ -41,8 +41,6 @@ from .grids import Grid
 logger = logging.getLogger(__name__)
 
 BACKENDS = ("loky", "dask")
-#: Joints of the arms whose runs the store can hold (its trajectory columns).
-STORED_JOINTS = len([c for c in TRAJECTORY_COLUMNS if c.startswith("q_")])
 #: Packages whose versions each sweep records.
 RECORDED_PACKAGES = (
     "cbfsweep",
@@ -237,16 +235,10 @@ def simulate_one(
 def check_specs(scenario: Scenario, solver: str, specs: Sequence[RunSpec]) -> str:
     """Refuse an unknown solver or a radius whose obstacle contains the start pose.
 
-    Also refuses a robot whose joint count the store's trajectory columns cannot hold.
     Returns the resolved solver name. Nothing is simulated or written.
     """
     resolved = resolve_solver(solver, effort_limits=scenario.torque_limits)
     simulator = worker_simulator(scenario, resolved)
-    if simulator.robot.nv != STORED_JOINTS:
-        raise ConfigError(
-            f"the results database stores {STORED_JOINTS}-joint arms; {scenario.urdf or 'the UR10'}"
-            f" has {simulator.robot.nv} joints (simulate it with `cbfsweep simulate`)"
-        )
     for r_o in sorted({spec.r_o for spec in specs}):
         simulator.check(RunSpec(r_o, 1.0, 1.0))
     return resolved
