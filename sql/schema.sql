@@ -97,5 +97,7 @@ CREATE TABLE scores (
     score     REAL NOT NULL,
     effort    TEXT NOT NULL,
     normalise TEXT NOT NULL,
-    scored_at TEXT NOT NULL
+    scored_at TEXT NOT NULL,
+    -- schema version 2: which collision makes a run not good (score --safety ee|arm|mesh)
+    safety    TEXT NOT NULL DEFAULT 'ee' CHECK (safety IN ('ee', 'arm', 'mesh'))
 );

@@ -45,6 +45,7 @@ from ..pipeline.validate import (
 from ..results.score import (
     EFFORTS,
     NORMALISATIONS,
+    SAFETIES,
     ScoreSummary,
     outcome_counts,
     ranked_runs,
@@ -129,6 +130,14 @@ def score(
         bool,
         typer.Option("--compare", help="Also compare the rankings of both efforts per r_o."),
     ] = False,
+    safety: Annotated[
+        str,
+        typer.Option(
+            "--safety",
+            help="Which collision makes a run not good: ee (the paper's end-effector sphere), "
+            "arm (any body sphere) or mesh (the URDF collision meshes).",
+        ),
+    ] = "ee",
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
@@ -137,8 +146,9 @@ def score(
     with cli_errors():
         _choice("--effort", effort, EFFORTS)
         _choice("--normalise", normalise, NORMALISATIONS)
+        _choice("--safety", safety, SAFETIES)
         with Store.open(db) as store:
-            summary = write_scores(store, effort, normalise)
+            summary = write_scores(store, effort, normalise, safety)
             counts = outcome_counts(store)
             best = ranked_runs(store, rank_max=1)
             agreement = ranking_agreement(scoring_inputs(store)) if compare else None
@@ -166,6 +176,7 @@ def _print_scores(
             "effort": summary.effort,
             "normalise": summary.normalise,
             "scored_at": summary.scored_at,
+            "safety": summary.safety,
             "radii": _records(table),
         }
         if agreement is not None:
@@ -174,7 +185,8 @@ def _print_scores(
         return
     console.print(
         f"scored {summary.runs} runs ({summary.good} good) with {effort}, "
-        f"minima per {'scenario and r_o' if normalise == 'scenario' else 'database'}"
+        f"minima per {'scenario and r_o' if normalise == 'scenario' else 'database'}, "
+        f"safety {summary.safety}"
     )
     several = table["scenario_hash"].nunique() > 1
     out = _table(

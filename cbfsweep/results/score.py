@@ -58,6 +58,46 @@ def check_effort(effort: str) -> str:
     return effort
 
 
+#: Which collision makes a run not good: the end-effector sphere's (the paper's), any body
+#: sphere's (``collided_arm``), or the URDF collision meshes' (``min_clearance_mesh`` < 0).
+SAFETIES = ("ee", "arm", "mesh")
+
+
+def check_safety(safety: str) -> str:
+    """``safety`` if it is one of :data:`SAFETIES`; else a :class:`ConfigError` naming them."""
+    if safety not in SAFETIES:
+        raise ConfigError(f"safety must be one of {', '.join(SAFETIES)}, got {safety!r}")
+    return safety
+
+
+def safe_mask(runs: pd.DataFrame, safety: str = "ee") -> pd.Series:
+    """Which runs pass the collision check of ``safety`` (on top of :func:`good_mask`).
+
+    ``ee``: every run (``good_run`` already holds the end effector's); ``arm``: no body sphere
+    collided; ``mesh``: the protected meshes stayed out of every obstacle at every sample.
+
+    Raises:
+        ConfigError: ``mesh`` or ``arm`` for runs that lack the metric (stored by a version
+            before the whole-arm metrics, or a robot without a builtin sphere model).
+    """
+    check_safety(safety)
+    if safety == "ee":
+        return pd.Series(True, index=runs.index)
+    column = "collided_arm" if safety == "arm" else "min_clearance_mesh"
+    values = runs[column] if column in runs.columns else pd.Series(np.nan, index=runs.index)
+    measured = runs["status"].isin(("good", "collided", "stalled"))
+    missing = int((measured & values.isna()).sum())
+    if missing:
+        raise ConfigError(
+            f"--safety {safety} needs {column}, which {missing} runs lack (stored before the "
+            "whole-arm metrics, or a robot without a builtin sphere model); rerun them or use "
+            "--safety ee"
+        )
+    if safety == "arm":
+        return ~values.astype("boolean").fillna(True).astype(bool)
+    return pd.to_numeric(values, errors="coerce").fillna(-1.0) >= 0.0
+
+
 def good_mask(runs: pd.DataFrame) -> pd.Series:
     """Which stored runs are good runs: status ``good`` and ``good_run`` true (NULL: false).
 
@@ -171,10 +211,14 @@ def normalised_scores(effort: Array, track_sep: Array, good: npt.NDArray[np.bool
 
 
 def score_frame(
-    runs: pd.DataFrame, effort: str = "ctrl_effort", normalise: str = "scenario"
+    runs: pd.DataFrame,
+    effort: str = "ctrl_effort",
+    normalise: str = "scenario",
+    safety: str = "ee",
 ) -> pd.Series:
     """Score every row of a runs table (columns: good_run, track_sep, ``effort``, r_o, ...).
 
+    A run counts as good when ``good_run`` and it passes :func:`safe_mask` of ``safety``.
     Returns a float Series aligned with ``runs.index``.
     """
     check_effort(effort)
@@ -186,6 +230,8 @@ def score_frame(
     if runs.empty:
         return scores
     good = runs["good_run"].fillna(False).astype(bool)
+    if safety != "ee":
+        good = good & safe_mask(runs, safety)
     if normalise == "global":
         groups = [runs.index]
     else:
@@ -223,7 +269,8 @@ class GridStore(Protocol):
 
 _DELETE_SCORES = "DELETE FROM scores"
 _INSERT_SCORE = (
-    "INSERT INTO scores (run_id, score, effort, normalise, scored_at) VALUES (?, ?, ?, ?, ?)"
+    "INSERT INTO scores (run_id, score, effort, normalise, scored_at, safety) "
+    "VALUES (?, ?, ?, ?, ?, ?)"
 )
 
 
@@ -237,6 +284,7 @@ class ScoreSummary:
         effort: Effort column the score used.
         normalise: Scope of the minima, ``scenario`` or ``global``.
         scored_at: UTC time stamp written with every row (ISO 8601).
+        safety: Which collision makes a run not good (:data:`SAFETIES`).
     """
 
     runs: int
@@ -244,6 +292,7 @@ class ScoreSummary:
     effort: str
     normalise: str
     scored_at: str
+    safety: str = "ee"
 
 
 def judged_runs(
@@ -305,7 +354,10 @@ def grid_gain_range(store: ResultsStore, scenario_hash: str | None = None) -> tu
 
 
 def write_scores(
-    store: ResultsStore, effort: str = "ctrl_effort", normalise: str = "scenario"
+    store: ResultsStore,
+    effort: str = "ctrl_effort",
+    normalise: str = "scenario",
+    safety: str = "ee",
 ) -> ScoreSummary:
     """Score every run of ``store`` and replace the contents of ``scores`` in one transaction.
 
@@ -316,10 +368,10 @@ def write_scores(
     runs = scoring_inputs(store)
     if runs.empty:
         raise StoreError("the database has no runs to score; run `cbfsweep run` first")
-    scores = score_frame(runs, effort=effort, normalise=normalise)
+    scores = score_frame(runs, effort=effort, normalise=normalise, safety=safety)
     scored_at = datetime.now(UTC).isoformat(timespec="seconds")
     rows = [
-        (run_id, float(score), effort, normalise, scored_at)
+        (run_id, float(score), effort, normalise, scored_at, safety)
         for run_id, score in zip(runs["run_id"], scores, strict=True)
     ]
     connection = store.connection
@@ -330,7 +382,7 @@ def write_scores(
     logger.info(
         "scored %d runs (%d good) with %s, normalise=%s", len(rows), good, effort, normalise
     )
-    return ScoreSummary(len(rows), good, effort, normalise, scored_at)
+    return ScoreSummary(len(rows), good, effort, normalise, scored_at, safety)
 
 
 def outcome_counts(store: ResultsStore) -> pd.DataFrame:

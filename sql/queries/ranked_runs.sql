@@ -31,9 +31,12 @@ WITH judged AS (
         r.ctrl_effort,
         r.ctrl_effort_dyn,
         r.track_sep,
+        r.collided_arm,
+        r.min_clearance_mesh,
         s.score,
         s.effort,
-        s.normalise
+        s.normalise,
+        s.safety
     FROM runs AS r
     LEFT JOIN scores AS s ON s.run_id = r.run_id
     WHERE (:scenario_hash IS NULL OR r.scenario_hash = :scenario_hash)
@@ -66,8 +69,11 @@ SELECT
     ctrl_effort,
     ctrl_effort_dyn,
     track_sep,
+    collided_arm,
+    min_clearance_mesh,
     effort,
-    normalise
+    normalise,
+    safety
 FROM ranked
 WHERE (NOT :ranked_only OR rank IS NOT NULL)
   AND (:rank_max IS NULL OR rank <= :rank_max)
