@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 JOBS ?= 2
 
 .PHONY: help install run smoke pipeline sweep score dataset train validate search-compare report \
-	test test-all lint bench bench-sweep demo clean
+	test test-all lint bench bench-sweep bench-arm demo clean
 
 help:
 	@echo "make run    set up .venv and run the main job: paper sweep -> report"
@@ -15,6 +15,7 @@ help:
 	@echo "make lint   ruff + mypy"
 	@echo "make bench  performance benchmarks (figures go to docs/performance.md by hand)"
 	@echo "make bench-sweep  sweep speed-up (jobs 1 vs 2), memory and storage per run"
+	@echo "make bench-arm  whole-arm and multi-obstacle steps against the paper step"
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || \
@@ -111,6 +112,9 @@ bench: $(STAMP)
 
 bench-sweep: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_sweep.py
+
+bench-arm: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_arm.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache

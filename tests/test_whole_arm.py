@@ -234,3 +234,28 @@ def test_moving_obstacle_moves_and_the_filter_still_avoids_it():
     assert run_id(crossing, RunSpec(0.15, 10.0, 10.0), "closed-form") != run_id(
         Scenario(), RunSpec(0.15, 10.0, 10.0), "closed-form"
     )
+
+
+def test_clarabel_agrees_with_the_default_path_on_real_multi_row_states(monkeypatch):
+    """Every multi-row QP with a violated row of a real whole-arm run (r_o = 0.6 m), solved by
+    the default path (closed form where exact, else daqp) and by Clarabel: equal to 1e-6."""
+    states = []
+    solve = SafetyFilter.solve_rows
+
+    def record(self, A, b, tau):
+        if len(b) > 1 and (b < 0).any():
+            states.append((A.copy(), b.copy(), tau.copy()))
+        return solve(self, A, b, tau)
+
+    monkeypatch.setattr(SafetyFilter, "solve_rows", record)
+    sim = Simulator(Scenario(bodies="arm"))
+    sim.run(RunSpec(0.6, 15.0, 5.0))
+    monkeypatch.setattr(SafetyFilter, "solve_rows", solve)
+    assert len(states) > 1000
+    default = SafetyFilter(6, sim.locked, "closed-form")
+    clarabel = SafetyFilter(6, sim.locked, "clarabel")
+    for A, b, tau in states:
+        x, status_x = default.solve_rows(A, b, tau)
+        y, status_y = clarabel.solve_rows(A, b, tau)
+        assert status_x == status_y
+        assert np.allclose(x, y, rtol=1e-6, atol=1e-6 * max(1.0, np.abs(y).max()))

@@ -46,7 +46,13 @@ INFEASIBLE_NORM2 = 1e-20
 
 #: Tight tolerances so that every backend agrees with the closed form to 1e-6 relative.
 SOLVER_SETTINGS: dict[str, dict[str, Any]] = {
-    "clarabel": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
+    # 1e-10 left 1 in 2700 real multi-row whole-arm QPs 3e-6 away from daqp; 1e-12: ≤ 7e-8
+    "clarabel": {
+        "tol_gap_abs": 1e-12,
+        "tol_gap_rel": 1e-12,
+        "tol_feas": 1e-12,
+        "tol_ktratio": 1e-10,
+    },
     "proxqp": {"eps_abs": 1e-10, "eps_rel": 0.0},
     "osqp": {"eps_abs": 1e-9, "eps_rel": 1e-9, "polish": True, "max_iter": 100000},
     "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9},
