@@ -18,7 +18,7 @@ The machine is shared by several users and noisy, so
   processes hold the CPU; the wall time of a run is reported beside it.
 
 ``--baseline FILE`` also times another version of ``cbfsweep/simulate.py`` (for example
-``git show d877206:cbfsweep/simulate.py > /tmp/simulate_old.py``) interleaved with the
+``git show 99e2b94:cbfsweep/simulate.py > /tmp/simulate_old.py``) interleaved with the
 current one and prints the speed-up. The figures go to docs/performance.md by hand.
 """
 
@@ -113,8 +113,10 @@ def per_call_us(robot: Robot, states: list[tuple[Array, Array]]) -> dict[str, fl
 
 
 def load_simulate(path: Path) -> ModuleType:
-    """Import another version of ``cbfsweep/simulate.py`` as a module of the package."""
-    spec = importlib.util.spec_from_file_location("cbfsweep._baseline_simulate", path)
+    """Import another version of ``cbfsweep/core/simulate.py`` as a module of ``cbfsweep.core``
+    (its relative imports resolve there; a file from before the layers needs its
+    ``from .exceptions`` changed to ``from ..exceptions``)."""
+    spec = importlib.util.spec_from_file_location("cbfsweep.core._baseline_simulate", path)
     if spec is None or spec.loader is None:
         raise SystemExit(f"cannot import {path}")
     module = importlib.util.module_from_spec(spec)

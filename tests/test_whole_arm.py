@@ -106,7 +106,7 @@ def test_barrier_rows_match_finite_differences_with_a_moving_obstacle(robot: Rob
         p_ddot = [
             tuple(pin.getFrameClassicalAcceleration(model, data, i, world).linear) for i in ids
         ]
-        return barriers.rows(t, p, p_dot, p_ddot)
+        return barriers.rows(t, p, p_dot, p_ddot, [(0.0, 0.0, 0.0)] * len(p))
 
     t, eps = 0.3, 1e-5
     mid, before, after = terms(t), terms(t - eps), terms(t + eps)

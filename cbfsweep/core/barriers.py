@@ -143,12 +143,16 @@ class BarrierRows(NamedTuple):
     Attributes:
         h: h_k [m²]. h_dot: ḣ_k [m²/s]. b: ḧ_nom + κ2 ḣ + κ1 h, the bound of row k [m²/s²].
         gradient: S_k = 2 (p_i − c_j), the row's gradient in the point's position [m].
+        h_min: min_k h_k [m²].
+        safe: Every b_k ≥ 0 (False if any is NaN): τ_qp = 0 satisfies every row.
     """
 
     h: list[float]
     h_dot: list[float]
     b: list[float]
     gradient: list[Point]
+    h_min: float
+    safe: bool
 
 
 class SphereBarriers:
@@ -193,13 +197,19 @@ class SphereBarriers:
         return len(self.pairs)
 
     def rows(
-        self, t: float, p: list[Point], p_dot: list[Point], p_ddot: list[Point]
+        self,
+        t: float,
+        p: list[Point],
+        p_dot: list[Point],
+        p_acc: list[Point],
+        drift: list[Point],
     ) -> BarrierRows:
         """The terms of every pair at time t [s].
 
         Args:
             p: Each body sphere's centre [m]. p_dot: Its velocity J_i q̇ [m/s].
-            p_ddot: Its nominal acceleration J_i a_ref + J̇_i q̇ [m/s²].
+            p_acc: J_i a_ref [m/s²]. drift: J̇_i q̇ [m/s²]; their sum is the sphere's nominal
+                acceleration p̈_i,nom.
         """
         k1, k2, moving = self.k1, self.k2, self.moving
         h_out: list[float] = []
@@ -208,27 +218,37 @@ class SphereBarriers:
         grad_out: list[Point] = []
         r_m2 = self.r_m2
         k = 0
+        safe = True
         for obstacle in self.obstacles:
             c_x, c_y, c_z = obstacle.centre_at(t)
             w_x, w_y, w_z = obstacle.velocity
-            for i in range(self.n_bodies):
-                p_x, p_y, p_z = p[i]
+            for i, (p_x, p_y, p_z) in enumerate(p):
                 v_x, v_y, v_z = p_dot[i]
-                a_x, a_y, a_z = p_ddot[i]
+                pa_x, pa_y, pa_z = p_acc[i]
+                dr_x, dr_y, dr_z = drift[i]
                 d_x, d_y, d_z = p_x - c_x, p_y - c_y, p_z - c_z
                 if moving:
                     v_x, v_y, v_z = v_x - w_x, v_y - w_y, v_z - w_z
                 h = d_x * d_x + d_y * d_y + d_z * d_z - r_m2[k]
                 h_dot = 2.0 * (d_x * v_x + d_y * v_y + d_z * v_z)
                 h_ddot = 2.0 * (
-                    v_x * v_x + v_y * v_y + v_z * v_z + d_x * a_x + d_y * a_y + d_z * a_z
+                    v_x * v_x
+                    + v_y * v_y
+                    + v_z * v_z
+                    + d_x * (pa_x + dr_x)
+                    + d_y * (pa_y + dr_y)
+                    + d_z * (pa_z + dr_z)
                 )
+                b = h_ddot + k2 * h_dot + k1 * h
+                safe = safe and b >= 0.0
                 h_out.append(h)
                 h_dot_out.append(h_dot)
-                b_out.append(h_ddot + k2 * h_dot + k1 * h)
+                b_out.append(b)
                 grad_out.append((2.0 * d_x, 2.0 * d_y, 2.0 * d_z))
                 k += 1
-        return BarrierRows(h_out, h_dot_out, b_out, grad_out)
+        return BarrierRows(
+            h_out, h_dot_out, b_out, grad_out, h_out[0] if k == 1 else min(h_out), safe
+        )
 
     def constraint_matrix(self, rows: BarrierRows, J: list[Matrix], M_inv: Matrix) -> Matrix:
         """A, shape (pairs, nv): A_k = S_k J_i M⁻¹ [m²/(N·m·s²)].

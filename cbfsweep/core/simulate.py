@@ -178,7 +178,8 @@ class Simulator:
         """Refuse a run whose start pose is already inside a barrier sphere."""
         q0 = np.asarray(self.scenario.q0, dtype=float)
         points = self.robot.frame_positions(q0, [body.frame_id for body in self.bodies])
-        rows = self.barriers(spec).rows(0.0, points, [(0.0, 0.0, 0.0)] * len(points), points)
+        zero = [(0.0, 0.0, 0.0)] * len(points)
+        rows = self.barriers(spec).rows(0.0, points, zero, zero, zero)
         for k, h0 in enumerate(rows.h):
             if h0 <= 0.0:
                 i, j = self.barriers(spec).pairs[k]
@@ -257,43 +258,37 @@ class Simulator:
         v = np.zeros(nv)
         for k in range(steps):
             all_terms(model, data, q, v)
-            for frame_id in frame_ids:
-                frame_placement(model, data, frame_id)
-            J = [frame_jacobian(model, data, frame_id, world)[:3] for frame_id in frame_ids]
-            drift = [frame_drift(model, data, frame_id, world).linear for frame_id in frame_ids]
             if not rk4:  # the Euler plant needs M⁻¹ at every step, RK4 (ABA) only for the QP
                 inverse_inertia(model, data, q)
-
             a_ref = feedforward[k] - (kd_ * v + kp_ * q)
             tau = M_dot(a_ref) + nle
+            J, p_dot, p_acc, drift = [], [], [], []
+            for frame_id in frame_ids:
+                frame_placement(model, data, frame_id)
+                J_i = frame_jacobian(model, data, frame_id, world)[:3]
+                J.append(J_i)
+                p_dot.append(J_i.dot(v).tolist())
+                p_acc.append(J_i.dot(a_ref).tolist())
+                drift.append(frame_drift(model, data, frame_id, world).linear.tolist())
             points = [p.tolist() for p in positions]
-            rows = barriers.rows(
-                t_ref[k],
-                points,
-                [J_i.dot(v).tolist() for J_i in J],
-                [
-                    (J_i.dot(a_ref) + drift_i).tolist()
-                    for J_i, drift_i in zip(J, drift, strict=True)
-                ],
-            )
-            b = rows.b
-            if not skip_when_safe or not all(b_k >= 0.0 for b_k in b):  # NaN goes on, fails
+            rows = barriers.rows(t_ref[k], points, p_dot, p_acc, drift)
+            if not rows.safe or not skip_when_safe:  # a NaN b is not safe: it goes on, fails
                 if rk4:
                     inverse_inertia(model, data, q)
                 A = barriers.constraint_matrix(rows, J, M_inv)
-                tau_qp, status = qp.solve_rows(A, np.array(b), tau)
+                tau_qp, status = qp.solve_rows(A, np.array(rows.b), tau)
                 if status == active:
                     tau = tau - tau_qp
                     TAU_QP[k] = tau_qp
                 STATUS[k] = status
 
-            P[k] = points[ee]
+            P[k] = positions[ee]
             if bodies_log is not None:
                 bodies_log[k] = points
             V[k] = v
             TAU[k] = tau
             GRAV[k] = grav
-            H[k] = min(rows.h)
+            H[k] = rows.h_min
 
             if k % log_every == 0:
                 Q[k] = q
