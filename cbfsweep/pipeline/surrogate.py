@@ -57,6 +57,7 @@ from sklearn.preprocessing import FunctionTransformer, MinMaxScaler, StandardSca
 from .. import __version__
 from ..core.config import Scenario, scenario_from_dict, scenario_hash
 from ..exceptions import ConfigError, ModelError
+from ..results.files import file_head
 from .dataset import dataset_sha256, scenario_differences, validate_dataset
 
 logger = logging.getLogger(__name__)
@@ -531,13 +532,9 @@ class GainModel:
                 cbfsweep gain model, corrupt, or another format version.
         """
         path = Path(path)
-        if not path.is_file():
-            raise ModelError(f"{path}: no such model file")
-        try:
-            with path.open("rb") as stream:
-                head = stream.read(len(_ZIP_MAGIC))
-        except OSError as exc:
-            raise ModelError(f"{path}: cannot read the model: {exc.strerror or exc}") from None
+        head = file_head(
+            path, len(_ZIP_MAGIC), error=ModelError, missing="no such model file", what=" the model"
+        )
         if head != _ZIP_MAGIC:
             if head.startswith(_PICKLE_MAGICS) or path.suffix.lower() in _PICKLE_SUFFIXES:
                 raise ModelError(

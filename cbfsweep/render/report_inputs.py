@@ -19,6 +19,7 @@ import pandas as pd
 
 from ..exceptions import ConfigError
 from ..pipeline.surrogate import GainModel
+from ..results.files import file_head
 
 SEARCH_COLUMNS = ("r_o", "strategy", "simulations", "regret")
 #: Columns every validation table has (``cbfsweep validate --json``: one object per radius).
@@ -115,13 +116,7 @@ def read_validation_table(path: Path) -> pd.DataFrame:
 
 def check_png(path: Path) -> Path:
     """``path`` if it is a PNG file (by its signature), else a :class:`ConfigError`."""
-    if not path.is_file():
-        raise ConfigError(f"{path}: no such file")
-    try:
-        with path.open("rb") as file:
-            head = file.read(len(_PNG_SIGNATURE))
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    head = file_head(path, len(_PNG_SIGNATURE), error=ConfigError, missing="no such file")
     if head != _PNG_SIGNATURE:
         raise ConfigError(f"{path}: not a PNG image (the plot of cbfsweep compare-search)")
     return path

@@ -20,7 +20,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from ..exceptions import StoreError
-from .files import process_alive, remove_quietly
+from .files import file_head, process_alive, remove_quietly
 
 logger = logging.getLogger(__name__)
 
@@ -146,13 +146,7 @@ def check_file(path: Path) -> None:
     """Refuse (without opening it in SQLite) anything that is not an SQLite database file."""
     if not path.exists():
         raise StoreError(f"{path}: no such database (cbfsweep run --db {path} creates one)")
-    if not path.is_file():
-        raise StoreError(f"{path}: not a file")
-    try:
-        with path.open("rb") as handle:
-            header = handle.read(len(_SQLITE_HEADER))
-    except OSError as exc:
-        raise StoreError(f"{path}: cannot read: {exc}") from None
+    header = file_head(path, len(_SQLITE_HEADER), error=StoreError, missing="not a file")
     if header != _SQLITE_HEADER:
         raise StoreError(f"{path}: not an SQLite database, so not a cbfsweep results database")
 

@@ -82,6 +82,24 @@ def write_frame(frame: pd.DataFrame, out: Path | str) -> None:
     write_atomically(out, write)
 
 
+def file_head(
+    path: Path, size: int, *, error: type[CbfsweepError], missing: str, what: str = ""
+) -> bytes:
+    """The first ``size`` bytes of the regular file ``path`` (to check its format).
+
+    Raises:
+        ``error``: ``"<path>: <missing>"`` when it is not a regular file, or
+            ``"<path>: cannot read<what>: <reason>"``.
+    """
+    if not path.is_file():
+        raise error(f"{path}: {missing}")
+    try:
+        with path.open("rb") as handle:
+            return handle.read(size)
+    except OSError as exc:
+        raise error(f"{path}: cannot read{what}: {exc.strerror or exc}") from None
+
+
 def remove_quietly(path: Path, *, quiet: bool = False) -> None:
     """Remove a file left by an interrupted writer; never raises (a read-only folder keeps it)."""
     try:
@@ -118,6 +136,7 @@ def fsync_dir(path: Path) -> None:
 
 __all__ = [
     "EXPORT_FORMATS",
+    "file_head",
     "fsync_dir",
     "process_alive",
     "remove_quietly",
