@@ -19,6 +19,7 @@ from rich.console import Console
 from rich.logging import RichHandler
 
 from ..exceptions import CbfsweepError, ConfigError
+from ..results import files
 
 console = Console()
 err_console = Console(stderr=True)
@@ -163,27 +164,18 @@ def write_atomically(path: Path, write: Callable[[Path], object], *, option: str
     The temporary name is ``.NAME.tmp-PID.SUFFIX`` beside ``path`` (same file system, same
     suffix, so matplotlib and pandas pick the same format). Missing parent folders are created.
     On failure (a full disk, a folder that vanished) the temporary file is removed, ``path`` is
-    as it was, and the error is one line.
+    as it was, and the error is one line (:func:`cbfsweep.results.files.write_atomically`).
 
     Raises:
         ConfigError: ``path`` could not be written; names the option and the reason.
     """
-    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}{path.suffix}")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        write(temporary)
-        os.replace(temporary, path)
-    except OSError as exc:
-        with contextlib.suppress(OSError):
-            temporary.unlink(missing_ok=True)
-        raise ConfigError(
-            f"{option} {_printable(str(path))}: cannot write: {exc.strerror or exc}"
-        ) from None
-    except BaseException:
-        with contextlib.suppress(OSError):
-            temporary.unlink(missing_ok=True)
-        raise
-    return path
+    return files.write_atomically(
+        path,
+        write,
+        error=ConfigError,
+        label=f"{option} {_printable(str(path))}",
+        keep_suffix=True,
+    )
 
 
 def _json_safe(value: Any) -> Any:

@@ -9,21 +9,19 @@ run_id, so the table never depends on the order runs were inserted.
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import logging
 import math
-import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pandas as pd
-from pyarrow import ArrowException
 
 from ..core.config import Scenario, load_scenario
 from ..core.config import scenario_hash as hash_of_scenario
 from ..exceptions import ConfigError, StoreError
+from ..results.files import write_atomically
 from ..results.score import ResultsStore, grid_gain_range, ranked_runs
 
 if TYPE_CHECKING:
@@ -90,20 +88,14 @@ def write_dataset(table: pd.DataFrame, path: Path | str) -> Path:
     table = validate_dataset(table, source=str(path))
     if path.is_dir():
         raise ConfigError(f"{path}: is a folder; give the training table's file name")
-    tmp = path.with_name(f".{path.name}.tmp")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+
+    def write(tmp: Path) -> None:
         if suffix == ".csv":
             table.to_csv(tmp, index=False)
         else:
             table.to_parquet(tmp, index=False)
-        os.replace(tmp, path)
-    except (OSError, ArrowException) as exc:
-        with contextlib.suppress(OSError):
-            tmp.unlink(missing_ok=True)
-        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
-        raise ConfigError(f"{path}: cannot write: {reason}") from None
-    return path
+
+    return write_atomically(path, write, error=ConfigError)
 
 
 def read_dataset(path: Path | str) -> pd.DataFrame:

@@ -28,7 +28,6 @@ can run code while it is read, so it is refused without being unpickled.
 
 from __future__ import annotations
 
-import contextlib
 import importlib.metadata
 import json
 import logging
@@ -57,7 +56,7 @@ from sklearn.preprocessing import FunctionTransformer, MinMaxScaler, StandardSca
 from .. import __version__
 from ..core.config import Scenario, scenario_from_dict, scenario_hash
 from ..exceptions import ConfigError, ModelError
-from ..results.files import file_head
+from ..results.files import file_head, write_atomically
 from .dataset import dataset_sha256, scenario_differences, validate_dataset
 
 logger = logging.getLogger(__name__)
@@ -512,16 +511,9 @@ class GainModel:
             "estimator": self.estimator,
             "metadata": json.dumps(self.metadata.as_dict(), allow_nan=True),
         }
-        tmp = path.with_name(f".{path.name}.tmp")
-        try:
-            path.parent.mkdir(parents=True, exist_ok=True)
-            sio.dump(payload, tmp)
-            tmp.replace(path)
-        except OSError as exc:
-            with contextlib.suppress(OSError):
-                tmp.unlink(missing_ok=True)
-            raise ModelError(f"{path}: cannot write the model: {exc.strerror or exc}") from None
-        return path
+        return write_atomically(
+            path, lambda tmp: sio.dump(payload, tmp), error=ModelError, what="the model"
+        )
 
     @classmethod
     def load(cls, path: Path | str) -> GainModel:

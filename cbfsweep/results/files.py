@@ -26,28 +26,36 @@ EXPORT_FORMATS = (".parquet", ".csv")
 
 def write_atomically(
     path: Path | str,
-    write: Callable[[Path], None],
+    write: Callable[[Path], object],
     *,
     error: type[CbfsweepError] = StoreError,
     what: str = "",
+    label: str | None = None,
+    keep_suffix: bool = False,
 ) -> Path:
     """Write ``path`` through ``write(temporary)`` and rename it into place when complete.
 
-    The temporary file ``.<name>.tmp-<pid>`` is beside ``path`` (same file system, so the
-    rename is atomic), fsynced before the rename, and removed on any failure, whose clean-up
-    never raises. The parent folder is created if missing.
+    The one write-to-a-temporary-then-rename of the package (trajectories, exports, tables,
+    figures, model files). The temporary file ``.<name>.tmp-<pid>`` (with ``keep_suffix``
+    ``.<name>.tmp-<pid><suffix>``, so matplotlib and pandas pick the same format) is beside
+    ``path`` (same file system, so the rename is atomic), fsynced before the rename, and
+    removed on any failure, whose clean-up never raises. The parent folder is created if
+    missing.
 
     Args:
         path: The final file.
         write: Writes the whole content to the path it is given.
         error: The exception raised on failure (a :class:`CbfsweepError`).
         what: What is written, for the message (``"the model"``); default the file itself.
+        label: How the message names the file (default: its path), e.g. with its option.
 
     Raises:
-        ``error``: ``"<path>: cannot write <what>: <reason>"``.
+        ``error``: ``"<label>: cannot write <what>: <reason>"``; any other exception of
+            ``write`` after removing the temporary file.
     """
     path = Path(path)
-    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    suffix = path.suffix if keep_suffix else ""
+    temporary = path.with_name(f".{path.name}.tmp-{os.getpid()}{suffix}")
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         write(temporary)
@@ -57,7 +65,11 @@ def write_atomically(
     except (OSError, pa.ArrowException, ValueError) as exc:
         remove_quietly(temporary, quiet=True)
         reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
-        raise error(f"{path}: cannot write{' ' + what if what else ''}: {reason}") from None
+        name = label if label is not None else str(path)
+        raise error(f"{name}: cannot write{' ' + what if what else ''}: {reason}") from None
+    except BaseException:
+        remove_quietly(temporary, quiet=True)
+        raise
     return path
 
 
