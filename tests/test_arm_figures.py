@@ -39,3 +39,19 @@ def test_body_clearance_agrees_with_the_metrics_and_draws(tmp_path: Path):
     for name, fig in (("arm", draw_whole_arm(data)), ("clearance", draw_body_clearance(data))):
         path = save(fig, tmp_path / f"{name}.png")
         assert path.stat().st_size > 10_000
+
+
+def test_simulate_writes_the_whole_arm_figures(tmp_path: Path):
+    from typer.testing import CliRunner
+
+    from cbfsweep.cli import app
+
+    grid = tmp_path / "arm.toml"
+    grid.write_text("[scenario]\nbodies = 'arm'\nt_end = 3.0\nt_move = 2.5\n")
+    view, lines = tmp_path / "arm.png", tmp_path / "clearance.png"
+    args = ["simulate", "--scenario", str(grid), "--arm-plot", str(view)]
+    done = CliRunner().invoke(app, [*args, "--clearance-plot", str(lines)])
+    assert done.exit_code == 0, done.output
+    assert view.stat().st_size > 10_000 and lines.stat().st_size > 10_000
+    refused = CliRunner().invoke(app, ["simulate", "--arm-plot", str(tmp_path / "arm.txt")])
+    assert refused.exit_code == 2 and not (tmp_path / "arm.txt").exists()

@@ -106,16 +106,32 @@ def simulate(
         Path | None,
         typer.Option("--plot", help="Write the path and h(t) figure to this .png (.svg, .pdf)."),
     ] = None,
+    arm_plot: Annotated[
+        Path | None,
+        typer.Option(
+            "--arm-plot",
+            help="Write the whole-arm view (spheres at the closest approach, every obstacle).",
+        ),
+    ] = None,
+    clearance_plot: Annotated[
+        Path | None,
+        typer.Option("--clearance-plot", help="Write each body sphere's clearance over time."),
+    ] = None,
     verbose: VerboseOption = False,
 ) -> None:
     """Simulate one run of the default (or given) scenario and report its metrics."""
     configure_logging(verbose)
     with cli_errors():
-        if plot is not None:
-            check_output_path(plot, PLOT_SUFFIXES, option="--plot")
+        for path, option in ((plot, "--plot"), (arm_plot, "--arm-plot")):
+            if path is not None:
+                check_output_path(path, PLOT_SUFFIXES, option=option)
+        if clearance_plot is not None:
+            check_output_path(clearance_plot, PLOT_SUFFIXES, option="--clearance-plot")
         spec = RunSpec(r_o=r_o, k1=k1, k2=k2)
         simulator = Simulator(load_scenario(scenario), solver)
         result = simulator.run(spec)
+        if arm_plot is not None or clearance_plot is not None:
+            _arm_figures(simulator, result, r_o, arm_plot, clearance_plot)
         if plot is not None:
             from ..render.figures import PathCurve, draw_paths, save
 
@@ -135,5 +151,26 @@ def simulate(
         print_json(result_payload(result))
     else:
         print_summary(result)
-        if plot is not None:
-            console.print(f"plot written to {plot}")
+        for path in (plot, arm_plot, clearance_plot):
+            if path is not None:
+                console.print(f"plot written to {path}")
+
+
+def _arm_figures(
+    simulator: Simulator,
+    result: RunResult,
+    r_o: float,
+    arm_plot: Path | None,
+    clearance_plot: Path | None,
+) -> None:
+    """Write the whole-arm view and the clearance per body of a run."""
+    from ..render.arm_figures import body_clearance, draw_body_clearance, draw_whole_arm
+    from ..render.figures import save
+
+    data = body_clearance(simulator, result.trajectory_columns(), r_o)
+    if arm_plot is not None:
+        view = draw_whole_arm(data)
+        write_atomically(arm_plot, lambda path: save(view, path), option="--arm-plot")
+    if clearance_plot is not None:
+        lines = draw_body_clearance(data)
+        write_atomically(clearance_plot, lambda path: save(lines, path), option="--clearance-plot")
