@@ -220,7 +220,7 @@ class SphereBarriers:
         k = 0
         safe = True
         for obstacle in self.obstacles:
-            c_x, c_y, c_z = obstacle.centre_at(t)
+            c_x, c_y, c_z = obstacle.centre_at(t) if moving else obstacle.centre
             w_x, w_y, w_z = obstacle.velocity
             for i, (p_x, p_y, p_z) in enumerate(p):
                 v_x, v_y, v_z = p_dot[i]

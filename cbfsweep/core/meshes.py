@@ -345,9 +345,9 @@ class MeshClearance:
         for s, q in enumerate(qs):
             pin.forwardKinematics(self.model, self.data, q)
             for j, joint in enumerate(self._joints):
-                placement = self.data.oMi[joint]
-                rotations[s, j] = placement.rotation
-                translations[s, j] = placement.translation
+                pose = self.data.oMi[joint].homogeneous
+                rotations[s, j] = pose[:3, :3]
+                translations[s, j] = pose[:3, 3]
         return rotations, translations
 
     def _check(self, qs: Array, centres: Array, radii: Array) -> tuple[Array, Array, Array]:
