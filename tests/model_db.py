@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from cbfsweep.core.config import RunSpec, Scenario, run_id, scenario_hash
-from cbfsweep.core.simulate import TRAJECTORY_COLUMNS, Metrics
+from cbfsweep.core.metrics import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.results.store import RunRecord, Store
 
 

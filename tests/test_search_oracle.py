@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from cbfsweep.core.config import RunSpec, Scenario, run_id
-from cbfsweep.core.simulate import TRAJECTORY_COLUMNS, Metrics
+from cbfsweep.core.metrics import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.exceptions import ConfigError
 from cbfsweep.pipeline.grids import Grid
 from cbfsweep.pipeline.sweep import run_sweep, start_sweep

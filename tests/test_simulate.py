@@ -7,7 +7,8 @@ import pytest
 
 from cbfsweep.core.cbf import QpStatus, SafetyFilter
 from cbfsweep.core.config import RunSpec, Scenario
-from cbfsweep.core.simulate import TRAJECTORY_COLUMNS, Simulator
+from cbfsweep.core.metrics import TRAJECTORY_COLUMNS
+from cbfsweep.core.simulate import Simulator
 from cbfsweep.core.trajectory import desired_joint_motion
 from cbfsweep.exceptions import ScenarioError
 

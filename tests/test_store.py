@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 
 from cbfsweep.core.config import RunSpec, Scenario, scenario_hash
-from cbfsweep.core.simulate import TRAJECTORY_COLUMNS, Metrics
+from cbfsweep.core.metrics import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.exceptions import StoreError
 from cbfsweep.results.store import (
     METRIC_COLUMNS,

@@ -26,7 +26,7 @@ from typer.testing import CliRunner
 
 from cbfsweep.cli import app
 from cbfsweep.core.config import RunSpec, Scenario, run_id, scenario_hash
-from cbfsweep.core.simulate import TRAJECTORY_COLUMNS, Metrics
+from cbfsweep.core.metrics import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.exceptions import StoreError
 from cbfsweep.pipeline.grids import Grid
 from cbfsweep.pipeline.sweep import run_sweep

@@ -214,7 +214,6 @@ class SafetyFilter:
         n = self.nv
         m = 1 if self.effort_limit is None else 1 + 2 * n
         self._sparse = self.solver in qpsolvers.sparse_solvers
-        self._settings = SOLVER_SETTINGS.get(self.solver, {})
         G = np.zeros((m, n))
         G[0, :] = 1.0  # pattern of the ECBF row; values are written per step
         if self.effort_limit is not None:
@@ -295,18 +294,8 @@ class SafetyFilter:
             )
         else:
             G, H, A_eq = qp.G, qp.H, qp.A_eq
-        problem = qpsolvers.Problem(H, qp.c, G, qp.h_qp, A_eq, qp.b_eq)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                solution = qpsolvers.solve_problem(
-                    problem, solver=solver, **SOLVER_SETTINGS.get(solver, {})
-                )
-            except Exception as exc:  # solver crash is data inside a run
-                logger.debug("solver %s raised %s", solver, exc)
-                return self._zero, QpStatus.FAILED
-        x = solution.x
-        if not solution.found or x is None or not np.all(np.isfinite(x)):
+        x = _run_solver(qpsolvers.Problem(H, qp.c, G, qp.h_qp, A_eq, qp.b_eq), solver)
+        if x is None:
             return self._zero, QpStatus.FAILED
         active = bool(np.any(b < 0.0)) or bool(np.any(np.abs(x) > 1e-9))
         return np.asarray(x, dtype=float), QpStatus.ACTIVE if active else QpStatus.INACTIVE
@@ -322,19 +311,27 @@ class SafetyFilter:
             self._h[1 : 1 + n] = self.effort_limit + tau_nom
             self._h[1 + n :] = self.effort_limit - tau_nom
         problem = qpsolvers.Problem(self._H, self._c, self._G, self._h, self._A_eq, self._b_eq)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            try:
-                solution = qpsolvers.solve_problem(
-                    problem,
-                    solver=self.solver,
-                    **self._settings,
-                )
-            except Exception as exc:  # solver crash is data inside a run
-                logger.debug("solver %s raised %s", self.solver, exc)
-                return self._zero, QpStatus.FAILED
-        x = solution.x
-        if not solution.found or x is None or not np.all(np.isfinite(x)):
+        x = _run_solver(problem, self.solver)
+        if x is None:
             return self._zero, QpStatus.FAILED
         active = b < 0.0 or (self.effort_limit is not None and bool(np.any(np.abs(x) > 1e-9)))
         return np.asarray(x, dtype=float), QpStatus.ACTIVE if active else QpStatus.INACTIVE
+
+
+def _run_solver(problem: qpsolvers.Problem, solver: str) -> Vector | None:
+    """qpsolvers' solution of ``problem`` with ``solver`` (its :data:`SOLVER_SETTINGS`), or
+    None when the solver raises, finds nothing or returns non-finite numbers: a failed step
+    is data inside a run."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            solution = qpsolvers.solve_problem(
+                problem, solver=solver, **SOLVER_SETTINGS.get(solver, {})
+            )
+        except Exception as exc:
+            logger.debug("solver %s raised %s", solver, exc)
+            return None
+    x = solution.x
+    if not solution.found or x is None or not np.all(np.isfinite(x)):
+        return None
+    return np.asarray(x, dtype=float)

@@ -167,11 +167,6 @@ class Robot:
             names[self.model.joints[j].idx_v] = self.model.names[j]
         return names
 
-    @property
-    def is_builtin_ur(self) -> bool:
-        """Whether this is a UR arm of example-robot-data (its file name says so)."""
-        return self.urdf_path.name.startswith(("ur5", "ur10"))
-
     def point_frame(self, frame: str, offset: tuple[float, float, float]) -> int:
         """The id of a frame at ``offset`` [m] in ``frame``'s coordinates (added if new).
 

@@ -39,7 +39,6 @@ from .cbf import (
 from .config import RunSpec, Scenario, run_id
 from .controller import computed_torque, reference_acceleration
 from .meshes import MeshClearance
-from .metrics import TRAJECTORY_COLUMNS as TRAJECTORY_COLUMNS  # re-exported for callers
 from .metrics import Metrics, RunResult, trajectory_columns
 from .robot import Robot
 from .trajectory import control_times, desired_joint_motion
@@ -235,7 +234,7 @@ class Simulator:
         frame_ids = [body.frame_id for body in self.bodies]
         M, nle, grav, M_inv, positions = _live_views(data, frame_ids)
         M_dot, M_inv_dot = M.dot, M_inv.dot
-        ee = self.bodies_ee_index
+        ee = 0  # body_frames puts the end-effector sphere first
 
         # a_ref = a_d − kd(v − v_d) − kp(q − q_d) = feedforward − (kd v + kp q)
         feedforward = a_ref_d + kd * v_ref + kp * q_ref
@@ -372,11 +371,6 @@ class Simulator:
         centres = np.stack([o.centres(t) for o in obstacles], axis=1)
         radii = np.array([o.radius for o in obstacles])
         return meshes.min_clearance(qs, centres, radii).distance
-
-    @cached_property
-    def bodies_ee_index(self) -> int:
-        """Index of the end-effector sphere among :attr:`bodies`."""
-        return next(i for i, body in enumerate(self.bodies) if body.is_end_effector)
 
     def _metrics(
         self,

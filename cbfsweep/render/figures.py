@@ -30,7 +30,7 @@ OUTCOME_COLOURS = {"good": "tab:green", "collided": "tab:red", "stalled": "tab:o
 
 @dataclass(frozen=True)
 class PathCurve:
-    """One run to draw: a label and its trajectory columns (see simulate.TRAJECTORY_COLUMNS)."""
+    """One run to draw: a label and its trajectory columns (see metrics.trajectory_columns)."""
 
     label: str
     columns: Columns

@@ -156,11 +156,6 @@ def check_file(path: Path) -> None:
 MIGRATIONS = ("1",)
 
 
-def _objects_of(version: str) -> tuple[str, ...]:
-    """The tables and indexes of an older schema version (migrations add columns only)."""
-    return schema_facts()[1]
-
-
 def _migrate(
     connection: sqlite3.Connection, path: Path, version: str, rows: dict[str, str]
 ) -> dict[str, str]:
@@ -213,8 +208,7 @@ def check_database(
     if version in MIGRATIONS and version != expected:
         if writable:
             rows = _migrate(connection, path, version, rows)
-        else:  # read as it is: the columns it lacks read as NULL
-            objects = tuple(o for o in objects if o in _objects_of(version))
+        # else: read as it is (migrations add columns only; the ones it lacks read as NULL)
     elif version != expected:
         raise StoreError(
             f"{path}: cbfsweep database of schema version {rows.get('schema_version')}, but this "

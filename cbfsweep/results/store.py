@@ -62,7 +62,6 @@ from .database import (
     transaction,
 )
 from .files import EXPORT_FORMATS, fsync_dir, write_frame
-from .files import process_alive as _process_alive  # noqa: F401  (report.py, until it moves)
 from .records import METRIC_COLUMNS, RUN_COLUMNS, STATUSES, RunRecord, python_row, typed_frame
 from .trajectories import (
     TRAJECTORY_DIR_KEY,
