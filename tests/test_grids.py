@@ -2,22 +2,25 @@
 
 from __future__ import annotations
 
+import json
 import math
 from pathlib import Path
 
 import pytest
 
-from cbfsweep.core.config import Scenario, load_scenario, run_id
+from cbfsweep.core.config import Scenario, load_scenario, run_id, scenario_hash
 from cbfsweep.exceptions import ConfigError
 from cbfsweep.pipeline.grids import (
     BUILTIN,
     PAPER_GAINS,
     PAPER_RADII,
     Grid,
+    feature_names,
     grid_from_dict,
     grid_from_file,
     load_grid,
     pole_pairs,
+    scenario_points,
 )
 
 
@@ -219,3 +222,188 @@ def test_random_text_as_a_grid_file_never_gives_a_traceback(text: str):
         path.write_text(text, encoding="utf-8", errors="surrogatepass")
         with contextlib.suppress(ConfigError):
             load_grid(str(path))
+
+
+# --- scenario axes ([grid.scenario]) -------------------------------------------------------
+
+_FAMILY = {
+    "r_o": [0.2],
+    "k1": [1, 10],
+    "k2": [10],
+    "scenario": {"obstacle_phase": [0.3, 0.5, 0.7], "t_move": {"linspace": [7, 10, 2]}},
+}
+
+
+def test_scenario_axes_cross_in_order_last_axis_fastest():
+    grid = grid_from_dict(_FAMILY, name="fam")
+    assert feature_names(grid) == ("obstacle_phase", "t_move")
+    assert grid.n_points == 6 and len(grid) == 2 and grid.total_runs == 12
+    points = scenario_points(grid, Scenario())
+    assert [tuple(p.features.values()) for p in points] == [
+        (phase, t) for phase in (0.3, 0.5, 0.7) for t in (7.0, 10.0)
+    ]
+    for point in points:
+        assert point.scenario.obstacle_phase == point.features["obstacle_phase"]
+        assert point.scenario.t_move == point.features["t_move"]
+        assert point.scenario.t_end == 12.0  # the base's, untouched
+    # the default point is the default scenario itself: same hash, so paper runs are reused
+    assert scenario_hash(points[3].scenario) == scenario_hash(Scenario())
+    assert len({scenario_hash(p.scenario) for p in points}) == 6
+
+
+def test_a_grid_without_axes_has_one_point_without_features():
+    grid = BUILTIN["smoke"]
+    assert feature_names(grid) == () and grid.n_points == 1 and grid.total_runs == 18
+    base = Scenario(t_end=14.0)
+    [point] = scenario_points(grid, base)
+    assert point.scenario == base and point.features == {}
+    assert "scenario_axes" not in grid.as_dict()  # older sweeps' grid_json unchanged
+
+
+def test_scenario_axes_are_part_of_the_grid_json():
+    stored = json.loads(grid_from_dict(_FAMILY, name="fam").to_json())
+    assert stored["scenario_axes"] == [
+        {"field": "obstacle_phase", "values": [0.3, 0.5, 0.7]},
+        {"field": "t_move", "values": [7.0, 10.0]},
+    ]
+    assert stored["scenario_zip"] == []
+
+
+def test_zip_moves_axes_together_and_crosses_the_rest():
+    table = {
+        **_FAMILY,
+        "scenario": {
+            "t_move": [7, 10, 14],
+            "obstacle_phase": [0.3, 0.7],
+            "t_end": [9, 12, 16],
+            "zip": [["t_move", "t_end"]],
+        },
+    }
+    grid = grid_from_dict(table, name="zip")
+    assert feature_names(grid) == ("t_move", "obstacle_phase", "t_end")
+    points = scenario_points(grid, Scenario())
+    assert [(p.scenario.t_move, p.scenario.obstacle_phase, p.scenario.t_end) for p in points] == [
+        (7.0, 0.3, 9.0),
+        (7.0, 0.7, 9.0),
+        (10.0, 0.3, 12.0),
+        (10.0, 0.7, 12.0),
+        (14.0, 0.3, 16.0),
+        (14.0, 0.7, 16.0),
+    ]
+
+
+def test_obstacle_vector_axes_give_one_feature_per_component():
+    base = load_scenario(Path(__file__).parents[1] / "docs" / "grids" / "three_obstacles.toml")
+    table = {
+        "r_o": [0.2],
+        "k1": [10],
+        "k2": [10],
+        "scenario": {
+            "obstacles": [
+                {"obstacle": 2, "velocity": [[0, 0.1, 0], [0, 0.3, 0]]},
+                {"obstacle": 1, "offset": {"linspace": [[0, 0, 0.2], [0, 0, 0.4], 3]}},
+            ]
+        },
+    }
+    grid = grid_from_dict(table, name="moving")
+    assert feature_names(grid) == (
+        "obstacle2_velocity_x",
+        "obstacle2_velocity_y",
+        "obstacle2_velocity_z",
+        "obstacle1_offset_x",
+        "obstacle1_offset_y",
+        "obstacle1_offset_z",
+    )
+    points = scenario_points(grid, base)
+    assert len(points) == 6
+    last = points[-1]
+    assert last.scenario.obstacles[2].velocity == (0.0, 0.3, 0.0)
+    assert last.scenario.obstacles[1].offset == (0.0, 0.0, 0.4)
+    assert last.scenario.obstacles[1].radius == base.obstacles[1].radius  # the rest kept
+    assert last.features["obstacle1_offset_z"] == 0.4
+    assert last.features["obstacle2_velocity_y"] == 0.3
+
+
+def test_obstacle_0_of_the_default_scenario_keeps_its_form():
+    table = {**_FAMILY, "scenario": {"obstacles": [{"offset": [[0, 0, 0], [0, 0, 0.1]]}]}}
+    points = scenario_points(grid_from_dict(table, name="o"), Scenario())
+    assert scenario_hash(points[0].scenario) == scenario_hash(Scenario())
+    assert points[1].scenario.obstacle_offset == (0.0, 0.0, 0.1)
+    moving = {**_FAMILY, "scenario": {"obstacles": [{"velocity": [[0, 0.2, 0]]}]}}
+    [point] = scenario_points(grid_from_dict(moving, name="m"), Scenario())
+    assert point.scenario.obstacle_specs()[0].velocity == (0.0, 0.2, 0.0)
+    assert point.scenario.obstacle_specs()[0].phase == 0.5
+
+
+@pytest.mark.parametrize(
+    ("scenario", "match"),
+    [
+        ({"q0": [[0, 0, 0, 0, 0, 0]]}, "cannot sweep q0"),
+        ({"integrator": ["rk4"]}, "cannot sweep integrator"),
+        ({"t_move": []}, "at least one value"),
+        ({"t_move": [7, 7]}, "more than once"),
+        ({"t_move": [7, True]}, "must be numbers"),
+        ({"t_move": ["7"]}, "must be numbers"),
+        ({"t_move": 7}, "must be a list"),
+        ({"t_move": {"linspace": [7, 10]}}, r"\[start, stop, n\]"),
+        ({"obstacle_offset": [[0, 0]]}, r"vector \[x, y, z\]"),
+        ({"obstacle_offset": [0, 0, 1]}, r"vector \[x, y, z\]"),
+        ({"obstacle_offset": {"linspace": [[0, 0, 0], [1, 1, 1], 0]}}, "n an integer"),
+        ({"obstacles": [{"spin": [1]}]}, "cannot sweep spin"),
+        ({"obstacles": [{"obstacle": -1, "phase": [0.2]}]}, "an index"),
+        ({"obstacles": {"phase": [0.2]}}, r"\[\[grid.scenario.obstacles\]\]"),
+        ({"t_move": [7, 8], "zip": [["t_move", "t_end"]]}, "not an axis"),
+        ({"t_move": [7, 8], "t_end": [9], "zip": [["t_move", "t_end"]]}, "same length"),
+        ({"t_move": [7], "zip": "t_move"}, "list of lists"),
+        ({"obstacle_phase": [0.2], "obstacles": [{"phase": [0.3]}]}, "twice"),
+        ("t_move", r"\[grid.scenario\] must be a table"),
+    ],
+)
+def test_bad_scenario_axes_are_one_config_error(scenario, match):
+    with pytest.raises(ConfigError, match=match) as caught:
+        grid_from_dict({**_FAMILY, "scenario": scenario}, name="bad", source="g.toml")
+    assert "\n" not in str(caught.value) and str(caught.value).startswith("g.toml")
+
+
+@pytest.mark.parametrize(
+    ("scenario", "match"),
+    [
+        ({"t_move": [7, 14]}, r"t_move = 14.0.*t_end \(12.0 s\) must be at least t_move"),
+        ({"obstacle_phase": [0.5, 1.5]}, r"obstacle_phase must be in \[0, 1\]"),
+        ({"dt": [0.001, 0.5]}, "log_dt .* must be a multiple of dt"),
+        ({"obstacles": [{"obstacle": 3, "phase": [0.2]}]}, "obstacle 3 is swept"),
+        ({"obstacles": [{"radius": [0.2]}]}, "obstacle 0 is the swept one"),
+    ],
+)
+def test_every_point_is_validated_as_a_scenario(scenario, match):
+    grid = grid_from_dict({**_FAMILY, "scenario": scenario}, name="bad")
+    with pytest.raises(ConfigError, match=match) as caught:
+        scenario_points(grid, Scenario())
+    assert "\n" not in str(caught.value)
+
+
+def test_scenario_axes_count_towards_the_run_limit():
+    table = {
+        "r_o": {"linspace": [0.1, 0.5, 100]},
+        "k1": {"linspace": [1, 100, 100]},
+        "k2": [10],
+        "scenario": {"t_move": {"linspace": [5, 10, 101]}},
+    }
+    with pytest.raises(ConfigError, match="MAX_GRID_RUNS"):
+        grid_from_dict(table, name="huge")
+
+
+def test_a_grid_file_with_scenario_axes_loads(tmp_path: Path):
+    path = tmp_path / "family.toml"
+    path.write_text(
+        "[grid]\nr_o = [0.2]\nk1 = [10]\nk2 = [10]\n"
+        "[grid.scenario]\nobstacle_phase = [0.3, 0.7]\n"
+        "[[grid.scenario.obstacles]]\noffset = [[0, 0, 0], [0, 0.1, 0]]\n"
+        "[scenario]\nt_end = 14.0\n",
+        encoding="utf-8",
+    )
+    grid = load_grid(str(path))
+    base = load_scenario(path)
+    points = scenario_points(grid, base)
+    assert [p.features["obstacle0_offset_y"] for p in points] == [0.0, 0.1, 0.0, 0.1]
+    assert all(p.scenario.t_end == 14.0 for p in points)

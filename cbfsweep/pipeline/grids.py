@@ -13,14 +13,22 @@ import json
 import logging
 import math
 from collections.abc import Iterable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from ..core.config import RunSpec, read_toml
+from ..core.config import RunSpec, Scenario, read_toml
 from ..exceptions import ConfigError
+from .scenario_axes import (
+    ScenarioAxis,
+    ScenarioPoint,
+    axes_from_dict,
+    axes_point_count,
+    feature_names_of,
+    points_of,
+)
 
 logger = logging.getLogger(__name__)
 
@@ -29,7 +37,7 @@ PAPER_GAINS: tuple[float, ...] = (1, 3, 5, 10, 15, 20, 25, 30, 40, 50, 60, 70, 8
 #: The paper's obstacle radii [m] (9 values; the paper prints 8, without 0.15).
 PAPER_RADII: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6)
 
-_GRID_KEYS = ("name", "r_o", "k1", "k2", "p1", "p2", "paired")
+_GRID_KEYS = ("name", "r_o", "k1", "k2", "p1", "p2", "paired", "scenario")
 
 #: Most values one axis (r_o, k1, k2, p1, p2) of a grid may have.
 MAX_AXIS_VALUES = 10_000
@@ -84,6 +92,11 @@ class Grid:
         k2s: ECBF gains κ2 on ḣ [1/s], positive.
         paired: False: the gain pairs are k1s × k2s (each list distinct). True: the pairs are
             zip(k1s, k2s) (equal lengths, distinct pairs).
+        scenario_axes: Scenario fields swept as well (``[grid.scenario]``), in order; the
+            grid's runs are repeated at every scenario point (:func:`scenario_points`). Empty:
+            one point, the base scenario.
+        scenario_zip: Groups of axis keys (:attr:`ScenarioAxis.key`) that are zipped rather
+            than crossed (equal lengths); every other axis is crossed.
     """
 
     name: str
@@ -91,6 +104,8 @@ class Grid:
     k1s: tuple[float, ...]
     k2s: tuple[float, ...]
     paired: bool = False
+    scenario_axes: tuple[ScenarioAxis, ...] = field(default=())
+    scenario_zip: tuple[tuple[str, ...], ...] = field(default=())
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name.strip():
@@ -109,11 +124,24 @@ class Grid:
         else:
             _no_duplicates("k1", self.k1s)
             _no_duplicates("k2", self.k2s)
-        if len(self) > MAX_GRID_RUNS:
+        object.__setattr__(self, "scenario_axes", tuple(self.scenario_axes))
+        object.__setattr__(self, "scenario_zip", tuple(tuple(g) for g in self.scenario_zip))
+        points = axes_point_count(self.scenario_axes, self.scenario_zip)
+        if len(self) * points > MAX_GRID_RUNS:
             raise ConfigError(
-                f"grid {self.name}: {len(self)} runs; the limit is {MAX_GRID_RUNS} "
+                f"grid {self.name}: {len(self) * points} runs; the limit is {MAX_GRID_RUNS} "
                 "(grids.MAX_GRID_RUNS)"
             )
+
+    @property
+    def n_points(self) -> int:
+        """Scenario points of the grid (1 without scenario axes)."""
+        return axes_point_count(self.scenario_axes, self.scenario_zip)
+
+    @property
+    def total_runs(self) -> int:
+        """Runs of the whole grid: ``len(grid)`` (one point's) × :attr:`n_points`."""
+        return len(self) * self.n_points
 
     @property
     def gain_pairs(self) -> list[tuple[float, float]]:
@@ -127,22 +155,46 @@ class Grid:
         return [RunSpec(r_o, k1, k2) for r_o in self.radii for k1, k2 in self.gain_pairs]
 
     def __len__(self) -> int:
+        """Runs at one scenario point: radii × gain pairs (see :attr:`total_runs`)."""
         pairs = len(self.k1s) if self.paired else len(self.k1s) * len(self.k2s)
         return len(self.radii) * pairs
 
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict (what the ``sweeps`` table stores as ``grid_json``)."""
-        return {
+        out: dict[str, Any] = {
             "name": self.name,
             "r_o": list(self.radii),
             "k1": list(self.k1s),
             "k2": list(self.k2s),
             "paired": self.paired,
         }
+        if self.scenario_axes:  # left out without axes: older sweeps' grid_json unchanged
+            out["scenario_axes"] = [axis.as_dict() for axis in self.scenario_axes]
+            out["scenario_zip"] = [list(group) for group in self.scenario_zip]
+        return out
 
     def to_json(self) -> str:
         """Canonical JSON of :meth:`as_dict` (sorted keys, no spaces)."""
         return json.dumps(self.as_dict(), sort_keys=True, separators=(",", ":"))
+
+
+def scenario_points(grid: Grid, base: Scenario) -> list[ScenarioPoint]:
+    """Every scenario point of ``grid`` applied to ``base``, each validated as a Scenario.
+
+    Order: the axes crossed as :func:`itertools.product` in their order in the grid (the last
+    axis varies fastest); a zipped group moves together at the place of its first axis. A grid
+    without axes gives one point, ``base`` with ``features == {}``.
+
+    Raises:
+        ConfigError: A point is not a valid scenario (e.g. ``t_move`` beyond ``t_end``), or an
+            axis names an obstacle ``base`` does not have.
+    """
+    return points_of(grid.scenario_axes, grid.scenario_zip, base, source=f"grid {grid.name}")
+
+
+def feature_names(grid: Grid) -> tuple[str, ...]:
+    """The feature column names of ``grid``'s scenario axes, in axis order (docs/grids.md)."""
+    return feature_names_of(grid.scenario_axes)
 
 
 def pole_pairs(p1: Sequence[float], p2: Sequence[float]) -> tuple[list[float], list[float]]:
@@ -241,6 +293,10 @@ def grid_from_dict(table: dict[str, Any], *, name: str, source: str = "grid") ->
         raise ConfigError(f"{source}: the [grid] table needs r_o (the obstacle radii [m])")
     grid_name = table.get("name", name)
     radii = _axis("r_o", table["r_o"], source)
+    axes: tuple[ScenarioAxis, ...] = ()
+    zipped: tuple[tuple[str, ...], ...] = ()
+    if "scenario" in table:
+        axes, zipped = axes_from_dict(table["scenario"], source)
     poles = "p1" in table or "p2" in table
     gains = "k1" in table or "k2" in table
     try:
@@ -252,7 +308,15 @@ def grid_from_dict(table: dict[str, Any], *, name: str, source: str = "grid") ->
             k1s, k2s = pole_pairs(
                 _axis("p1", table["p1"], source), _axis("p2", table["p2"], source)
             )
-            return Grid(grid_name, tuple(radii), tuple(k1s), tuple(k2s), paired=True)
+            return Grid(
+                grid_name,
+                tuple(radii),
+                tuple(k1s),
+                tuple(k2s),
+                paired=True,
+                scenario_axes=axes,
+                scenario_zip=zipped,
+            )
         if "k1" not in table or "k2" not in table:
             raise ConfigError("the [grid] table needs k1 and k2 (or the pole form p1 and p2)")
         paired = table.get("paired", False)
@@ -264,6 +328,8 @@ def grid_from_dict(table: dict[str, Any], *, name: str, source: str = "grid") ->
             tuple(_axis("k1", table["k1"], source)),
             tuple(_axis("k2", table["k2"], source)),
             paired=paired,
+            scenario_axes=axes,
+            scenario_zip=zipped,
         )
     except ConfigError as exc:
         if str(exc).startswith(source):
@@ -299,8 +365,12 @@ __all__ = [
     "PAPER_GAINS",
     "PAPER_RADII",
     "Grid",
+    "ScenarioAxis",
+    "ScenarioPoint",
+    "feature_names",
     "grid_from_dict",
     "grid_from_file",
     "load_grid",
     "pole_pairs",
+    "scenario_points",
 ]
