@@ -67,6 +67,14 @@ from .common import (
     print_json,
     strict_float,
 )
+from .search_cmd import (
+    REFINE_DB,
+    RefineDbOption,
+    RefineOption,
+    check_refine_budget,
+    print_refinement,
+    refine_prediction,
+)
 from .simulate_cmd import print_summary, result_payload
 
 #: This module's commands, merged into the root ``cbfsweep`` app (no group name).
@@ -301,13 +309,22 @@ def train(
     ] = 2,
     scenario_hash: ScenarioHashOption = None,
     scenario_file: ScenarioFileOption = None,
+    loso: Annotated[
+        bool,
+        typer.Option(
+            "--loso",
+            help="Family table: leave each scenario point out, simulate the held-out "
+            "prediction and report its regret against the point's grid best (needs --db).",
+        ),
+    ] = False,
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
     """Fit a gain-prediction model on a training table and report leave-one-radius-out CV.
 
     The model records the scenario of the table's runs (that of --db, or --scenario FILE) and
-    is valid only for it: predict and validate run it there.
+    is valid only for it: predict and validate run it there. A family table (feature columns
+    besides r_o) is fitted on every feature; --loso cross-validates it by scenario point.
     """
     configure_logging(verbose)
     with cli_errors():
@@ -324,6 +341,7 @@ def train(
             jobs=jobs,
             scenario_hash_option=scenario_hash,
             scenario_file=scenario_file,
+            loso=loso,
         )
         training.model.save(out)
     _print_training(training, out, f"{model} ({target_space} targets, seed {seed})", json_out)
@@ -345,24 +363,46 @@ def _print_training(training: Training, out: Path, what: str, json_out: bool) ->
                 "cv": summary,
                 "cv_folds": _records(folds) if folds is not None else None,
                 "cv_simulated": _records(closed) if closed is not None else None,
+                "loso": training.loso_summary,
+                "loso_folds": _records(training.loso) if training.loso is not None else None,
             }
         )
         return
     meta = fitted.metadata
+    ranges = "; ".join(
+        f"{name} ∈ [{lo:g}, {hi:g}]{' m' if name == 'r_o' else ''}"
+        for name, (lo, hi) in meta.ranges.items()
+    )
     console.print(
-        f"trained {what} on {meta.dataset_rows} rows, "
-        f"r_o ∈ [{meta.r_o_range[0]:g}, {meta.r_o_range[1]:g}] m; gains clipped to "
+        f"trained {what} on {meta.dataset_rows} rows, {ranges}; gains clipped to "
         f"[{meta.gain_range[0]:g}, {meta.gain_range[1]:g}]; wrote {out}"
     )
-    if meta.scenario_hash:
+    if meta.scenario_hash and meta.scenario_features:
+        console.print(
+            f"the model records scenario {meta.scenario_hash} and is valid for scenarios that "
+            f"differ from it only in {', '.join(meta.scenario_features)}"
+        )
+    elif meta.scenario_hash:
         console.print(f"the model is valid for scenario {meta.scenario_hash} only")
     else:
         console.print(
             "[yellow]no --db or --scenario: the model records no scenario, and predict "
             "--simulate will assume the default one[/]"
         )
+    if training.loso is not None and training.loso_summary is not None:
+        console.print(_loso_table(training.loso, meta.scenario_features))
+        figures = training.loso_summary
+        console.print(
+            f"LOSO: {figures['good']}/{figures['runs']} held-out runs good over "
+            f"{figures['points']} scenario points; regret vs each point's grid best mean "
+            f"{figures['regret_mean']:.1%}, worst {figures['regret_max']:.1%}"
+        )
+    if meta.scenario_features and training.loso is None:
+        console.print("[yellow]a family table: no cross-validation without --loso[/]")
+        return
     if folds is None or summary is None:
-        console.print("[yellow]fewer than three radii: no cross-validation[/]")
+        if not meta.scenario_features:
+            console.print("[yellow]fewer than three radii: no cross-validation[/]")
         return
     console.print(_cv_table(folds, closed))
     line = (
@@ -379,6 +419,34 @@ def _print_training(training: Training, out: Path, what: str, json_out: bool) ->
             f"mean score vs the swept grid {summary['score_vs_grid']:.3f} "
             "(1 = as good as the best swept gains of that radius)"
         )
+
+
+def _loso_table(rows: pd.DataFrame, features: tuple[str, ...]) -> Table:
+    """The leave-one-scenario-out table: one row per held-out point and radius."""
+    view = _table(
+        *features,
+        "r_o [m]",
+        "κ1",
+        "κ2",
+        "outcome",
+        "score",
+        "grid best",
+        "regret",
+        title="leave-one-scenario-out",
+    )
+    for row in _records(rows):
+        colour = "green" if row["good_run"] else "red"
+        view.add_row(
+            *(f"{row[name]:g}" for name in features),
+            f"{row['r_o']:g}",
+            f"{row['k1']:.1f}",
+            f"{row['k2']:.1f}",
+            f"[{colour}]{row['outcome']}[/]",
+            f"{row['score']:.3f}",
+            f"{row['grid_best']:.3f}",
+            f"{row['regret']:.1%}" if row["regret"] == row["regret"] else "—",
+        )
+    return view
 
 
 def _cv_table(folds: pd.DataFrame, closed: pd.DataFrame | None) -> Table:
@@ -410,7 +478,8 @@ def _cv_table(folds: pd.DataFrame, closed: pd.DataFrame | None) -> Table:
 
 def _prediction_lines(prediction: GainPrediction, kind: str) -> list[str]:
     p = prediction
-    lines = [f"r_o = {p.r_o:g} m ({kind}): κ1 = {p.k1:.3f}, κ2 = {p.k2:.3f}"]
+    at = "".join(f", {name} = {value:g}" for name, value in p.features.items())
+    lines = [f"r_o = {p.r_o:g} m{at} ({kind}): κ1 = {p.k1:.3f}, κ2 = {p.k2:.3f}"]
     if p.k1_interval is not None and p.k2_interval is not None:
         lines.append(
             f"95 % interval: κ1 ∈ [{p.k1_interval[0]:.2f}, {p.k1_interval[1]:.2f}], "
@@ -422,7 +491,8 @@ def _prediction_lines(prediction: GainPrediction, kind: str) -> list[str]:
             f"(raw κ1 = {p.raw_k1:g}, κ2 = {p.raw_k2:g})[/]"
         )
     if p.extrapolated:
-        lines.append("[yellow]r_o is outside the trained range: extrapolation[/]")
+        outside = ", ".join(p.out_of_range) or "r_o"
+        lines.append(f"[yellow]{outside} outside the trained range: extrapolation[/]")
     return lines
 
 
@@ -439,25 +509,47 @@ def predict(
         Path | None,
         typer.Option(
             "--scenario",
-            help="TOML file whose [scenario] overrides defaults; must be the model's own.",
+            help="TOML file whose [scenario] overrides defaults; must be the model's own, "
+            "except in the features a family model learned, which it gives.",
         ),
     ] = None,
     solver: Annotated[str, typer.Option("--solver", help="QP path of --simulate.")] = AUTO,
+    refine: RefineOption = None,
+    refine_db: RefineDbOption = REFINE_DB,
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
-    """Predict κ1, κ2 for one radius; with --simulate, run them and report the metrics."""
+    """Predict κ1, κ2 for one radius; with --simulate, run them and report the metrics.
+
+    With --refine N, a local search starts at the prediction (simulation 1) and spends at most
+    N simulations, stored in --db; the best gains found are reported (docs/search.md).
+    """
     configure_logging(verbose)
     with cli_errors():
+        if refine is not None:
+            check_refine_budget(refine)
         gain_model = GainModel.load(model_path)
         given = load_scenario(scenario) if scenario is not None else None
-        if given is not None or simulate:
+        if given is not None or simulate or refine is not None:
             scenario_obj = gain_model.scenario_for(given, f"--scenario {scenario}")
-        prediction = gain_model.predict(r_o)
+        prediction = gain_model.predict(r_o, gain_model.features_of(given))
         result = None
-        if simulate:
+        if simulate and refine is None:  # refine's simulation 1 is the prediction's run
             spec = RunSpec(prediction.r_o, prediction.k1, prediction.k2)
             result = Simulator(scenario_obj, solver).run(spec)
+        refined = None
+        if refine is not None:
+            refined = refine_prediction(
+                refine_db,
+                scenario_obj,
+                solver,
+                prediction.r_o,
+                prediction.k1,
+                prediction.k2,
+                refine,
+                gain_model.metadata.gain_range,
+                quiet=json_out,
+            )
     if json_out:
         payload: dict[str, Any] = {
             "model": gain_model.kind,
@@ -466,6 +558,8 @@ def predict(
         }
         if result is not None:
             payload.update(result_payload(result))
+        if refined is not None:
+            payload.update(refined.as_dict())
         print_json(payload)
         return
     for line in _prediction_lines(prediction, gain_model.kind):
@@ -478,6 +572,8 @@ def predict(
             else f"NOT a good run ({result.metrics.outcome})"
         )
         console.print(f"good_run = {result.metrics.good_run}: the predicted gains give {verdict}")
+    if refined is not None:
+        print_refinement(refined)
 
 
 @app.command()

@@ -12,7 +12,7 @@ import typer
 from rich.table import Table
 
 from ..core.cbf import AUTO
-from ..core.config import RunSpec, load_scenario, scenario_hash
+from ..core.config import RunSpec, Scenario, load_scenario, scenario_hash
 from ..exceptions import ConfigError
 from ..pipeline.sweep import check_specs
 from ..render.search_figures import plot_curves
@@ -20,7 +20,9 @@ from ..results.store import Store
 from ..search import (
     DEFAULT_BUDGET,
     STRATEGIES,
+    Gains,
     History,
+    SearchSpace,
     Step,
     check_budget,
     make_strategy,
@@ -47,6 +49,7 @@ from ..search.modes import (
 )
 from ..search.modes import tune as tune_search
 from ..search.oracle import GridOracle
+from ..search.refine import Refinement, check_refine_budget
 from .common import (
     EXIT_NOT_GOOD,
     MAX_COUNT,
@@ -527,3 +530,74 @@ def _print_tuning(tuning: Tuning, json_out: bool) -> None:
             f"| {'yes' if row['passed'] else 'no'} |"
         )
     typer.echo("\n".join(lines))
+
+
+#: Where ``predict --refine`` stores its runs when ``--db`` is not given.
+REFINE_DB = Path("results/refine.sqlite")
+RefineOption = Annotated[
+    int | None,
+    typer.Option(
+        "--refine",
+        max=MAX_COUNT,
+        help="Then a local search from the prediction: at most N simulations (stored in --db).",
+    ),
+]
+RefineDbOption = Annotated[
+    Path,
+    typer.Option("--db", help="--refine: results database of its runs (created if missing)."),
+]
+
+
+def refine_prediction(
+    db: Path,
+    scenario: Scenario,
+    solver: str,
+    r_o: float,
+    k1: float,
+    k2: float,
+    budget: int,
+    gain_range: tuple[float, float],
+    quiet: bool,
+) -> Refinement:
+    """``predict --refine N``: the pattern search from the predicted (κ1, κ2), runs in ``db``.
+
+    Everything is checked (budget, radius, solver, robot) before the database is opened.
+    """
+    from ..search.refine import refine_in_store
+
+    check_refine_budget(budget)
+    space = SearchSpace(float(gain_range[0]), float(gain_range[1]))
+    start = Gains(k1, k2)
+    check_specs(scenario, solver, [RunSpec(r_o, start.k1, start.k2)])
+    with Store.create_or_open(db) as store:
+        if quiet:
+            return refine_in_store(store, scenario, solver, r_o, start, budget, space=space)
+        with err_console.status("refine") as status:
+
+            def update(step: Step, history: History) -> None:
+                run = step.run
+                status.update(
+                    f"refine r_o = {r_o:g} m: {history.simulations}/{budget} simulations; "
+                    f"last κ1 = {run.k1:g}, κ2 = {run.k2:g} {run.status}"
+                )
+
+            return refine_in_store(
+                store, scenario, solver, r_o, start, budget, space=space, progress=update
+            )
+
+
+def print_refinement(refinement: Refinement) -> None:
+    """The lines ``predict --refine`` prints after the prediction."""
+    payload = refinement.as_dict()
+    verdict = "a good run" if payload["good_run"] else f"NOT a good run ({payload['outcome']})"
+    console.print(
+        f"refined from κ1 = {payload['start_k1']:g}, κ2 = {payload['start_k2']:g} "
+        f"({payload['start_outcome']}, score {payload['start_score']:.4f}) to "
+        f"κ1 = {payload['k1']:g}, κ2 = {payload['k2']:g} ({verdict}, score "
+        f"{payload['score']:.4f}; scores among the refinement's own runs)"
+    )
+    console.print(
+        f"{payload['simulations']} of at most {payload['refine_budget']} simulations "
+        f"({payload['new_runs']} new); stopped: {payload['stop_reason']}; "
+        f"ctrl_effort {payload['ctrl_effort']:.1f} N·m·s, track_sep {payload['track_sep']:.4f} m·s"
+    )
