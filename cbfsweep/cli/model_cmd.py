@@ -530,9 +530,10 @@ def predict(
             check_refine_budget(refine)
         gain_model = GainModel.load(model_path)
         given = load_scenario(scenario) if scenario is not None else None
+        features = gain_model.features_of(given)  # a family model's, before anything runs
         if given is not None or simulate or refine is not None:
             scenario_obj = gain_model.scenario_for(given, f"--scenario {scenario}")
-        prediction = gain_model.predict(r_o, gain_model.features_of(given))
+        prediction = gain_model.predict(r_o, features)
         result = None
         if simulate and refine is None:  # refine's simulation 1 is the prediction's run
             spec = RunSpec(prediction.r_o, prediction.k1, prediction.k2)

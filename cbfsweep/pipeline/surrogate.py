@@ -1,18 +1,28 @@
-"""The gain-prediction model: r_o [m] → (κ1, κ2), trained on the top-k table (the paper's NN).
+"""The gain-prediction model: features → (κ1, κ2), trained on the top-k table (the paper's NN).
 
-Three kinds, all scikit-learn estimators inside one
-``TransformedTargetRegressor(Pipeline(StandardScaler, model), target scaling)``:
+The features are r_o [m] (the paper's one input) and, for a table of a scenario family
+(``dataset`` of a grid with scenario axes), every feature column of the table: scenario fields
+such as ``obstacle_phase`` or ``t_move`` [s] (:func:`table_features`). Three kinds, all
+scikit-learn estimators inside one
+``TransformedTargetRegressor(Pipeline(StandardScaler, model), target scaling)``, so every input
+is standardised before the model sees it:
 
-- ``mlp``: the paper's network, an ``MLPRegressor`` with tanh hidden units, input r_o, two
-  outputs κ1, κ2 whose targets are scaled to [0, 1] (``MinMaxScaler``); fitted with L-BFGS
-  and an L2 penalty from a seeded initialisation, so the same table and seed give the same
-  model.
-- ``gp``: a ``GaussianProcessRegressor`` (constant × RBF + white noise) on the same scaled
-  targets; it also gives a 95 % predictive interval per gain, mean ± 1.96 σ mapped back through
-  the target scaling (the white-noise term makes it an interval for a top-k run, not only for
-  the mean).
-- ``interp``: the baseline, piecewise-linear interpolation in r_o of the rank-1 (best) gains of
-  each radius, held constant outside the trained range.
+- ``mlp``: the paper's network, an ``MLPRegressor`` with tanh hidden units, inputs the
+  features, two outputs κ1, κ2 whose targets are scaled to [0, 1] (``MinMaxScaler``); fitted
+  with L-BFGS and an L2 penalty from a seeded initialisation, so the same table and seed give
+  the same model.
+- ``gp``: a ``GaussianProcessRegressor`` (constant × RBF + white noise; with several features
+  the RBF has one length scale per feature) on the same scaled targets; it also gives a 95 %
+  predictive interval per gain, mean ± 1.96 σ mapped back through the target scaling (the
+  white-noise term makes it an interval for a top-k run, not only for the mean).
+- ``interp``: the baseline, on the rank-1 (best) gains of each training point. With r_o alone,
+  piecewise-linear interpolation in r_o, held constant outside the trained range; with more
+  features, the best gains of the nearest training point in the standardised features
+  (nearest neighbour: a crossed family grid is degenerate for a Delaunay triangulation, and a
+  nearest neighbour never leaves the gains the grid tried).
+
+A model with one feature is the same estimator, fitted on the same rows, as before features
+existed, so the paper's single-feature results do not change.
 
 With ``target_space="log"`` the targets are log κ before the [0, 1] scaling (the grid is
 roughly logarithmic); the default ``linear`` is the paper's scaling.
@@ -28,14 +38,17 @@ can run code while it is read, so it is refused without being unpickled.
 
 from __future__ import annotations
 
+import functools
+import hashlib
 import importlib.metadata
 import json
 import logging
 import math
 import platform
+import re
 import warnings
-from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -65,7 +78,13 @@ Array = npt.NDArray[np.float64]
 
 MODEL_KINDS = ("mlp", "gp", "interp")
 TARGET_SPACES = ("linear", "log")
-FEATURES = ("r_o",)
+#: The feature every model has, first: the obstacle radius [m] (given as ``--r-o``, not a
+#: scenario field).
+RADIUS_FEATURE = "r_o"
+#: The features of a model trained on a single-scenario table (the paper's network).
+FEATURES = (RADIUS_FEATURE,)
+#: Columns of a training table that are never features.
+NON_FEATURE_COLUMNS = ("k1", "k2", "score", "rank", "scenario_hash", "run_id")
 TARGETS = ("k1", "k2")
 #: κ range of the paper grid [1, 100]: predictions are clipped to it when no other is given.
 PAPER_GAIN_RANGE = (1.0, 100.0)
@@ -79,8 +98,11 @@ MLP_ALPHA = 1.0
 Z95 = 1.959963984540054
 
 MODEL_FORMAT = "cbfsweep-gain-model"
-#: 1: a joblib pickle (refused, it can run code); 2: a skops archive.
-MODEL_FORMAT_VERSION = 2
+#: 1: a joblib pickle (refused, it can run code); 2: a skops archive (r_o only); 3: the same
+#: with the feature names' trained ranges in the metadata (``feature_ranges``).
+MODEL_FORMAT_VERSION = 3
+#: Format versions :meth:`GainModel.load` reads (a version-2 file is a model of r_o alone).
+READABLE_FORMAT_VERSIONS = (2, 3)
 #: Suffix of a model file.
 MODEL_SUFFIX = ".skops"
 #: Types a model file may hold beyond those skops trusts by default: the GP kernel and the
@@ -101,25 +123,41 @@ _PICKLE_SUFFIXES = (".joblib", ".pkl", ".pickle")
 
 
 class BestGainInterpolator(RegressorMixin, BaseEstimator):
-    """Piecewise-linear interpolation of y over a single feature, constant outside its range.
+    """The baseline: interpolation of y over one feature, nearest neighbour over several.
 
-    Rows with the same feature value are averaged. Fit it on the rank-1 rows only to get
-    "the best gains of the nearest radii".
+    One feature: piecewise-linear in it, constant outside its range. Several features X of
+    shape (n, d): y of the nearest knot (Euclidean distance in X as given, standardised by the
+    pipeline's scaler; ties go to the first knot in sorted order). Rows with the same feature
+    values are averaged. Fit it on the rank-1 rows only to get "the best gains of the nearest
+    training point".
     """
 
     def fit(self, X: Array, y: Array) -> BestGainInterpolator:
-        x = np.asarray(X, dtype=float).reshape(len(X), -1)[:, 0]
-        targets = np.asarray(y, dtype=float).reshape(len(x), -1)
-        knots = np.unique(x)
-        self.x_ = knots
-        self.y_ = np.stack([targets[x == knot].mean(axis=0) for knot in knots])
-        self.n_features_in_ = 1
+        points = np.asarray(X, dtype=float).reshape(len(X), -1)
+        targets = np.asarray(y, dtype=float).reshape(len(points), -1)
+        knots, inverse = np.unique(points, axis=0, return_inverse=True)
+        inverse = np.asarray(inverse).reshape(-1)
+        self.y_ = np.stack([targets[inverse == i].mean(axis=0) for i in range(len(knots))])
+        self.n_features_in_ = points.shape[1]
+        if self.n_features_in_ == 1:
+            self.x_ = knots[:, 0]
+        else:
+            self.points_ = knots
         return self
 
     def predict(self, X: Array) -> Array:
-        x = np.asarray(X, dtype=float).reshape(len(X), -1)[:, 0]
-        columns = [np.interp(x, self.x_, self.y_[:, j]) for j in range(self.y_.shape[1])]
-        return np.stack(columns, axis=1)
+        points = np.asarray(X, dtype=float).reshape(len(X), -1)
+        if points.shape[1] != self.n_features_in_:
+            raise ValueError(
+                f"X has {points.shape[1]} features, "
+                f"the baseline was fitted on {self.n_features_in_}"
+            )
+        if self.n_features_in_ == 1:
+            x = points[:, 0]
+            columns = [np.interp(x, self.x_, self.y_[:, j]) for j in range(self.y_.shape[1])]
+            return np.stack(columns, axis=1)
+        distances = ((points[:, None, :] - self.points_[None, :, :]) ** 2).sum(axis=2)
+        return np.asarray(self.y_[np.argmin(distances, axis=1)], dtype=float)
 
 
 @dataclass(frozen=True)
@@ -130,7 +168,8 @@ class ModelMetadata:
         kind: ``mlp``, ``gp`` or ``interp``.
         seed: Seed of the fit.
         target_space: ``linear`` or ``log`` (targets before the [0, 1] scaling).
-        features: Input names, ``("r_o",)``.
+        features: Input names: ``r_o`` first, then the scenario fields of a family table
+            (``("r_o",)`` for a single-scenario table).
         targets: Output names, ``("k1", "k2")``.
         dataset_sha256: SHA-256 of the canonical training table (:func:`dataset_sha256`).
         dataset_rows: Rows of the training table.
@@ -148,8 +187,12 @@ class ModelMetadata:
             than three radii).
         cv_folds: One record per held-out radius (:func:`leave_one_radius_out`), or None.
         cv_simulated: One record per simulated fold (``cbfsweep.pipeline.validate.simulated_cv``),
-        or
-            None without ``--simulate-cv``.
+            or None without ``--simulate-cv``.
+        feature_ranges: (min, max) of every feature over the training table; None in a
+            version-2 file (r_o only: :attr:`ranges` derives it from ``r_o_values``).
+        loso: Leave-one-scenario-out summary (``train --loso``:
+            :func:`cbfsweep.pipeline.validate.leave_one_scenario_out`), or None.
+        loso_folds: One record per held-out scenario point and radius, or None.
     """
 
     kind: str
@@ -169,8 +212,24 @@ class ModelMetadata:
     cv: dict[str, float] | None = None
     cv_folds: list[dict[str, Any]] | None = None
     cv_simulated: list[dict[str, Any]] | None = None
+    feature_ranges: dict[str, tuple[float, float]] | None = None
+    loso: dict[str, float] | None = None
+    loso_folds: list[dict[str, Any]] | None = None
 
     def __post_init__(self) -> None:
+        if not self.features or self.features[0] != RADIUS_FEATURE:
+            raise ModelError(f"a model's first feature must be r_o, got {list(self.features)}")
+        if len(set(self.features)) != len(self.features):
+            raise ModelError(f"a model's features must be distinct, got {list(self.features)}")
+        if self.feature_ranges is not None:
+            if set(self.feature_ranges) != set(self.features):
+                raise ModelError(
+                    f"the model's feature ranges name {sorted(self.feature_ranges)}, "
+                    f"its features are {list(self.features)}"
+                )
+            for name, (lo, hi) in self.feature_ranges.items():
+                if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
+                    raise ModelError(f"feature {name}: range must be finite, min ≤ max")
         if self.kind not in MODEL_KINDS:
             raise ModelError(
                 f"model kind must be one of {', '.join(MODEL_KINDS)}, got {self.kind!r}"
@@ -207,19 +266,34 @@ class ModelMetadata:
         """(min, max) of the trained radii [m]."""
         return min(self.r_o_values), max(self.r_o_values)
 
+    @property
+    def ranges(self) -> dict[str, tuple[float, float]]:
+        """(min, max) of every feature over the training table, in feature order."""
+        if self.feature_ranges is None:
+            return {RADIUS_FEATURE: self.r_o_range}
+        return {name: self.feature_ranges[name] for name in self.features}
+
+    @property
+    def scenario_features(self) -> tuple[str, ...]:
+        """The features read from a scenario (every feature but r_o)."""
+        return self.features[1:]
+
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict (tuples become lists), with ``r_o_range``."""
         out = asdict(self)
         for key in ("features", "targets", "r_o_values", "gain_range"):
             out[key] = list(out[key])
+        if self.feature_ranges is not None:
+            out["feature_ranges"] = {k: list(v) for k, v in self.feature_ranges.items()}
         out["r_o_range"] = list(self.r_o_range)
         return out
 
     @classmethod
     def from_dict(cls, values: dict[str, Any]) -> ModelMetadata:
-        """Inverse of :meth:`as_dict`."""
+        """Inverse of :meth:`as_dict` (also of a version-2 file's metadata, without ranges)."""
         values = {k: v for k, v in values.items() if k != "r_o_range"}
         try:
+            ranges = values.get("feature_ranges")
             return cls(
                 **{
                     **values,
@@ -227,9 +301,12 @@ class ModelMetadata:
                     "targets": tuple(values["targets"]),
                     "r_o_values": tuple(float(r) for r in values["r_o_values"]),
                     "gain_range": (float(values["gain_range"][0]), float(values["gain_range"][1])),
+                    "feature_ranges": None
+                    if ranges is None
+                    else {str(k): (float(v[0]), float(v[1])) for k, v in ranges.items()},
                 }
             )
-        except (KeyError, TypeError, IndexError, ValueError) as exc:
+        except (KeyError, TypeError, IndexError, ValueError, AttributeError) as exc:
             raise ModelError(f"the model's metadata is incomplete or malformed: {exc}") from None
 
 
@@ -246,7 +323,10 @@ class GainPrediction:
         k1_interval: 95 % predictive interval of κ1 (``gp`` only), clipped to the gain range.
         k2_interval: Same for κ2.
         clipped: Names of the gains that were clipped (``k1``, ``k2``).
-        extrapolated: r_o is outside the trained range.
+        extrapolated: r_o or another feature is outside its trained range.
+        features: The scenario features the prediction was made at (empty for a model of
+            r_o alone).
+        out_of_range: Names of the features (r_o included) outside their trained range.
     """
 
     r_o: float
@@ -258,11 +338,14 @@ class GainPrediction:
     k2_interval: tuple[float, float] | None
     clipped: tuple[str, ...]
     extrapolated: bool
+    features: dict[str, float] = field(default_factory=dict)
+    out_of_range: tuple[str, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         """Plain JSON-able dict."""
         out = asdict(self)
         out["clipped"] = list(self.clipped)
+        out["out_of_range"] = list(self.out_of_range)
         for key in ("k1_interval", "k2_interval"):
             if out[key] is not None:
                 out[key] = list(out[key])
@@ -277,8 +360,14 @@ def _target_transformer(target_space: str) -> Pipeline:
     return Pipeline(steps)
 
 
-def build_estimator(kind: str, seed: int = 0, target_space: str = "linear") -> Any:
-    """An unfitted estimator of the given kind (see the module docstring)."""
+def build_estimator(
+    kind: str, seed: int = 0, target_space: str = "linear", n_features: int = 1
+) -> Any:
+    """An unfitted estimator of the given kind for ``n_features`` inputs (module docstring).
+
+    With one input the estimator is the paper-table one unchanged; with several, the GP's RBF
+    has one length scale per (standardised) input.
+    """
     if kind not in MODEL_KINDS:
         raise ConfigError(f"model must be one of {', '.join(MODEL_KINDS)}, got {kind!r}")
     if target_space not in TARGET_SPACES:
@@ -296,7 +385,8 @@ def build_estimator(kind: str, seed: int = 0, target_space: str = "linear") -> A
             random_state=seed,
         )
     elif kind == "gp":
-        kernel = ConstantKernel(0.1, (1e-3, 1e2)) * RBF(1.0, (5e-2, 1e2)) + WhiteKernel(
+        length_scale: float | Array = 1.0 if n_features == 1 else np.ones(n_features)
+        kernel = ConstantKernel(0.1, (1e-3, 1e2)) * RBF(length_scale, (5e-2, 1e2)) + WhiteKernel(
             1e-2, (1e-6, 1.0)
         )
         model = GaussianProcessRegressor(
@@ -311,13 +401,218 @@ def build_estimator(kind: str, seed: int = 0, target_space: str = "linear") -> A
     )
 
 
-def training_rows(table: pd.DataFrame, kind: str) -> tuple[Array, Array]:
-    """(X, y) a model of ``kind`` is fitted on: every row, or the rank-1 rows for ``interp``."""
+def training_rows(
+    table: pd.DataFrame, kind: str, features: Sequence[str] = FEATURES
+) -> tuple[Array, Array]:
+    """(X, y) a model of ``kind`` is fitted on: every row, or for ``interp`` the rank-1 rows of
+    each training point (each distinct combination of ``features``)."""
     if kind == "interp":
-        table = table[table["rank"] == table.groupby("r_o")["rank"].transform("min")]
-    X = table[list(FEATURES)].to_numpy(float)
+        best = table.groupby(list(features))["rank"].transform("min")
+        table = table[table["rank"] == best]
+    X = table[list(features)].to_numpy(float)
     y = table[list(TARGETS)].to_numpy(float)
     return X, y
+
+
+#: Components of a vector field's feature columns (``obstacle_offset_x`` ... ``_z``).
+_COMPONENTS = ("x", "y", "z")
+_OBSTACLE_FEATURE = re.compile(r"obstacle(\d+)_([a-z]+)(?:_([xyz]))?")
+
+
+@functools.cache
+def _scenario_fields() -> tuple[frozenset[str], frozenset[str]]:
+    """(numeric scalar fields, 3-vector fields) of :class:`Scenario`."""
+    default = Scenario()
+    scalars, vectors = set(), set()
+    for f in fields(Scenario):
+        value = getattr(default, f.name)
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            scalars.add(f.name)
+        elif (
+            isinstance(value, tuple)
+            and len(value) == 3
+            and all(isinstance(x, float) for x in value)
+        ):
+            vectors.add(f.name)
+    return frozenset(scalars), frozenset(vectors)
+
+
+def _feature_path(name: str) -> tuple[int | None, str, int | None] | None:
+    """Where a feature column lives: (obstacle index or None, field, component or None).
+
+    The names are the columns of a family table (docs/grids.md): a numeric scenario field
+    (``t_move``), a component of a vector field (``obstacle_offset_x``), or a field of obstacle
+    i of ``Scenario.obstacle_specs()`` (``obstacle1_phase``, ``obstacle1_velocity_z``). None for
+    any other name.
+    """
+    scalars, vectors = _scenario_fields()
+    if name in scalars:
+        return None, name, None
+    stem, _, component = name.rpartition("_")
+    if stem in vectors and component in _COMPONENTS:
+        return None, stem, _COMPONENTS.index(component)
+    match = _OBSTACLE_FEATURE.fullmatch(name)
+    if match is None:
+        return None
+    index, attribute, axis = int(match[1]), match[2], match[3]
+    if attribute in ("phase", "radius") and axis is None:
+        return index, attribute, None
+    if attribute in ("offset", "velocity", "centre") and axis is not None:
+        return index, attribute, _COMPONENTS.index(axis)
+    return None
+
+
+def is_scenario_feature(name: str) -> bool:
+    """Whether ``name`` is a feature a scenario can give (see :func:`_feature_path`)."""
+    return name != RADIUS_FEATURE and _feature_path(name) is not None
+
+
+def table_features(table: pd.DataFrame) -> tuple[str, ...]:
+    """The features of a training table: r_o, then its scenario-feature columns in order.
+
+    A column is a feature when it names a scenario feature (:func:`is_scenario_feature`:
+    ``obstacle_phase``, ``t_move``, ``obstacle_offset_x``, ``obstacle1_velocity_z``, ...);
+    ``k1, k2, score, rank``, ``scenario_hash`` and metric columns are not. A single-scenario
+    table has the features ``("r_o",)``.
+    """
+    extra = [
+        str(c)
+        for c in table.columns
+        if str(c) not in NON_FEATURE_COLUMNS and is_scenario_feature(str(c))
+    ]
+    return (RADIUS_FEATURE, *extra)
+
+
+def scenario_feature_values(scenario: Scenario, names: Sequence[str]) -> dict[str, float]:
+    """The values of the scenario features ``names`` (not r_o) in ``scenario``.
+
+    Raises:
+        ConfigError: A name no scenario gives, or one this scenario leaves unset (an
+            obstacle it does not have, a phase of an obstacle placed by its centre).
+    """
+    unknown = [name for name in names if not is_scenario_feature(name)]
+    if unknown:
+        raise ConfigError(
+            f"the feature(s) {', '.join(unknown)} are not scenario features; a feature is a "
+            "numeric scenario field (t_move), a vector component (obstacle_offset_x) or an "
+            "obstacle's field (obstacle1_phase, obstacle1_velocity_x)"
+        )
+    out = {}
+    for name in names:
+        path = _feature_path(name)
+        assert path is not None
+        index, attribute, axis = path
+        owner: Any = scenario
+        if index is not None:
+            specs = scenario.obstacle_specs()
+            if index >= len(specs):
+                raise ConfigError(
+                    f"feature {name}: the scenario has {len(specs)} obstacle(s), no obstacle "
+                    f"{index}"
+                )
+            owner = specs[index]
+        value = getattr(owner, attribute)
+        if value is not None and axis is not None:
+            value = value[axis]
+        if value is None:
+            raise ConfigError(f"feature {name}: the scenario does not set it")
+        out[name] = float(value)
+    return out
+
+
+def unlearned_differences(
+    given: Scenario, trained: Scenario, features: Sequence[str]
+) -> dict[str, tuple[Any, Any]]:
+    """The fields in which ``given`` differs from ``trained`` outside the learned features.
+
+    A vector field may differ in its learned components; the obstacles (``obstacles``, or
+    obstacle 0's ``obstacle_phase`` / ``obstacle_offset``) in their learned fields.
+    """
+    learned = set(features)
+    out = {}
+    for name, (mine, theirs) in scenario_differences(given, trained).items():
+        if name in learned:
+            continue
+        if name in ("obstacles", "obstacle_phase", "obstacle_offset"):
+            if _same_obstacles(given, trained, learned):
+                continue
+        elif (
+            isinstance(mine, list)
+            and isinstance(theirs, list)
+            and len(mine) == len(theirs) == 3
+            and all(
+                a == b or f"{name}_{c}" in learned
+                for a, b, c in zip(mine, theirs, _COMPONENTS, strict=True)
+            )
+        ):
+            continue
+        out[name] = (mine, theirs)
+    return out
+
+
+def _same_obstacles(given: Scenario, trained: Scenario, learned: set[str]) -> bool:
+    """Whether the two scenarios' obstacles agree in every field but the learned ones."""
+    mine, theirs = given.obstacle_specs(), trained.obstacle_specs()
+    if len(mine) != len(theirs):
+        return False
+    for index, (a, b) in enumerate(zip(mine, theirs, strict=True)):
+        for attribute in ("radius", "phase", "centre", "offset", "velocity"):
+            x, y = getattr(a, attribute), getattr(b, attribute)
+            if x == y:
+                continue
+            if x is None or y is None:
+                return False
+            if attribute in ("radius", "phase"):
+                if f"obstacle{index}_{attribute}" not in learned and not (
+                    index == 0 and attribute == "phase" and "obstacle_phase" in learned
+                ):
+                    return False
+                continue
+            for c, (u, v) in zip(_COMPONENTS, zip(x, y, strict=True), strict=True):
+                top = index == 0 and attribute == "offset" and f"obstacle_offset_{c}" in learned
+                if u != v and f"obstacle{index}_{attribute}_{c}" not in learned and not top:
+                    return False
+    return True
+
+
+def feature_table(table: pd.DataFrame, features: Sequence[str] | None = None) -> pd.DataFrame:
+    """The canonical form of a training table with its feature columns.
+
+    The core columns are checked by :func:`validate_dataset`; each feature column must be
+    numeric and finite. Returns the columns ``features..., k1, k2, score, rank`` (and
+    ``scenario_hash`` when the table has it), sorted by the features then rank.
+
+    Raises:
+        ConfigError: A bad core column, or a feature column missing or not finite.
+    """
+    validate_dataset(table)
+    features = tuple(features) if features is not None else table_features(table)
+    missing = [name for name in features if name not in table.columns]
+    if missing:
+        raise ConfigError(
+            f"training table: no column for the feature(s) {', '.join(missing)}; "
+            f"it has {', '.join(map(str, table.columns))}"
+        )
+    out = pd.DataFrame(index=range(len(table)))
+    for column in (*features, *TARGETS, "score", "rank"):
+        values = pd.to_numeric(table[column].reset_index(drop=True), errors="coerce")
+        array = values.to_numpy(dtype=float, na_value=math.nan)
+        if not np.all(np.isfinite(array)):
+            raise ConfigError(f"training table: column {column} has missing or non-finite values")
+        out[column] = array
+    out["rank"] = out["rank"].astype(int)
+    if "scenario_hash" in table.columns:
+        out["scenario_hash"] = table["scenario_hash"].astype(str).reset_index(drop=True)
+    return out.sort_values([*features, "rank"], kind="stable").reset_index(drop=True)
+
+
+def _table_sha256(table: pd.DataFrame, features: Sequence[str]) -> str:
+    """:func:`dataset_sha256` for r_o alone (unchanged), else that of the feature table."""
+    if tuple(features) == FEATURES:
+        return dataset_sha256(table)
+    canonical = feature_table(table, features)
+    text = canonical.to_csv(index=False, lineterminator="\n")
+    return hashlib.sha256(text.encode()).hexdigest()
 
 
 def _fit(estimator: Any, X: Array, y: Array) -> Any:
@@ -368,6 +663,11 @@ class GainModel:
         """``mlp``, ``gp`` or ``interp``."""
         return self.metadata.kind
 
+    @property
+    def features(self) -> tuple[str, ...]:
+        """The model's inputs, r_o first."""
+        return self.metadata.features
+
     def with_cv(
         self,
         summary: dict[str, float] | None,
@@ -383,13 +683,43 @@ class GainModel:
         )
         return GainModel(self.estimator, metadata)
 
+    def with_loso(self, summary: dict[str, float] | None, folds: pd.DataFrame | None) -> GainModel:
+        """The same model whose metadata also carries its leave-one-scenario-out figures."""
+        metadata = replace(
+            self.metadata,
+            loso=None if summary is None else dict(summary),
+            loso_folds=_plain_records(folds),
+        )
+        return GainModel(self.estimator, metadata)
+
+    def features_of(
+        self, scenario: Scenario | None, source: str = "--scenario"
+    ) -> dict[str, float]:
+        """The model's scenario features (every feature but r_o) read from ``scenario``.
+
+        Raises:
+            ConfigError: The model has scenario features and no scenario is given, or one is
+                not a numeric scenario field.
+        """
+        names = self.metadata.scenario_features
+        if not names:
+            return {}
+        if scenario is None:
+            raise ConfigError(
+                f"the model learned the feature(s) {', '.join(names)} besides r_o: give "
+                f"{source} FILE, a scenario TOML whose fields give them"
+            )
+        return scenario_feature_values(scenario, names)
+
     def scenario_for(self, given: Scenario | None = None, source: str = "--scenario") -> Scenario:
         """The scenario to run the model's gains in: its own, unless ``given`` (the same).
 
-        The model learned only r_o, which is not a scenario field: it is valid only for the
-        obstacle placement, path, robot and controller it was trained with, so a ``given``
-        scenario that differs from the recorded one in any field is refused. A model that
-        records no scenario runs in ``given``, or the default scenario with a warning.
+        A model of r_o alone (not a scenario field) is valid only for the obstacle placement,
+        path, robot and controller it was trained with, so a ``given`` scenario that differs
+        from the recorded one in any field is refused. A family model records one scenario of
+        its family and learned some of its fields (:attr:`features`): ``given`` may differ in
+        those, and only in those. A model that records no scenario runs in ``given``, or the
+        default scenario with a warning.
 
         Raises:
             ConfigError: ``given`` differs from the model's scenario; the message names the
@@ -406,12 +736,7 @@ class GainModel:
             return given
         if given is None:
             return trained
-        learned = set(FEATURES)
-        differences = {
-            name: values
-            for name, values in scenario_differences(given, trained).items()
-            if name not in learned
-        }
+        differences = unlearned_differences(given, trained, self.metadata.features)
         if differences:
             fields = ", ".join(
                 f"{name} ({mine!r}, trained with {theirs!r})"
@@ -424,13 +749,25 @@ class GainModel:
             )
         return given
 
-    def predict_raw(self, r_o: Array) -> tuple[Array, Array | None, Array | None]:
-        """Unclipped predictions at radii r_o [m], shape (n,) -> (n, 2) each.
+    def predict_raw(self, X: Array) -> tuple[Array, Array | None, Array | None]:
+        """Unclipped predictions at inputs X, shape (n, d) in :attr:`features` order -> (n, 2).
+
+        A model of r_o alone also takes the radii [m] as shape (n,).
 
         Returns:
-            (mean, lower, upper): κ1, κ2 per radius; the 95 % bounds for ``gp``, else None.
+            (mean, lower, upper): κ1, κ2 per input; the 95 % bounds for ``gp``, else None.
+
+        Raises:
+            ConfigError: X does not have one column per feature.
         """
-        X = np.asarray(r_o, dtype=float).reshape(-1, 1)
+        X = np.asarray(X, dtype=float)
+        d = len(self.metadata.features)
+        X = X.reshape(-1, 1) if X.ndim == 1 and d == 1 else X
+        if X.ndim != 2 or X.shape[1] != d:
+            raise ConfigError(
+                f"the model takes {d} feature(s) ({', '.join(self.metadata.features)}), "
+                f"got inputs of shape {X.shape}"
+            )
         with np.errstate(all="ignore"):
             mean = np.asarray(self.estimator.predict(X), dtype=float).reshape(len(X), 2)
             if self.kind != "gp":
@@ -443,11 +780,19 @@ class GainModel:
             upper = transformer.inverse_transform(mean_s + Z95 * std_s)
         return mean, np.asarray(lower, dtype=float), np.asarray(upper, dtype=float)
 
-    def predict(self, r_o: float) -> GainPrediction:
-        """Gains for one radius, clipped to the grid's range; warns when extrapolating.
+    def predict(self, r_o: float, features: Mapping[str, float] | None = None) -> GainPrediction:
+        """Gains for one radius (and the scenario ``features``), clipped to the grid's range.
+
+        Warns (logging) for every feature outside its trained range, and still predicts.
+
+        Args:
+            r_o: Obstacle radius [m].
+            features: Value of every scenario feature of the model (:meth:`features_of`);
+                ignored by a model of r_o alone.
 
         Raises:
-            ConfigError: r_o is not a positive finite number.
+            ConfigError: r_o is not a positive finite number; a feature is missing or not
+                finite.
             ModelError: The model predicts NaN (it cannot answer).
         """
         if isinstance(r_o, bool) or not isinstance(r_o, (int, float)) or not math.isfinite(r_o):
@@ -455,7 +800,22 @@ class GainModel:
         if r_o <= 0:
             raise ConfigError(f"r_o [m] must be positive, got {r_o!r}")
         r_o = float(r_o)
-        mean, lower, upper = self.predict_raw(np.array([r_o]))
+        names = self.metadata.scenario_features
+        given = dict(features or {})
+        missing = [name for name in names if name not in given]
+        if missing:
+            raise ConfigError(
+                f"the model needs the feature(s) {', '.join(missing)} (it was trained on "
+                f"{', '.join(self.metadata.features)}); give a scenario that sets them"
+            )
+        values = {name: given[name] for name in names}
+        for name, value in values.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+                raise ConfigError(f"feature {name} must be a number, got {value!r}")
+            if not math.isfinite(value):
+                raise ConfigError(f"feature {name} must be finite, got {value!r}")
+        values = {name: float(value) for name, value in values.items()}
+        mean, lower, upper = self.predict_raw(np.array([[r_o, *values.values()]]))
         raw = mean[0]
         if np.isnan(raw).any():
             raise ModelError(f"the {self.kind} model predicts NaN gains at r_o = {r_o:g} m")
@@ -469,16 +829,23 @@ class GainModel:
                 lo,
                 hi,
             )
-        r_min, r_max = self.metadata.r_o_range
-        extrapolated = not (r_min <= r_o <= r_max)
-        if extrapolated:
-            logger.warning(
-                "r_o = %g m is outside the trained range [%g, %g] m: the prediction is an "
-                "extrapolation",
-                r_o,
-                r_min,
-                r_max,
-            )
+        out_of_range = []
+        for name, value in {RADIUS_FEATURE: r_o, **values}.items():
+            lo_f, hi_f = self.metadata.ranges[name]
+            if not (lo_f <= value <= hi_f):
+                out_of_range.append(name)
+                unit = " m" if name == RADIUS_FEATURE else ""
+                logger.warning(
+                    "%s = %g%s is outside the trained range [%g, %g]%s: the prediction is an "
+                    "extrapolation",
+                    name,
+                    value,
+                    unit,
+                    lo_f,
+                    hi_f,
+                    unit,
+                )
+        extrapolated = bool(out_of_range)
         intervals: list[tuple[float, float] | None] = [None, None]
         if lower is not None and upper is not None:
             for j in range(2):
@@ -494,6 +861,8 @@ class GainModel:
             k2_interval=intervals[1],
             clipped=clipped,
             extrapolated=extrapolated,
+            features=values,
+            out_of_range=tuple(out_of_range),
         )
 
     def save(self, path: Path | str) -> Path:
@@ -553,10 +922,11 @@ class GainModel:
             ) from None
         if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
             raise ModelError(f"{path}: not a cbfsweep gain model (no '{MODEL_FORMAT}' header)")
-        if payload.get("format_version") != MODEL_FORMAT_VERSION:
+        if payload.get("format_version") not in READABLE_FORMAT_VERSIONS:
             raise ModelError(
                 f"{path}: model format version {payload.get('format_version')!r}, "
-                f"this cbfsweep reads version {MODEL_FORMAT_VERSION}"
+                f"this cbfsweep reads versions "
+                f"{', '.join(map(str, READABLE_FORMAT_VERSIONS))}"
             )
         try:
             values = json.loads(payload.get("metadata") or "{}")
@@ -581,30 +951,39 @@ def fit_model(
     gain_range: tuple[float, float] = PAPER_GAIN_RANGE,
     dataset_path: str = "",
     scenario: Scenario | None = None,
+    features: Sequence[str] | None = None,
 ) -> GainModel:
-    """Fit a model of ``kind`` on a training table (columns r_o, k1, k2, score, rank).
+    """Fit a model of ``kind`` on a training table (columns r_o, features, k1, k2, score, rank).
 
-    ``scenario`` is the scenario the table's runs were simulated with; the model records it,
-    and is valid only for it (:meth:`GainModel.scenario_for`).
+    ``features``: the inputs, r_o first; by default :func:`table_features` (every scenario
+    feature column of the table). ``scenario`` is the scenario the table's runs were simulated
+    with (for a family table, one of its points); the model records it, and is valid only for
+    it, up to its learned features (:meth:`GainModel.scenario_for`).
 
     Raises:
         ConfigError: Invalid table, kind or target space; fewer than two radii for
             ``mlp``/``gp``.
     """
-    table = validate_dataset(table)
+    features = tuple(features) if features is not None else table_features(table)
+    if not features or features[0] != RADIUS_FEATURE:
+        raise ConfigError(f"the first feature must be r_o, got {list(features)}")
+    scenario_feature_values(Scenario(), features[1:])  # raises for a name no scenario gives
+    sha = _table_sha256(table, features)
+    table = feature_table(table, features)
     radii = tuple(float(r) for r in np.unique(table["r_o"].to_numpy(float)))
     if kind != "interp" and len(radii) < 2:
         raise ConfigError(f"a {kind} model needs at least two radii, the table has {len(radii)}")
-    estimator = build_estimator(kind, seed, target_space)
-    X, y = training_rows(table, kind)
+    estimator = build_estimator(kind, seed, target_space, len(features))
+    X, y = training_rows(table, kind, features)
     _fit(estimator, X, y)
+    ranges = {name: (float(table[name].min()), float(table[name].max())) for name in features}
     metadata = ModelMetadata(
         kind=kind,
         seed=int(seed),
         target_space=target_space,
-        features=FEATURES,
+        features=features,
         targets=TARGETS,
-        dataset_sha256=dataset_sha256(table),
+        dataset_sha256=sha,
         dataset_rows=len(table),
         r_o_values=radii,
         gain_range=(float(gain_range[0]), float(gain_range[1])),
@@ -613,6 +992,7 @@ def fit_model(
         dataset_path=dataset_path,
         scenario_hash=scenario_hash(scenario) if scenario is not None else "",
         scenario=scenario.as_dict() if scenario is not None else None,
+        feature_ranges=ranges,
     )
     return GainModel(estimator, metadata)
 
@@ -623,7 +1003,9 @@ def leave_one_radius_out(
     seed: int = 0,
     target_space: str = "linear",
 ) -> pd.DataFrame:
-    """Leave-one-radius-out cross-validation: refit without each radius, predict it.
+    """Leave-one-radius-out cross-validation of a model of r_o alone: refit without each
+    radius, predict it. (A family table is cross-validated by leaving scenario points out:
+    :func:`cbfsweep.pipeline.validate.leave_one_scenario_out`.)
 
     Returns:
         One row per held-out radius: ``r_o``, the prediction ``k1, k2`` (unclipped), the held-out
@@ -631,6 +1013,11 @@ def leave_one_radius_out(
         against every held-out top-k row, ``log_err`` = mean |log(pred/best)| over both gains,
         and for ``gp`` whether the 95 % interval covers the best gains (``covered``).
     """
+    if table_features(table) != FEATURES:
+        raise ConfigError(
+            "leave-one-radius-out takes a table of r_o alone; this one has the features "
+            f"{', '.join(table_features(table))} (leave scenario points out: train --loso)"
+        )
     table = validate_dataset(table)
     radii = np.unique(table["r_o"].to_numpy(float))
     if len(radii) < 3:
@@ -641,7 +1028,7 @@ def leave_one_radius_out(
     for r_o in radii:
         train = table[table["r_o"] != r_o]
         test = table[table["r_o"] == r_o]
-        model = fit_model(train, kind, seed, target_space)
+        model = fit_model(train, kind, seed, target_space, features=FEATURES)
         mean, lower, upper = model.predict_raw(np.array([r_o]))
         pred = mean[0]
         best = test.loc[test["rank"].idxmin(), list(TARGETS)].to_numpy(float)
@@ -706,9 +1093,12 @@ def parse_radii(text: str | Sequence[float]) -> tuple[float, ...]:
 
 
 __all__ = [
+    "FEATURES",
     "MODEL_KINDS",
     "MODEL_SUFFIX",
     "PAPER_GAIN_RANGE",
+    "RADIUS_FEATURE",
+    "READABLE_FORMAT_VERSIONS",
     "TARGET_SPACES",
     "TRUSTED_TYPES",
     "BestGainInterpolator",
@@ -717,7 +1107,12 @@ __all__ = [
     "ModelMetadata",
     "build_estimator",
     "cv_summary",
+    "feature_table",
     "fit_model",
+    "is_scenario_feature",
     "leave_one_radius_out",
     "parse_radii",
+    "scenario_feature_values",
+    "table_features",
+    "unlearned_differences",
 ]

@@ -28,23 +28,29 @@ import pandas as pd
 
 from ..core.config import RunSpec, Scenario, load_scenario, scenario_hash
 from ..core.simulate import Metrics
-from ..exceptions import CbfsweepError, ConfigError
+from ..exceptions import CbfsweepError, ConfigError, ModelError
 from ..results.score import (
     HELD_OUT_SWEEP_PREFIX,
     RADIUS_TOLERANCE,
     check_effort,
+    judged_runs,
     normalised_scores,
     scoring_inputs,
 )
 from ..results.store import METRIC_COLUMNS, Store
 from .dataset import grid_gain_range, read_dataset, resolve_scenario_hash
 from .surrogate import (
+    FEATURES,
     PAPER_GAIN_RANGE,
     GainModel,
     GainPrediction,
     cv_summary,
+    feature_table,
     fit_model,
     leave_one_radius_out,
+    scenario_feature_values,
+    table_features,
+    unlearned_differences,
 )
 from .sweep import Execution, NewSweep, execute, plan_runs
 
@@ -202,7 +208,8 @@ def validate_model(
     """
     check_effort(effort)
     trained = model.metadata.r_o_values
-    predictions = [model.predict(float(r_o)) for r_o in radii]
+    features = model.features_of(scenario, "the scenario")
+    predictions = [model.predict(float(r_o), features) for r_o in radii]
     grids = [local_grid(p.k1, p.k2, factor, model.metadata.gain_range) for p in predictions]
     specs = [
         RunSpec(p.r_o, k1, k2)
@@ -311,6 +318,166 @@ def simulated_cv(
     return pd.DataFrame(rows)
 
 
+def leave_one_scenario_out(
+    table: pd.DataFrame,
+    store: Store,
+    kind: str = "mlp",
+    *,
+    seed: int = 0,
+    target_space: str = "linear",
+    gain_range: tuple[float, float] = PAPER_GAIN_RANGE,
+    solver: str = "auto",
+    jobs: int = 2,
+    effort: str = "ctrl_effort",
+    sweep: str | None = None,
+) -> pd.DataFrame:
+    """Leave-one-scenario-out on a family table, every held-out prediction simulated.
+
+    For each scenario point of the table (its ``scenario_hash``, all its r_o rows), fit a
+    model of ``kind`` on the other points, predict the point's gains at each of its radii from
+    its stored scenario's features (clipped to ``gain_range``), simulate them in that scenario
+    through the sweep engine (stored under the held-out sweep ``sweep``, by default
+    ``validate:<kind>:loso``; a rerun simulates nothing), and score the run together with the
+    point's grid runs of that radius (:func:`normalised_scores`, minima over their good runs).
+
+    Args:
+        table: A family training table: r_o, feature columns, ``scenario_hash``, k1, k2,
+            score, rank (:func:`cbfsweep.pipeline.surrogate.feature_table`).
+        store: The database of the family's grid runs (opened for writing).
+        kind, seed, target_space: The model fitted in each fold.
+        gain_range: Predictions are clipped to it before simulating.
+        solver: QP path.
+        jobs: joblib workers.
+        effort: Effort column of the score.
+        sweep: Name of the held-out sweep.
+
+    Returns:
+        One row per (held-out point, radius): ``scenario_hash``, the point's features,
+        ``r_o``, the gains ``k1, k2``, ``outcome``, ``good_run``, ``min_clearance``, ``score``
+        (the run's, among the grid runs), ``grid_best`` and its gains ``best_k1, best_k2``,
+        ``regret`` = 1 − score / grid_best (the search's regret, docs/search.md; NaN without a
+        good grid run), ``score_gap`` = grid_best − score, ``grid_runs``.
+
+    Raises:
+        ConfigError: No ``scenario_hash`` column, fewer than two scenario points, a point whose
+            scenario the database lacks, or whose stored features differ from the table's.
+        CbfsweepError: A run failed.
+    """
+    check_effort(effort)
+    features = table_features(table)
+    if "scenario_hash" not in table.columns:
+        raise ConfigError(
+            "leave-one-scenario-out needs a family table with a scenario_hash column "
+            "(cbfsweep dataset of a grid with scenario axes)"
+        )
+    table = feature_table(table, features)
+    points = list(dict.fromkeys(table["scenario_hash"]))
+    if len(points) < 2:
+        raise ConfigError(
+            f"leave-one-scenario-out needs at least two scenario points, the table has "
+            f"{len(points)}"
+        )
+    known = set(store.query("scenario_hashes", {})["scenario_hash"])
+    absent = [key for key in points if key not in known]
+    if absent:
+        raise ConfigError(
+            f"the database has no runs of the table's scenario(s) {', '.join(absent)}: give the "
+            "--db the family was swept into"
+        )
+    sweep = sweep or f"{held_out_sweep(kind)}:loso"
+    names = features[1:]
+    lo, hi = gain_range
+    rows = []
+    for number, key in enumerate(points, start=1):
+        held = table[table["scenario_hash"] == key]
+        scenario = store.scenario(key)
+        values = scenario_feature_values(scenario, names)
+        for name, value in values.items():
+            listed = held[name].to_numpy(float)
+            if not np.allclose(listed, value, rtol=1e-9, atol=1e-12):
+                raise ConfigError(
+                    f"scenario {key}: the table gives {name} = {listed[0]:g}, its stored "
+                    f"scenario {value:g}"
+                )
+        model = fit_model(
+            table[table["scenario_hash"] != key],
+            kind,
+            seed,
+            target_space,
+            gain_range,
+            features=features,
+        )
+        radii = sorted(set(held["r_o"].to_numpy(float)))
+        X = np.array([[r_o, *values.values()] for r_o in radii])
+        gains = np.clip(model.predict_raw(X)[0], lo, hi)
+        if np.isnan(gains).any():
+            raise ModelError(f"the {kind} model predicts NaN gains at scenario {key}")
+        specs = [
+            RunSpec(float(r_o), float(k1), float(k2))
+            for r_o, (k1, k2) in zip(radii, gains, strict=True)
+        ]
+        logger.info(
+            "leave-one-scenario-out: point %d/%d (%s), %d run(s)",
+            number,
+            len(points),
+            key,
+            len(specs),
+        )
+        metrics = simulate_held_out(store, scenario, specs, sweep=sweep, solver=solver, jobs=jobs)
+        grid = judged_runs(store, scenario_hash=key, grid_only=True)
+        for spec, m in zip(specs, metrics, strict=True):
+            rows.append({"scenario_hash": key, **values, **_scored_against(spec, m, grid, effort)})
+    return pd.DataFrame(rows)
+
+
+def _scored_against(spec: RunSpec, m: Metrics, grid: pd.DataFrame, effort: str) -> dict[str, Any]:
+    """One run scored together with the grid runs of its radius (a LOSO row, less the point)."""
+    group = grid[np.isclose(grid["r_o"].to_numpy(float), spec.r_o, rtol=0, atol=RADIUS_TOLERANCE)]
+    good = group["good_run"].to_numpy(bool)
+    scores = normalised_scores(
+        np.append(group[effort].to_numpy(float), getattr(m, effort)),
+        np.append(group["track_sep"].to_numpy(float), m.track_sep),
+        np.append(good, m.good_run),
+    )
+    grid_scores = scores[:-1]
+    if good.any():
+        best = int(np.argmax(grid_scores))
+        grid_best = float(grid_scores[best])
+        best_k1, best_k2 = float(group["k1"].iloc[best]), float(group["k2"].iloc[best])
+        regret = 1.0 - float(scores[-1]) / grid_best
+    else:
+        grid_best, best_k1, best_k2, regret = 0.0, math.nan, math.nan, math.nan
+    return {
+        "r_o": spec.r_o,
+        "k1": spec.k1,
+        "k2": spec.k2,
+        "outcome": m.outcome,
+        "good_run": m.good_run,
+        "min_clearance": m.min_clearance,
+        "score": float(scores[-1]),
+        "grid_best": grid_best,
+        "best_k1": best_k1,
+        "best_k2": best_k2,
+        "regret": regret,
+        "score_gap": grid_best - float(scores[-1]),
+        "grid_runs": len(group),
+    }
+
+
+def loso_summary(folds: pd.DataFrame) -> dict[str, float]:
+    """Points, runs, good runs, and the mean and worst regret of leave-one-scenario-out."""
+    regret = folds["regret"].astype(float)
+    return {
+        "points": int(folds["scenario_hash"].nunique()),
+        "runs": len(folds),
+        "good": int(folds["good_run"].sum()),
+        "good_fraction": float(folds["good_run"].mean()),
+        "regret_mean": float(regret.mean()),
+        "regret_max": float(regret.max()),
+        "score_gap_mean": float(folds["score_gap"].mean()),
+    }
+
+
 @dataclass(frozen=True)
 class Validation:
     """What ``cbfsweep validate`` reports: the verdict on every radius of one model.
@@ -408,12 +575,57 @@ class Training:
         simulated: One row per fold simulated (``--simulate-cv``), else None.
         summary: The CV figures (None without folds); with ``simulated``, also
             ``good_folds`` and ``score_vs_grid``.
+        loso: Leave-one-scenario-out rows (``--loso``, :func:`leave_one_scenario_out`), else
+            None.
+        loso_summary: Their :func:`loso_summary`, else None.
     """
 
     model: GainModel
     folds: pd.DataFrame | None
     simulated: pd.DataFrame | None
     summary: dict[str, float] | None
+    loso: pd.DataFrame | None = None
+    loso_summary: dict[str, float] | None = None
+
+
+def read_training_table(path: Path | str) -> pd.DataFrame:
+    """A training table with its feature and ``scenario_hash`` columns (a family's too).
+
+    :func:`read_dataset` checks it and gives its error messages; the columns it does not keep
+    are read from the same file.
+    """
+    read_dataset(path)
+    path = Path(path)
+    raw = pd.read_csv(path) if path.suffix.lower() == ".csv" else pd.read_parquet(path)
+    return feature_table(raw)
+
+
+def family_scenario(store: Store, table: pd.DataFrame) -> Scenario:
+    """The scenario a family model records: that of the table's first point.
+
+    Every other point's scenario may differ from it only in the table's features.
+
+    Raises:
+        ConfigError: A point the database lacks, or points that differ in a field that is not
+            a feature (the family varies something the model would not learn).
+    """
+    features = table_features(table)
+    points = list(dict.fromkeys(table["scenario_hash"]))
+    known = set(store.query("scenario_hashes", {})["scenario_hash"])
+    absent = [key for key in points if key not in known]
+    if absent:
+        raise ConfigError(
+            f"the database has no runs of the table's scenario(s) {', '.join(absent)}"
+        )
+    reference = store.scenario(points[0])
+    for key in points[1:]:
+        differences = unlearned_differences(store.scenario(key), reference, features)
+        if differences:
+            raise ConfigError(
+                f"the table's scenarios {key} and {points[0]} differ in "
+                f"{', '.join(differences)}, which are not feature columns of the table"
+            )
+    return reference
 
 
 def train_in_database(
@@ -427,33 +639,60 @@ def train_in_database(
     jobs: int = 2,
     scenario_hash_option: str | None = None,
     scenario_file: Path | None = None,
+    loso: bool = False,
 ) -> Training:
     """Fit a model on a training table, cross-validate it and (``simulate_cv``) simulate the folds.
 
     ``db``: the sweep the table came from: the gains' clipping range and the scenario; with
     ``simulate_cv`` it is opened for writing and the fold runs are stored in it under the
-    held-out sweep ``validate:<kind>:cv``. Nothing is written to the model file here.
+    held-out sweep ``validate:<kind>:cv``. A family table (feature columns besides r_o) is fitted
+    on every feature; it records the scenario of its first point (from ``db``); leave-one-radius-out
+    is skipped, and ``loso`` runs :func:`leave_one_scenario_out` instead (runs stored under
+    ``validate:<kind>:loso``). Nothing is written to the model file here.
 
     Raises:
-        ConfigError: ``simulate_cv`` or ``scenario_hash_option`` without ``db``; a bad table.
+        ConfigError: ``simulate_cv``, ``loso`` or ``scenario_hash_option`` without ``db``;
+            ``loso`` on a single-scenario table, ``simulate_cv`` on a family table; a bad
+            table.
     """
     if simulate_cv and db is None:
         raise ConfigError("--simulate-cv needs --db, the sweep the table was taken from")
+    if loso and db is None:
+        raise ConfigError("--loso needs --db, the database the family was swept into")
     if scenario_hash_option is not None and db is None:
         raise ConfigError("--scenario-hash needs --db, the database that holds the scenario")
-    table = read_dataset(dataset_path)
+    table = read_training_table(dataset_path)
+    family = table_features(table) != FEATURES
+    if loso and not family:
+        raise ConfigError(
+            "--loso leaves scenario points out: it needs a family table (feature columns "
+            "besides r_o); a single-scenario table is cross-validated by radius (--simulate-cv)"
+        )
+    if simulate_cv and family:
+        raise ConfigError(
+            "--simulate-cv is leave-one-radius-out, for a single-scenario table; a family "
+            "table is cross-validated with --loso"
+        )
+    if family and "scenario_hash" not in table.columns and db is not None:
+        raise ConfigError(
+            f"{dataset_path}: a family table needs its scenario_hash column to be matched to --db"
+        )
     gain_range = PAPER_GAIN_RANGE
     scenario: Scenario | None = None
-    store = Store.open(db, read_only=not simulate_cv) if db is not None else None
+    store = Store.open(db, read_only=not (simulate_cv or loso)) if db is not None else None
     try:
         if store is not None:
             gain_range = grid_gain_range(store)
-            key = resolve_scenario_hash(store, scenario_hash_option, scenario_file)
-            scenario = store.scenario(key)
+            if family and scenario_hash_option is None and scenario_file is None:
+                scenario = family_scenario(store, table)
+                key = scenario_hash(scenario)
+            else:
+                key = resolve_scenario_hash(store, scenario_hash_option, scenario_file)
+                scenario = store.scenario(key)
         elif scenario_file is not None:
             scenario = load_scenario(scenario_file)
         fitted = fit_model(table, kind, seed, target_space, gain_range, str(dataset_path), scenario)
-        enough = table["r_o"].nunique() >= 3
+        enough = not family and table["r_o"].nunique() >= 3
         folds = leave_one_radius_out(table, kind, seed, target_space) if enough else None
         closed = None
         if simulate_cv and folds is not None and store is not None and scenario is not None:
@@ -468,6 +707,18 @@ def train_in_database(
                 jobs=jobs,
                 effort=scored_effort(store),
             )
+        loso_rows = None
+        if loso and store is not None:
+            loso_rows = leave_one_scenario_out(
+                table,
+                store,
+                kind,
+                seed=seed,
+                target_space=target_space,
+                gain_range=gain_range,
+                jobs=jobs,
+                effort=scored_effort(store),
+            )
     finally:
         if store is not None:
             store.close()
@@ -475,7 +726,9 @@ def train_in_database(
     if summary is not None and closed is not None:
         summary["good_folds"] = int(closed["good_run"].sum())
         summary["score_vs_grid"] = float(closed["score_vs_grid"].fillna(0.0).mean())
-    return Training(fitted.with_cv(summary, folds, closed), folds, closed, summary)
+    loso_figures = loso_summary(loso_rows) if loso_rows is not None else None
+    fitted = fitted.with_cv(summary, folds, closed).with_loso(loso_figures, loso_rows)
+    return Training(fitted, folds, closed, summary, loso_rows, loso_figures)
 
 
 __all__ = [
@@ -483,9 +736,13 @@ __all__ = [
     "RadiusValidation",
     "Training",
     "Validation",
+    "family_scenario",
     "held_out_sweep",
+    "leave_one_scenario_out",
     "local_grid",
+    "loso_summary",
     "metrics_of",
+    "read_training_table",
     "scored_effort",
     "simulate_held_out",
     "simulated_cv",
