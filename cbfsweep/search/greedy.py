@@ -96,11 +96,15 @@ class GreedySearch:
     ``transitions`` records, after each ``tell``, which branch was taken: ``new-best``
     (line 5–7), ``decreasing`` or ``ratio`` (line 8–9), ``next-k2`` (line 10–11),
     ``k2-range`` (safeguard), and a stop: ``stop-across`` (line 12) or ``stop-range``.
+
+    ``start_row`` n starts line 1 at κ1 = 1 + n·γ instead of 1 (a warm start from gains known
+    to be good nearby, ``cbfsweep build-dataset``); 0, the default, is the paper's algorithm.
     """
 
     params: GreedyParams = field(default_factory=GreedyParams)
     space: SearchSpace = field(default_factory=SearchSpace)
     name: str = "greedy"
+    start_row: int = 0
     transitions: list[str] = field(default_factory=list)
     stop_reason: str | None = None
     _n1: int = 0
@@ -109,6 +113,17 @@ class GreedySearch:
     _across: int = 0
     _level: list[int] = field(default_factory=list)
     _previous_level: list[int] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        n = self.start_row
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ConfigError(f"start_row must be a whole number ≥ 0, got {n!r}")
+        self._n1 = n
+
+    def row_of(self, k1: float) -> int:
+        """The row n whose κ1 = 1 + n·γ is nearest ``k1`` (within the search box)."""
+        rows = math.floor((self.space.k_max - self.space.k_min) / self.params.gamma)
+        return int(min(max(round((k1 - self.space.k_min) / self.params.gamma), 0), rows))
 
     def _gain(self, n: int) -> float:
         return round(self.space.k_min + n * self.params.gamma, 9)

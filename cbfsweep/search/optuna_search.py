@@ -9,11 +9,16 @@ reuses its run.
 
 Only ask/tell is used: ``study.optimize`` and ``GridSampler`` are not (GridSampler duplicates
 trials, see NOTES.md; the exhaustive grid is the sweep's job).
+
+A warm start (``warm``: gains known to be good nearby, ``cbfsweep build-dataset``) is the first
+trial (``study.enqueue_trial``); CMA-ES is also centred on it (``x0``) with a third of its
+default spread (``sigma0`` = 1/18 of the log box instead of 1/6).
 """
 
 from __future__ import annotations
 
 import importlib
+import warnings
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -21,6 +26,9 @@ from ..exceptions import CbfsweepError, ConfigError
 from . import Gains, History, SearchSpace, round_gain
 
 SAMPLERS = ("tpe", "cmaes")
+#: CMA-ES's first spread around a warm start, in Optuna's [0, 1]-scaled (log) space: a third
+#: of its default 1/6.
+WARM_SIGMA0 = 1.0 / 18.0
 
 
 def _require(module: str, strategy: str) -> Any:
@@ -40,6 +48,7 @@ class OptunaSearch:
     sampler: str
     space: SearchSpace = field(default_factory=SearchSpace)
     seed: int = 0
+    warm: Gains | None = None
     name: str = field(init=False)
     _study: Any = field(init=False, repr=False)
     _distributions: dict[str, Any] = field(init=False, repr=False)
@@ -54,10 +63,21 @@ class OptunaSearch:
         optuna = _require("optuna", self.sampler)
         if self.sampler == "cmaes":
             _require("cmaes", self.sampler)
-            sampler = optuna.samplers.CmaEsSampler(seed=self.seed)
+            if self.warm is None:
+                sampler = optuna.samplers.CmaEsSampler(seed=self.seed)
+            else:  # centred on the warm gains with a third of the default spread
+                with warnings.catch_warnings():  # x0, sigma0: deprecated since Optuna 4.9
+                    warnings.simplefilter("ignore")
+                    sampler = optuna.samplers.CmaEsSampler(
+                        x0={"k1": self.warm.k1, "k2": self.warm.k2},
+                        sigma0=WARM_SIGMA0,
+                        seed=self.seed,
+                    )
         else:
             sampler = optuna.samplers.TPESampler(seed=self.seed)
         self._study = optuna.create_study(direction="maximize", sampler=sampler)
+        if self.warm is not None:  # the first trial
+            self._study.enqueue_trial({"k1": self.warm.k1, "k2": self.warm.k2})
         distribution = optuna.distributions.FloatDistribution
         self._distributions = {
             "k1": distribution(self.space.k_min, self.space.k_max, log=True),
