@@ -3,27 +3,40 @@ validate's runs go through the sweep engine into the database, as held-out runs.
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 import pytest
+from typer.testing import CliRunner
 
-from cbfsweep.core.config import RunSpec, Scenario
+from cbfsweep.cli import app
+from cbfsweep.core.config import RunSpec, Scenario, scenario_hash
 from cbfsweep.core.simulate import Simulator
 from cbfsweep.exceptions import ConfigError
 from cbfsweep.pipeline.dataset import top_k
-from cbfsweep.pipeline.surrogate import fit_model
+from cbfsweep.pipeline.grids import Grid
+from cbfsweep.pipeline.surrogate import GainModel, fit_model
+from cbfsweep.pipeline.sweep import run_sweep
 from cbfsweep.pipeline.validate import (
+    leave_one_scenario_out,
     local_grid,
     simulate_held_out,
     simulated_cv,
     validate_in_database,
 )
 from cbfsweep.results import score
-from cbfsweep.results.score import HELD_OUT_SWEEP_PREFIX, normalised_scores, write_scores
+from cbfsweep.results.score import (
+    HELD_OUT_SWEEP_PREFIX,
+    judged_runs,
+    normalised_scores,
+    write_scores,
+)
 from cbfsweep.results.store import Store
+
+runner = CliRunner()
 
 
 @pytest.fixture()
@@ -147,3 +160,139 @@ def test_dataset_after_validate_is_the_same_table(swept_db: Path):
 def test_dataset_after_validate_at_a_training_radius_is_the_same_table(swept_db: Path):
     before, after = _table_after_validate(swept_db, [0.3])
     pd.testing.assert_frame_equal(after, before)
+
+
+# --- leave-one-scenario-out on a tiny real family ------------------------------------------
+
+#: Two scenario points (the obstacle a little earlier and later on the path) of a tiny family:
+#: r_o ∈ {0.1, 0.3} m × (κ1, κ2) ∈ {(10, 10), (30, 100)} (both good in the smoke sweep), 4 runs
+#: per point.
+FAMILY_PHASES = (0.45, 0.55)
+FAMILY_GRID = Grid("tiny-family", (0.1, 0.3), (10.0, 30.0), (10.0, 100.0), paired=True)
+
+
+@pytest.fixture(scope="module")
+def family(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, pd.DataFrame]:
+    """A scored database of the two points' grids and their family table (top 2 of each)."""
+    path = tmp_path_factory.mktemp("family") / "family.sqlite"
+    parts = []
+    with Store.create_or_open(path) as store:
+        for phase in FAMILY_PHASES:
+            run_sweep(store, FAMILY_GRID, Scenario(obstacle_phase=phase), jobs=2)
+        write_scores(store)
+        for phase in FAMILY_PHASES:
+            key = scenario_hash(Scenario(obstacle_phase=phase))
+            part = top_k(store, 2, key)
+            part.insert(1, "obstacle_phase", phase)
+            part["scenario_hash"] = key
+            parts.append(part)
+    return path, pd.concat(parts, ignore_index=True)
+
+
+def _stored_run(store: Store, key: str, r_o: float, k1: float, k2: float) -> pd.Series:
+    runs = store.runs_frame()
+    match = runs[
+        (runs["scenario_hash"] == key)
+        & np.isclose(runs["r_o"], r_o)
+        & np.isclose(runs["k1"], k1, rtol=1e-12)
+        & np.isclose(runs["k2"], k2, rtol=1e-12)
+    ]
+    assert len(match) == 1
+    return match.iloc[0]
+
+
+def test_leave_one_scenario_out_simulates_each_held_out_point(family, monkeypatch):
+    path, table = family
+    with Store.open(path) as store:
+        folds = leave_one_scenario_out(table, store, "mlp", gain_range=(10.0, 100.0), jobs=1)
+        keys = list(dict.fromkeys(folds["scenario_hash"]))
+        assert len(folds) == 4 and len(keys) == 2
+        for row in folds.to_dict(orient="records"):
+            key = row["scenario_hash"]
+            # the gains are those of a model fitted on the other point only
+            rest = table[table["scenario_hash"] != key]
+            model = fit_model(
+                rest, "mlp", gain_range=(10.0, 100.0), features=("r_o", "obstacle_phase")
+            )
+            raw = model.predict_raw(np.array([[row["r_o"], row["obstacle_phase"]]]))[0][0]
+            np.testing.assert_allclose([row["k1"], row["k2"]], np.clip(raw, 10.0, 100.0))
+            assert row["obstacle_phase"] == store.scenario(key).obstacle_phase
+            # the run was simulated in the held-out point's scenario and stored
+            run = _stored_run(store, key, row["r_o"], row["k1"], row["k2"])
+            assert bool(run["good_run"]) == row["good_run"] and run["status"] == row["outcome"]
+            # its regret against the point's grid runs of that radius, scored together
+            grid = judged_runs(store, scenario_hash=key, grid_only=True)
+            grid = grid[np.isclose(grid["r_o"], row["r_o"])]
+            assert len(grid) == row["grid_runs"] == 2
+            scores = normalised_scores(
+                np.append(grid["ctrl_effort"].to_numpy(float), run["ctrl_effort"]),
+                np.append(grid["track_sep"].to_numpy(float), run["track_sep"]),
+                np.append(grid["good_run"].to_numpy(bool), bool(run["good_run"])),
+            )
+            assert row["score"] == pytest.approx(scores[-1])
+            assert row["grid_best"] == pytest.approx(scores[:-1].max()) and row["grid_best"] > 0
+            assert row["regret"] == pytest.approx(1 - scores[-1] / scores[:-1].max())
+            assert row["score_gap"] == pytest.approx(scores[:-1].max() - scores[-1])
+            assert row["good_run"] == (row["score"] > 0)
+        sweeps = store.sweeps_frame()
+    loso_sweeps = sweeps[sweeps["grid_name"] == f"{HELD_OUT_SWEEP_PREFIX}mlp:loso"]
+    assert len(loso_sweeps) == 2  # one per held-out point (one scenario per sweep)
+
+    def refuse(self, spec):
+        raise AssertionError("a stored run was simulated again")
+
+    monkeypatch.setattr(Simulator, "run", refuse)
+    with Store.open(path) as store:
+        again = leave_one_scenario_out(table, store, "mlp", gain_range=(10.0, 100.0), jobs=1)
+    pd.testing.assert_frame_equal(again, folds)
+
+
+def test_leave_one_scenario_out_refuses_what_it_cannot_hold_out(family):
+    path, table = family
+    with Store.open(path) as store:
+        with pytest.raises(ConfigError, match="scenario_hash column"):
+            leave_one_scenario_out(table.drop(columns="scenario_hash"), store)
+        one = table[table["scenario_hash"] == table["scenario_hash"].iloc[0]]
+        with pytest.raises(ConfigError, match="at least two scenario points"):
+            leave_one_scenario_out(one, store)
+        wrong = table.assign(obstacle_phase=table["obstacle_phase"] + 0.01)
+        with pytest.raises(ConfigError, match="the table gives obstacle_phase"):
+            leave_one_scenario_out(wrong, store)
+
+
+def test_train_loso_and_predict_from_the_command_line(family, tmp_path: Path):
+    path, table = family
+    dataset = tmp_path / "family.csv"
+    table.to_csv(dataset, index=False)
+    model = tmp_path / "gains.skops"
+    args = ["train", "--dataset", str(dataset), "--out", str(model), "--db", str(path)]
+    result = runner.invoke(app, [*args, "--loso", "--jobs", "1", "--json"])
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.stdout)
+    summary = payload["loso"]
+    assert summary["points"] == 2 and summary["runs"] == len(payload["loso_folds"]) == 4
+    assert summary["good"] == sum(row["good_run"] for row in payload["loso_folds"])
+    meta = GainModel.load(model).metadata
+    assert meta.features == ("r_o", "obstacle_phase") and meta.loso == summary
+    first = table.sort_values(["obstacle_phase", "r_o"])["scenario_hash"].iloc[0]
+    assert meta.scenario_hash == first and meta.cv is None
+    # the interface that must hold: predict at a scenario of the family, simulated
+    scenario = tmp_path / "phase.toml"
+    scenario.write_text("[scenario]\nobstacle_phase = 0.5\n")
+    result = runner.invoke(
+        app,
+        [
+            *("predict", "--model", str(model), "--r-o", "0.2"),
+            *("--scenario", str(scenario), "--simulate", "--json"),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    out = json.loads(result.stdout)
+    assert {"k1", "k2", "good_run", "ctrl_effort", "track_sep"} <= set(out)
+    assert out["features"] == {"obstacle_phase": 0.5} and out["scenario_hash"] == first
+    # a scenario that differs from the family in a field the model did not learn is refused
+    scenario.write_text("[scenario]\nobstacle_phase = 0.5\nkp = 90.0\n")
+    result = runner.invoke(
+        app, ["predict", "--model", str(model), "--r-o", "0.2", "--scenario", str(scenario)]
+    )
+    assert result.exit_code == 2 and "kp" in result.stderr
