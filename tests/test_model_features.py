@@ -103,7 +103,7 @@ def test_the_features_of_a_family_table_are_its_scenario_columns(table):
         "scenario_hash",
     ]
     assert canonical.equals(feature_table(table))
-    with pytest.raises(ConfigError, match="t_move has missing or non-finite"):
+    with pytest.raises(ConfigError, match=r"t_move has .*missing or non-finite"):
         feature_table(table.assign(t_move=np.where(table.index == 3, np.nan, table["t_move"])))
 
 
@@ -410,3 +410,16 @@ def test_train_loso_needs_a_database_and_a_family_table(files: dict[str, Path], 
     )
     assert "needs a family table" in line
     assert not out.exists()
+
+
+def test_train_names_the_columns_it_does_not_learn(table, tmp_path: Path):
+    dataset = tmp_path / "family.csv"
+    table.assign(obstacle_speed=0.2).to_csv(dataset, index=False)  # not a scenario field
+    out = tmp_path / "gains.skops"
+    result = runner.invoke(
+        app, ["train", "--dataset", str(dataset), "--out", str(out), "--model", "interp"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "obstacle_speed are neither scenario features" in " ".join(result.stderr.split())
+    assert "ctrl_effort" not in result.stderr  # a metric column is known, not a feature
+    assert GainModel.load(out).metadata.features == ("r_o", "obstacle_phase", "t_move")

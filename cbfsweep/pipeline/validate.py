@@ -37,10 +37,11 @@ from ..results.score import (
     normalised_scores,
     scoring_inputs,
 )
-from ..results.store import METRIC_COLUMNS, Store
+from ..results.store import METRIC_COLUMNS, RUN_COLUMNS, Store
 from .dataset import grid_gain_range, read_dataset, resolve_scenario_hash
 from .surrogate import (
     FEATURES,
+    NON_FEATURE_COLUMNS,
     PAPER_GAIN_RANGE,
     GainModel,
     GainPrediction,
@@ -597,7 +598,18 @@ def read_training_table(path: Path | str) -> pd.DataFrame:
     read_dataset(path)
     path = Path(path)
     raw = pd.read_csv(path) if path.suffix.lower() == ".csv" else pd.read_parquet(path)
-    return feature_table(raw)
+    features = table_features(raw)
+    known = {*features, *NON_FEATURE_COLUMNS, *METRIC_COLUMNS, *RUN_COLUMNS}
+    ignored = [str(c) for c in raw.columns if str(c) not in known]
+    if ignored:
+        logger.warning(
+            "%s: column(s) %s are neither scenario features nor run columns; the model does "
+            "not learn them (features: %s)",
+            path,
+            ", ".join(ignored),
+            ", ".join(features),
+        )
+    return feature_table(raw, features)
 
 
 def family_scenario(store: Store, table: pd.DataFrame) -> Scenario:
