@@ -423,3 +423,42 @@ def test_train_names_the_columns_it_does_not_learn(table, tmp_path: Path):
     assert "obstacle_speed are neither scenario features" in " ".join(result.stderr.split())
     assert "ctrl_effort" not in result.stderr  # a metric column is known, not a feature
     assert GainModel.load(out).metadata.features == ("r_o", "obstacle_phase", "t_move")
+
+
+def test_a_vector_feature_frees_only_its_component(table):
+    offsets = table.rename(columns={"t_move": "obstacle_offset_y"}).assign(
+        obstacle_offset_y=lambda t: (t["obstacle_offset_y"] - 10.0) / 100.0
+    )
+    trained = Scenario(obstacle_offset=(0.0, -0.02, 0.0))
+    model = fit_model(offsets, "interp", scenario=trained)
+    assert model.features == ("r_o", "obstacle_phase", "obstacle_offset_y")
+    given = Scenario(obstacle_phase=0.6, obstacle_offset=(0.0, 0.01, 0.0))
+    assert model.scenario_for(given) == given
+    assert model.features_of(given) == {"obstacle_phase": 0.6, "obstacle_offset_y": 0.01}
+    with pytest.raises(ConfigError, match="obstacle_offset"):
+        model.scenario_for(Scenario(obstacle_offset=(0.0, 0.01, 0.05)))  # z was not learned
+    moving = fit_model(
+        table.rename(columns={"t_move": "obstacle1_velocity_x"}),
+        "interp",
+        scenario=Scenario(
+            obstacles=(
+                ObstacleSpec(phase=0.5),
+                ObstacleSpec(radius=0.1, centre=(0.6, 0.6, 0.4), velocity=(8.0, 0.0, 0.0)),
+            )
+        ),
+    )
+    faster = Scenario(
+        obstacles=(
+            ObstacleSpec(phase=0.4),
+            ObstacleSpec(radius=0.1, centre=(0.6, 0.6, 0.4), velocity=(10.0, 0.0, 0.0)),
+        )
+    )
+    assert moving.scenario_for(faster) == faster  # obstacle 0's phase and 1's v_x are learned
+    bigger = Scenario(
+        obstacles=(
+            ObstacleSpec(phase=0.4),
+            ObstacleSpec(radius=0.2, centre=(0.6, 0.6, 0.4), velocity=(10.0, 0.0, 0.0)),
+        )
+    )
+    with pytest.raises(ConfigError, match="obstacles"):
+        moving.scenario_for(bigger)

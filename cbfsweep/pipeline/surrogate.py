@@ -967,7 +967,12 @@ def fit_model(
     features = tuple(features) if features is not None else table_features(table)
     if not features or features[0] != RADIUS_FEATURE:
         raise ConfigError(f"the first feature must be r_o, got {list(features)}")
-    scenario_feature_values(Scenario(), features[1:])  # raises for a name no scenario gives
+    unknown = [name for name in features[1:] if not is_scenario_feature(name)]
+    if unknown:
+        raise ConfigError(
+            f"the feature(s) {', '.join(unknown)} are not scenario features, so predict could "
+            "not read them from a scenario"
+        )
     sha = _table_sha256(table, features)
     table = feature_table(table, features)
     radii = tuple(float(r) for r in np.unique(table["r_o"].to_numpy(float)))
