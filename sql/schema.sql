@@ -1,5 +1,5 @@
--- cbfsweep results database, schema version 2 (version 1 is upgraded by
--- sql/migrations/1_to_2.sql when it is opened for writing, and read as it is).
+-- cbfsweep results database, schema version 3 (versions 1 and 2 are upgraded by
+-- sql/migrations/1_to_2.sql and 2_to_3.sql when opened for writing, and read as they are).
 -- The single source of truth for the tables: cbfsweep.store applies this file to a new
 -- database and checks `meta` when it opens one. Columns and units: docs/results.md.
 -- A change to any table is a new schema_version.
@@ -9,7 +9,7 @@ CREATE TABLE meta (
     value TEXT NOT NULL
 );
 INSERT INTO meta (key, value) VALUES ('application_id', 'cbfsweep');
-INSERT INTO meta (key, value) VALUES ('schema_version', '2');
+INSERT INTO meta (key, value) VALUES ('schema_version', '3');
 -- The folder of the Parquet trajectories beside the database ({name} = the database's file
 -- name, so x.sqlite and x.db never share one). A database without this row (made before it
 -- existed) uses the database's name with the suffix .parquet; the row adds no table, so the
@@ -101,3 +101,15 @@ CREATE TABLE scores (
     -- schema version 2: which collision makes a run not good (score --safety ee|arm|mesh)
     safety    TEXT NOT NULL DEFAULT 'ee' CHECK (safety IN ('ee', 'arm', 'mesh'))
 );
+
+-- schema version 3: the feature values of a scenario that is a point of a scenario family
+-- (a grid with [grid.scenario] axes, docs/grids.md): one row per (scenario, feature column).
+-- A value is a field of the scenario, so it is the same in every family that sweeps it.
+-- position orders the columns (the axis order of the grid that stored it).
+CREATE TABLE scenario_features (
+    scenario_hash TEXT NOT NULL REFERENCES scenarios (scenario_hash),
+    name          TEXT NOT NULL,
+    value         REAL NOT NULL,
+    position      INTEGER NOT NULL CHECK (position >= 0),
+    PRIMARY KEY (scenario_hash, name)
+) WITHOUT ROWID;

@@ -57,7 +57,7 @@ def test_version_1_is_upgraded_when_opened_for_writing(tmp_path: Path):
         ).fetchone()
         columns = [row[1] for row in connection.execute("PRAGMA table_info(runs)")]
     connection.close()
-    assert version == expected_schema_version() == "2"
+    assert version == expected_schema_version() == "3"
     assert columns == list(RUN_COLUMNS) and set(ARM_METRIC_COLUMNS) <= set(columns)
 
 

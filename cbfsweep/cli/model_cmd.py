@@ -23,6 +23,7 @@ from ..core.simulate import Simulator
 from ..exceptions import ConfigError
 from ..pipeline.dataset import (
     FORMATS,
+    feature_columns,
     resolve_scenario_hash,
     top_k,
     write_dataset,
@@ -248,7 +249,11 @@ def dataset(
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
-    """Export the training table: per r_o the top-k good runs (r_o, k1, k2, score, rank)."""
+    """Export the training table: per r_o the top-k good runs (r_o, k1, k2, score, rank).
+
+    A database holding a scenario family gives the top-k of each scenario point and r_o, with
+    the point's feature columns and scenario_hash (docs/scoring.md).
+    """
     configure_logging(verbose)
     with cli_errors():
         check_output_path(out, FORMATS, option="--out")
@@ -257,27 +262,39 @@ def dataset(
                 scenario_hash = resolve_scenario_hash(store, scenario_hash, scenario_file)
             table = top_k(store, k, scenario_hash)
         write_dataset(table, out)
+    features = list(feature_columns(table))  # a family table (docs/scoring.md)
     per_radius = table.groupby("r_o").size()
-    short = [f"{r:g}" for r, n in per_radius.items() if n < k]
+    sizes = table.groupby(["scenario_hash", "r_o"] if features else ["r_o"]).size()
+    groups = pd.DataFrame(sizes.rename("n")).reset_index()
+    short_r = sorted({float(r) for r in groups.loc[groups["n"] < k, "r_o"]})
+    short = [f"{r:g}" for r in short_r]
+    payload: dict[str, Any] = {
+        "out": str(out),
+        "rows": len(table),
+        "radii": len(per_radius),
+        "top_k": k,
+        "short_radii": short,
+        "table": _records(table),
+    }
+    points = table["scenario_hash"].nunique() if features else 1
+    if features:
+        payload.update(points=points, features=features)
     if json_out:
-        print_json(
-            {
-                "out": str(out),
-                "rows": len(table),
-                "radii": len(per_radius),
-                "top_k": k,
-                "short_radii": short,
-                "table": _records(table),
-            }
-        )
+        print_json(payload)
         return
-    console.print(f"wrote {len(table)} rows ({len(per_radius)} radii, top {k}) to {out}")
+    family = f"{points} scenario points, " if features else ""
+    console.print(f"wrote {len(table)} rows ({family}{len(per_radius)} radii, top {k}) to {out}")
     if short:
         console.print(f"[yellow]fewer than {k} good runs at r_o = {', '.join(short)} m[/]")
-    view = _table("r_o [m]", "rank", "κ1", "κ2", "score")
-    for row in table.itertuples():
+    view = _table("r_o [m]", *features, "rank", "κ1", "κ2", "score")
+    for row in table.to_dict("records"):
         view.add_row(
-            f"{row.r_o:g}", str(row.rank), f"{row.k1:g}", f"{row.k2:g}", f"{row.score:.4f}"
+            f"{row['r_o']:g}",
+            *(f"{row[name]:g}" for name in features),
+            str(row["rank"]),
+            f"{row['k1']:g}",
+            f"{row['k2']:g}",
+            f"{row['score']:.4f}",
         )
     console.print(view)
 

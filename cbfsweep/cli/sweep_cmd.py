@@ -27,6 +27,7 @@ from rich.table import Table
 from ..core.cbf import AUTO
 from ..core.config import Scenario, load_scenario, read_toml, scenario_hash
 from ..exceptions import ConfigError
+from ..pipeline.family import FamilyPlan, plan_family, sweep_family
 from ..pipeline.grids import BUILTIN, Grid, load_grid
 from ..pipeline.sweep import (
     BACKENDS,
@@ -38,7 +39,7 @@ from ..pipeline.sweep import (
     plan_runs,
     sweep_grid,
 )
-from ..results.store import EXPORT_FORMATS, STATUSES, Store
+from ..results.store import EXPORT_FORMATS, RUN_COLUMNS, STATUSES, Store
 from .common import (
     DEFAULT_DB,
     MAX_COUNT,
@@ -193,6 +194,12 @@ def run_command(
     configure_logging(verbose)
     with cli_errors():
         the_grid, the_scenario = _grid_and_scenario(grid, scenario)
+        if the_grid.scenario_axes:
+            family = plan_family(
+                the_grid, the_scenario, solver, execution=Execution(jobs, backend, scheduler)
+            )
+            _run_family(family, db, backend, scheduler, retry_failed, json_out)
+            return
         plan = plan_runs(
             the_scenario,
             the_grid.specs(),
@@ -220,6 +227,64 @@ def run_command(
             finally:
                 view.stop()
     _print_sweep(summary, plan, the_grid, db, json_out)
+
+
+def _run_family(
+    family: FamilyPlan,
+    db: Path,
+    backend: str,
+    scheduler: str | None,
+    retry_failed: bool,
+    json_out: bool,
+) -> None:
+    """``run`` of a grid with scenario axes: every point, one progress bar for the family."""
+    view = _ProgressView(
+        err_console if json_out else console,
+        family.grid,
+        db,
+        backend,
+        family.execution.jobs or 1,
+    )
+    with ExitStack() as stack:
+        if backend == "dask":  # refused before the database is opened: nothing written
+            client, own_client = dask_client(scheduler)
+            if own_client:
+                stack.callback(client.close)
+            family = family.with_scheduler(client)
+        store = stack.enter_context(Store.create_or_open(db))
+        stack.enter_context(_terminate_as_interrupt())
+        try:
+            done = sweep_family(store, family, progress=view, retry_failed=retry_failed)
+        except KeyboardInterrupt:
+            view.stop()
+            err_console.print(view.interrupted_line())
+            raise typer.Exit(EXIT_INTERRUPTED) from None
+        finally:
+            view.stop()
+    payload: dict[str, Any] = {
+        "db": str(db),
+        "solver": family.solver,
+        "scenario_hash": done.scenario_hashes[0],
+        **done.as_dict(),
+    }
+    if json_out:
+        print_json(payload)
+        return
+    summary = done.summary
+    points = f"{len(done.sweep_ids)} scenario points"
+    counts = ", ".join(f"{status} {summary.counts.get(status, 0)}" for status in STATUSES)
+    if summary.nothing_to_do:
+        console.print(
+            f"nothing to do: all {summary.total} runs of grid {family.grid.name} ({points}) "
+            f"are already in {db}; {counts}"
+        )
+        return
+    rate = f", {payload['runs_per_s']:.2f} runs/s" if summary.simulated else ""
+    console.print(
+        f"done: {summary.total} runs of grid {family.grid.name} ({points}, sweeps "
+        f"{done.sweep_ids[0]}..{done.sweep_ids[-1]}) in {db} ({summary.simulated} simulated, "
+        f"{summary.reused} reused) in {summary.wall_time_s:.1f} s{rate}; {counts}"
+    )
 
 
 def _print_sweep(
@@ -292,6 +357,8 @@ def runs_command(
         ("ctrl_effort", "ctrl_effort", "N·m·s", "{:.1f}"),
         ("track_sep", "track_sep", "m·s", "{:.3f}"),
     ]
+    features = [c for c in frame.columns if c not in RUN_COLUMNS]  # a family's (docs/grids.md)
+    columns[2:2] = [(name, name, "", "{:g}") for name in features]
     for _, title, unit, _fmt in columns:
         table.add_column(f"{title} [{unit}]" if unit else title, justify="right")
     for row in frame.itertuples(index=False):

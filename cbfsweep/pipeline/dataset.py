@@ -5,6 +5,10 @@ For every obstacle radius r_o, the ``k`` best good runs by score, with the colum
 :func:`cbfsweep.results.score.ranked_runs`
 of the grid runs: score descending, ties broken by the smaller κ1, then the smaller κ2, then
 run_id, so the table never depends on the order runs were inserted.
+
+A database that holds a scenario family (a grid with scenario axes, ``docs/grids.md``) gives
+the *family table*: the top k of every (scenario point, r_o), with the point's feature columns
+after ``r_o``, then ``scenario_hash`` (``docs/scoring.md``).
 """
 
 from __future__ import annotations
@@ -21,6 +25,7 @@ import pandas as pd
 from ..core.config import Scenario, load_scenario
 from ..core.config import scenario_hash as hash_of_scenario
 from ..exceptions import ConfigError, StoreError
+from ..results.features import feature_frame
 from ..results.files import write_atomically
 from ..results.score import ResultsStore, grid_gain_range, ranked_runs
 
@@ -31,8 +36,23 @@ logger = logging.getLogger(__name__)
 
 #: Columns of the training table, in order.
 DATASET_COLUMNS = ("r_o", "k1", "k2", "score", "rank")
+#: Columns of a family table that are not features: every other column is a feature.
+FAMILY_FIXED_COLUMNS = ("r_o", "k1", "k2", "score", "rank", "scenario_hash")
 #: File formats the table can be written to and read from, by suffix.
 FORMATS = (".csv", ".parquet")
+
+
+def is_family_table(table: pd.DataFrame) -> bool:
+    """Whether a training table is a family table (it has a ``scenario_hash`` column)."""
+    return "scenario_hash" in table.columns
+
+
+def feature_columns(table: pd.DataFrame) -> tuple[str, ...]:
+    """The feature columns of a training table, in order: every column of a family table
+    other than :data:`FAMILY_FIXED_COLUMNS`; none in a single-scenario table."""
+    if not is_family_table(table):
+        return ()
+    return tuple(str(c) for c in table.columns if c not in FAMILY_FIXED_COLUMNS)
 
 
 def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> pd.DataFrame:
@@ -44,10 +64,12 @@ def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> 
         scenario_hash: The scenario to export; needed only when the database holds several.
 
     Returns:
-        Columns ``r_o, k1, k2, score, rank``, sorted by r_o then rank.
+        Columns ``r_o, k1, k2, score, rank``, sorted by r_o then rank. When the database holds
+        a family and no ``scenario_hash`` is given: the family table (:func:`family_table`).
 
     Raises:
-        ConfigError: ``k`` < 1, or the database holds several scenarios and none was chosen.
+        ConfigError: ``k`` < 1, or the database holds several scenarios, no family, and none
+            was chosen.
         StoreError: The database has no scores, or no good run of the chosen scenario.
     """
     if isinstance(k, bool) or not isinstance(k, int) or k < 1:
@@ -61,6 +83,10 @@ def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> 
             int(scored["stale"]),
         )
     frame = ranked_runs(store, rank_max=k, scenario_hash=scenario_hash)
+    if scenario_hash is None:
+        features = feature_frame(store)
+        if not features.columns.empty:
+            return family_table(frame, features)
     hashes = sorted(frame["scenario_hash"].unique())
     if scenario_hash is None and len(hashes) > 1:
         raise ConfigError(
@@ -73,6 +99,41 @@ def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> 
     table = frame.loc[:, list(DATASET_COLUMNS)].reset_index(drop=True)
     table["rank"] = table["rank"].astype(int)
     return table
+
+
+def family_table(ranked: pd.DataFrame, features: pd.DataFrame) -> pd.DataFrame:
+    """The family table: ranked runs of the scenarios with feature values, features joined.
+
+    Args:
+        ranked: :func:`~cbfsweep.results.score.ranked_runs` (top k of each scenario and r_o).
+        features: :func:`~cbfsweep.results.features.feature_frame` (by scenario_hash).
+
+    Returns:
+        Columns ``r_o``, the features, ``scenario_hash, k1, k2, score, rank`` (the
+        canonical form of :func:`validate_dataset`, as ``build-dataset`` writes it).
+        Scenarios without a value for every feature column (not points of a family, or of
+        a family of other axes) are left out, with a warning.
+
+    Raises:
+        StoreError: No scenario point has a good scored run.
+    """
+    complete = features.dropna(axis=0, how="any")
+    keep = ranked["scenario_hash"].astype(str).isin(set(map(str, complete.index)))
+    left_out = sorted(set(ranked.loc[~keep, "scenario_hash"].astype(str)))
+    if left_out:
+        logger.warning(
+            "%d scenario(s) without every feature column (%s) are left out of the family table: %s",
+            len(left_out),
+            ", ".join(map(str, features.columns)),
+            ", ".join(left_out),
+        )
+    part = ranked.loc[keep, ["r_o", "k1", "k2", "score", "rank", "scenario_hash"]]
+    if part.empty:
+        raise StoreError("no scenario point of the family has a good scored run")
+    values = complete.reindex(part["scenario_hash"].astype(str).to_numpy())
+    values.index = part.index
+    table = pd.concat([part[["r_o"]], values, part.drop(columns="r_o")], axis=1)
+    return validate_dataset(table, source="family table")
 
 
 def write_dataset(table: pd.DataFrame, path: Path | str) -> Path:
@@ -124,11 +185,15 @@ def validate_dataset(table: pd.DataFrame, source: str = "training table") -> pd.
     """Check the columns and values of a training table and return its canonical form.
 
     The canonical form has exactly :data:`DATASET_COLUMNS` as float (``rank``: int) columns,
-    sorted by r_o then rank.
+    sorted by r_o then rank. A family table (:func:`is_family_table`) keeps its feature
+    columns (float, after ``r_o``) and ``scenario_hash`` (str, after the features):
+    ``r_o, <features>, scenario_hash, k1, k2, score, rank``, sorted by the features, then
+    scenario_hash, r_o and rank.
 
     Raises:
         ConfigError: Missing columns, no rows, non-numeric or non-finite values,
-            r_o ≤ 0, gains ≤ 0, or a rank below 1.
+            r_o ≤ 0, gains ≤ 0, a rank below 1, or (family) an empty scenario_hash or a
+            feature column of no name.
     """
     missing = [c for c in DATASET_COLUMNS if c not in table.columns]
     if missing:
@@ -138,8 +203,13 @@ def validate_dataset(table: pd.DataFrame, source: str = "training table") -> pd.
         )
     if table.empty:
         raise ConfigError(f"{source}: the training table has no rows")
+    features = feature_columns(table)
     out = pd.DataFrame(index=range(len(table)))
-    for column in DATASET_COLUMNS:
+    if is_family_table(table):
+        hashes = table["scenario_hash"].reset_index(drop=True)
+        if hashes.isna().any() or not all(isinstance(h, str) and h for h in hashes):
+            raise ConfigError(f"{source}: column scenario_hash must hold non-empty strings")
+    for column in ("r_o", *features, *DATASET_COLUMNS[1:]):
         values = pd.to_numeric(table[column].reset_index(drop=True), errors="coerce")
         array = values.to_numpy(dtype=float, na_value=math.nan)
         if not np.all(np.isfinite(array)):
@@ -153,7 +223,13 @@ def validate_dataset(table: pd.DataFrame, source: str = "training table") -> pd.
     if (out["rank"] < 1).any() or not np.all(out["rank"] == np.round(out["rank"])):
         raise ConfigError(f"{source}: rank must hold integers ≥ 1")
     out["rank"] = out["rank"].astype(int)
-    return out.sort_values(["r_o", "rank"], kind="stable").reset_index(drop=True)
+    if not is_family_table(table):
+        return out.sort_values(["r_o", "rank"], kind="stable").reset_index(drop=True)
+    if any(not isinstance(c, str) or not c.strip() or c.startswith("Unnamed") for c in features):
+        raise ConfigError(f"{source}: a feature column has no name: {list(features)}")
+    out.insert(1 + len(features), "scenario_hash", hashes.astype(str))
+    order = [*features, "scenario_hash", "r_o", "rank"]
+    return out.sort_values(order, kind="stable").reset_index(drop=True)
 
 
 def dataset_sha256(table: pd.DataFrame) -> str:
@@ -240,10 +316,14 @@ def resolve_scenario_hash(
 
 __all__ = [
     "DATASET_COLUMNS",
+    "FAMILY_FIXED_COLUMNS",
     "FORMATS",
     "database_scenario_hash",
     "dataset_sha256",
+    "family_table",
+    "feature_columns",
     "grid_gain_range",
+    "is_family_table",
     "read_dataset",
     "resolve_scenario_hash",
     "scenario_differences",

@@ -153,7 +153,25 @@ def check_file(path: Path) -> None:
 
 #: Older schema versions this cbfsweep upgrades (``sql/migrations/<v>_to_<v+1>.sql``) when it
 #: opens them for writing, and reads as they are.
-MIGRATIONS = ("1",)
+MIGRATIONS = ("1", "2")
+
+_CREATES = re.compile(r"^\s*CREATE\s+(?:TABLE|INDEX)\s+(\w+)", re.IGNORECASE | re.MULTILINE)
+
+
+@functools.cache
+def added_since(version: str) -> frozenset[str]:
+    """The tables and indexes the migrations from ``version`` on create: what a database of
+    that version, read as it is, lacks (read from ``sql/migrations/``, the one owner)."""
+    names: set[str] = set()
+    current = version
+    while current in MIGRATIONS:
+        script = SQL_DIR / "migrations" / f"{current}_to_{int(current) + 1}.sql"
+        try:
+            names.update(_CREATES.findall(script.read_text(encoding="utf-8")))
+        except OSError as exc:
+            raise StoreError(f"cannot read the migration {script}: {exc}") from None
+        current = str(int(current) + 1)
+    return frozenset(names)
 
 
 def _migrate(
@@ -205,10 +223,12 @@ def check_database(
         )
     expected, objects, _ = schema_facts()
     version = rows.get("schema_version")
+    not_yet: frozenset[str] = frozenset()
     if version in MIGRATIONS and version != expected:
         if writable:
             rows = _migrate(connection, path, version, rows)
-        # else: read as it is (migrations add columns only; the ones it lacks read as NULL)
+        else:  # read as it is: the columns it lacks read as NULL, the tables as empty
+            not_yet = added_since(str(version))
     elif version != expected:
         raise StoreError(
             f"{path}: cbfsweep database of schema version {rows.get('schema_version')}, but this "
@@ -221,7 +241,7 @@ def check_database(
         raise refusal(path, exc) from None
     if problems != ["ok"]:
         raise StoreError(f"{path}: {DAMAGED} (PRAGMA quick_check: {problems[0]})")
-    missing = [n for n in objects if n not in present]
+    missing = [n for n in objects if n not in present and n not in not_yet]
     if missing:
         raise StoreError(f"{path}: {DAMAGED} (missing from the schema: {', '.join(missing)})")
     return rows
@@ -353,10 +373,12 @@ def remove_stale_creations(path: Path) -> None:
 __all__ = [
     "APPLICATION_ID",
     "DAMAGED",
+    "MIGRATIONS",
     "QUERIES_DIR",
     "RESERVED_SUFFIXES",
     "SCHEMA_PATH",
     "SQL_DIR",
+    "added_since",
     "expected_schema_version",
     "query_sql",
     "schema_sql",

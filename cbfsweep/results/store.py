@@ -61,6 +61,7 @@ from .database import (
     sqlite_uri,
     transaction,
 )
+from .features import feature_frame, with_features
 from .files import EXPORT_FORMATS, fsync_dir, write_frame
 from .records import METRIC_COLUMNS, RUN_COLUMNS, STATUSES, RunRecord, python_row, typed_frame
 from .trajectories import (
@@ -311,7 +312,9 @@ class Store:
     def runs_frame(
         self, r_o: float | None = None, status: str | None = None, sweep_id: int | None = None
     ) -> pd.DataFrame:
-        """Every column of the runs (optionally of one r_o [m], status, or sweep).
+        """Every column of the runs (optionally of one r_o [m], status, or sweep), then the
+        feature columns of a scenario family (float, NaN for a scenario without them;
+        none when the database holds no family).
 
         Dtypes: the metric flags are pandas ``boolean`` (NA for failed runs) except
         ``good_run`` (bool), ``qp_failures``/``steps``/``sweep_id`` ``Int64``, other numbers
@@ -324,7 +327,12 @@ class Store:
         ):  # SQLite binds NaN as NULL, which the query reads as "no filter": every run
             raise StoreError(f"the r_o filter must be a finite number [m], got {r_o!r}")
         rows = self._fetch("runs", {"r_o": r_o, "status": status, "sweep_id": sweep_id})
-        return typed_frame(rows)
+        return with_features(typed_frame(rows), self.feature_frame())
+
+    def feature_frame(self) -> pd.DataFrame:
+        """The feature values of the family scenarios, by scenario_hash
+        (:func:`cbfsweep.results.features.feature_frame`; empty without a family)."""
+        return feature_frame(self)
 
     def runs_by_id(self, ids: Iterable[str]) -> dict[str, dict[str, Any]]:
         """The runs rows of ``ids`` that exist, by run_id (Python values; NULL floats as NaN)."""
@@ -443,6 +451,23 @@ class Store:
             "INSERT OR IGNORE INTO scenarios (scenario_hash, scenario_json) VALUES (?, ?)",
             [(key, payload)],
         )
+        return key
+
+    def add_features(self, scenario: Scenario, features: Mapping[str, float]) -> str:
+        """Store ``scenario`` if new and its feature values (a family point); its hash.
+
+        ``features`` maps a column name to its value, in column order (their positions).
+        A value stored before for the same scenario and name is replaced (it is a field of the
+        scenario, so it is the same value).
+        """
+        key = self.add_scenario(scenario)
+        if features:
+            self._write(
+                "INSERT INTO scenario_features (scenario_hash, name, value, position) "
+                "VALUES (?, ?, ?, ?) ON CONFLICT (scenario_hash, name) DO UPDATE SET "
+                "value = excluded.value, position = excluded.position",
+                [(key, name, float(v), i) for i, (name, v) in enumerate(features.items())],
+            )
         return key
 
     def begin_sweep(
