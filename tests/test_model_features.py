@@ -462,3 +462,17 @@ def test_a_vector_feature_frees_only_its_component(table):
     )
     with pytest.raises(ConfigError, match="obstacles"):
         moving.scenario_for(bigger)
+
+
+def test_validate_runs_a_family_model_at_an_off_grid_scenario(table, files, tmp_path: Path):
+    from cbfsweep.pipeline.validate import validation_scenario
+    from cbfsweep.results.store import Store
+
+    model = fit_model(table, "interp", scenario=Scenario(obstacle_phase=0.3, t_move=8.0))
+    with Store.create_or_open(tmp_path / "empty.sqlite") as store:  # holds no run of it
+        chosen = validation_scenario(store, model, None, files["off_grid"])
+        assert chosen == Scenario(obstacle_phase=0.42, t_move=8.5)
+        other = tmp_path / "other.toml"
+        other.write_text("[scenario]\nobstacle_phase = 0.42\nkp = 90.0\n")
+        with pytest.raises(ConfigError, match="kp"):
+            validation_scenario(store, model, None, other)

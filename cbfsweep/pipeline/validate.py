@@ -522,9 +522,20 @@ def validation_scenario(
 ) -> Scenario:
     """The scenario to validate ``model`` in: its own, or the one chosen in the database.
 
+    A family model (scenario features besides r_o) validated with ``scenario_file`` alone runs
+    in that file's scenario even when the database holds no run of it: a point of the family
+    off its grid.
+
     Raises:
-        ConfigError: The chosen scenario differs from the model's, or none can be chosen.
+        ConfigError: The chosen scenario differs from the model's (beyond its learned
+            features), or none can be chosen.
     """
+    if (
+        scenario_file is not None
+        and scenario_hash_option is None
+        and model.metadata.scenario_features
+    ):
+        return model.scenario_for(load_scenario(scenario_file), f"--scenario {scenario_file}")
     given: Scenario | None = None
     if (
         scenario_hash_option is not None
