@@ -41,6 +41,7 @@ t_move = 4.0
 t_end = 5.0
 """
 BUDGET = 4
+#: The columns ``cbfsweep dataset`` writes for this family.
 COLUMNS = ["r_o", "obstacle_phase", "scenario_hash", "k1", "k2", "score", "rank"]
 
 

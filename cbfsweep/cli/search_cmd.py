@@ -657,13 +657,12 @@ def build_dataset(
 
     Every simulation is an ordinary run of --db (rerun to resume: finished searches are read back, not simulated); the table has dataset's columns plus the family's features and scenario_hash; the cost is reported against the brute-force grid.
     """  # noqa: E501
-    from ..pipeline.dataset import FORMATS
+    from ..pipeline.dataset import FORMATS, write_dataset
     from ..search.build_dataset import (
         build_family_dataset,
         check_warm_start,
         family_searches,
         search_space_of,
-        write_family_table,
     )
 
     configure_logging(verbose)
@@ -693,7 +692,7 @@ def build_dataset(
                     store, grid, searches, settings, resolved, top_k, warm_start
                 )
         if len(built.table):
-            write_family_table(built.table, out)
+            write_dataset(built.table, out)
             built = dataclasses.replace(built, out=out)
     _print_built(built, json_out)
     if built.out is None:

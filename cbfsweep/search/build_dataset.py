@@ -3,7 +3,8 @@
 At every (scenario point × r_o) of a family (a grid file with ``[grid.scenario]`` axes,
 docs/grids.md) one search of the chosen strategy runs for real (every proposal simulated, or
 reused, as an ordinary run of the database), and the top-k of each search's own runs, ranked as
-``cbfsweep dataset`` ranks them, form the table: columns ``r_o``, the feature columns,
+``cbfsweep dataset`` ranks them, form the table ``cbfsweep dataset`` writes for a family
+(:func:`cbfsweep.pipeline.dataset.family_table`): columns ``r_o``, the feature columns,
 ``scenario_hash``, ``k1``, ``k2``, ``score``, ``rank``. The cost is reported against the
 brute-force grid of the same family (points × radii × gain pairs).
 
@@ -40,9 +41,9 @@ import pandas as pd
 
 from ..core.config import Scenario, scenario_hash
 from ..exceptions import ConfigError
-from ..pipeline.dataset import DATASET_COLUMNS, FORMATS, validate_dataset
+from ..pipeline.dataset import DATASET_COLUMNS, validate_dataset
+from ..pipeline.dataset import family_table as join_features
 from ..pipeline.grids import Grid, ScenarioPoint, feature_names, scenario_points
-from ..results.files import write_atomically
 from ..results.store import Store
 from . import (
     Gains,
@@ -212,6 +213,7 @@ class FamilyAnswer:
             "scenario_hash": self.search.scenario_hash,
             "k1": result.best.k1,
             "k2": result.best.k2,
+            "run_id": result.best.run_id,
             "score": result.best.score,
             "outcome": result.outcome,
             "found_good": result.found_good,
@@ -412,50 +414,33 @@ def build_family_dataset(
 def family_table(
     answers: Sequence[FamilyAnswer], features: Sequence[str], top_k: int
 ) -> pd.DataFrame:
-    """Each search's top-k: ``r_o``, features, ``scenario_hash``, ``k1, k2, score, rank``.
+    """The training table of the searches, in the format ``cbfsweep dataset`` writes.
 
-    Each search is ranked by :func:`cbfsweep.search.training_table` (the ranking of
-    ``cbfsweep dataset``, on the scores the search worked with); a search without a good run
-    adds no row.
+    Each search contributes its top-k distinct good runs, ranked by
+    :func:`cbfsweep.search.training_table` (the ranking of ``cbfsweep dataset``, on the scores
+    the search worked with); a search without a good run adds no row. With features, the rows
+    get them joined by :func:`cbfsweep.pipeline.dataset.family_table` (columns ``r_o``, the
+    features, ``scenario_hash, k1, k2, score, rank``); a grid without scenario axes gives the
+    single-scenario table (``r_o, k1, k2, score, rank``).
     """
-    columns = ["r_o", *features, "scenario_hash", "k1", "k2", "score", "rank"]
     frames = []
     for answer in answers:
         part = training_table([answer.result], top_k)
-        if part.empty:
-            continue
-        for name in features:
-            part[name] = float(answer.search.point.features[name])
-        part["scenario_hash"] = answer.search.scenario_hash
-        frames.append(part.loc[:, columns])
+        if not part.empty:
+            frames.append(part.assign(scenario_hash=answer.search.scenario_hash))
     if not frames:
-        return pd.DataFrame(columns=columns)
-    return pd.concat(frames, ignore_index=True)
-
-
-def write_family_table(table: pd.DataFrame, out: Path) -> Path:
-    """Write the family's table as ``.csv`` or ``.parquet``, atomically.
-
-    The core columns are checked as :func:`cbfsweep.pipeline.dataset.validate_dataset` checks a
-    training table; the feature and ``scenario_hash`` columns are kept in place.
-    """
-    suffix = out.suffix.lower()
-    if suffix not in FORMATS:
-        raise ConfigError(f"{out}: the training table must end in .csv or .parquet")
-    validate_dataset(table.loc[:, list(DATASET_COLUMNS)], source=str(out))
-    for column in table.columns:
-        if column not in ("scenario_hash",) and not np.all(
-            np.isfinite(table[column].astype(float))
-        ):
-            raise ConfigError(f"{out}: column {column} has non-finite values")
-
-    def write(tmp: Path) -> None:
-        if suffix == ".csv":
-            table.to_csv(tmp, index=False)
-        else:
-            table.to_parquet(tmp, index=False)
-
-    return write_atomically(out, write, error=ConfigError)
+        extra = [*features, "scenario_hash"] if features else []
+        return pd.DataFrame(columns=["r_o", *extra, *DATASET_COLUMNS[1:]])
+    ranked = pd.concat(frames, ignore_index=True)
+    if not features:
+        return validate_dataset(ranked.loc[:, list(DATASET_COLUMNS)])
+    values = pd.DataFrame(
+        [[float(a.search.point.features[name]) for name in features] for a in answers],
+        columns=list(features),
+        index=pd.Index([a.search.scenario_hash for a in answers], name="scenario_hash"),
+    )
+    values = values[~values.index.duplicated()]
+    return join_features(ranked, values)
 
 
 def brute_force_runs(grid: Grid) -> int:
@@ -476,5 +461,4 @@ __all__ = [
     "make_warm_strategy",
     "nearest_finished",
     "search_space_of",
-    "write_family_table",
 ]
