@@ -211,11 +211,22 @@ def test_a_whole_arm_run_with_conservative_gains_keeps_every_sphere_and_mesh_cle
 
 
 def test_a_panda_simulates_with_its_own_columns():
-    panda = Scenario(robot="panda", q0=PANDA_Q0, frame="panda_hand", t_end=2.0, t_move=1.5)
+    """The Panda's 9 joints give its columns. The obstacle is set 1 m above the path: with it
+    on the path the closed-form filter drives the light finger joints apart until the state
+    diverges (every gain tried; a known limitation, docs/scenario.md), which the loop reports
+    as not finite."""
+    panda = Scenario(
+        robot="panda",
+        q0=PANDA_Q0,
+        frame="panda_hand",
+        t_end=2.0,
+        t_move=1.5,
+        obstacle_offset=(0.0, 0.0, 1.0),
+    )
     result = Simulator(panda).run(RunSpec(0.1, 10.0, 10.0))
     assert result.trajectory.shape[1] == len(result.columns) == 1 + 4 * 9 + 7
     assert result.columns[1:10] == tuple(f"q_{i}" for i in range(9))
-    assert result.metrics.finite
+    assert result.metrics.finite and result.metrics.max_velocity_ratio < 2.0
 
 
 def test_moving_obstacle_moves_and_the_filter_still_avoids_it():

@@ -155,6 +155,56 @@ class BarrierRows(NamedTuple):
     safe: bool
 
 
+class PairTerms(NamedTuple):
+    """The gain- and radius-free terms of every (body, obstacle) pair, pair k = j·n_bodies + i,
+    over any leading shape (one state, a batch of runs, or every step of a run).
+
+    Attributes:
+        d: p_i − c_j [m], shape (..., pairs, 3).
+        dd: |d|² [m²], shape (..., pairs); h = dd − (r_i + r_j + r_pad)².
+        h_dot: ḣ = 2 dᵀ ḋ [m²/s]. h_ddot: ḧ_nom = 2 |ḋ|² + 2 dᵀ d̈_nom [m²/s²].
+    """
+
+    d: Matrix
+    dd: Matrix
+    h_dot: Matrix
+    h_ddot: Matrix
+
+
+def pair_terms(
+    p: Matrix, p_dot: Matrix, p_acc: Matrix, centres: Matrix, velocities: Matrix
+) -> PairTerms:
+    """d, |d|², ḣ and ḧ_nom of every pair, elementwise (the one formula of the barrier rows).
+
+    Args:
+        p, p_dot, p_acc: Each body sphere's centre [m], velocity [m/s] and nominal
+            acceleration p̈_i,nom = J_i a_ref + J̇_i q̇ [m/s²], shape (..., n_bodies, 3).
+        centres: Each obstacle's centre c_j [m], shape (..., n_obstacles, 3).
+        velocities: Each obstacle's constant velocity ċ_j [m/s], shape (n_obstacles, 3).
+
+    Every value is a sum of products in a fixed order, so the same state gives bit-identical
+    terms whatever the leading shape (a run gives the same bits alone and in a batch).
+    """
+    d4 = p[..., None, :, :] - centres[..., :, None, :]  # (..., obstacles, bodies, 3)
+    w4 = p_dot[..., None, :, :]
+    if np.any(velocities):
+        w4 = w4 - velocities[:, None, :]
+    a4 = p_acc[..., None, :, :]
+    sq, dw, ww, da = d4 * d4, d4 * w4, w4 * w4, d4 * a4
+    dd = sq[..., 0] + sq[..., 1] + sq[..., 2]
+    h_dot = 2.0 * (dw[..., 0] + dw[..., 1] + dw[..., 2])
+    h_ddot = 2.0 * ((ww[..., 0] + ww[..., 1] + ww[..., 2]) + (da[..., 0] + da[..., 1] + da[..., 2]))
+    pairs = (*d4.shape[:-3], d4.shape[-3] * d4.shape[-2])
+    d = d4.reshape(*pairs, 3)
+    dd, h_dot, h_ddot = dd.reshape(pairs), h_dot.reshape(pairs), h_ddot.reshape(pairs)
+    return PairTerms(d, dd, h_dot, h_ddot)
+
+
+def ecbf_bounds(terms: PairTerms, h: Matrix, k1: Matrix | float, k2: Matrix | float) -> Matrix:
+    """b = ḧ_nom + κ2 ḣ + κ1 h of every pair (the row A τ_qp ≤ b) [m²/s²]."""
+    return terms.h_ddot + k2 * terms.h_dot + k1 * h
+
+
 class SphereBarriers:
     """One ECBF row for each (body sphere i, obstacle j) pair.
 
@@ -204,50 +254,28 @@ class SphereBarriers:
         p_acc: list[Point],
         drift: list[Point],
     ) -> BarrierRows:
-        """The terms of every pair at time t [s].
+        """The terms of every pair at time t [s] (:func:`pair_terms` on one state).
 
         Args:
             p: Each body sphere's centre [m]. p_dot: Its velocity J_i q̇ [m/s].
             p_acc: J_i a_ref [m/s²]. drift: J̇_i q̇ [m/s²]; their sum is the sphere's nominal
                 acceleration p̈_i,nom.
         """
-        k1, k2, moving = self.k1, self.k2, self.moving
-        h_out: list[float] = []
-        h_dot_out: list[float] = []
-        b_out: list[float] = []
-        grad_out: list[Point] = []
-        r_m2 = self.r_m2
-        k = 0
-        safe = True
-        for obstacle in self.obstacles:
-            c_x, c_y, c_z = obstacle.centre_at(t) if moving else obstacle.centre
-            w_x, w_y, w_z = obstacle.velocity
-            for i, (p_x, p_y, p_z) in enumerate(p):
-                v_x, v_y, v_z = p_dot[i]
-                pa_x, pa_y, pa_z = p_acc[i]
-                dr_x, dr_y, dr_z = drift[i]
-                d_x, d_y, d_z = p_x - c_x, p_y - c_y, p_z - c_z
-                if moving:
-                    v_x, v_y, v_z = v_x - w_x, v_y - w_y, v_z - w_z
-                h = d_x * d_x + d_y * d_y + d_z * d_z - r_m2[k]
-                h_dot = 2.0 * (d_x * v_x + d_y * v_y + d_z * v_z)
-                h_ddot = 2.0 * (
-                    v_x * v_x
-                    + v_y * v_y
-                    + v_z * v_z
-                    + d_x * (pa_x + dr_x)
-                    + d_y * (pa_y + dr_y)
-                    + d_z * (pa_z + dr_z)
-                )
-                b = h_ddot + k2 * h_dot + k1 * h
-                safe = safe and b >= 0.0
-                h_out.append(h)
-                h_dot_out.append(h_dot)
-                b_out.append(b)
-                grad_out.append((2.0 * d_x, 2.0 * d_y, 2.0 * d_z))
-                k += 1
+        centres = np.array([o.centre_at(t) for o in self.obstacles], dtype=float)
+        velocities = np.array([o.velocity for o in self.obstacles], dtype=float)
+        acc = np.asarray(p_acc, dtype=float) + np.asarray(drift, dtype=float)
+        terms = pair_terms(
+            np.asarray(p, dtype=float), np.asarray(p_dot, dtype=float), acc, centres, velocities
+        )
+        h = terms.dd - np.asarray(self.r_m2)
+        b = ecbf_bounds(terms, h, self.k1, self.k2)
         return BarrierRows(
-            h_out, h_dot_out, b_out, grad_out, h_out[0] if k == 1 else min(h_out), safe
+            h.tolist(),
+            terms.h_dot.tolist(),
+            b.tolist(),
+            [tuple(g) for g in (2.0 * terms.d).tolist()],
+            float(h.min()),
+            bool(np.all(b >= 0.0)),
         )
 
     def constraint_matrix(self, rows: BarrierRows, J: list[Matrix], M_inv: Matrix) -> Matrix:

@@ -554,7 +554,10 @@ def scenario_hash(scenario: Scenario) -> str:
 #: 3: the loop calls the barrier and filter objects (several bodies and obstacles); the paper
 #: scenario's metrics moved by at most 1.2e-14 relative (rounding of A = S J M⁻¹), every
 #: outcome of the 1764-run paper sweep is unchanged (docs/performance.md).
-SIMULATION_VERSION = 3
+#: 4: the lockstep loop (core/lockstep.py): the plant's q̈ is a_ref − M⁻¹ τ_qp (computed torque
+#: cancels the dynamics exactly) and τ, G come from RNEA after the loop; trajectories move at
+#: the rounding level (docs/performance.md gives the full-sweep comparison).
+SIMULATION_VERSION = 4
 
 
 def run_id(scenario: Scenario, spec: RunSpec, solver: str) -> str:

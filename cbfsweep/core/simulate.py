@@ -1,15 +1,9 @@
-"""One run: the control loop of the ECBF-filtered computed-torque UR10, and its metrics.
+"""One scenario's simulator: its robot, reference, obstacles and bodies; runs and their metrics.
 
-Each control step k (t_k = k·dt) does, with the torque held over the step (zero-order hold):
-
-1. Pinocchio: M(q), C(q, q̇)q̇ + G(q), G(q), joint Jacobians and the drift J̇q̇ of the
-   end-effector point, all in one ``computeAllTerms`` pass (a = 0), then M⁻¹.
-2. Computed torque τ_nom = M a_ref + C q̇ + G (:mod:`cbfsweep.core.controller`).
-3. The ECBF row A τ_qp ≤ b (:mod:`cbfsweep.core.barriers`) and its QP (:mod:`cbfsweep.core.cbf`).
-4. Plant: a = M⁻¹(τ − C q̇ − G) with τ = τ_nom − τ_qp, then semi-implicit Euler
-   (v += a dt, q += v dt) or RK4 with the articulated-body algorithm at each stage.
-
-The loop fuses these calls for speed; the readable formulas live in the modules named.
+:class:`Simulator` holds everything that does not depend on (r_o, κ1, κ2) and runs batches of
+runs through the one control loop, :func:`cbfsweep.core.lockstep.step_batch` (the step's
+formulas are there and in :mod:`cbfsweep.core.controller`, :mod:`cbfsweep.core.barriers` and
+:mod:`cbfsweep.core.cbf`), then computes each run's metrics and logged trajectory.
 """
 
 from __future__ import annotations
@@ -18,26 +12,20 @@ import dataclasses
 import logging
 import math
 import time
+from collections.abc import Sequence
 from functools import cached_property
 
 import numpy as np
 import numpy.typing as npt
-import pinocchio as pin
 
 from ..exceptions import ScenarioError
 from .barriers import MovingSphere, SphereBarriers, SphereObstacle, ecbf_constraint
 from .bodies import protected_links, robot_name
 from .body_frames import UR_WRISTS, body_frames
-from .cbf import (
-    AUTO,
-    CLOSED_FORM,
-    QpStatus,
-    SafetyFilter,
-    locked_indices,
-    resolve_solver,
-)
+from .cbf import AUTO, QpStatus, SafetyFilter, locked_indices, resolve_solver
 from .config import RunSpec, Scenario, run_id
 from .controller import computed_torque, reference_acceleration
+from .lockstep import NominalRun, Plant, Trace, batch_size, nominal_run, step_batch
 from .meshes import MeshClearance
 from .metrics import Metrics, RunResult, trajectory_columns
 from .robot import Robot
@@ -190,158 +178,107 @@ class Simulator:
                     f"{math.sqrt(max(h0 + r_m**2, 0.0)):.3f} m from its centre; use a smaller r_o"
                 )
 
-    def run(self, spec: RunSpec) -> RunResult:
-        """Simulate one run and compute its metrics.
-
-        Each control step k (t_k = k·dt) does, with the torque held over the step:
-
-            a_ref = q̈_d − K_d(q̇ − q̇_d) − K_p(q − q_d) = f_k − (K_d q̇ + K_p q)   (controller)
-            τ_nom = M a_ref + C q̇ + G                                           (controller)
-            rows (h, ḣ, b) of every body–obstacle pair     (barriers.SphereBarriers.rows)
-            τ_qp = 0 if every b ≥ 0, else the QP        (cbf.SafetyFilter.solve_rows)
-            τ = τ_nom − τ_qp,   a = M⁻¹(τ − C q̇ − G)                    (plant, applied τ)
-            q̇ ← q̇ + a dt,  q ← q + q̇ dt                            (semi-implicit Euler)
-
-        with f_k = q̈_d + K_d q̇_d + K_p q_d precomputed for every step. Pinocchio gives M,
-        C q̇ + G, G, M⁻¹ (one ``computeAllTerms`` pass with a = 0, then ``computeMinverse``) and
-        each body sphere's position, Jacobian and drift J̇ q̇. For speed the loop reads those
-        through live views of Pinocchio's data (:func:`_live_views`), multiplies arrays by
-        arrays rather than by Python floats, and stores only what the metrics and the
-        trajectory need; docs/performance.md gives what each of these buys.
-        """
-        self.check(spec)
-        started = time.perf_counter()
+    @cached_property
+    def plant(self) -> Plant:
+        """What every run of this scenario shares (:class:`~cbfsweep.core.lockstep.Plant`)."""
         sc = self.scenario
-        model = self.robot.model
-        data = model.createData()
-        nv = self.robot.nv
-        t_ref, q_ref, v_ref, a_ref_d = self.reference
-        steps, dt = sc.steps, sc.dt
-        kp, kd = sc.kp, sc.kd
-        barriers = self.barriers(spec)
-        obstacles = barriers.obstacles
+        _, q_ref, v_ref, a_d = self.reference
         effort_limit = self.robot.limits.effort if sc.torque_limits else None
-        qp = SafetyFilter(nv, self.locked, self.solver, effort_limit)
-        skip_when_safe = qp.solver == CLOSED_FORM
-        rk4 = sc.integrator == "rk4"
-        log_every = sc.log_every
-        world = pin.LOCAL_WORLD_ALIGNED
-        all_terms = pin.computeAllTerms
-        frame_placement = pin.updateFramePlacement
-        frame_jacobian = pin.getFrameJacobian
-        frame_drift = pin.getFrameClassicalAcceleration
-        inverse_inertia = pin.computeMinverse
-        frame_ids = [body.frame_id for body in self.bodies]
-        M, nle, grav, M_inv, positions = _live_views(data, frame_ids)
-        M_dot, M_inv_dot = M.dot, M_inv.dot
-        ee = 0  # body_frames puts the end-effector sphere first
-
-        # a_ref = a_d − kd(v − v_d) − kp(q − q_d) = feedforward − (kd v + kp q)
-        feedforward = a_ref_d + kd * v_ref + kp * q_ref
-        # array × array is about twice as fast as array × Python float here
-        kp_, kd_, dt_ = np.full(nv, kp), np.full(nv, kd), np.full(nv, dt)
-        P = np.empty((steps + 1, 3))
-        V = np.empty((steps, nv))
-        Q = np.empty((steps, nv))
-        TAU = np.empty((steps, nv))
-        TAU_QP = np.zeros((steps, nv))
-        GRAV = np.empty((steps, nv))
-        H = np.empty(steps)
-        STATUS = np.zeros(steps, dtype=np.int8)
-        bodies_log = np.empty((steps + 1, len(frame_ids), 3)) if len(frame_ids) > 1 else None
-        finite = True
-        done = steps
-        active = QpStatus.ACTIVE
-
-        q = np.array(sc.q0, dtype=float)
-        v = np.zeros(nv)
-        for k in range(steps):
-            all_terms(model, data, q, v)
-            if not rk4:  # the Euler plant needs M⁻¹ at every step, RK4 (ABA) only for the QP
-                inverse_inertia(model, data, q)
-            a_ref = feedforward[k] - (kd_ * v + kp_ * q)
-            tau = M_dot(a_ref) + nle
-            J, p_dot, p_acc, drift = [], [], [], []
-            for frame_id in frame_ids:
-                frame_placement(model, data, frame_id)
-                J_i = frame_jacobian(model, data, frame_id, world)[:3]
-                J.append(J_i)
-                p_dot.append(J_i.dot(v).tolist())
-                p_acc.append(J_i.dot(a_ref).tolist())
-                drift.append(frame_drift(model, data, frame_id, world).linear.tolist())
-            points = [p.tolist() for p in positions]
-            rows = barriers.rows(t_ref[k], points, p_dot, p_acc, drift)
-            if not rows.safe or not skip_when_safe:  # a NaN b is not safe: it goes on, fails
-                if rk4:
-                    inverse_inertia(model, data, q)
-                A = barriers.constraint_matrix(rows, J, M_inv)
-                tau_qp, status = qp.solve_rows(A, np.array(rows.b), tau)
-                if status == active:
-                    tau = tau - tau_qp
-                    TAU_QP[k] = tau_qp
-                STATUS[k] = status
-
-            P[k] = positions[ee]
-            if bodies_log is not None:
-                bodies_log[k] = points
-            V[k] = v
-            TAU[k] = tau
-            GRAV[k] = grav
-            H[k] = rows.h_min
-
-            if k % log_every == 0:
-                Q[k] = q
-                if not rk4 and not (np.isfinite(q).all() and np.isfinite(v).all()):
-                    finite = False
-                    done = k + 1
-                    break
-            if rk4:
-                q, v = _rk4_step(model, data, q, v, tau, dt)
-            else:
-                v = v + M_inv_dot(tau - nle) * dt_
-                q = q + v * dt_
-        if finite and not (np.isfinite(q).all() and np.isfinite(v).all()):
-            finite = False
-
-        if finite:
-            pin.framesForwardKinematics(model, data, q)
-            P[steps] = data.oMf[frame_ids[ee]].translation
-            if bodies_log is not None:
-                bodies_log[steps] = [data.oMf[i].translation for i in frame_ids]
-        else:
-            P[done] = np.nan
-            if bodies_log is not None:
-                bodies_log[done] = np.nan
-        arm = bodies_log[: done + 1] if bodies_log is not None else P[: done + 1, None, :]
-        wall = time.perf_counter() - started
-        metrics = self._metrics(
-            obstacles,
-            arm,
-            P[: done + 1],
-            V[:done],
-            TAU[:done],
-            GRAV[:done],
-            H[:done],
-            STATUS[:done],
-            finite,
-            done,
-            wall,
+        return Plant(
+            model=self.robot.model,
+            frame_ids=tuple(body.frame_id for body in self.bodies),
+            body_radii=tuple(body.radius for body in self.bodies),
+            obstacles=tuple(self.obstacles(1.0)),
+            r_pad=sc.r_pad,
+            q0=np.array(sc.q0, dtype=float),
+            # a_ref = a_d − kd(v − v_d) − kp(q − q_d) = feedforward − (kd v + kp q)
+            feedforward=a_d + sc.kd * v_ref + sc.kp * q_ref,
+            kp=sc.kp,
+            kd=sc.kd,
+            dt=sc.dt,
+            log_every=sc.log_every,
+            rk4=sc.integrator == "rk4",
+            qp=SafetyFilter(self.robot.nv, self.locked, self.solver, effort_limit),
         )
-        idx = np.arange(0, done, log_every)
-        if finite:
+
+    @cached_property
+    def nominal(self) -> NominalRun:
+        """The run with the filter off, simulated once and shared by every run of the scenario
+        until its filter first acts (:mod:`cbfsweep.core.lockstep`)."""
+        return nominal_run(self.plant)
+
+    @property
+    def shares_nominal(self) -> bool:
+        """Whether runs start from the nominal run: only where τ_qp = 0 is exact whenever every
+        b ≥ 0 (the closed-form path; a named solver runs at every step)."""
+        return self.plant.skips_when_safe
+
+    def run(self, spec: RunSpec) -> RunResult:
+        """Simulate one run and compute its metrics (a batch of one; the same bits as in any
+        batch). It starts from the nominal run if this simulator has already simulated it."""
+        return self.run_batch([spec], share_nominal="nominal" in self.__dict__)[0]
+
+    def run_batch(
+        self, specs: Sequence[RunSpec], *, share_nominal: bool | None = None
+    ) -> list[RunResult]:
+        """Simulate runs of this scenario in lockstep (:func:`~cbfsweep.core.lockstep.step_batch`)
+        and compute each one's metrics; the results are in the order of ``specs``.
+
+        Args:
+            specs: The runs.
+            share_nominal: Start each run from the nominal run at its wake step (default: when
+                more than one run is asked for). The results are identical either way.
+
+        A run's ``wall_time_s`` is its batch's wall time divided by the batch's runs.
+        """
+        for spec in specs:
+            self.check(spec)
+        if share_nominal is None:
+            share_nominal = len(specs) > 1
+        nominal = self.nominal if share_nominal and self.shares_nominal else None
+        plant = self.plant
+        size = batch_size(plant)
+        out: list[RunResult] = []
+        for first in range(0, len(specs), size):
+            chunk = list(specs[first : first + size])
+            started = time.perf_counter()
+            traces, _ = step_batch(
+                plant,
+                [s.r_o for s in chunk],
+                [s.k1 for s in chunk],
+                [s.k2 for s in chunk],
+                nominal,
+            )
+            wall = (time.perf_counter() - started) / len(chunk)
+            out += [
+                self._result(spec, trace, wall) for spec, trace in zip(chunk, traces, strict=True)
+            ]
+        return out
+
+    def _result(self, spec: RunSpec, trace: Trace, wall: float) -> RunResult:
+        """Metrics, mesh clearance and the logged trajectory of one finished run."""
+        sc = self.scenario
+        nv = self.robot.nv
+        t_ref = self.reference[0]
+        obstacles = self.obstacles(spec.r_o)
+        done = trace.done
+        metrics = self._metrics(obstacles, trace, wall)
+        idx = np.arange(0, done, sc.log_every)
+        if trace.finite:
             metrics = dataclasses.replace(
-                metrics, min_clearance_mesh=self.mesh_clearance(Q[idx], t_ref[idx], obstacles)
+                metrics,
+                min_clearance_mesh=self.mesh_clearance(trace.q[idx], t_ref[idx], obstacles),
             )
         trajectory = np.column_stack(
             [
                 t_ref[idx],
-                Q[idx],
-                V[idx],
-                TAU[idx],
-                TAU_QP[idx],
-                P[idx],
+                trace.q[idx],
+                trace.v[idx],
+                trace.tau[idx],
+                trace.tau_qp[idx],
+                trace.p[idx],
                 self.desired_path[idx],
-                H[idx],
+                trace.h_min[idx],
             ]
         )
         return RunResult(
@@ -372,22 +309,11 @@ class Simulator:
         radii = np.array([o.radius for o in obstacles])
         return meshes.min_clearance(qs, centres, radii).distance
 
-    def _metrics(
-        self,
-        obstacles: list[MovingSphere],
-        arm: Array,
-        P: Array,
-        V: Array,
-        TAU: Array,
-        GRAV: Array,
-        H: Array,
-        STATUS: npt.NDArray[np.int8],
-        finite: bool,
-        steps: int,
-        wall: float,
-    ) -> Metrics:
+    def _metrics(self, obstacles: list[MovingSphere], trace: Trace, wall: float) -> Metrics:
         sc = self.scenario
         dt = sc.dt
+        steps, finite = trace.done, trace.finite
+        P, TAU, GRAV, STATUS = trace.p, trace.tau, trace.gravity, trace.status
         t = np.arange(len(P), dtype=np.float64) * dt
         with np.errstate(invalid="ignore"):
             min_clearance = math.inf
@@ -399,11 +325,18 @@ class Simulator:
             p_d = self.desired_path[: len(P)]
             sep = np.linalg.norm(P[:steps] - p_d[:steps], axis=1)
             end_error = float(np.linalg.norm(P[-1] - self.desired_path[-1])) if finite else math.inf
-            arm_clearance, closest_body, closest_obstacle = self._arm_clearance(obstacles, arm, t)
+        pairs = trace.clearance
+        if np.isnan(pairs).all() or not np.isfinite(np.nanmin(pairs)):
+            arm_clearance, closest_body, closest_obstacle = math.nan, 0, 0
+        else:
+            k = int(np.nanargmin(pairs))
+            arm_clearance = float(pairs[k])
+            closest_body, closest_obstacle = k % len(self.bodies), k // len(self.bodies)
         failures = np.flatnonzero(STATUS == QpStatus.FAILED)
         limits = self.robot.limits
         collided = bool(min_clearance < 0.0)
         reached = bool(end_error <= sc.reach_tol)
+        H = trace.h_min
         return Metrics(
             min_clearance=min_clearance,
             collided=collided,
@@ -418,7 +351,7 @@ class Simulator:
             qp_active_fraction=float(np.mean(STATUS == QpStatus.ACTIVE)) if steps else 0.0,
             qp_failures=len(failures),
             qp_first_failure_t=float(failures[0] * dt) if len(failures) else math.nan,
-            max_velocity_ratio=float(np.nanmax(np.abs(V) / limits.velocity)),
+            max_velocity_ratio=float(np.nanmax(np.abs(trace.v) / limits.velocity)),
             max_effort_ratio=float(np.nanmax(np.abs(TAU) / limits.effort)),
             steps=steps,
             wall_time_s=wall,
@@ -428,83 +361,9 @@ class Simulator:
             closest_obstacle=closest_obstacle,
         )
 
-    def _arm_clearance(
-        self, obstacles: list[MovingSphere], arm: Array, t: Array
-    ) -> tuple[float, int, int]:
-        """(min_i,j,k |p_i(t_k) − c_j(t_k)| − r_i − r_j, its body i, its obstacle j).
-
-        Args:
-            arm: Each body sphere's centre at each step, shape (steps + 1, bodies, 3) [m].
-            t: The step times, shape (steps + 1,) [s].
-        """
-        radii = np.array([body.radius for body in self.bodies])
-        best, best_body, best_obstacle = math.inf, 0, 0
-        for j, obstacle in enumerate(obstacles):
-            centres = obstacle.centres(t[: len(arm)]) if obstacle.moving else obstacle.centre
-            gap = np.linalg.norm(arm - np.asarray(centres).reshape(-1, 1, 3), axis=2)
-            clearance = gap - obstacle.radius - radii  # as min_clearance: (|d| − r_o) − r_ee
-            if np.isnan(clearance).all():
-                continue
-            k = int(np.nanargmin(clearance))
-            value = float(clearance.flat[k])
-            if value < best:
-                best, best_body, best_obstacle = value, k % len(radii), j
-        return best if math.isfinite(best) else math.nan, best_body, best_obstacle
-
-
-def _rk4_step(
-    model: pin.Model, data: pin.Data, q: Array, v: Array, tau: Array, dt: float
-) -> tuple[Array, Array]:
-    """One RK4 step of q̈ = ABA(q, q̇, τ) with τ held constant.
-
-        a1 = ABA(q, v),                  (q2, v2) = (q + dt/2 v,  v + dt/2 a1)
-        a2 = ABA(q2, v2),                (q3, v3) = (q + dt/2 v2, v + dt/2 a2)
-        a3 = ABA(q3, v3),                (q4, v4) = (q + dt v3,   v + dt a3)
-        a4 = ABA(q4, v4)
-        q ← q + dt/6 (v + 2 v2 + 2 v3 + v4),   v ← v + dt/6 (a1 + 2 a2 + 2 a3 + a4)
-
-    ``aba`` returns a new array, so no copies are needed. Array × array is about twice as
-    fast as array × Python float here, and 2x = x + x exactly, hence the forms below.
-    """
-    aba = pin.aba
-    n = len(v)
-    half, full, sixth = np.full(n, 0.5 * dt), np.full(n, dt), np.full(n, dt / 6.0)
-    a1 = aba(model, data, q, v, tau)
-    q2, v2 = q + half * v, v + half * a1
-    a2 = aba(model, data, q2, v2, tau)
-    q3, v3 = q + half * v2, v + half * a2
-    a3 = aba(model, data, q3, v3, tau)
-    q4, v4 = q + full * v3, v + full * a3
-    a4 = aba(model, data, q4, v4, tau)
-    q_next = q + sixth * (v + (v2 + v2) + (v3 + v3) + v4)
-    v_next = v + sixth * (a1 + (a2 + a2) + (a3 + a3) + a4)
-    return q_next, v_next
-
 
 def simulate(
     scenario: Scenario, spec: RunSpec, solver: str = AUTO, robot: Robot | None = None
 ) -> RunResult:
     """Convenience: build a :class:`Simulator` and run ``spec`` once."""
     return Simulator(scenario, solver, robot).run(spec)
-
-
-def _live_views(
-    data: pin.Data, frame_ids: list[int]
-) -> tuple[Array, Array, Array, Array, list[Array]]:
-    """Views of M, C q̇ + G, G, M⁻¹ and each frame's position that Pinocchio overwrites in place.
-
-    Taking them once saves creating a new view at every access (about 0.3 µs each). The
-    bindings must return views into ``data``, not copies; checked here so that a change in
-    Pinocchio cannot silently freeze these values.
-    """
-    views = (data.M, data.nle, data.g, data.Minv)
-    again = (data.M, data.nle, data.g, data.Minv)
-    positions = [data.oMf[i].translation for i in frame_ids]
-    positions_again = [data.oMf[i].translation for i in frame_ids]
-    pairs = [*zip(views, again, strict=True), *zip(positions, positions_again, strict=True)]
-    if not all(np.shares_memory(a, b) for a, b in pairs):
-        raise RuntimeError(
-            f"pinocchio {pin.__version__} returns copies of data.M/nle/g/Minv/oMf, but the "
-            "simulation loop needs views into data (as pin 4.1 returns)"
-        )
-    return (*views, positions)

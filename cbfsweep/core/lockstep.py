@@ -1,0 +1,523 @@
+"""The control loop: runs of one scenario stepped in lockstep, with numpy across the batch.
+
+Each control step k (t_k = k·dt) does, for every run of the batch still running, with the
+torque held over the step (zero-order hold):
+
+    a_ref = q̈_d − K_d(q̇ − q̇_d) − K_p(q − q_d) = f_k − (K_d q̇ + K_p q)   (controller)
+    each body sphere's p_i, ṗ_i and p̈_i,nom = J_i a_ref + J̇_i q̇   (one forwardKinematics)
+    rows (h, ḣ, b) of every body–obstacle pair            (barriers.pair_terms, ecbf_bounds)
+    τ_qp = 0 if every b ≥ 0, else the QP (J_i, M⁻¹ only then)   (cbf.SafetyFilter.solve_rows)
+    q̈ = a_ref − M⁻¹ τ_qp,   q̇ ← q̇ + q̈ dt,  q ← q + q̇ dt            (semi-implicit Euler)
+
+Computed torque cancels the dynamics: with τ = τ_nom − τ_qp and τ_nom = M a_ref + C q̇ + G,
+the plant's M⁻¹(τ − C q̇ − G) is exactly a_ref − M⁻¹ τ_qp. So a step whose filter is inactive
+needs Pinocchio only for the kinematics that decide whether the filter wakes. The applied
+torque τ = RNEA(q, q̇, a_ref) − τ_qp and the gravity torque G(q) = RNEA(q, 0, 0), which only
+the metrics and the stored trajectory use, are computed after the loop for every step at once
+(``rneaInParallel``). With RK4 or effort limits τ_nom is needed inside the step, and is.
+
+Every run of a scenario is the nominal run (τ_qp = 0 throughout) until its filter first acts.
+:class:`NominalRun` simulates that run once per scenario and keeps its kinematics; the first
+step at which a run's bounds b = ḧ_nom + κ2 ḣ + κ1 h go negative is then a vectorised look-up,
+and the run joins the batch at that step from the nominal state, with its arrays up to there
+copied from the nominal run. All arithmetic is elementwise in a fixed order, so a run gives the
+same bits alone, in any batch, and with or without the nominal run (tests/test_lockstep.py).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from .barriers import MovingSphere, ecbf_bounds, pair_terms
+from .cbf import CLOSED_FORM, QpStatus, SafetyFilter
+
+Array = npt.NDArray[np.float64]
+
+#: Most bytes of per-step arrays one batch may hold (sets the batch size of long scenarios).
+BATCH_BYTES = 256 * 1024 * 1024
+
+
+@dataclass(frozen=True)
+class Plant:
+    """Everything a batch needs that does not depend on (r_o, κ1, κ2).
+
+    Attributes:
+        model: The robot (with the body frames added).
+        frame_ids: Each body sphere's frame; body 0 is the end-effector sphere.
+        body_radii: r_i [m]. r_pad: Padding [m].
+        obstacles: The obstacles (obstacle 0's radius is replaced by each run's r_o).
+        q0: Start configuration. feedforward: f_k = q̈_d + K_d q̇_d + K_p q_d, (steps, nv).
+        kp, kd: PD gains. dt: Step [s]. log_every: Steps between logged samples.
+        rk4: RK4 plant (ABA at each stage) instead of semi-implicit Euler.
+        qp: The safety filter (its solver path and effort limits).
+    """
+
+    model: pin.Model
+    frame_ids: tuple[int, ...]
+    body_radii: tuple[float, ...]
+    obstacles: tuple[MovingSphere, ...]
+    r_pad: float
+    q0: Array
+    feedforward: Array
+    kp: float
+    kd: float
+    dt: float
+    log_every: int
+    rk4: bool
+    qp: SafetyFilter
+
+    @property
+    def steps(self) -> int:
+        return len(self.feedforward)
+
+    @property
+    def nv(self) -> int:
+        return int(self.model.nv)
+
+    @property
+    def n_pairs(self) -> int:
+        return len(self.frame_ids) * len(self.obstacles)
+
+    @property
+    def skips_when_safe(self) -> bool:
+        """τ_qp = 0 is the exact optimum when every b ≥ 0 (the closed-form path): no QP then."""
+        return self.qp.solver == CLOSED_FORM
+
+    @property
+    def torque_in_loop(self) -> bool:
+        """τ_nom is needed inside the step: RK4's plant, or the QP's effort limits."""
+        return self.rk4 or self.qp.effort_limit is not None
+
+    def centres(self, t: Array) -> Array:
+        """Each obstacle's centre at each time of ``t`` [m], shape (len(t), obstacles, 3)."""
+        return np.stack([o.centres(np.asarray(t, dtype=float)) for o in self.obstacles], axis=1)
+
+    @property
+    def velocities(self) -> Array:
+        return np.array([o.velocity for o in self.obstacles], dtype=float)
+
+    def pair_radii(self, r_o: float) -> tuple[Array, Array]:
+        """(r_i + r_j + r_pad)² and r_i + r_j of every pair with obstacle 0 of radius r_o."""
+        radii = [r_o, *(o.radius for o in self.obstacles[1:])]
+        pairs = [(i, j) for j in range(len(radii)) for i in range(len(self.body_radii))]
+        r_m = np.array([(self.body_radii[i] + radii[j]) + self.r_pad for i, j in pairs])
+        return r_m * r_m, np.array([self.body_radii[i] + radii[j] for i, j in pairs])
+
+
+@dataclass
+class Trace:
+    """What one run logged at every step (the metrics and the trajectory read it).
+
+    Attributes:
+        q, v, a_ref: State and reference acceleration at each step, (steps, nv).
+        tau_qp: The filter's torque, (steps, nv). tau: Applied torque, (steps, nv).
+        gravity: G(q), (steps, nv). p: End-effector sphere centre at each step and after the
+            last, (steps + 1, 3). h_min: min over pairs of h, (steps,). status: QpStatus.
+        clearance: min over steps of each pair's sphere clearance |d| − r_i − r_j, (pairs,).
+        done: Steps simulated (less than ``steps`` when the state diverged). finite: The
+            state stayed finite. start: First step simulated (before it: the nominal run).
+    """
+
+    q: Array
+    v: Array
+    a_ref: Array
+    tau_qp: Array
+    tau: Array
+    gravity: Array
+    p: Array
+    h_min: Array
+    status: npt.NDArray[np.int8]
+    clearance: Array
+    done: int
+    finite: bool
+    start: int
+
+
+@dataclass
+class NominalRun:
+    """The run with the filter off, kept with every body sphere's kinematics at every step.
+
+    Attributes:
+        trace: Its :class:`Trace` (clearances against obstacle 0 of radius 0).
+        q_end, v_end: The state after the last step.
+        dd, h_dot, h_ddot: :func:`~cbfsweep.core.barriers.pair_terms` at every step,
+            (steps, pairs): the bounds of any run are b = h_ddot + κ2 h_dot + κ1 (dd − r_m²).
+        dist: |d| of every pair at every step and after the last, (steps + 1, pairs).
+    """
+
+    trace: Trace
+    q_end: Array
+    v_end: Array
+    dd: Array
+    h_dot: Array
+    h_ddot: Array
+    dist: Array
+
+    def wake_step(self, r_m2: Array, k1: float, k2: float) -> int:
+        """The first step at which some b < 0 (or NaN) for these radii and gains; ``steps``
+        if the filter never wakes. Elementwise as in the loop, hence the same decisions."""
+        h = self.dd - r_m2
+        b = self.h_ddot + k2 * self.h_dot + k1 * h
+        unsafe = ~np.all(b >= 0.0, axis=1)
+        first = np.flatnonzero(unsafe)
+        return int(first[0]) if len(first) else len(unsafe)
+
+
+def _kinematics(
+    model: pin.Model,
+    data: pin.Data,
+    frame_ids: tuple[int, ...],
+    q: Array,
+    v: Array,
+    a: Array,
+    out_p: Array,
+    out_v: Array,
+    out_a: Array,
+) -> None:
+    """p_i, ṗ_i, p̈_i (classical, world-aligned) of each body frame for one state, into out_*."""
+    pin.forwardKinematics(model, data, q, v, a)
+    world = pin.LOCAL_WORLD_ALIGNED
+    place, velocity, accel = (
+        pin.updateFramePlacement,
+        pin.getFrameVelocity,
+        pin.getFrameClassicalAcceleration,
+    )
+    for i, frame_id in enumerate(frame_ids):
+        out_p[i] = place(model, data, frame_id).translation
+        out_v[i] = velocity(model, data, frame_id, world).linear
+        out_a[i] = accel(model, data, frame_id, world).linear
+
+
+def _filter_torque(
+    plant: Plant,
+    data: pin.Data,
+    q: Array,
+    d: Array,
+    b: Array,
+    tau_nom: Array | None,
+) -> tuple[Array, QpStatus, Array]:
+    """τ_qp of one run at one step, its status and M⁻¹.
+
+    A_k = 2 d_kᵀ J_i M⁻¹ (:meth:`~cbfsweep.core.barriers.SphereBarriers.constraint_matrix`).
+    """
+    model = plant.model
+    pin.computeJointJacobians(model, data, q)
+    world = pin.LOCAL_WORLD_ALIGNED
+    n_bodies = len(plant.frame_ids)
+    jacobians = [pin.getFrameJacobian(model, data, f, world)[:3] for f in plant.frame_ids]
+    SJ = np.array([(d[k] + d[k]).dot(jacobians[k % n_bodies]) for k in range(len(b))])
+    M_inv = pin.computeMinverse(model, data, q)
+    A = SJ.dot(M_inv)
+    tau = tau_nom if tau_nom is not None else np.zeros(plant.nv)
+    tau_qp, status = plant.qp.solve_rows(A, b, tau)
+    return tau_qp, status, M_inv
+
+
+def _rk4_step(
+    model: pin.Model, data: pin.Data, q: Array, v: Array, tau: Array, dt: float
+) -> tuple[Array, Array]:
+    """One RK4 step of q̈ = ABA(q, q̇, τ) with τ held constant.
+
+    a1 = ABA(q, v),                  (q2, v2) = (q + dt/2 v,  v + dt/2 a1)
+    a2 = ABA(q2, v2),                (q3, v3) = (q + dt/2 v2, v + dt/2 a2)
+    a3 = ABA(q3, v3),                (q4, v4) = (q + dt v3,   v + dt a3)
+    a4 = ABA(q4, v4)
+    q ← q + dt/6 (v + 2 v2 + 2 v3 + v4),   v ← v + dt/6 (a1 + 2 a2 + 2 a3 + a4)
+    """
+    aba = pin.aba
+    n = len(v)
+    half, full, sixth = np.full(n, 0.5 * dt), np.full(n, dt), np.full(n, dt / 6.0)
+    a1 = aba(model, data, q, v, tau)
+    q2, v2 = q + half * v, v + half * a1
+    a2 = aba(model, data, q2, v2, tau)
+    q3, v3 = q + half * v2, v + half * a2
+    a3 = aba(model, data, q3, v3, tau)
+    q4, v4 = q + full * v3, v + full * a3
+    a4 = aba(model, data, q4, v4, tau)
+    q_next = q + sixth * (v + (v2 + v2) + (v3 + v3) + v4)
+    v_next = v + sixth * (a1 + (a2 + a2) + (a3 + a3) + a4)
+    return q_next, v_next
+
+
+def batch_size(plant: Plant) -> int:
+    """Runs per batch: as many as :data:`BATCH_BYTES` of per-step arrays allow, at most 64."""
+    per_run = plant.steps * (8 * (6 * plant.nv + 3 + 1) + 1)
+    return max(1, min(64, BATCH_BYTES // max(per_run, 1)))
+
+
+def step_batch(
+    plant: Plant,
+    radii: Sequence[float],
+    k1s: Sequence[float],
+    k2s: Sequence[float],
+    nominal: NominalRun | None,
+    *,
+    filter_on: bool = True,
+    keep_kinematics: bool = False,
+) -> tuple[list[Trace], dict[str, Array]]:
+    """Step the runs (r_o, κ1, κ2) of one scenario in lockstep.
+
+    Args:
+        plant: The scenario's constants.
+        radii, k1s, k2s: Each run's obstacle-0 radius [m] and gains.
+        nominal: The nominal run; each run then starts at its wake step from the nominal
+            state. None: every run starts at step 0.
+        filter_on: False: the nominal run (no row ever binds).
+        keep_kinematics: Also return each body's p, ṗ, p̈_nom at every step (of slot 0).
+
+    Returns:
+        One :class:`Trace` per run (in the order given), and ``q_end``, ``v_end`` (and, with
+        ``keep_kinematics``, ``p``, ``p_dot``, ``p_acc`` of shape (steps, bodies, 3)).
+
+    Runs are kept in slots ordered by start step, so the running ones are always the slots
+    ``[0, n)`` and every per-step read and write is a slice. A run whose state stops being
+    finite (checked at each logged step) is frozen: its slot keeps stepping a finite dummy
+    state, and what it logs after it stopped is cut off.
+    """
+    model, nv, steps = plant.model, plant.nv, plant.steps
+    n_runs, n_bodies, n_pairs = len(radii), len(plant.frame_ids), plant.n_pairs
+    data = model.createData()
+    dt_ = np.full(nv, plant.dt)
+    kp_, kd_ = np.full(nv, plant.kp), np.full(nv, plant.kd)
+    ff = plant.feedforward
+    centres_all = plant.centres(np.arange(steps + 1, dtype=float) * plant.dt)
+    velocities = plant.velocities
+    moving = any(o.moving for o in plant.obstacles)
+    log_every = plant.log_every
+    frame_ids = plant.frame_ids
+
+    pair_radii = [plant.pair_radii(r) for r in radii]
+    rm2_of_run = np.array([r[0] for r in pair_radii])  # (B, pairs)
+    if nominal is not None:
+        starts_of_run = np.array(
+            [nominal.wake_step(rm2_of_run[b], float(k1s[b]), float(k2s[b])) for b in range(n_runs)],
+            dtype=int,
+        )
+    else:
+        starts_of_run = np.zeros(n_runs, dtype=int)
+    order = np.argsort(starts_of_run, kind="stable")  # slot -> run
+    starts = starts_of_run[order]
+    RM2 = rm2_of_run[order]
+    RSUM = np.array([pair_radii[b][1] for b in order])
+    K1 = np.asarray(k1s, dtype=float)[order][:, None]
+    K2 = np.asarray(k2s, dtype=float)[order][:, None]
+
+    Q = np.empty((n_runs, steps, nv))
+    V = np.empty((n_runs, steps, nv))
+    AREF = np.empty((n_runs, steps, nv))
+    TAU_QP = np.zeros((n_runs, steps, nv))
+    TAU_LOOP = np.empty((n_runs, steps, nv)) if plant.torque_in_loop else None
+    P = np.empty((n_runs, steps + 1, 3))
+    H = np.empty((n_runs, steps))
+    STATUS = np.zeros((n_runs, steps), dtype=np.int8)
+    track_bodies = n_bodies > 1  # one body: its clearance comes from P after the loop
+    clearance = np.full((n_runs, n_pairs), np.inf)
+    done = np.full(n_runs, steps)
+    alive = np.ones(n_runs, dtype=bool)
+    kin = (
+        {k: np.empty((steps, n_bodies, 3)) for k in ("p", "p_dot", "p_acc")}
+        if keep_kinematics
+        else None
+    )
+    q_end = np.empty((n_runs, nv))
+    v_end = np.empty((n_runs, nv))
+    if nominal is not None:  # the nominal prefix, and runs whose filter never wakes
+        nt = nominal.trace
+        for slot in range(n_runs):
+            s = starts[slot]
+            Q[slot, :s], V[slot, :s], AREF[slot, :s] = nt.q[:s], nt.v[:s], nt.a_ref[:s]
+            P[slot, :s] = nt.p[:s]
+            h = nominal.dd[:s] - RM2[slot]
+            H[slot, :s] = h[:, 0] if n_pairs == 1 else h.min(axis=1)
+            if TAU_LOOP is not None:
+                TAU_LOOP[slot, :s] = nt.tau[:s]
+            if track_bodies and s > 0:
+                clearance[slot] = (nominal.dist[:s] - RSUM[slot]).min(axis=0)
+            if s == steps:
+                q_end[slot], v_end[slot] = nominal.q_end, nominal.v_end
+
+    n = 0  # running slots [0, n)
+    q = np.empty((n_runs, nv))
+    v = np.empty((n_runs, nv))
+    pos = np.empty((n_runs, n_bodies, 3))
+    vel = np.empty((n_runs, n_bodies, 3))
+    acc = np.empty((n_runs, n_bodies, 3))
+    frozen: dict[int, Array] = {}  # slot -> its clearance when it stopped
+    first = int(starts[0]) if n_runs else steps
+    c_static = centres_all[0]
+    for k in range(first, steps):
+        if n < n_runs and starts[n] == k:
+            m = n
+            while m < n_runs and starts[m] == k:
+                m += 1
+            if nominal is not None and k > 0:
+                q[n:m], v[n:m] = nominal.trace.q[k], nominal.trace.v[k]
+            else:
+                q[n:m], v[n:m] = plant.q0, 0.0
+            n = m
+        if n == 0:
+            continue
+        qn, vn = q[:n], v[:n]
+        a_ref = ff[k] - (kd_ * vn + kp_ * qn)
+        for slot in range(n):
+            _kinematics(
+                model, data, frame_ids, qn[slot], vn[slot], a_ref[slot], pos[slot], vel[slot],
+                acc[slot],
+            )  # fmt: skip
+        terms = pair_terms(
+            pos[:n], vel[:n], acc[:n], centres_all[k] if moving else c_static, velocities
+        )
+        h = terms.dd - RM2[:n]
+        bounds = ecbf_bounds(terms, h, K1[:n], K2[:n])
+        qdd = a_ref
+        tau_nom = None
+        if plant.torque_in_loop:
+            tau_nom = np.array([pin.rnea(model, data, qn[i], vn[i], a_ref[i]) for i in range(n)])
+            TAU_LOOP[:n, k] = tau_nom  # type: ignore[index]
+        if filter_on:
+            if plant.skips_when_safe:
+                need = np.flatnonzero(~(bounds.min(axis=1) >= 0.0))
+            else:
+                need = np.arange(n)
+            if len(need):
+                qdd = a_ref.copy()
+                for slot in need.tolist():
+                    if not alive[slot]:
+                        continue
+                    tau_slot = tau_nom[slot] if tau_nom is not None else None
+                    x, status, M_inv = _filter_torque(
+                        plant, data, qn[slot], terms.d[slot], bounds[slot], tau_slot
+                    )
+                    STATUS[slot, k] = status
+                    if status == QpStatus.ACTIVE:
+                        TAU_QP[slot, k] = x
+                        if not plant.rk4:
+                            qdd[slot] = a_ref[slot] - M_inv.dot(x)
+        Q[:n, k] = qn
+        V[:n, k] = vn
+        AREF[:n, k] = a_ref
+        P[:n, k] = pos[:n, 0]
+        H[:n, k] = h[:, 0] if n_pairs == 1 else h.min(axis=1)
+        if track_bodies:
+            np.fmin(clearance[:n], np.sqrt(terms.dd) - RSUM[:n], out=clearance[:n])
+        if kin is not None:
+            kin["p"][k], kin["p_dot"][k], kin["p_acc"][k] = pos[0], vel[0], acc[0]
+
+        if not plant.rk4 and k % log_every == 0:
+            ok = np.isfinite(qn).all(axis=1) & np.isfinite(vn).all(axis=1)
+            for slot in np.flatnonzero(~ok & alive[:n]).tolist():
+                alive[slot] = False
+                done[slot] = k + 1
+                frozen[int(slot)] = clearance[slot].copy()
+            if not alive[:n].all():  # frozen slots step a finite dummy
+                dead = ~alive[:n]
+                qn[dead], vn[dead] = plant.q0, 0.0
+                qdd = qdd.copy() if qdd is a_ref else qdd
+                qdd[dead] = 0.0
+        if plant.rk4:
+            assert tau_nom is not None
+            for slot in range(n):
+                tau_slot = tau_nom[slot] - TAU_QP[slot, k]
+                q[slot], v[slot] = _rk4_step(model, data, qn[slot], vn[slot], tau_slot, plant.dt)
+        else:
+            v[:n] = vn + qdd * dt_
+            q[:n] = qn + v[:n] * dt_
+    for slot in range(n):
+        if alive[slot]:
+            q_end[slot], v_end[slot] = q[slot], v[slot]
+    for slot, value in frozen.items():
+        clearance[slot] = value
+
+    # after the loop: the last sample, the applied and gravity torques of every step
+    pool = pin.ModelPool(model, 1)
+    zeros = np.zeros((nv, steps), order="F")
+    traces: list[Trace | None] = [None] * n_runs
+    for slot in range(n_runs):
+        n_done = int(done[slot])
+        finite_run = bool(
+            alive[slot] and np.isfinite(q_end[slot]).all() and np.isfinite(v_end[slot]).all()
+        )
+        if finite_run:
+            pin.framesForwardKinematics(model, data, q_end[slot])
+            last = np.array([data.oMf[f].translation for f in frame_ids])
+            P[slot, steps] = last[0]
+            if track_bodies:
+                d_last = last[None, :, :] - centres_all[steps][:, None, :]
+                dist = np.sqrt((d_last * d_last).sum(axis=2)).reshape(-1)
+                np.fmin(clearance[slot], dist - RSUM[slot], out=clearance[slot])
+        else:
+            P[slot, n_done] = np.nan
+        if not track_bodies:
+            d = P[slot, : n_done + 1, None, :] - centres_all[: n_done + 1]
+            with np.errstate(invalid="ignore"):
+                gap = np.sqrt((d * d).sum(axis=2)) - RSUM[slot]
+            clearance[slot] = np.nanmin(gap, axis=0) if not np.isnan(gap).all() else np.nan
+        s = int(min(starts[slot], n_done))
+        tau = np.empty((n_done, nv))
+        gravity = np.empty((n_done, nv))
+        if s > 0 and nominal is not None:
+            tau[:s] = nominal.trace.tau[:s] if TAU_LOOP is None else TAU_LOOP[slot, :s]
+            gravity[:s] = nominal.trace.gravity[:s]
+        if n_done > s:
+            qs = Q[slot, s:n_done].T
+            vs = V[slot, s:n_done].T
+            if TAU_LOOP is None:
+                out = np.empty((nv, n_done - s), order="F")
+                pin.rneaInParallel(1, pool, qs, vs, AREF[slot, s:n_done].T, out)
+                tau[s:] = out.T
+            else:
+                tau[s:] = TAU_LOOP[slot, s:n_done]
+            out_g = np.empty((nv, n_done - s), order="F")
+            pin.rneaInParallel(1, pool, qs, zeros[:, : n_done - s], zeros[:, : n_done - s], out_g)
+            gravity[s:] = out_g.T
+        traces[int(order[slot])] = Trace(
+            q=Q[slot, :n_done],
+            v=V[slot, :n_done],
+            a_ref=AREF[slot, :n_done],
+            tau_qp=TAU_QP[slot, :n_done],
+            tau=tau - TAU_QP[slot, :n_done],
+            gravity=gravity,
+            p=P[slot, : n_done + 1],
+            h_min=H[slot, :n_done],
+            status=STATUS[slot, :n_done],
+            clearance=clearance[slot],
+            done=n_done,
+            finite=finite_run,
+            start=int(starts[slot]),
+        )
+    extra: dict[str, Array] = {"q_end": q_end[np.argsort(order)], "v_end": v_end[np.argsort(order)]}
+    if kin is not None:
+        extra.update(kin)
+    return [t for t in traces if t is not None], extra
+
+
+def nominal_run(plant: Plant) -> NominalRun:
+    """The scenario's run with the filter off, and its pair terms at every step."""
+    (trace,), extra = step_batch(
+        plant, [1.0], [1.0], [1.0], None, filter_on=False, keep_kinematics=True
+    )
+    steps = plant.steps
+    centres = plant.centres(np.arange(steps + 1, dtype=float) * plant.dt)
+    terms = pair_terms(
+        extra["p"], extra["p_dot"], extra["p_acc"], centres[:steps], plant.velocities
+    )
+    last = np.empty((1, len(plant.frame_ids), 3))
+    pin_data = plant.model.createData()
+    pin.framesForwardKinematics(plant.model, pin_data, extra["q_end"][0])
+    last[0] = [pin_data.oMf[f].translation for f in plant.frame_ids]
+    last_d = last[:, None, :, :] - centres[steps][None, :, None, :]
+    dist = np.vstack([np.sqrt(terms.dd), np.sqrt((last_d * last_d).sum(axis=-1)).reshape(1, -1)])
+    return NominalRun(
+        trace=trace,
+        q_end=extra["q_end"][0],
+        v_end=extra["v_end"][0],
+        dd=terms.dd,
+        h_dot=terms.h_dot,
+        h_ddot=terms.h_ddot,
+        dist=dist,
+    )

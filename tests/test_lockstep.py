@@ -1,0 +1,102 @@
+"""The lockstep loop: a run gives the same bits alone, in any batch, and from the nominal run.
+
+Computed torque cancels the dynamics, so the plant's q̈ = a_ref − M⁻¹ τ_qp is the textbook
+M⁻¹(τ − C q̇ − G) (held here to rounding); RNEA after the loop gives the applied torque.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from cbfsweep.core.config import RunSpec, Scenario
+from cbfsweep.core.simulate import Simulator
+
+SHORT = Scenario(t_end=6.0, t_move=5.0)
+SPECS = [
+    RunSpec(0.2, 10.0, 10.0),  # good
+    RunSpec(0.3, 1.0, 1.0),  # collides
+    RunSpec(0.3, 1.0, 100.0),  # stalls
+    RunSpec(0.05, 100.0, 100.0),  # the filter wakes late
+    RunSpec(0.2, 30.0, 10.0),
+]
+
+
+@pytest.fixture(scope="module")
+def simulator() -> Simulator:
+    return Simulator(SHORT)
+
+
+@pytest.fixture(scope="module")
+def alone(simulator: Simulator) -> list:
+    return [simulator.run_batch([spec], share_nominal=False)[0] for spec in SPECS]
+
+
+def _same(a, b) -> None:
+    assert a.run_id == b.run_id
+    assert np.array_equal(a.trajectory, b.trajectory, equal_nan=True)
+    ma, mb = a.metrics.__dict__.copy(), b.metrics.__dict__.copy()
+    ma.pop("wall_time_s"), mb.pop("wall_time_s")
+    assert ma.keys() == mb.keys()
+    for key, value in ma.items():
+        other = mb[key]
+        if isinstance(value, float) and np.isnan(value):
+            assert np.isnan(other), key
+        else:
+            assert value == other, key
+
+
+def test_a_batch_gives_each_run_the_bits_it_has_alone(simulator: Simulator, alone: list):
+    batch = simulator.run_batch(SPECS, share_nominal=False)
+    for a, b in zip(alone, batch, strict=True):
+        _same(a, b)
+
+
+def test_starting_from_the_nominal_run_changes_no_bit(simulator: Simulator, alone: list):
+    shared = simulator.run_batch(list(reversed(SPECS)), share_nominal=True)
+    for a, b in zip(alone, reversed(shared), strict=True):
+        _same(a, b)
+    starts = [simulator.nominal.wake_step(simulator.plant.pair_radii(s.r_o)[0], s.k1, s.k2)
+              for s in SPECS]  # fmt: skip
+    assert all(0 < s < SHORT.steps for s in starts)  # each run skipped a real prefix
+    assert starts[3] > starts[0]  # a smaller obstacle and stiffer gains wake later
+
+
+def test_the_nominal_run_never_filters_and_tracks_the_reference(simulator: Simulator):
+    nominal = simulator.nominal.trace
+    assert not nominal.tau_qp.any() and not nominal.status.any()
+    q_d = simulator.reference[1]
+    assert np.abs(nominal.q - q_d).max() < 1e-3  # PD tracking of a smooth reference
+
+
+def test_the_plant_is_computed_torque_cancelling_the_dynamics(simulator: Simulator, alone: list):
+    """q̈ = (v_{k+1} − v_k)/dt equals M⁻¹(τ − C q̇ − G) from the stored τ at logged steps."""
+    result = alone[0]
+    every = Simulator(Scenario(t_end=6.0, t_move=5.0, log_dt=SHORT.dt))
+    run = every.run(SPECS[0])
+    cols = run.trajectory_columns()
+    nv = every.robot.nv
+    q = np.column_stack([cols[f"q_{i}"] for i in range(nv)])
+    v = np.column_stack([cols[f"v_{i}"] for i in range(nv)])
+    tau = np.column_stack([cols[f"tau_{i}"] for i in range(nv)])
+    model, data = every.robot.model, every.robot.model.createData()
+    worst = 0.0
+    for k in range(0, len(q) - 1, 97):
+        pin.computeAllTerms(model, data, q[k], v[k])
+        a = np.linalg.solve(data.M, tau[k] - data.nle)
+        fd = (v[k + 1] - v[k]) / SHORT.dt
+        worst = max(worst, float(np.abs(a - fd).max() / (1.0 + np.abs(a).max())))
+    assert worst < 1e-7
+    assert result.metrics.good_run
+
+
+def test_a_diverging_run_does_not_disturb_the_others_of_its_batch(simulator: Simulator, alone):
+    """A run frozen at its last finite sample leaves its neighbours' bits alone."""
+    wild = RunSpec(0.5, 1e8, 1e-6)  # κ1 ≫ κ2²/4 at dt = 1 ms: the filter's poles are unstable
+    batch = simulator.run_batch([SPECS[0], wild, SPECS[1]], share_nominal=True)
+    _same(alone[0], batch[0])
+    _same(alone[1], batch[2])
+    diverged = batch[1].metrics
+    assert not diverged.finite and diverged.steps < SHORT.steps
+    _same(simulator.run_batch([wild], share_nominal=False)[0], batch[1])
