@@ -46,8 +46,9 @@ def _truth(r_o: float, phase: float, t_move: float) -> tuple[float, float]:
 
 
 def _family_table() -> pd.DataFrame:
-    """Top-3 rows per (phase, t_move, r_o): the truth plus a rank-dependent offset, with the
-    columns a family table has besides the features (scenario_hash, a metric)."""
+    """Top-3 rows per (phase, t_move, r_o): the truth plus a rank-dependent offset, in the
+    columns of a family table (dataset.py: r_o, the features, k1, k2, score, rank,
+    scenario_hash)."""
     rows = []
     for phase in PHASES:
         for t_move in T_MOVES:
@@ -64,8 +65,6 @@ def _family_table() -> pd.DataFrame:
                             "k2": k2 - (rank - 2) * 0.5,
                             "score": 1 - 0.05 * rank,
                             "rank": rank,
-                            "ctrl_effort": 1800.0 + rank,
-                            "min_clearance": 0.01,
                         }
                     )
     return pd.DataFrame(rows)
@@ -87,21 +86,15 @@ def _inputs(table: pd.DataFrame) -> np.ndarray:
 
 def test_the_features_of_a_family_table_are_its_scenario_columns(table):
     assert table_features(table) == ("r_o", "obstacle_phase", "t_move")
-    single = table[["r_o", "k1", "k2", "score", "rank", "ctrl_effort"]]
-    assert table_features(single) == FEATURES
+    single = table[["r_o", "obstacle_phase", "k1", "k2", "score", "rank"]]
+    assert table_features(single) == FEATURES  # no scenario_hash: not a family table
     vectors = table.rename(columns={"t_move": "obstacle1_velocity_x"})
     assert table_features(vectors) == ("r_o", "obstacle_phase", "obstacle1_velocity_x")
     canonical = feature_table(table.sample(frac=1.0, random_state=2))
-    assert list(canonical.columns) == [
-        "r_o",
-        "obstacle_phase",
-        "t_move",
-        "k1",
-        "k2",
-        "score",
-        "rank",
-        "scenario_hash",
-    ]
+    assert list(canonical.columns)[:3] == ["r_o", "obstacle_phase", "t_move"]
+    assert set(canonical.columns) == {*table_features(table), "k1", "k2", "score", "rank"} | {
+        "scenario_hash"
+    }
     assert canonical.equals(feature_table(table))
     with pytest.raises(ConfigError, match=r"t_move has .*missing or non-finite"):
         feature_table(table.assign(t_move=np.where(table.index == 3, np.nan, table["t_move"])))
@@ -412,17 +405,30 @@ def test_train_loso_needs_a_database_and_a_family_table(files: dict[str, Path], 
     assert not out.exists()
 
 
-def test_train_names_the_columns_it_does_not_learn(table, tmp_path: Path):
+def test_train_refuses_a_family_column_no_scenario_gives(table, tmp_path: Path):
     dataset = tmp_path / "family.csv"
     table.assign(obstacle_speed=0.2).to_csv(dataset, index=False)  # not a scenario field
+    out = tmp_path / "gains.skops"
+    line = _one_error_line(
+        runner.invoke(app, ["train", "--dataset", str(dataset), "--out", str(out)])
+    )
+    assert "obstacle_speed are not scenario features" in line and not out.exists()
+
+
+def test_train_names_the_columns_of_a_single_scenario_table_it_does_not_learn(
+    table, tmp_path: Path
+):
+    dataset = tmp_path / "single.csv"
+    single = table[table["scenario_hash"] == table["scenario_hash"].iloc[0]]
+    single.drop(columns="scenario_hash").to_csv(dataset, index=False)
     out = tmp_path / "gains.skops"
     result = runner.invoke(
         app, ["train", "--dataset", str(dataset), "--out", str(out), "--model", "interp"]
     )
     assert result.exit_code == 0, result.output
-    assert "obstacle_speed are neither scenario features" in " ".join(result.stderr.split())
-    assert "ctrl_effort" not in result.stderr  # a metric column is known, not a feature
-    assert GainModel.load(out).metadata.features == ("r_o", "obstacle_phase", "t_move")
+    said = " ".join(result.stderr.split())
+    assert "obstacle_phase, t_move are not learned" in said
+    assert GainModel.load(out).metadata.features == ("r_o",)
 
 
 def test_a_vector_feature_frees_only_its_component(table):
@@ -476,3 +482,28 @@ def test_validate_runs_a_family_model_at_an_off_grid_scenario(table, files, tmp_
         other.write_text("[scenario]\nobstacle_phase = 0.42\nkp = 90.0\n")
         with pytest.raises(ConfigError, match="kp"):
             validation_scenario(store, model, None, other)
+
+
+def test_top_ranks_fits_the_best_rows_only(table, tmp_path: Path):
+    # ranks 2 and 3 far from rank 1: a fit on every row is pulled towards them
+    spread = table.assign(k1=table["k1"] + 30.0 * (table["rank"] - 1))
+    best = spread[spread["rank"] == 1]
+    X, target = _inputs(best), best[["k1", "k2"]].to_numpy(float)
+    every = fit_model(spread, "mlp", seed=1)
+    top = fit_model(spread, "mlp", seed=1, top_ranks=1)
+    assert top.metadata.top_ranks == 1 and every.metadata.top_ranks is None
+    error_every = np.abs(every.predict_raw(X)[0][:, 0] - target[:, 0]).mean()
+    error_top = np.abs(top.predict_raw(X)[0][:, 0] - target[:, 0]).mean()
+    assert error_every > 20.0 and error_top < 5.0  # the mean of ranks 1-3 is 30 away
+    with pytest.raises(ConfigError, match="top ranks"):
+        fit_model(spread, "mlp", top_ranks=0)
+    dataset = tmp_path / "spread.csv"
+    spread.to_csv(dataset, index=False)
+    out = tmp_path / "gains.skops"
+    result = runner.invoke(
+        app,
+        ["train", "--dataset", str(dataset), "--out", str(out), "--top-ranks", "1", "--json"],
+    )
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.stdout)["metadata"]["top_ranks"] == 1
+    assert GainModel.load(out).metadata.top_ranks == 1

@@ -334,6 +334,15 @@ def train(
             "prediction and report its regret against the point's grid best (needs --db).",
         ),
     ] = False,
+    top_ranks: Annotated[
+        int | None,
+        typer.Option(
+            "--top-ranks",
+            min=1,
+            max=MAX_COUNT,
+            help="Fit on the rows of rank ≤ K of each (point, r_o) only (default: every row).",
+        ),
+    ] = None,
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
@@ -359,6 +368,7 @@ def train(
             scenario_hash_option=scenario_hash,
             scenario_file=scenario_file,
             loso=loso,
+            top_ranks=top_ranks,
         )
         training.model.save(out)
     _print_training(training, out, f"{model} ({target_space} targets, seed {seed})", json_out)

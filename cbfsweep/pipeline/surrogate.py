@@ -39,7 +39,6 @@ can run code while it is read, so it is refused without being unpickled.
 from __future__ import annotations
 
 import functools
-import hashlib
 import importlib.metadata
 import json
 import logging
@@ -70,7 +69,7 @@ from .. import __version__
 from ..core.config import Scenario, scenario_from_dict, scenario_hash
 from ..exceptions import ConfigError, ModelError
 from ..results.files import file_head, write_atomically
-from .dataset import dataset_sha256, scenario_differences, validate_dataset
+from .dataset import dataset_sha256, feature_columns, scenario_differences, validate_dataset
 
 logger = logging.getLogger(__name__)
 
@@ -83,8 +82,6 @@ TARGET_SPACES = ("linear", "log")
 RADIUS_FEATURE = "r_o"
 #: The features of a model trained on a single-scenario table (the paper's network).
 FEATURES = (RADIUS_FEATURE,)
-#: Columns of a training table that are never features.
-NON_FEATURE_COLUMNS = ("k1", "k2", "score", "rank", "scenario_hash", "run_id")
 TARGETS = ("k1", "k2")
 #: κ range of the paper grid [1, 100]: predictions are clipped to it when no other is given.
 PAPER_GAIN_RANGE = (1.0, 100.0)
@@ -193,6 +190,7 @@ class ModelMetadata:
         loso: Leave-one-scenario-out summary (``train --loso``:
             :func:`cbfsweep.pipeline.validate.leave_one_scenario_out`), or None.
         loso_folds: One record per held-out scenario point and radius, or None.
+        top_ranks: The model was fitted on the rows of rank ≤ it only; None: on every row.
     """
 
     kind: str
@@ -215,6 +213,7 @@ class ModelMetadata:
     feature_ranges: dict[str, tuple[float, float]] | None = None
     loso: dict[str, float] | None = None
     loso_folds: list[dict[str, Any]] | None = None
+    top_ranks: int | None = None
 
     def __post_init__(self) -> None:
         if not self.features or self.features[0] != RADIUS_FEATURE:
@@ -468,19 +467,13 @@ def is_scenario_feature(name: str) -> bool:
 
 
 def table_features(table: pd.DataFrame) -> tuple[str, ...]:
-    """The features of a training table: r_o, then its scenario-feature columns in order.
+    """The features of a training table: r_o, then its feature columns in order.
 
-    A column is a feature when it names a scenario feature (:func:`is_scenario_feature`:
-    ``obstacle_phase``, ``t_move``, ``obstacle_offset_x``, ``obstacle1_velocity_z``, ...);
-    ``k1, k2, score, rank``, ``scenario_hash`` and metric columns are not. A single-scenario
-    table has the features ``("r_o",)``.
+    Which columns are features is :func:`cbfsweep.pipeline.dataset.feature_columns`' rule (a
+    family table: every column but ``r_o, k1, k2, score, rank, scenario_hash``); a
+    single-scenario table has the features ``("r_o",)``.
     """
-    extra = [
-        str(c)
-        for c in table.columns
-        if str(c) not in NON_FEATURE_COLUMNS and is_scenario_feature(str(c))
-    ]
-    return (RADIUS_FEATURE, *extra)
+    return (RADIUS_FEATURE, *feature_columns(table))
 
 
 def scenario_feature_values(scenario: Scenario, names: Sequence[str]) -> dict[str, float]:
@@ -576,43 +569,23 @@ def _same_obstacles(given: Scenario, trained: Scenario, learned: set[str]) -> bo
 
 
 def feature_table(table: pd.DataFrame, features: Sequence[str] | None = None) -> pd.DataFrame:
-    """The canonical form of a training table with its feature columns.
+    """The canonical form of a training table (:func:`validate_dataset`) with its features.
 
-    The core columns are checked by :func:`validate_dataset`; each feature column must be
-    numeric and finite. Returns the columns ``features..., k1, k2, score, rank`` (and
-    ``scenario_hash`` when the table has it), sorted by the features then rank.
+    A family table keeps its feature columns and ``scenario_hash``, sorted by the features,
+    then scenario_hash, r_o and rank; a single-scenario table is ``r_o, k1, k2, score, rank``.
 
     Raises:
-        ConfigError: A bad core column, or a feature column missing or not finite.
+        ConfigError: A bad table, or a column of ``features`` it does not have.
     """
-    validate_dataset(table)
+    canonical = validate_dataset(table)
     features = tuple(features) if features is not None else table_features(table)
-    missing = [name for name in features if name not in table.columns]
+    missing = [name for name in features if name not in canonical.columns]
     if missing:
         raise ConfigError(
             f"training table: no column for the feature(s) {', '.join(missing)}; "
             f"it has {', '.join(map(str, table.columns))}"
         )
-    out = pd.DataFrame(index=range(len(table)))
-    for column in (*features, *TARGETS, "score", "rank"):
-        values = pd.to_numeric(table[column].reset_index(drop=True), errors="coerce")
-        array = values.to_numpy(dtype=float, na_value=math.nan)
-        if not np.all(np.isfinite(array)):
-            raise ConfigError(f"training table: column {column} has missing or non-finite values")
-        out[column] = array
-    out["rank"] = out["rank"].astype(int)
-    if "scenario_hash" in table.columns:
-        out["scenario_hash"] = table["scenario_hash"].astype(str).reset_index(drop=True)
-    return out.sort_values([*features, "rank"], kind="stable").reset_index(drop=True)
-
-
-def _table_sha256(table: pd.DataFrame, features: Sequence[str]) -> str:
-    """:func:`dataset_sha256` for r_o alone (unchanged), else that of the feature table."""
-    if tuple(features) == FEATURES:
-        return dataset_sha256(table)
-    canonical = feature_table(table, features)
-    text = canonical.to_csv(index=False, lineterminator="\n")
-    return hashlib.sha256(text.encode()).hexdigest()
+    return canonical
 
 
 def _fit(estimator: Any, X: Array, y: Array) -> Any:
@@ -952,18 +925,24 @@ def fit_model(
     dataset_path: str = "",
     scenario: Scenario | None = None,
     features: Sequence[str] | None = None,
+    top_ranks: int | None = None,
 ) -> GainModel:
     """Fit a model of ``kind`` on a training table (columns r_o, features, k1, k2, score, rank).
 
     ``features``: the inputs, r_o first; by default :func:`table_features` (every scenario
     feature column of the table). ``scenario`` is the scenario the table's runs were simulated
     with (for a family table, one of its points); the model records it, and is valid only for
-    it, up to its learned features (:meth:`GainModel.scenario_for`).
+    it, up to its learned features (:meth:`GainModel.scenario_for`). ``top_ranks``: fit on the
+    rows of rank ≤ it only (None: every row, the paper's).
 
     Raises:
-        ConfigError: Invalid table, kind or target space; fewer than two radii for
+        ConfigError: Invalid table, kind, target space or top_ranks; fewer than two radii for
             ``mlp``/``gp``.
     """
+    if top_ranks is not None and (
+        isinstance(top_ranks, bool) or not isinstance(top_ranks, int) or top_ranks < 1
+    ):
+        raise ConfigError(f"top ranks must be a positive integer, got {top_ranks!r}")
     features = tuple(features) if features is not None else table_features(table)
     if not features or features[0] != RADIUS_FEATURE:
         raise ConfigError(f"the first feature must be r_o, got {list(features)}")
@@ -971,15 +950,18 @@ def fit_model(
     if unknown:
         raise ConfigError(
             f"the feature(s) {', '.join(unknown)} are not scenario features, so predict could "
-            "not read them from a scenario"
+            "not read them from a scenario; a feature is a numeric scenario field (t_move), a "
+            "vector component (obstacle_offset_x) or an obstacle's field (obstacle1_phase, "
+            "obstacle1_velocity_x)"
         )
-    sha = _table_sha256(table, features)
+    sha = dataset_sha256(table)
     table = feature_table(table, features)
     radii = tuple(float(r) for r in np.unique(table["r_o"].to_numpy(float)))
     if kind != "interp" and len(radii) < 2:
         raise ConfigError(f"a {kind} model needs at least two radii, the table has {len(radii)}")
     estimator = build_estimator(kind, seed, target_space, len(features))
-    X, y = training_rows(table, kind, features)
+    fitted_rows = table if top_ranks is None else table[table["rank"] <= top_ranks]
+    X, y = training_rows(fitted_rows, kind, features)
     _fit(estimator, X, y)
     ranges = {name: (float(table[name].min()), float(table[name].max())) for name in features}
     metadata = ModelMetadata(
@@ -998,6 +980,7 @@ def fit_model(
         scenario_hash=scenario_hash(scenario) if scenario is not None else "",
         scenario=scenario.as_dict() if scenario is not None else None,
         feature_ranges=ranges,
+        top_ranks=top_ranks,
     )
     return GainModel(estimator, metadata)
 
@@ -1007,6 +990,7 @@ def leave_one_radius_out(
     kind: str = "mlp",
     seed: int = 0,
     target_space: str = "linear",
+    top_ranks: int | None = None,
 ) -> pd.DataFrame:
     """Leave-one-radius-out cross-validation of a model of r_o alone: refit without each
     radius, predict it. (A family table is cross-validated by leaving scenario points out:
@@ -1033,7 +1017,7 @@ def leave_one_radius_out(
     for r_o in radii:
         train = table[table["r_o"] != r_o]
         test = table[table["r_o"] == r_o]
-        model = fit_model(train, kind, seed, target_space, features=FEATURES)
+        model = fit_model(train, kind, seed, target_space, features=FEATURES, top_ranks=top_ranks)
         mean, lower, upper = model.predict_raw(np.array([r_o]))
         pred = mean[0]
         best = test.loc[test["rank"].idxmin(), list(TARGETS)].to_numpy(float)

@@ -37,11 +37,16 @@ from ..results.score import (
     normalised_scores,
     scoring_inputs,
 )
-from ..results.store import METRIC_COLUMNS, RUN_COLUMNS, Store
-from .dataset import grid_gain_range, read_dataset, resolve_scenario_hash
+from ..results.store import METRIC_COLUMNS, Store
+from .dataset import (
+    DATASET_COLUMNS,
+    grid_gain_range,
+    is_family_table,
+    read_dataset,
+    resolve_scenario_hash,
+)
 from .surrogate import (
     FEATURES,
-    NON_FEATURE_COLUMNS,
     PAPER_GAIN_RANGE,
     GainModel,
     GainPrediction,
@@ -331,6 +336,7 @@ def leave_one_scenario_out(
     jobs: int = 2,
     effort: str = "ctrl_effort",
     sweep: str | None = None,
+    top_ranks: int | None = None,
 ) -> pd.DataFrame:
     """Leave-one-scenario-out on a family table, every held-out prediction simulated.
 
@@ -345,7 +351,7 @@ def leave_one_scenario_out(
         table: A family training table: r_o, feature columns, ``scenario_hash``, k1, k2,
             score, rank (:func:`cbfsweep.pipeline.surrogate.feature_table`).
         store: The database of the family's grid runs (opened for writing).
-        kind, seed, target_space: The model fitted in each fold.
+        kind, seed, target_space, top_ranks: The model fitted in each fold (:func:`fit_model`).
         gain_range: Predictions are clipped to it before simulating.
         solver: QP path.
         jobs: joblib workers.
@@ -407,6 +413,7 @@ def leave_one_scenario_out(
             target_space,
             gain_range,
             features=features,
+            top_ranks=top_ranks,
         )
         radii = sorted(set(held["r_o"].to_numpy(float)))
         X = np.array([[r_o, *values.values()] for r_o in radii])
@@ -609,18 +616,15 @@ def read_training_table(path: Path | str) -> pd.DataFrame:
     read_dataset(path)
     path = Path(path)
     raw = pd.read_csv(path) if path.suffix.lower() == ".csv" else pd.read_parquet(path)
-    features = table_features(raw)
-    known = {*features, *NON_FEATURE_COLUMNS, *METRIC_COLUMNS, *RUN_COLUMNS}
-    ignored = [str(c) for c in raw.columns if str(c) not in known]
-    if ignored:
+    ignored = [str(c) for c in raw.columns if str(c) not in (*DATASET_COLUMNS,)]
+    if not is_family_table(raw) and ignored:
         logger.warning(
-            "%s: column(s) %s are neither scenario features nor run columns; the model does "
-            "not learn them (features: %s)",
+            "%s: column(s) %s are not learned: a table without a scenario_hash column is a "
+            "single-scenario table, whose one feature is r_o",
             path,
             ", ".join(ignored),
-            ", ".join(features),
         )
-    return feature_table(raw, features)
+    return feature_table(raw)
 
 
 def family_scenario(store: Store, table: pd.DataFrame) -> Scenario:
@@ -663,6 +667,7 @@ def train_in_database(
     scenario_hash_option: str | None = None,
     scenario_file: Path | None = None,
     loso: bool = False,
+    top_ranks: int | None = None,
 ) -> Training:
     """Fit a model on a training table, cross-validate it and (``simulate_cv``) simulate the folds.
 
@@ -714,9 +719,18 @@ def train_in_database(
                 scenario = store.scenario(key)
         elif scenario_file is not None:
             scenario = load_scenario(scenario_file)
-        fitted = fit_model(table, kind, seed, target_space, gain_range, str(dataset_path), scenario)
+        fitted = fit_model(
+            table,
+            kind,
+            seed,
+            target_space,
+            gain_range,
+            str(dataset_path),
+            scenario,
+            top_ranks=top_ranks,
+        )
         enough = not family and table["r_o"].nunique() >= 3
-        folds = leave_one_radius_out(table, kind, seed, target_space) if enough else None
+        folds = leave_one_radius_out(table, kind, seed, target_space, top_ranks) if enough else None
         closed = None
         if simulate_cv and folds is not None and store is not None and scenario is not None:
             runs = scoring_inputs(store)
@@ -741,6 +755,7 @@ def train_in_database(
                 gain_range=gain_range,
                 jobs=jobs,
                 effort=scored_effort(store),
+                top_ranks=top_ranks,
             )
     finally:
         if store is not None:
