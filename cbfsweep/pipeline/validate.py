@@ -45,6 +45,7 @@ from .dataset import (
     read_dataset,
     resolve_scenario_hash,
 )
+from .scenario_features import scenario_feature_values, unlearned_differences
 from .surrogate import (
     FEATURES,
     PAPER_GAIN_RANGE,
@@ -54,9 +55,7 @@ from .surrogate import (
     feature_table,
     fit_model,
     leave_one_radius_out,
-    scenario_feature_values,
     table_features,
-    unlearned_differences,
 )
 from .sweep import Execution, NewSweep, execute, plan_runs
 
