@@ -23,6 +23,7 @@ import subprocess
 import threading
 import time
 import traceback
+import uuid
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
@@ -34,13 +35,22 @@ from joblib import Parallel, delayed, parallel_config
 from ..core.cbf import AUTO, resolve_solver
 from ..core.config import RunSpec, Scenario, run_id, scenario_hash
 from ..core.simulate import Simulator
-from ..exceptions import ConfigError
+from ..exceptions import CbfsweepError, ConfigError
 from ..results.store import STATUSES, RunRecord, Store
 from .grids import Grid
 
 logger = logging.getLogger(__name__)
 
 BACKENDS = ("loky", "dask")
+
+
+class ClusterError(CbfsweepError):
+    """The Dask scheduler was lost, or a worker could not run a task (docs/distributed.md).
+
+    The runs that arrived before are stored; rerunning the same command resumes.
+    """
+
+
 #: Packages whose versions each sweep records.
 RECORDED_PACKAGES = (
     "cbfsweep",
@@ -229,6 +239,50 @@ def simulate_one(
     return RunRecord.from_result(result, key)
 
 
+#: Most runs of one lockstep batch task (core/lockstep.py shares the Python cost of a step among
+#: them; the simulator splits a batch further when its arrays would pass lockstep.BATCH_BYTES).
+LOCKSTEP_RUNS = 32
+
+
+def lockstep_chunks(
+    todo: Sequence[tuple[str, RunSpec]], jobs: int | None
+) -> list[list[tuple[str, RunSpec]]]:
+    """``todo`` cut into lockstep batches: at most :data:`LOCKSTEP_RUNS` runs, and at least
+    four batches per worker when there are enough runs (so that workers finish together)."""
+    workers = max(1, jobs or 1)
+    size = max(1, min(LOCKSTEP_RUNS, -(-len(todo) // (4 * workers))))
+    return [list(todo[i : i + size]) for i in range(0, len(todo), size)]
+
+
+def simulate_batch(
+    scenario: Scenario,
+    solver: str,
+    items: Sequence[tuple[str, RunSpec]],
+    key: str,
+    parent_pid: int | None = None,
+) -> list[RunRecord]:
+    """One task: simulate runs of one scenario in lockstep (``Simulator.run_batch``, the same
+    bits as one by one). If the batch raises, each run is simulated alone, so that only the
+    runs that raise become ``failed`` records."""
+    if parent_pid is not None:
+        watch_parent(parent_pid)
+    try:
+        results = worker_simulator(scenario, solver).run_batch([spec for _, spec in items])
+    except Exception:
+        return [simulate_one(scenario, solver, spec, rid, key) for rid, spec in items]
+    records = []
+    for (rid, spec), result in zip(items, results, strict=True):
+        if result.run_id != rid:
+            records.append(
+                RunRecord.failed(
+                    rid, key, solver, spec, f"run id mismatch: simulated {result.run_id}"
+                )
+            )
+        else:
+            records.append(RunRecord.from_result(result, key))
+    return records
+
+
 # -- in the parent -----------------------------------------------------------------------
 
 
@@ -362,28 +416,101 @@ def _execute(todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str) -> It
         return
     scenario, solver = plan.scenario, plan.solver
     jobs, backend = plan.execution.jobs, plan.execution.backend
-    if backend == "loky" and (jobs == 1 or len(todo) == 1):
-        for rid, spec in todo:
-            yield simulate_one(scenario, solver, spec, rid, key)
-        return
     if backend == "loky":
+        chunks = lockstep_chunks(todo, jobs)
+        if jobs == 1 or len(chunks) == 1:
+            for chunk in chunks:
+                yield from simulate_batch(scenario, solver, chunk, key)
+            return
         parent = os.getpid()
-        tasks = (
-            delayed(simulate_one)(scenario, solver, spec, rid, key, parent) for rid, spec in todo
-        )
+        tasks = (delayed(simulate_batch)(scenario, solver, chunk, key, parent) for chunk in chunks)
         with parallel_config(backend="loky", inner_max_num_threads=1):
             parallel = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
-            yield from parallel(tasks)
+            for records in parallel(tasks):
+                yield from records
         return
-    tasks = (delayed(simulate_one)(scenario, solver, spec, rid, key) for rid, spec in todo)
+    yield from _execute_dask(todo, plan, key)
+
+
+def _execute_dask(
+    todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str
+) -> Iterator[RunRecord]:
+    """The records of ``todo`` simulated on a Dask cluster, in completion order.
+
+    One future per run, at most ``jobs`` in flight (-1: all submitted, the scheduler queues
+    them). A worker lost while it runs a task is the scheduler's to handle: the task runs again
+    elsewhere, and after ``distributed.scheduler.allowed-failures`` lost workers (default 3) it
+    errs with ``KilledWorker``; that run becomes a ``failed`` record and the sweep goes on.
+    (joblib's Dask backend hung here instead.) A lost scheduler, or a task that errs for any
+    other reason, ends the call with :class:`ClusterError`; what arrived is stored by the caller.
+    """
+    import distributed
+
     client, own_client = dask_client(plan.execution.scheduler)
+    scenario, solver, jobs = plan.scenario, plan.solver, plan.execution.jobs
+    token = uuid.uuid4().hex[:8]  # task keys unique to this call, readable on the dashboard
+    waiting = iter(todo)
+    in_flight: dict[Any, tuple[str, RunSpec]] = {}
+    completed = distributed.as_completed()
+
+    def submit_next() -> None:
+        item = next(waiting, None)
+        if item is not None:
+            rid, spec = item
+            future = client.submit(
+                simulate_one, scenario, solver, spec, rid, key, key=f"simulate_one-{rid}-{token}"
+            )
+            in_flight[future] = item
+            completed.add(future)
+
     try:
-        with parallel_config(backend="dask", client=client):
-            parallel = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
-            yield from parallel(tasks)
+        for _ in range(len(todo) if jobs is None or jobs < 1 else jobs):
+            submit_next()
+        for future in completed:
+            rid, spec = in_flight.pop(future)
+            record = _dask_record(future, rid, spec, key, solver, client)
+            future.release()
+            submit_next()
+            yield record
     finally:
+        if in_flight:
+            client.cancel(list(in_flight), force=True)
         if own_client:
             client.close()
+
+
+def _dask_record(
+    future: Any, rid: str, spec: RunSpec, key: str, solver: str, client: Any
+) -> RunRecord:
+    """The record of one finished future; a run that killed its workers becomes ``failed``.
+
+    Raises:
+        ClusterError: The future was cancelled (the scheduler was lost) or the task raised
+            (simulate_one catches the simulation's errors, so this is the worker's setup:
+            e.g. cbfsweep missing or of another version there).
+    """
+    import distributed
+
+    where = f"r_o={spec.r_o:g} k1={spec.k1:g} k2={spec.k2:g}"
+    if future.status == "finished":
+        return future.result()
+    if future.status == "cancelled":
+        address = getattr(client.scheduler, "address", "")
+        raise ClusterError(
+            f"lost the Dask scheduler {address} (the client cancelled every run in flight); "
+            "the runs that arrived are stored: restart the scheduler and workers, then rerun "
+            "the same command to resume"
+        )
+    exc = future.exception()
+    if isinstance(exc, distributed.KilledWorker):
+        # its message: "Attempted to run task ... on N different workers, but all those
+        # workers died while running it. The last worker ..."; N = allowed-failures + 1
+        first = str(exc).split(". ")[0]
+        return RunRecord.failed(rid, key, solver, spec, f"KilledWorker: {first}")
+    raise ClusterError(
+        f"a Dask worker could not run the task of run {where}: {type(exc).__name__}: {exc} "
+        "(is the same cbfsweep installed on every worker?)"
+    )
 
 
 def dask_client(scheduler: Any) -> tuple[Any, bool]:
@@ -743,6 +870,8 @@ def run_sweep(
 
 __all__ = [
     "BACKENDS",
+    "LOCKSTEP_RUNS",
+    "ClusterError",
     "Evaluation",
     "Execution",
     "NewSweep",
@@ -756,6 +885,7 @@ __all__ = [
     "plan_runs",
     "provenance",
     "run_sweep",
+    "simulate_batch",
     "simulate_one",
     "start_sweep",
     "sweep_grid",

@@ -1,0 +1,342 @@
+"""A real Dask cluster that loses a worker, then the driver, in the middle of a sweep.
+
+A ``dask scheduler`` and two ``dask worker`` processes (one thread each, no nanny: a killed
+worker stays dead, so the sweep must finish on the one left) on 127.0.0.1, and ``cbfsweep run
+--backend dask --scheduler ADDRESS`` on a 70-run grid (3 s runs), all as subprocesses, as users
+run them (docs/distributed.md). Every moment of an interruption is an event, never a guess of
+the wall clock:
+
+- the worker to be killed holds its third task (a ``--preload`` module wraps ``simulate_one``
+  in that worker only) and says so in a file; once it holds and the driver has stored runs, it
+  is killed with SIGKILL. The sweep cannot end before: the held run is unfinished;
+- the driver stores ``HELD`` runs, then holds in its store until it is killed with SIGKILL.
+
+Every process is killed (its process group) when the module ends, passed or failed, and every
+wait is bounded.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from cbfsweep.cli import app
+from cbfsweep.results.store import Store, trajectory_dir
+
+pytestmark = pytest.mark.slow
+distributed = pytest.importorskip("distributed")
+
+BIN = Path(sys.executable).parent
+#: 2 radii × 5 × 7 gains, each run the default scenario cut to 3 s (a quarter of the steps, to
+#: keep the three sweeps of 70 runs short; collided, stalled and good runs all occur).
+GRID_TOML = """\
+[grid]
+name = "dask-fault"
+r_o = [0.1, 0.3]
+k1 = [1, 5, 10, 30, 60]
+k2 = [1, 3, 10, 20, 40, 70, 100]
+
+[scenario]
+t_end = 3.0
+t_move = 2.5
+"""
+N_RUNS = 70
+#: Columns that depend on when, and in which sweep, a run was simulated.
+VOLATILE = ["wall_time_s", "created_at", "sweep_id"]
+WAIT_S = 240.0  # bound of every wait: far above what a loaded 2-core machine needs
+
+#: ``dask worker --preload`` of the worker to be killed: it simulates HANG_AFTER runs, then
+#: holds in the next one (bounded) and writes that run to HANG_FLAG (temporary name, rename).
+HANG_PRELOAD = """
+import json, os, time
+from pathlib import Path
+from cbfsweep.pipeline import sweep
+
+_simulate_one = getattr(sweep.simulate_one, "unwrapped", sweep.simulate_one)
+_started = 0
+
+def simulate_one(scenario, solver, spec, *args, **kwargs):
+    global _started
+    _started += 1
+    if _started > int(os.environ["HANG_AFTER"]):
+        flag = Path(os.environ["HANG_FLAG"])
+        flag.with_suffix(".tmp").write_text(json.dumps([spec.r_o, spec.k1, spec.k2]))
+        flag.with_suffix(".tmp").rename(flag)
+        time.sleep(300)  # bounded: the test kills this worker long before
+        os._exit(4)
+    return _simulate_one(scenario, solver, spec, *args, **kwargs)
+
+simulate_one.unwrapped = _simulate_one
+sweep.simulate_one = simulate_one
+"""
+
+#: A real ``cbfsweep run`` whose store writes HELD runs one by one, then holds (bounded) until
+#: it is killed: the driver dies with exactly HELD runs stored, on any machine.
+HOLDING_RUN = """
+import os, sys, time
+from pathlib import Path
+from cbfsweep.results import store
+from cbfsweep.cli import main
+
+HELD, flag = int(os.environ["HELD"]), Path(os.environ["HELD_FLAG"])
+write = store.Store.write_results
+stored = 0
+
+def write_then_hold(self, batch, sweep_id):
+    global stored
+    for record in batch:
+        if stored == HELD:
+            flag.write_text(str(stored))
+            time.sleep(300)  # bounded: the test kills this process long before
+            raise SystemExit("never killed")
+        write(self, [record], sweep_id)
+        stored += 1
+    return len(batch)
+
+store.Store.write_results = write_then_hold
+sys.argv = ["cbfsweep", *sys.argv[1:]]
+main()
+"""
+
+
+class Cluster:
+    """A scheduler and workers on 127.0.0.1, each a process group of its own."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder = folder
+        self.scheduler_file = folder / "scheduler.json"
+        self.processes: list[subprocess.Popen[bytes]] = []
+        self.env = {**os.environ, "OMP_NUM_THREADS": "1"}
+        self.address = ""
+
+    def spawn(self, args: list[str], log: str, env: dict[str, str] | None = None) -> Any:
+        with open(self.folder / log, "wb") as out:
+            process = subprocess.Popen(
+                args,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                cwd=self.folder,
+                start_new_session=True,
+                env=env or self.env,
+            )
+        self.processes.append(process)
+        return process
+
+    def start_scheduler(self) -> None:
+        self.spawn(
+            [
+                *(str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0"),
+                *("--no-dashboard", "--scheduler-file", str(self.scheduler_file)),
+            ],
+            "scheduler.log",
+        )
+        wait_until(lambda: _address_in(self.scheduler_file), "the scheduler file")
+        self.address = _address_in(self.scheduler_file)
+
+    def start_worker(self, name: str, *extra: str, env: dict[str, str] | None = None) -> Any:
+        return self.spawn(
+            [
+                *(str(BIN / "dask"), "worker", "--scheduler-file", str(self.scheduler_file)),
+                *("--host", "127.0.0.1", "--nthreads", "1", "--nworkers", "1", "--no-nanny"),
+                *("--no-dashboard", "--name", name, "--local-directory", str(self.folder / name)),
+                *extra,
+            ],
+            f"worker-{name}.log",
+            env=env,
+        )
+
+    def workers(self) -> int:
+        with distributed.Client(self.address, timeout=30) as client:
+            return len(client.scheduler_info()["workers"])
+
+    def wait_for_workers(self, n: int) -> None:
+        with distributed.Client(self.address, timeout=30) as client:
+            client.wait_for_workers(n, timeout=WAIT_S)
+
+    def stop(self) -> None:
+        for process in self.processes:
+            kill_group(process)
+
+
+def kill_group(process: subprocess.Popen[bytes]) -> None:
+    """SIGKILL the process group of ``process`` (its own session) and reap it."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(process.pid, signal.SIGKILL)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        process.wait(timeout=30)
+
+
+def _address_in(scheduler_file: Path) -> str:
+    try:
+        return str(json.loads(scheduler_file.read_text())["address"])
+    except (OSError, ValueError, KeyError):  # not written yet, or half written
+        return ""
+
+
+def wait_until(ready: Any, what: str, process: Any = None, limit_s: float = WAIT_S) -> None:
+    """Poll ``ready()`` until true; fails after ``limit_s`` or when ``process`` has ended."""
+    deadline = time.monotonic() + limit_s
+    while not ready():
+        if process is not None and process.poll() is not None:
+            pytest.fail(f"waiting for {what}: the process ended (exit {process.returncode})")
+        if time.monotonic() > deadline:
+            pytest.fail(f"waiting for {what}: not within {limit_s:.0f} s")
+        time.sleep(0.05)
+
+
+def stored_rows(db: Path) -> int:
+    """Runs committed in ``db`` so far, read-only (0 before the database exists)."""
+    if not db.exists():
+        return 0
+    connection = sqlite3.connect(f"file:{db}?mode=ro", uri=True, timeout=10)
+    try:
+        return int(connection.execute("SELECT count(*) FROM runs").fetchone()[0])
+    except sqlite3.OperationalError:  # the schema is not there yet
+        return 0
+    finally:
+        connection.close()
+
+
+def run_args(grid: Path, db: Path, address: str) -> list[str]:
+    return [
+        *("run", "--grid", str(grid), "--db", str(db)),
+        *("--backend", "dask", "--scheduler", address, "--json"),
+    ]
+
+
+def stable(frame: pd.DataFrame) -> pd.DataFrame:
+    return frame.drop(columns=VOLATILE).sort_values("run_id").reset_index(drop=True)
+
+
+def assert_complete_and_equal(db: Path, reference: Path) -> None:
+    """Every run once, rows (every metric and outcome) and trajectories equal to loky's."""
+    with Store.open(db) as store, Store.open(reference) as whole:
+        runs, expected = store.runs_frame(), whole.runs_frame()
+        assert len(runs) == N_RUNS and runs["run_id"].is_unique
+        pd.testing.assert_frame_equal(stable(runs), stable(expected))
+        for run_id in expected["run_id"]:
+            pd.testing.assert_frame_equal(store.trajectory(run_id), whole.trajectory(run_id))
+        sweeps = store.sweeps_frame()
+        assert len(sweeps) == 1 and sweeps.loc[0, "finished_at"] is not None
+        assert sweeps.loc[0, "backend"] == "dask" and sweeps.loc[0, "n_stored"] == N_RUNS
+    names = sorted(p.name for p in trajectory_dir(db).iterdir())
+    assert names == sorted(f"{r}.parquet" for r in expected["run_id"])
+
+
+@pytest.fixture(scope="module")
+def grid_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("grid") / "dask_fault.toml"
+    path.write_text(GRID_TOML)
+    return path
+
+
+@pytest.fixture(scope="module")
+def reference(grid_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The same grid on loky with 2 workers, uninterrupted."""
+    db = tmp_path_factory.mktemp("loky") / "loky.sqlite"
+    result = CliRunner().invoke(app, ["run", "--grid", str(grid_file), "--db", str(db), "-j", "2"])
+    assert result.exit_code == 0, result.output
+    with Store.open(db) as store:
+        statuses = set(store.runs_frame()["status"])
+    assert {"good", "collided", "stalled"} <= statuses  # the grid has every outcome
+    return db
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
+    """A scheduler and a worker that stays; the tests add the workers they need."""
+    the_cluster = Cluster(tmp_path_factory.mktemp("cluster"))
+    try:
+        the_cluster.start_scheduler()
+        the_cluster.start_worker("steady")
+        yield the_cluster
+    finally:
+        the_cluster.stop()
+
+
+def test_a_worker_killed_mid_sweep_loses_no_run(
+    cluster: Cluster, grid_file: Path, reference: Path, tmp_path: Path
+):
+    preload = tmp_path / "hang_preload.py"
+    preload.write_text(HANG_PRELOAD)
+    flag = tmp_path / "hanging.json"
+    hang_env = {**cluster.env, "HANG_AFTER": "2", "HANG_FLAG": str(flag)}
+    victim = cluster.start_worker("victim", "--preload", str(preload), env=hang_env)
+    cluster.wait_for_workers(2)
+    db = tmp_path / "worker_killed.sqlite"
+    out = tmp_path / "driver.json"
+    with open(out, "wb") as stdout:
+        driver = subprocess.Popen(
+            [str(BIN / "cbfsweep"), *run_args(grid_file, db, cluster.address)],
+            stdout=stdout,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
+            env=cluster.env,
+        )
+    try:
+        # the victim holds its third run (so the sweep cannot end) and runs are stored
+        wait_until(lambda: flag.exists() and stored_rows(db) >= 1, "a held run", driver)
+        at_kill = stored_rows(db)
+        kill_group(victim)
+        assert victim.returncode == -signal.SIGKILL
+        driver.wait(timeout=WAIT_S)
+    finally:
+        kill_group(driver)
+    assert driver.returncode == 0, (out.read_text(), driver.returncode)
+    assert 1 <= at_kill < N_RUNS
+    summary = json.loads(out.read_text())
+    assert summary["simulated"] == N_RUNS and summary["failed"] == 0
+    assert summary["reused"] == 0
+    assert_complete_and_equal(db, reference)
+    held = json.loads(flag.read_text())  # the run the victim died in ran again elsewhere
+    with Store.open(db) as store:
+        runs = store.runs_frame()
+    assert ((runs["r_o"] == held[0]) & (runs["k1"] == held[1]) & (runs["k2"] == held[2])).sum() == 1
+
+
+def test_the_driver_killed_mid_sweep_resumes(
+    cluster: Cluster, grid_file: Path, reference: Path, tmp_path: Path
+):
+    while cluster.workers() < 2:  # the first test killed one
+        cluster.start_worker(f"extra-{len(cluster.processes)}")
+        cluster.wait_for_workers(2)
+    db = tmp_path / "driver_killed.sqlite"
+    flag = tmp_path / "held"
+    held = 20
+    driver = subprocess.Popen(
+        [sys.executable, "-c", HOLDING_RUN, *run_args(grid_file, db, cluster.address)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,
+        env={**cluster.env, "HELD": str(held), "HELD_FLAG": str(flag)},
+    )
+    try:
+        wait_until(flag.exists, f"{held} stored runs", driver)
+    finally:
+        kill_group(driver)  # kill -9 of the driver, its workers' tasks in flight
+    assert stored_rows(db) == held
+
+    resumed = subprocess.run(
+        [str(BIN / "cbfsweep"), *run_args(grid_file, db, cluster.address)],
+        capture_output=True,
+        timeout=WAIT_S,
+        env=cluster.env,
+    )
+    assert resumed.returncode == 0, resumed.stderr.decode()[-2000:]
+    summary = json.loads(resumed.stdout)
+    assert (summary["reused"], summary["simulated"]) == (held, N_RUNS - held)
+    assert summary["failed"] == 0 and summary["total"] == N_RUNS
+    assert_complete_and_equal(db, reference)
