@@ -239,50 +239,6 @@ def simulate_one(
     return RunRecord.from_result(result, key)
 
 
-#: Most runs of one lockstep batch task (core/lockstep.py shares the Python cost of a step among
-#: them; the simulator splits a batch further when its arrays would pass lockstep.BATCH_BYTES).
-LOCKSTEP_RUNS = 32
-
-
-def lockstep_chunks(
-    todo: Sequence[tuple[str, RunSpec]], jobs: int | None
-) -> list[list[tuple[str, RunSpec]]]:
-    """``todo`` cut into lockstep batches: at most :data:`LOCKSTEP_RUNS` runs, and at least
-    four batches per worker when there are enough runs (so that workers finish together)."""
-    workers = max(1, jobs or 1)
-    size = max(1, min(LOCKSTEP_RUNS, -(-len(todo) // (4 * workers))))
-    return [list(todo[i : i + size]) for i in range(0, len(todo), size)]
-
-
-def simulate_batch(
-    scenario: Scenario,
-    solver: str,
-    items: Sequence[tuple[str, RunSpec]],
-    key: str,
-    parent_pid: int | None = None,
-) -> list[RunRecord]:
-    """One task: simulate runs of one scenario in lockstep (``Simulator.run_batch``, the same
-    bits as one by one). If the batch raises, each run is simulated alone, so that only the
-    runs that raise become ``failed`` records."""
-    if parent_pid is not None:
-        watch_parent(parent_pid)
-    try:
-        results = worker_simulator(scenario, solver).run_batch([spec for _, spec in items])
-    except Exception:
-        return [simulate_one(scenario, solver, spec, rid, key) for rid, spec in items]
-    records = []
-    for (rid, spec), result in zip(items, results, strict=True):
-        if result.run_id != rid:
-            records.append(
-                RunRecord.failed(
-                    rid, key, solver, spec, f"run id mismatch: simulated {result.run_id}"
-                )
-            )
-        else:
-            records.append(RunRecord.from_result(result, key))
-    return records
-
-
 # -- in the parent -----------------------------------------------------------------------
 
 
@@ -416,18 +372,18 @@ def _execute(todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str) -> It
         return
     scenario, solver = plan.scenario, plan.solver
     jobs, backend = plan.execution.jobs, plan.execution.backend
+    if backend == "loky" and (jobs == 1 or len(todo) == 1):
+        for rid, spec in todo:
+            yield simulate_one(scenario, solver, spec, rid, key)
+        return
     if backend == "loky":
-        chunks = lockstep_chunks(todo, jobs)
-        if jobs == 1 or len(chunks) == 1:
-            for chunk in chunks:
-                yield from simulate_batch(scenario, solver, chunk, key)
-            return
         parent = os.getpid()
-        tasks = (delayed(simulate_batch)(scenario, solver, chunk, key, parent) for chunk in chunks)
+        tasks = (
+            delayed(simulate_one)(scenario, solver, spec, rid, key, parent) for rid, spec in todo
+        )
         with parallel_config(backend="loky", inner_max_num_threads=1):
             parallel = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
-            for records in parallel(tasks):
-                yield from records
+            yield from parallel(tasks)
         return
     yield from _execute_dask(todo, plan, key)
 
@@ -870,7 +826,6 @@ def run_sweep(
 
 __all__ = [
     "BACKENDS",
-    "LOCKSTEP_RUNS",
     "ClusterError",
     "Evaluation",
     "Execution",
@@ -885,7 +840,6 @@ __all__ = [
     "plan_runs",
     "provenance",
     "run_sweep",
-    "simulate_batch",
     "simulate_one",
     "start_sweep",
     "sweep_grid",
