@@ -283,3 +283,19 @@ def test_a_version_2_database_is_read_as_it_is_and_upgraded_for_writing(
         tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master")}
     connection.close()
     assert version == expected_schema_version() == "3" and "scenario_features" in tables
+
+
+def test_an_impossible_point_is_named_and_refused_before_the_database_exists(tmp_path: Path):
+    grid = tmp_path / "big.toml"
+    grid.write_text(
+        "[grid]\nr_o = [0.05, 0.6]\nk1 = [10]\nk2 = [10]\n"
+        "[grid.scenario]\nobstacle_phase = [0.5, 0.3]\n",
+        encoding="utf-8",
+    )
+    db = tmp_path / "never.sqlite"
+    result = runner.invoke(app, ["run", "--grid", str(grid), "--db", str(db)])
+    assert result.exit_code == 2
+    # at phase 0.3 the obstacle of r_o = 0.6 m contains the start pose (0.638 m from tool0)
+    assert "scenario point (obstacle_phase = 0.3)" in result.output
+    assert "already contains the start pose" in result.output
+    assert not db.exists()

@@ -18,6 +18,7 @@ from typing import Any
 
 from ..core.cbf import AUTO
 from ..core.config import Scenario, scenario_hash
+from ..exceptions import ConfigError
 from ..results.store import Store
 from .grids import Grid, ScenarioPoint, scenario_points
 from .sweep import (
@@ -79,7 +80,11 @@ def plan_family(
     specs = grid.specs()
     plans = []
     for point in points:
-        plans.append(plan_runs(point.scenario, specs, solver, execution=execution))
+        try:
+            plans.append(plan_runs(point.scenario, specs, solver, execution=execution))
+        except ConfigError as exc:  # ScenarioError too: say which point
+            where = ", ".join(f"{name} = {value:g}" for name, value in point.features.items())
+            raise type(exc)(f"grid {grid.name}: scenario point ({where}): {exc}") from None
         solver = plans[0].solver  # resolved once: every point runs on the same QP path
     return FamilyPlan(grid, points, tuple(plans))
 

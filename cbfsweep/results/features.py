@@ -15,6 +15,8 @@ from typing import Any, Protocol
 
 import pandas as pd
 
+from ..exceptions import StoreError
+
 FEATURE_TABLE = "scenario_features"
 
 
@@ -71,7 +73,10 @@ def with_features(
         return runs
     clash = [c for c in features.columns if c in runs.columns]
     if clash:  # a scenario field never has a runs column's name; refuse rather than shadow
-        raise ValueError(f"feature column(s) {', '.join(clash)} clash with columns of the runs")
+        raise StoreError(
+            f"feature column(s) {', '.join(clash)} of scenario_features clash with columns of "
+            "the runs; the database was not written by cbfsweep"
+        )
     joined = features.reindex(runs["scenario_hash"].astype(str).to_numpy())
     joined.index = runs.index
     if after is None:
