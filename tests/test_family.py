@@ -136,10 +136,17 @@ def test_rerun_of_a_finished_family_does_nothing(family_db: Path, tmp_path: Path
     shutil.copy(family_db, db)
     shutil.copytree(f"{family_db}-trajectories", f"{db}-trajectories")
     family_file = family_db.with_name("tiny.toml")
+    before = db.read_bytes(), sorted(p.name for p in Path(f"{db}-trajectories").iterdir())
     result = runner.invoke(app, ["run", "--grid", str(family_file), "--db", str(db), "--json"])
     assert result.exit_code == 0, result.output
     payload = json.loads(result.stdout.strip().splitlines()[-1])
     assert payload["nothing_to_do"] and payload["simulated"] == 0 and payload["reused"] == 18
+    text = runner.invoke(app, ["run", "--grid", str(family_file), "--db", str(db)])
+    assert "nothing to do: all 18 runs of grid tiny-family (2 scenario points)" in " ".join(
+        text.stdout.split()
+    )
+    after = db.read_bytes(), sorted(p.name for p in Path(f"{db}-trajectories").iterdir())
+    assert after == before  # not written
     assert len(_runs(db)) == 18
 
 

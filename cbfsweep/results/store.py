@@ -458,14 +458,15 @@ class Store:
 
         ``features`` maps a column name to its value, in column order (their positions).
         A value stored before for the same scenario and name is replaced (it is a field of the
-        scenario, so it is the same value).
+        scenario, so it is the same value); storing the same values again changes nothing.
         """
         key = self.add_scenario(scenario)
         if features:
             self._write(
                 "INSERT INTO scenario_features (scenario_hash, name, value, position) "
                 "VALUES (?, ?, ?, ?) ON CONFLICT (scenario_hash, name) DO UPDATE SET "
-                "value = excluded.value, position = excluded.position",
+                "value = excluded.value, position = excluded.position "
+                "WHERE value IS NOT excluded.value OR position IS NOT excluded.position",
                 [(key, name, float(v), i) for i, (name, v) in enumerate(features.items())],
             )
         return key
