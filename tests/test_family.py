@@ -20,12 +20,15 @@ from typer.testing import CliRunner
 
 from cbfsweep.cli import app
 from cbfsweep.core.config import load_scenario
+from cbfsweep.exceptions import ConfigError, StoreError
 from cbfsweep.pipeline.dataset import (
     DATASET_COLUMNS,
     FAMILY_FIXED_COLUMNS,
+    family_table,
     feature_columns,
     read_dataset,
     top_k,
+    validate_dataset,
     write_dataset,
 )
 from cbfsweep.pipeline.family import plan_family, sweep_family
@@ -306,3 +309,71 @@ def test_an_impossible_point_is_named_and_refused_before_the_database_exists(tmp
     assert "scenario point (obstacle_phase = 0.3)" in result.output
     assert "already contains the start pose" in result.output
     assert not db.exists()
+
+
+def _ranked(*hashes: str) -> pd.DataFrame:
+    rows = [
+        {
+            "r_o": 0.2,
+            "k1": 10.0 + i,
+            "k2": 10.0,
+            "score": 1.0 - 0.1 * i,
+            "rank": i + 1,
+            "scenario_hash": h,
+        }
+        for h in hashes
+        for i in range(2)
+    ]
+    return pd.DataFrame(rows)
+
+
+def test_scenarios_without_every_feature_are_left_out_with_a_warning(
+    caplog: pytest.LogCaptureFixture,
+):
+    features = pd.DataFrame(
+        {"obstacle_phase": [0.4, 0.6, np.nan], "t_move": [7.0, 7.0, 10.0]},
+        index=pd.Index(["a", "b", "c"], name="scenario_hash"),
+    )
+    with caplog.at_level("WARNING"):
+        table = family_table(_ranked("paper", "b", "a", "c"), features)
+    assert list(table["scenario_hash"]) == ["a", "a", "b", "b"]  # by features, then hash
+    assert list(table.columns) == [
+        "r_o",
+        "obstacle_phase",
+        "t_move",
+        "scenario_hash",
+        "k1",
+        "k2",
+        "score",
+        "rank",
+    ]
+    assert "2 scenario(s) without every feature column" in caplog.text
+    assert "c, paper" in caplog.text
+    with pytest.raises(StoreError, match="no scenario point"):
+        family_table(_ranked("paper"), features)
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        ({"scenario_hash": ["", "a"]}, "non-empty strings"),
+        ({"obstacle_phase": [np.nan, 0.4]}, "obstacle_phase has 1 missing"),
+        ({"obstacle_phase": ["x", 0.4]}, "obstacle_phase has 1 missing"),
+    ],
+)
+def test_a_bad_family_table_is_refused(change: dict[str, list[Any]], match: str):
+    table = pd.DataFrame(
+        {
+            "r_o": [0.2, 0.2],
+            "obstacle_phase": [0.6, 0.4],
+            "scenario_hash": ["b", "a"],
+            "k1": [1.0, 2.0],
+            "k2": [3.0, 4.0],
+            "score": [0.9, 0.8],
+            "rank": [1, 1],
+        }
+    )
+    for column, values in change.items():
+        table[column] = values
+    with pytest.raises(ConfigError, match=match):
+        validate_dataset(table)
