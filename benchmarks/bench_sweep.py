@@ -6,6 +6,14 @@ speed-up, database and Parquet size per run, and peak memory (VmHWM) of the pare
 worker process, sampled from /proc while it runs.
 
 ``--full DB``: the whole paper sweep (1764 runs) with --jobs 2 into DB, the same figures.
+
+``--against WORKTREE``: the wall time of this version against another checkout (for example
+``git worktree add /tmp/base <commit>``), run through its own ``cbfsweep run`` (PYTHONPATH set
+to the worktree), in ABBA order on ``--grid`` (default: the paper grid, --jobs 2), each into a
+fresh database; then ``compare_sweeps.py`` on the two databases of the last pair (every metric
+to 1e-9 relative, every outcome identical). ``--per-step``: the effective cost per simulated
+step, wall × jobs / (runs × steps), of a one-radius 49-run grid with --jobs 1 (both versions
+with ``--against``).
 """
 
 from __future__ import annotations
@@ -119,9 +127,11 @@ def _size(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
-def sweep(grid: str, db: Path, jobs: int) -> dict[str, Any]:
-    """Run ``cbfsweep run`` once and measure it."""
+def sweep(grid: str, db: Path, jobs: int, worktree: Path | None = None) -> dict[str, Any]:
+    """Run ``cbfsweep run`` once and measure it (of ``worktree``'s version when given)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    if worktree is not None:
+        env["PYTHONPATH"] = str(worktree)
     command = [str(CBFSWEEP), "run", "--grid", grid, "--db", str(db), "--jobs", str(jobs), "--json"]
     started = time.perf_counter()
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
@@ -165,11 +175,66 @@ def one_radius_grid(folder: Path, r_o: float, half: int) -> str:
     return str(path)
 
 
+def grid_49(folder: Path, r_o: float) -> str:
+    """Every other paper gain on both axes at one radius: 7 × 7 = 49 runs."""
+    sys.path.insert(0, str(ROOT))
+    from cbfsweep.pipeline.grids import PAPER_GAINS
+
+    gains = ", ".join(f"{g:g}" for g in PAPER_GAINS[::2])
+    path = folder / f"paper49_r{r_o:g}.toml"
+    path.write_text(
+        f'[grid]\nname = "paper49-r{r_o:g}"\nr_o = [{r_o}]\nk1 = [{gains}]\nk2 = [{gains}]\n'
+    )
+    return str(path)
+
+
+def against(worktree: Path, grid: str, jobs: int, per_step: bool, r_o: float) -> None:
+    """ABBA: A = ``worktree``'s version, B = this one."""
+    from cbfsweep.core.config import Scenario
+
+    steps = Scenario().steps
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        if per_step:
+            grid, jobs = grid_49(folder, r_o), 1
+        wall: dict[str, list[float]] = {"A": [], "B": []}
+        dbs: dict[str, Path] = {}
+        for step, side in enumerate("ABBA"):
+            db = folder / f"{step}{side}.sqlite"
+            result = sweep(grid, db, jobs, worktree if side == "A" else None)
+            wall[side].append(result["wall_s"])
+            dbs[side] = db
+            us = result["wall_s"] * jobs / (result["runs"] * steps) * 1e6
+            print(
+                f"{step} {side}: {result['runs']} runs in {result['wall_s']:.1f} s "
+                f"({us:.2f} µs per simulated step), load {os.getloadavg()[0]:.2f}",
+                flush=True,
+            )
+        a, b = sum(wall["A"]) / 2, sum(wall["B"]) / 2
+        print(f"A = {worktree}: {a:.1f} s, B = this version: {b:.1f} s; B/A = {b / a:.3f}")
+        subprocess.run(
+            [
+                sys.executable,
+                str(ROOT / "benchmarks" / "compare_sweeps.py"),
+                str(dbs["A"]),
+                str(dbs["B"]),
+            ],
+            check=False,
+        )
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--full", type=Path, help="run the whole paper grid into this database")
     parser.add_argument("--r-o", type=float, default=0.2, help="radius of the subset [m]")
+    parser.add_argument("--against", type=Path, help="another checkout to time against (ABBA)")
+    parser.add_argument("--grid", default="paper", help="grid of --against")
+    parser.add_argument("--jobs", type=int, default=2, help="jobs of --against")
+    parser.add_argument("--per-step", action="store_true", help="µs per step, 49 runs, jobs 1")
     args = parser.parse_args()
+    if args.against is not None:
+        against(args.against, args.grid, args.jobs, args.per_step, args.r_o)
+        return
     if args.full is not None:
         if args.full.exists():
             raise SystemExit(f"{args.full} exists; the benchmark needs a fresh database")

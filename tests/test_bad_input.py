@@ -266,6 +266,7 @@ def _no_simulation(monkeypatch: pytest.MonkeyPatch) -> None:
         raise AssertionError("simulated before the output path was checked")
 
     monkeypatch.setattr(Simulator, "run", refuse)
+    monkeypatch.setattr(Simulator, "run_batch", refuse)
 
 
 @pytest.mark.usefixtures("_no_simulation")

@@ -119,10 +119,11 @@ def test_validate_stores_its_runs_as_held_out_and_reuses_them(swept_db: Path, mo
     assert sweep.grid_name == f"{HELD_OUT_SWEEP_PREFIX}interp" and sweep.n_runs == 9
     assert sweep.finished_at is not None
 
-    def refuse(self, spec):
+    def refuse(self, spec, **kwargs):
         raise AssertionError("a stored run was simulated again")
 
     monkeypatch.setattr(Simulator, "run", refuse)
+    monkeypatch.setattr(Simulator, "run_batch", refuse)
     again = validate_in_database(swept_db, model, [0.25], jobs=1)
     assert again.as_dict() == first.as_dict()
     assert len(_held_out_sweeps(swept_db)) == 1  # nothing to do: no second sweep row
@@ -238,10 +239,11 @@ def test_leave_one_scenario_out_simulates_each_held_out_point(family, monkeypatc
     loso_sweeps = sweeps[sweeps["grid_name"] == f"{HELD_OUT_SWEEP_PREFIX}mlp:loso"]
     assert len(loso_sweeps) == 2  # one per held-out point (one scenario per sweep)
 
-    def refuse(self, spec):
+    def refuse(self, spec, **kwargs):
         raise AssertionError("a stored run was simulated again")
 
     monkeypatch.setattr(Simulator, "run", refuse)
+    monkeypatch.setattr(Simulator, "run_batch", refuse)
     with Store.open(path) as store:
         again = leave_one_scenario_out(table, store, "mlp", gain_range=(10.0, 100.0), jobs=1)
     pd.testing.assert_frame_equal(again, folds)

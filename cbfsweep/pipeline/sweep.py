@@ -26,6 +26,7 @@ import traceback
 import uuid
 from collections import Counter
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import CancelledError
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -239,6 +240,50 @@ def simulate_one(
     return RunRecord.from_result(result, key)
 
 
+#: Most runs of one lockstep batch task (core/lockstep.py shares the Python cost of a step among
+#: them; the simulator splits a batch further when its arrays would pass lockstep.BATCH_BYTES).
+LOCKSTEP_RUNS = 32
+
+
+def lockstep_chunks(
+    todo: Sequence[tuple[str, RunSpec]], jobs: int | None
+) -> list[list[tuple[str, RunSpec]]]:
+    """``todo`` cut into lockstep batches: at most :data:`LOCKSTEP_RUNS` runs, and at least
+    four batches per worker when there are enough runs (so that workers finish together)."""
+    workers = max(1, jobs or 1)
+    size = max(1, min(LOCKSTEP_RUNS, -(-len(todo) // (4 * workers))))
+    return [list(todo[i : i + size]) for i in range(0, len(todo), size)]
+
+
+def simulate_batch(
+    scenario: Scenario,
+    solver: str,
+    items: Sequence[tuple[str, RunSpec]],
+    key: str,
+    parent_pid: int | None = None,
+) -> list[RunRecord]:
+    """One task: simulate runs of one scenario in lockstep (``Simulator.run_batch``, the same
+    bits as one by one). If the batch raises, each run is simulated alone, so that only the
+    runs that raise become ``failed`` records."""
+    if parent_pid is not None:
+        watch_parent(parent_pid)
+    try:
+        results = worker_simulator(scenario, solver).run_batch([spec for _, spec in items])
+    except Exception:
+        return [simulate_one(scenario, solver, spec, rid, key) for rid, spec in items]
+    records = []
+    for (rid, spec), result in zip(items, results, strict=True):
+        if result.run_id != rid:
+            records.append(
+                RunRecord.failed(
+                    rid, key, solver, spec, f"run id mismatch: simulated {result.run_id}"
+                )
+            )
+        else:
+            records.append(RunRecord.from_result(result, key))
+    return records
+
+
 # -- in the parent -----------------------------------------------------------------------
 
 
@@ -372,18 +417,18 @@ def _execute(todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str) -> It
         return
     scenario, solver = plan.scenario, plan.solver
     jobs, backend = plan.execution.jobs, plan.execution.backend
-    if backend == "loky" and (jobs == 1 or len(todo) == 1):
-        for rid, spec in todo:
-            yield simulate_one(scenario, solver, spec, rid, key)
-        return
     if backend == "loky":
+        chunks = lockstep_chunks(todo, jobs)
+        if jobs == 1 or len(chunks) == 1:
+            for chunk in chunks:
+                yield from simulate_batch(scenario, solver, chunk, key)
+            return
         parent = os.getpid()
-        tasks = (
-            delayed(simulate_one)(scenario, solver, spec, rid, key, parent) for rid, spec in todo
-        )
+        tasks = (delayed(simulate_batch)(scenario, solver, chunk, key, parent) for chunk in chunks)
         with parallel_config(backend="loky", inner_max_num_threads=1):
             parallel = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
-            yield from parallel(tasks)
+            for records in parallel(tasks):
+                yield from records
         return
     yield from _execute_dask(todo, plan, key)
 
@@ -440,6 +485,9 @@ def _dask_record(
 ) -> RunRecord:
     """The record of one finished future; a run that killed its workers becomes ``failed``.
 
+    ``future.result()`` waits when the result was lost with its worker after the future
+    finished (Dask computes it again).
+
     Raises:
         ClusterError: The future was cancelled (the scheduler was lost) or the task raised
             (simulate_one catches the simulation's errors, so this is the worker's setup:
@@ -447,26 +495,27 @@ def _dask_record(
     """
     import distributed
 
-    where = f"r_o={spec.r_o:g} k1={spec.k1:g} k2={spec.k2:g}"
-    if future.status == "finished":
-        return future.result()
-    if future.status == "cancelled":
+    try:
+        record: RunRecord = future.result()
+    except distributed.KilledWorker as exc:
+        # "Attempted to run task ... on N different workers, but all those workers died
+        # while running it. The last worker ..."; N = allowed-failures + 1
+        first = str(exc).split(". ")[0]
+        return RunRecord.failed(rid, key, solver, spec, f"KilledWorker: {first}")
+    except CancelledError:
         address = getattr(client.scheduler, "address", "")
         raise ClusterError(
             f"lost the Dask scheduler {address} (the client cancelled every run in flight); "
             "the runs that arrived are stored: restart the scheduler and workers, then rerun "
             "the same command to resume"
-        )
-    exc = future.exception()
-    if isinstance(exc, distributed.KilledWorker):
-        # its message: "Attempted to run task ... on N different workers, but all those
-        # workers died while running it. The last worker ..."; N = allowed-failures + 1
-        first = str(exc).split(". ")[0]
-        return RunRecord.failed(rid, key, solver, spec, f"KilledWorker: {first}")
-    raise ClusterError(
-        f"a Dask worker could not run the task of run {where}: {type(exc).__name__}: {exc} "
-        "(is the same cbfsweep installed on every worker?)"
-    )
+        ) from None
+    except Exception as exc:
+        raise ClusterError(
+            f"a Dask worker could not run the task of run r_o={spec.r_o:g} k1={spec.k1:g} "
+            f"k2={spec.k2:g}: {type(exc).__name__}: {exc} (is the same cbfsweep installed on "
+            "every worker?)"
+        ) from None
+    return record
 
 
 def dask_client(scheduler: Any) -> tuple[Any, bool]:
@@ -826,6 +875,7 @@ def run_sweep(
 
 __all__ = [
     "BACKENDS",
+    "LOCKSTEP_RUNS",
     "ClusterError",
     "Evaluation",
     "Execution",
@@ -840,6 +890,7 @@ __all__ = [
     "plan_runs",
     "provenance",
     "run_sweep",
+    "simulate_batch",
     "simulate_one",
     "start_sweep",
     "sweep_grid",
