@@ -167,4 +167,9 @@ def test_bad_files_are_one_line_and_write_nothing(family: Path, tmp_path: Path) 
         ["build-dataset", "--family", str(family), "--db", str(db), "--out", str(tmp_path / "t.x")]
     )
     assert_one_error_line(code, err, "--out")
+    inside = tmp_path / "inside.toml"  # at phase 0.3 a 0.6 m obstacle contains the start pose
+    inside.write_text(TINY.replace("r_o = [0.2]", "r_o = [0.6]").replace("0.4, 0.6", "0.3, 0.6"))
+    args = ["build-dataset", "--family", str(inside), "--db", str(db), "--out", str(out)]
+    code, _, err = run_main(args)
+    assert_one_error_line(code, err, "obstacle_phase = 0.3")
     assert not db.exists() and not out.exists()

@@ -679,9 +679,13 @@ def build_dataset(
         searches = family_searches(grid, base)
         resolved = solver
         for point in {s.scenario_hash: s.point for s in searches}.values():
-            resolved = check_specs(
-                point.scenario, solver, [RunSpec(r, 1.0, 1.0) for r in grid.radii]
-            )
+            try:
+                resolved = check_specs(
+                    point.scenario, solver, [RunSpec(r, 1.0, 1.0) for r in grid.radii]
+                )
+            except ConfigError as exc:  # ScenarioError too: say which point
+                where = ", ".join(f"{name} = {value:g}" for name, value in point.features.items())
+                raise type(exc)(f"grid {grid.name}: scenario point ({where}): {exc}") from None
         with Store.create_or_open(db) as store:
             if json_out:
                 built = build_family_dataset(
