@@ -173,3 +173,32 @@ def test_bad_files_are_one_line_and_write_nothing(family: Path, tmp_path: Path) 
     code, _, err = run_main(args)
     assert_one_error_line(code, err, "obstacle_phase = 0.3")
     assert not db.exists() and not out.exists()
+
+
+def test_an_interrupted_build_resumes_without_losing_or_repeating_a_run(
+    family: Path, tmp_path: Path, built
+) -> None:
+    from cbfsweep.search.build_dataset import BuildProgress, build_family_dataset
+
+    grid = grid_from_file(family)
+    searches = family_searches(grid, Scenario(t_move=4.0, t_end=5.0))
+    settings = SearchSettings("greedy", budget=BUDGET)
+
+    def stop_after_three(state: BuildProgress) -> None:
+        if state.step is not None and state.simulations == 3:
+            raise KeyboardInterrupt
+
+    db = tmp_path / "resume.sqlite"
+    with Store.create_or_open(db) as store, pytest.raises(KeyboardInterrupt):
+        build_family_dataset(
+            store, grid, searches, settings, "closed-form", progress=stop_after_three
+        )
+    with Store.create_or_open(db) as store:
+        assert len(store.runs_frame()) == 3  # every finished run was stored
+        done = build_family_dataset(store, grid, searches, settings, "closed-form")
+        assert len(store.runs_frame()) == done.simulations  # none lost, none twice
+    assert done.new_runs == done.simulations - 3
+    first, *_ = built
+    assert [(a.result.best.k1, a.result.best.k2) for a in done.answers] == [
+        (s["k1"], s["k2"]) for s in first["per_search"]
+    ]
