@@ -121,6 +121,8 @@ class Cluster:
         self.processes: list[subprocess.Popen[bytes]] = []
         self.env = {**os.environ, "OMP_NUM_THREADS": "1"}
         self.address = ""
+        self.victim: Any = None  # the worker to be killed
+        self.flag = folder / "hanging.json"  # written by the victim when it holds a run
 
     def spawn(self, args: list[str], log: str, env: dict[str, str] | None = None) -> Any:
         with open(self.folder / log, "wb") as out:
@@ -157,10 +159,6 @@ class Cluster:
             f"worker-{name}.log",
             env=env,
         )
-
-    def workers(self) -> int:
-        with distributed.Client(self.address, timeout=30) as client:
-            return len(client.scheduler_info()["workers"])
 
     def wait_for_workers(self, n: int) -> None:
         with distributed.Client(self.address, timeout=30) as client:
@@ -245,9 +243,10 @@ def grid_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def reference(grid_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The same grid on loky with 2 workers, uninterrupted."""
+    """The same grid on the default backend (loky, ``--jobs 1``: in this process, while the
+    cluster's workers start on the other core), uninterrupted."""
     db = tmp_path_factory.mktemp("loky") / "loky.sqlite"
-    result = CliRunner().invoke(app, ["run", "--grid", str(grid_file), "--db", str(db), "-j", "2"])
+    result = CliRunner().invoke(app, ["run", "--grid", str(grid_file), "--db", str(db)])
     assert result.exit_code == 0, result.output
     with Store.open(db) as store:
         statuses = set(store.runs_frame()["status"])
@@ -257,11 +256,21 @@ def reference(grid_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
 
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
-    """A scheduler and a worker that stays; the tests add the workers they need."""
+    """A scheduler, a worker that stays and the worker to be killed (it holds its third run).
+
+    Both workers import cbfsweep as they start (``--preload``), so that this overlaps the
+    reference sweep; the tests wait for them.
+    """
     the_cluster = Cluster(tmp_path_factory.mktemp("cluster"))
     try:
         the_cluster.start_scheduler()
-        the_cluster.start_worker("steady")
+        the_cluster.start_worker("steady", "--preload", "cbfsweep.pipeline.sweep")
+        preload = the_cluster.folder / "hang_preload.py"
+        preload.write_text(HANG_PRELOAD)
+        hang_env = {**the_cluster.env, "HANG_AFTER": "2", "HANG_FLAG": str(the_cluster.flag)}
+        the_cluster.victim = the_cluster.start_worker(
+            "victim", "--preload", str(preload), env=hang_env
+        )
         yield the_cluster
     finally:
         the_cluster.stop()
@@ -270,11 +279,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
 def test_a_worker_killed_mid_sweep_loses_no_run(
     cluster: Cluster, grid_file: Path, reference: Path, tmp_path: Path
 ):
-    preload = tmp_path / "hang_preload.py"
-    preload.write_text(HANG_PRELOAD)
-    flag = tmp_path / "hanging.json"
-    hang_env = {**cluster.env, "HANG_AFTER": "2", "HANG_FLAG": str(flag)}
-    victim = cluster.start_worker("victim", "--preload", str(preload), env=hang_env)
+    victim, flag = cluster.victim, cluster.flag
     cluster.wait_for_workers(2)
     db = tmp_path / "worker_killed.sqlite"
     out = tmp_path / "driver.json"
@@ -310,9 +315,8 @@ def test_a_worker_killed_mid_sweep_loses_no_run(
 def test_the_driver_killed_mid_sweep_resumes(
     cluster: Cluster, grid_file: Path, reference: Path, tmp_path: Path
 ):
-    while cluster.workers() < 2:  # the first test killed one
-        cluster.start_worker(f"extra-{len(cluster.processes)}")
-        cluster.wait_for_workers(2)
+    kill_group(cluster.victim)  # killed by the first test already, unless it ran alone
+    cluster.start_worker("second", "--preload", "cbfsweep.pipeline.sweep")
     db = tmp_path / "driver_killed.sqlite"
     flag = tmp_path / "held"
     held = 20
