@@ -6,9 +6,13 @@ Run with ``make bench`` (or ``.venv/bin/python benchmarks/bench_step.py``). It m
     ``Simulator(Scenario()).run(RunSpec(0.2, 10, 10))`` divided by its 12 000 steps;
 (b) the same run with the QP solved by Clarabel through qpsolvers (``--solver clarabel``),
     and for reference by the other installed qpsolvers backends (daqp, quadprog);
-(c) the floor: only the Pinocchio calls that one step of the loop makes (computeAllTerms,
-    updateFramePlacement, getFrameJacobian, getFrameClassicalAcceleration, computeMinverse),
-    in a tight loop over the 12 000 states of a real run of (a).
+(c) the floor: only the Pinocchio calls that one inactive step of the loop makes
+    (forwardKinematics, updateFramePlacement, getFrameVelocity, getFrameClassicalAcceleration)
+    in a tight loop over the 12 000 states of a real run of (a), plus the two batched RNEAs
+    after the loop (τ and G: ``rneaInParallel``) per step;
+(d) the sweep's cost: a lockstep batch of the 49 runs of the bench grid (r_o = 0.2 m, every
+    other paper gain on both axes) from the nominal run, CPU µs per run-step, including the
+    nominal run and the mesh clearance (what a sweep pays per simulated step).
 
 The machine is shared by several users and noisy, so
 
@@ -69,26 +73,52 @@ def pinocchio_floor(robot: Robot, states: list[tuple[Array, Array]]) -> tuple[fl
     model, frame_id = robot.model, robot.frame_id
     data = model.createData()
     world = pin.LOCAL_WORLD_ALIGNED
-    all_terms = pin.computeAllTerms
+    kinematics = pin.forwardKinematics
     frame_placement = pin.updateFramePlacement
-    frame_jacobian = pin.getFrameJacobian
-    frame_drift = pin.getFrameClassicalAcceleration
-    inverse_inertia = pin.computeMinverse
+    frame_velocity = pin.getFrameVelocity
+    frame_acceleration = pin.getFrameClassicalAcceleration
+    Q = np.array([q for q, _ in states]).T
+    V = np.array([v for _, v in states]).T
+    zeros = np.zeros_like(Q)
+    out = np.empty_like(Q, order="F")
+    pool = pin.ModelPool(model, 1)
     wall, cpu = time.perf_counter(), time.thread_time()
     for q, v in states:
-        all_terms(model, data, q, v)
-        frame_placement(model, data, frame_id)
-        _J3 = frame_jacobian(model, data, frame_id, world)[:3]
-        _drift = frame_drift(model, data, frame_id, world).linear
-        inverse_inertia(model, data, q)
+        kinematics(model, data, q, v, v)
+        _p = frame_placement(model, data, frame_id).translation
+        _v = frame_velocity(model, data, frame_id, world).linear
+        _a = frame_acceleration(model, data, frame_id, world).linear
+    pin.rneaInParallel(1, pool, Q, V, V, out)
+    pin.rneaInParallel(1, pool, Q, zeros, zeros, out)
     n = len(states)
     return (time.thread_time() - cpu) / n, (time.perf_counter() - wall) / n
 
 
+def bench_specs() -> list[RunSpec]:
+    """The 49 runs of the bench grid: r_o = 0.2 m, every other paper gain on both axes."""
+    from cbfsweep.pipeline.grids import PAPER_GAINS
+
+    gains = PAPER_GAINS[::2]
+    return [RunSpec(0.2, k1, k2) for k1 in gains for k2 in gains]
+
+
+def batch_time(scenario: Scenario, robot: Robot) -> float:
+    """CPU seconds per run-step of (d): a fresh simulator (so the nominal run is paid)."""
+    simulator = Simulator(scenario, robot=robot)
+    specs = bench_specs()
+    cpu = time.thread_time()
+    simulator.run_batch(specs)
+    return (time.thread_time() - cpu) / (len(specs) * scenario.steps)
+
+
 def run_time(simulator: Simulator) -> tuple[float, float]:
-    """(CPU, wall) seconds of one run of :data:`SPEC`."""
+    """(CPU, wall) seconds of one run of :data:`SPEC` (alone: no nominal run)."""
     wall, cpu = time.perf_counter(), time.thread_time()
-    simulator.run(SPEC)
+    run_batch = getattr(simulator, "run_batch", None)
+    if run_batch is not None:
+        run_batch([SPEC], share_nominal=False)
+    else:  # a baseline from before the lockstep loop
+        simulator.run(SPEC)
     return time.thread_time() - cpu, time.perf_counter() - wall
 
 
@@ -150,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=9, help="repetitions of (a) and (c)")
     parser.add_argument("--solver-reps", type=int, default=3, help="repetitions of (b)")
+    parser.add_argument("--batch-reps", type=int, default=3, help="repetitions of (d)")
     parser.add_argument("--baseline", type=Path, help="another simulate.py to time against")
     args = parser.parse_args(argv)
 
@@ -171,7 +202,7 @@ def main(argv: list[str] | None = None) -> int:
     for simulator in [*backends.values(), *([baseline] if baseline else [])]:
         simulator.run(SPEC)
 
-    floor, step, wall_run, old_step = [], [], [], []
+    floor, step, wall_run, old_step, batch = [], [], [], [], []
     solver_step: dict[str, list[float]] = {name: [] for name in solvers}
     solver_ratio: dict[str, list[float]] = {name: [] for name in solvers}
     for rep in range(args.reps):
@@ -181,6 +212,8 @@ def main(argv: list[str] | None = None) -> int:
         wall_run.append(wall)
         if baseline is not None:
             old_step.append(run_time(baseline)[0] / steps)
+        if rep < args.batch_reps:
+            batch.append(batch_time(scenario, robot))
         if rep < args.solver_reps:
             for name, simulator in backends.items():
                 s = run_time(simulator)[0] / steps
@@ -190,7 +223,8 @@ def main(argv: list[str] | None = None) -> int:
     overhead = [a - c for a, c in zip(step, floor, strict=True)]
 
     print(f"\nCPU µs per control step, median (min) of {args.reps} interleaved repetitions")
-    print(f"  (a) default run, closed-form QP      {median_us(step)}")
+    print(f"  (a) default run alone, closed form   {median_us(step)}")
+    print(f"  (d) 49-run lockstep batch, per run   {median_us(batch)}")
     print(f"  (c) Pinocchio calls alone (floor)    {median_us(floor)}")
     print(f"      the rest of the loop, (a) - (c)  {median_us(overhead)}")
     for name in solvers:
@@ -206,9 +240,13 @@ def main(argv: list[str] | None = None) -> int:
     for name in solvers:
         label = "(b)/(a)" if name == "clarabel" else f"{name}/(a)"
         print(f"  {label:<14s} {statistics.median(solver_ratio[name]):6.2f}")
+    print(f"  (d)/(c)        {statistics.median(batch) / statistics.median(floor):6.2f}")
     if baseline is not None:
         speed_up = statistics.median(o / a for o, a in zip(old_step, step, strict=True))
         print(f"  baseline/(a)   {speed_up:6.2f}")
+        n = len(batch)
+        gain = statistics.median(o / d for o, d in zip(old_step[:n], batch, strict=True))
+        print(f"  baseline/(d)   {gain:6.2f}")
 
     run_cpu = [a * steps for a in step]
     verdict = "meets" if statistics.median(wall_run) < TARGET_RUN_S else "misses"

@@ -100,3 +100,33 @@ def test_a_diverging_run_does_not_disturb_the_others_of_its_batch(simulator: Sim
     diverged = batch[1].metrics
     assert not diverged.finite and diverged.steps < SHORT.steps
     _same(simulator.run_batch([wild], share_nominal=False)[0], batch[1])
+
+
+def test_whole_arm_spheres_from_their_joints_match_pinocchio_frames():
+    """p, ṗ, p̈ and the Jacobian of each of the 26 arm spheres, computed in numpy from the
+    carrying joints (the batch path for many bodies), equal Pinocchio's frame calls."""
+    from cbfsweep.core.lockstep import JointKinematics
+
+    sim = Simulator(Scenario(bodies="arm"))
+    model, data = sim.robot.model, sim.robot.model.createData()
+    frames = sim.plant.frame_ids
+    kin = JointKinematics(model, frames, 2)
+    rng = np.random.default_rng(7)
+    world = pin.LOCAL_WORLD_ALIGNED
+    for slot in range(2):
+        q, v, a = (rng.uniform(-1.0, 1.0, model.nv) for _ in range(3))
+        pin.forwardKinematics(model, data, q, v, a)
+        kin.read(data, slot)
+        p, pd, pa = (np.empty((2, len(frames), 3)) for _ in range(3))
+        kin.spheres(slot + 1, p, pd, pa)
+        for i, f in enumerate(frames):
+            assert np.allclose(p[slot, i], pin.updateFramePlacement(model, data, f).translation)
+            assert np.allclose(pd[slot, i], pin.getFrameVelocity(model, data, f, world).linear)
+            accel = pin.getFrameClassicalAcceleration(model, data, f, world).linear
+            assert np.allclose(pa[slot, i], accel, atol=1e-12)
+        J = kin.jacobians(model, data, q, p[slot])
+        pin.computeJointJacobians(model, data, q)
+        for i, f in enumerate(frames):
+            assert np.allclose(J[i], pin.getFrameJacobian(model, data, f, world)[:3], atol=1e-14)
+        # and ṗ = J q̇ (the Jacobian is the velocity's)
+        assert np.allclose(np.einsum("bcn,n->bc", J, v), pd[slot], atol=1e-12)

@@ -193,6 +193,78 @@ def _kinematics(
         out_a[i] = accel(model, data, frame_id, world).linear
 
 
+class JointKinematics:
+    """Many body spheres' p, ṗ, p̈ from the joints that carry them (the whole-arm models).
+
+    For a sphere at offset r in the frame of joint j (pose R, t; spatial velocity (v, ω) and
+    acceleration (a, α) in the joint frame, from ``forwardKinematics`` with a = a_ref):
+
+        p = R r + t,   ṗ = R (v + ω × r),   p̈ = R (a + α × r + ω × (v + ω × r))
+
+    which is ``getFrameClassicalAcceleration`` (world-aligned) of a frame at r. The per-run part
+    reads three arrays per joint; the sphere arithmetic runs once per step for the whole batch.
+    """
+
+    def __init__(self, model: pin.Model, frame_ids: tuple[int, ...], n_runs: int) -> None:
+        parents = [int(model.frames[f].parentJoint) for f in frame_ids]
+        self.joints = sorted(set(parents))
+        index = {j: i for i, j in enumerate(self.joints)}
+        self.of_body = np.array([index[j] for j in parents])
+        self.offset = np.array([model.frames[f].placement.translation for f in frame_ids])
+        nj = len(self.joints)
+        self.pose = np.empty((n_runs, nj, 4, 4))
+        self.motion = np.empty((n_runs, nj, 2, 6))  # [spatial velocity, spatial acceleration]
+
+    def read(self, data: pin.Data, slot: int) -> None:
+        """Copy the joints' poses, velocities and accelerations of one run (after fk)."""
+        pose, motion = self.pose[slot], self.motion[slot]
+        for i, j in enumerate(self.joints):
+            pose[i] = data.oMi[j].homogeneous
+            motion[i, 0] = data.v[j].vector
+            motion[i, 1] = data.a[j].vector
+
+    def spheres(self, n: int, out_p: Array, out_v: Array, out_a: Array) -> None:
+        """p, ṗ, p̈ of every sphere of the runs in slots [0, n), into out_* (n, bodies, 3)."""
+        pose = self.pose[:n, self.of_body]  # (n, bodies, 4, 4)
+        R, t = pose[..., :3, :3], pose[..., :3, 3]
+        m = self.motion[:n, self.of_body]  # (n, bodies, 2, 6)
+        v, w, a, alpha = m[..., 0, :3], m[..., 0, 3:], m[..., 1, :3], m[..., 1, 3:]
+        r = self.offset
+        v_r = v + _cross(w, r)
+        a_r = a + _cross(alpha, r) + _cross(w, v_r)
+        out_p[:n] = np.einsum("nbij,bj->nbi", R, r) + t
+        out_v[:n] = np.einsum("nbij,nbj->nbi", R, v_r)
+        out_a[:n] = np.einsum("nbij,nbj->nbi", R, a_r)
+
+    def jacobians(self, model: pin.Model, data: pin.Data, q: Array, p: Array) -> Array:
+        """Each sphere's translational Jacobian, world-aligned, (bodies, 3, nv), at q.
+
+        J_p = J_v − [p − t]× J_ω from the carrying joint's Jacobian (one call per joint).
+        """
+        pin.computeJointJacobians(model, data, q)
+        world = pin.LOCAL_WORLD_ALIGNED
+        joint = np.array([pin.getJointJacobian(model, data, j, world) for j in self.joints])
+        J = joint[self.of_body]  # (bodies, 6, nv)
+        s = p - np.array([data.oMi[j].translation for j in self.joints])[self.of_body]
+        Jw = J[:, 3:, :]
+        s0, s1, s2 = s[:, 0, None], s[:, 1, None], s[:, 2, None]
+        w0, w1, w2 = Jw[:, 0], Jw[:, 1], Jw[:, 2]
+        cross = np.stack([s1 * w2 - s2 * w1, s2 * w0 - s0 * w2, s0 * w1 - s1 * w0], axis=1)
+        return J[:, :3, :] - cross
+
+
+def _cross(x: Array, y: Array) -> Array:
+    """x × y over the last axis (broadcast), faster than np.cross on small arrays."""
+    x0, x1, x2 = x[..., 0], x[..., 1], x[..., 2]
+    y0, y1, y2 = y[..., 0], y[..., 1], y[..., 2]
+    return np.stack([x1 * y2 - x2 * y1, x2 * y0 - x0 * y2, x0 * y1 - x1 * y0], axis=-1)
+
+
+#: Bodies above which a batch reads joints and computes its spheres in numpy
+#: (:class:`JointKinematics`) instead of three Pinocchio frame calls per sphere.
+JOINT_KINEMATICS_BODIES = 3
+
+
 def _filter_torque(
     plant: Plant,
     data: pin.Data,
@@ -200,17 +272,25 @@ def _filter_torque(
     d: Array,
     b: Array,
     tau_nom: Array | None,
+    joints: JointKinematics | None = None,
+    p: Array | None = None,
 ) -> tuple[Array, QpStatus, Array]:
     """τ_qp of one run at one step, its status and M⁻¹.
 
     A_k = 2 d_kᵀ J_i M⁻¹ (:meth:`~cbfsweep.core.barriers.SphereBarriers.constraint_matrix`).
     """
     model = plant.model
-    pin.computeJointJacobians(model, data, q)
-    world = pin.LOCAL_WORLD_ALIGNED
     n_bodies = len(plant.frame_ids)
-    jacobians = [pin.getFrameJacobian(model, data, f, world)[:3] for f in plant.frame_ids]
-    SJ = np.array([(d[k] + d[k]).dot(jacobians[k % n_bodies]) for k in range(len(b))])
+    if joints is None:
+        pin.computeJointJacobians(model, data, q)
+        world = pin.LOCAL_WORLD_ALIGNED
+        jacobians = [pin.getFrameJacobian(model, data, f, world)[:3] for f in plant.frame_ids]
+        SJ = np.array([(d[k] + d[k]).dot(jacobians[k % n_bodies]) for k in range(len(b))])
+    else:
+        assert p is not None
+        J = joints.jacobians(model, data, q, p)  # (bodies, 3, nv)
+        J_pairs = np.tile(J, (len(b) // n_bodies, 1, 1))
+        SJ = np.einsum("kc,kcn->kn", d + d, J_pairs)
     M_inv = pin.computeMinverse(model, data, q)
     A = SJ.dot(M_inv)
     tau = tau_nom if tau_nom is not None else np.zeros(plant.nv)
@@ -348,6 +428,9 @@ def step_batch(
     vel = np.empty((n_runs, n_bodies, 3))
     acc = np.empty((n_runs, n_bodies, 3))
     frozen: dict[int, Array] = {}  # slot -> its clearance when it stopped
+    joint_kinematics = (
+        JointKinematics(model, frame_ids, n_runs) if n_bodies > JOINT_KINEMATICS_BODIES else None
+    )
     first = int(starts[0]) if n_runs else steps
     c_static = centres_all[0]
     for k in range(first, steps):
@@ -364,11 +447,17 @@ def step_batch(
             continue
         qn, vn = q[:n], v[:n]
         a_ref = ff[k] - (kd_ * vn + kp_ * qn)
-        for slot in range(n):
-            _kinematics(
-                model, data, frame_ids, qn[slot], vn[slot], a_ref[slot], pos[slot], vel[slot],
-                acc[slot],
-            )  # fmt: skip
+        if joint_kinematics is None:
+            for slot in range(n):
+                _kinematics(
+                    model, data, frame_ids, qn[slot], vn[slot], a_ref[slot], pos[slot],
+                    vel[slot], acc[slot],
+                )  # fmt: skip
+        else:
+            for slot in range(n):
+                pin.forwardKinematics(model, data, qn[slot], vn[slot], a_ref[slot])
+                joint_kinematics.read(data, slot)
+            joint_kinematics.spheres(n, pos, vel, acc)
         terms = pair_terms(
             pos[:n], vel[:n], acc[:n], centres_all[k] if moving else c_static, velocities
         )
@@ -391,7 +480,14 @@ def step_batch(
                         continue
                     tau_slot = tau_nom[slot] if tau_nom is not None else None
                     x, status, M_inv = _filter_torque(
-                        plant, data, qn[slot], terms.d[slot], bounds[slot], tau_slot
+                        plant,
+                        data,
+                        qn[slot],
+                        terms.d[slot],
+                        bounds[slot],
+                        tau_slot,
+                        joint_kinematics,
+                        pos[slot],
                     )
                     STATUS[slot, k] = status
                     if status == QpStatus.ACTIVE:
