@@ -55,6 +55,7 @@ class Simulator:
         self.solver = resolve_solver(solver, effort_limits=scenario.torque_limits)
         self.locked = self._locked_joints()
         self.bodies = body_frames(self.robot, scenario)
+        self._batches = 0
 
     def _locked_joints(self) -> tuple[int, ...]:
         """Velocity indices held at τ_qp = 0: ``locked_joints``, else with ``wrist_lock``
@@ -215,8 +216,8 @@ class Simulator:
 
     def run(self, spec: RunSpec) -> RunResult:
         """Simulate one run and compute its metrics (a batch of one; the same bits as in any
-        batch). It starts from the nominal run if this simulator has already simulated it."""
-        return self.run_batch([spec], share_nominal="nominal" in self.__dict__)[0]
+        batch and with or without the nominal run)."""
+        return self.run_batch([spec])[0]
 
     def run_batch(
         self, specs: Sequence[RunSpec], *, share_nominal: bool | None = None
@@ -226,15 +227,17 @@ class Simulator:
 
         Args:
             specs: The runs.
-            share_nominal: Start each run from the nominal run at its wake step (default: when
-                more than one run is asked for). The results are identical either way.
+            share_nominal: Start each run from the nominal run at its wake step. Default: when
+                it pays, i.e. more than one run is asked for, or this simulator has simulated
+                before (a search's runs one by one). The results are identical either way.
 
         A run's ``wall_time_s`` is its batch's wall time divided by the batch's runs.
         """
         for spec in specs:
             self.check(spec)
         if share_nominal is None:
-            share_nominal = len(specs) > 1
+            share_nominal = len(specs) > 1 or self._batches > 0
+        self._batches += 1
         nominal = self.nominal if share_nominal and self.shares_nominal else None
         plant = self.plant
         size = batch_size(plant)
