@@ -142,6 +142,9 @@ class Cluster:
             [
                 *(str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0"),
                 *("--no-dashboard", "--scheduler-file", str(self.scheduler_file)),
+                # should this test process itself be killed: the scheduler ends after 10 min
+                # without work, and its workers with it (they do not outlive their scheduler)
+                *("--idle-timeout", "600"),
             ],
             "scheduler.log",
         )
