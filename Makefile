@@ -7,6 +7,7 @@ JOBS ?= 2
 
 .PHONY: help install run smoke pipeline sweep score dataset train validate search-compare report \
 	test test-all lint bench bench-sweep bench-arm demo clean
+.PHONY: family family-grid family-report
 
 help:
 	@echo "make run    set up .venv and run the main job: paper sweep -> report"
@@ -16,6 +17,8 @@ help:
 	@echo "make bench  performance benchmarks (figures go to docs/performance.md by hand)"
 	@echo "make bench-sweep  sweep speed-up (jobs 1 vs 2), memory and storage per run"
 	@echo "make bench-arm  whole-arm and multi-obstacle steps against the paper step"
+	@echo "make family  the default scenario family: table by search, gain models, held-out checks, report"
+	@echo "make family-grid  the same family's brute-force grid (8820 runs) and the comparison with search"
 
 $(STAMP): pyproject.toml
 	@$(PYTHON) -c 'import sys; sys.exit(sys.version_info < (3, 11))' || \
@@ -95,6 +98,75 @@ report: $(STAMP)
 		--model $(MODEL_INTERP) --validation $(VALIDATION) \
 		--predicted-radii $(PREDICTED_RADII) --search $(SEARCH)/search_compare.csv \
 		--search-plot $(SEARCH)/search_compare.png
+
+# The default scenario family (docs/grids/family.toml; docs/search.md, "The default family"):
+# 5 radii x 3 obstacle phases x 3 durations. `make family` builds the training table by search
+# (warm-started greedy, at most FAMILY_BUDGET simulations per (point, r_o): 45 x 29 = 1305, 14.8 %
+# of the 8820-run brute force), trains the three models with leave-one-scenario-out, checks
+# them at off-grid points (tools/family_checks.py) and writes reports/family. `make family-grid`
+# sweeps the brute-force grid into its own database and compares. Every stage resumes on rerun.
+FAMILY_FILE = docs/grids/family.toml
+FAMILY_OUT = results/family
+FAMILY_DB = $(FAMILY_OUT)/family.sqlite
+FAMILY_TABLE = $(FAMILY_OUT)/search_top5.csv
+MODEL_FAMILY = $(FAMILY_OUT)/gains.skops
+MODEL_FAMILY_GP = $(FAMILY_OUT)/gains_gp.skops
+MODEL_FAMILY_INTERP = $(FAMILY_OUT)/gains_interp.skops
+MODEL_FAMILY_GRID = $(FAMILY_OUT)/gains_grid.skops
+MODEL_FAMILY_SEARCH_VS_GRID = $(FAMILY_OUT)/gains_search_vs_grid.skops
+FAMILY_BUDGET ?= 29
+FAMILY_TOP_RANKS ?= 1
+FAMILY_REFINE ?= 8
+FAMILY_OFFGRID_DB = $(FAMILY_OUT)/offgrid.sqlite
+FAMILY_GRID_DB = $(FAMILY_OUT)/grid.sqlite
+FAMILY_GRID_TABLE = $(FAMILY_OUT)/grid_top5.csv
+FAMILY_REPORT = reports/family
+FAMILY_CHECKS = OMP_NUM_THREADS=1 $(BIN)/python tools/family_checks.py
+# train --db refuses a database without grid runs ("no gain range"), so the search-built
+# table is trained without it (gain range: the paper grid's [1, 100], the family's box) and its
+# leave-one-scenario-out runs through tools/family_checks.py loso (the same function).
+FAMILY_TRAIN = $(CBF) train --top-ranks $(FAMILY_TOP_RANKS) --dataset $(FAMILY_TABLE)
+
+family: $(STAMP)
+	@mkdir -p $(FAMILY_OUT)
+	@echo "== family: the training table by search (greedy, warm start, budget $(FAMILY_BUDGET))"
+	$(CBF) build-dataset --family $(FAMILY_FILE) --strategy greedy --budget $(FAMILY_BUDGET) \
+		--top-k 5 --db $(FAMILY_DB) --out $(FAMILY_TABLE) --json > $(FAMILY_OUT)/build.json.tmp \
+		&& mv $(FAMILY_OUT)/build.json.tmp $(FAMILY_OUT)/build.json
+	@echo "== family: train mlp, gp, interp; leave-one-scenario-out, each held-out prediction simulated"
+	$(FAMILY_TRAIN) --out $(MODEL_FAMILY) --model mlp
+	$(FAMILY_TRAIN) --out $(MODEL_FAMILY_GP) --model gp
+	$(FAMILY_TRAIN) --out $(MODEL_FAMILY_INTERP) --model interp
+	@for kind in mlp gp interp; do \
+		$(FAMILY_CHECKS) loso --dataset $(FAMILY_TABLE) --db $(FAMILY_DB) --model $$kind \
+			--top-ranks $(FAMILY_TOP_RANKS) --jobs $(JOBS) --out $(FAMILY_OUT)/train_$$kind.json \
+		&& $(FAMILY_CHECKS) loso-regret --train-json $(FAMILY_OUT)/train_$$kind.json \
+			--db $(FAMILY_DB) --out $(FAMILY_OUT)/loso_$$kind.json || exit 1; done
+	@echo "== family: off-grid check points (a 196-run gain grid at each, then predict, --refine $(FAMILY_REFINE))"
+	$(FAMILY_CHECKS) offgrid-grids --db $(FAMILY_OFFGRID_DB) --dir $(FAMILY_OUT)/offgrid --jobs $(JOBS)
+	$(FAMILY_CHECKS) offgrid --model $(MODEL_FAMILY) --db $(FAMILY_OFFGRID_DB) \
+		--dir $(FAMILY_OUT)/offgrid --refine $(FAMILY_REFINE) --out $(FAMILY_OUT)/offgrid.json
+	@$(MAKE) --no-print-directory family-report
+
+family-grid: $(STAMP)
+	@mkdir -p $(FAMILY_OUT)
+	@echo "== family-grid: the brute-force grid of the family into $(FAMILY_GRID_DB)"
+	$(CBF) run --grid $(FAMILY_FILE) --db $(FAMILY_GRID_DB) --jobs $(JOBS)
+	$(CBF) score --db $(FAMILY_GRID_DB)
+	$(CBF) dataset --db $(FAMILY_GRID_DB) --top-k 5 --out $(FAMILY_GRID_TABLE)
+	@echo "== family-grid: LOSO of a model of the grid's table and of the search's, against the grid"
+	$(CBF) train --db $(FAMILY_GRID_DB) --top-ranks $(FAMILY_TOP_RANKS) --loso --jobs $(JOBS) --json \
+		--dataset $(FAMILY_GRID_TABLE) --out $(MODEL_FAMILY_GRID) --model mlp \
+		> $(FAMILY_OUT)/grid_train_mlp.json.tmp && mv $(FAMILY_OUT)/grid_train_mlp.json.tmp $(FAMILY_OUT)/grid_train_mlp.json
+	$(CBF) train --db $(FAMILY_GRID_DB) --top-ranks $(FAMILY_TOP_RANKS) --loso --jobs $(JOBS) --json \
+		--dataset $(FAMILY_TABLE) --out $(MODEL_FAMILY_SEARCH_VS_GRID) --model mlp \
+		> $(FAMILY_OUT)/search_vs_grid_mlp.json.tmp && mv $(FAMILY_OUT)/search_vs_grid_mlp.json.tmp $(FAMILY_OUT)/search_vs_grid_mlp.json
+	@$(MAKE) --no-print-directory family-report
+
+family-report: $(STAMP)
+	@echo "== family: report"
+	$(CBF) report --db $(FAMILY_DB) --out $(FAMILY_REPORT) --family $(FAMILY_OUT)
+	@echo "report: $(FAMILY_REPORT)/index.html"
 
 demo: $(STAMP)
 	$(BIN)/cbfsweep simulate --r-o 0.2 --k1 10 --k2 10 --plot results/demo.png

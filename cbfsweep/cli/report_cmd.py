@@ -51,6 +51,14 @@ ScenarioHashOption = Annotated[
         "cbfsweep scenarios lists them).",
     ),
 ]
+FamilyOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--family",
+        help="Folder that `make family` wrote (build.json, train_*.json, offgrid.json, "
+        "gains.skops): the family's report instead.",
+    ),
+]
 ScenarioFileOption = Annotated[
     Path | None,
     typer.Option("--scenario", help="TOML file whose [scenario] names the scenario to draw."),
@@ -69,6 +77,7 @@ def report(
     top_k: TopKOption = 5,
     scenario_hash: ScenarioHashOption = None,
     scenario_file: ScenarioFileOption = None,
+    family: FamilyOption = None,
     verbose: VerboseOption = False,
 ) -> None:
     """Write a self-contained HTML (and Markdown) report with the paper's figures.
@@ -92,5 +101,6 @@ def report(
                 progress=lambda msg: console.print(f"[dim]{escape(msg)}[/]"),
                 scenario_hash=scenario_hash,
                 scenario_file=scenario_file,
+                family=family,
             )
     console.print(f"report: {escape(str(result.index_html))} — {escape(result.scenario_note)}")

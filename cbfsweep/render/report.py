@@ -27,6 +27,7 @@ from ..core.simulate import Simulator
 from ..pipeline.surrogate import GainModel
 from ..results.store import Store
 from .report_arm import add_whole_arm
+from .report_family import build_family_report
 from .report_figures import (
     figure_2_radius,
     figure_fixed_gains,
@@ -63,8 +64,12 @@ def build_report(
     progress: Progress | None = None,
     scenario_hash: str | None = None,
     scenario_file: Path | None = None,
+    family: Path | None = None,
 ) -> Report:
     """Write the figures, ``index.html`` and ``report.md`` of ``store`` into ``out_dir``.
+
+    With ``family`` (a folder that ``make family`` wrote), the report is the family's instead
+    (:mod:`cbfsweep.render.report_family`; the other inputs are not used).
 
     The report draws one scenario of the database: see :func:`choose_scenario`. ``model`` is
     one model file or several: the first is the paper's Figure 3; with more than one, a
@@ -79,6 +84,8 @@ def build_report(
         ModelError: ``model`` is not a cbfsweep gain model.
         StoreError: The database has no runs, or not the runs a figure needs.
     """
+    if family is not None:
+        return build_family_report(store, out_dir, family)
     inputs = read_inputs(model, validation, search, search_plot)
     key = choose_scenario(store, scenario_hash, scenario_file)
     drawn = store.scenario(key)
