@@ -83,6 +83,25 @@ simulate_one.unwrapped = _simulate_one
 sweep.simulate_one = simulate_one
 """
 
+#: ``dask worker --preload``: the run κ1 = 30, κ2 = 1 kills its worker process (SIGKILL to itself),
+#: as a run that crashes Pinocchio or exhausts memory would; each death is a line in KILL_LOG.
+KILL_PRELOAD = """
+import os, signal
+from cbfsweep.pipeline import sweep
+
+_simulate_one = getattr(sweep.simulate_one, "unwrapped", sweep.simulate_one)
+
+def simulate_one(scenario, solver, spec, *args, **kwargs):
+    if (spec.k1, spec.k2) == (30.0, 1.0):
+        with open(os.environ["KILL_LOG"], "a") as log:
+            log.write(f"{os.getpid()}\\n")
+        os.kill(os.getpid(), signal.SIGKILL)
+    return _simulate_one(scenario, solver, spec, *args, **kwargs)
+
+simulate_one.unwrapped = _simulate_one
+sweep.simulate_one = simulate_one
+"""
+
 #: A real ``cbfsweep run`` whose store writes HELD runs one by one, then holds (bounded) until
 #: it is killed: the driver dies with exactly HELD runs stored, on any machine.
 HOLDING_RUN = """
@@ -137,7 +156,7 @@ class Cluster:
         self.processes.append(process)
         return process
 
-    def start_scheduler(self) -> None:
+    def start_scheduler(self, env: dict[str, str] | None = None) -> None:
         self.spawn(
             [
                 *(str(BIN / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0"),
@@ -147,15 +166,19 @@ class Cluster:
                 *("--idle-timeout", "600"),
             ],
             "scheduler.log",
+            env=env,
         )
         wait_until(lambda: _address_in(self.scheduler_file), "the scheduler file")
         self.address = _address_in(self.scheduler_file)
 
-    def start_worker(self, name: str, *extra: str, env: dict[str, str] | None = None) -> Any:
+    def start_worker(
+        self, name: str, *extra: str, env: dict[str, str] | None = None, nanny: bool = False
+    ) -> Any:
         return self.spawn(
             [
                 *(str(BIN / "dask"), "worker", "--scheduler-file", str(self.scheduler_file)),
-                *("--host", "127.0.0.1", "--nthreads", "1", "--nworkers", "1", "--no-nanny"),
+                *("--host", "127.0.0.1", "--nthreads", "1", "--nworkers", "1"),
+                "--nanny" if nanny else "--no-nanny",
                 *("--no-dashboard", "--name", name, "--local-directory", str(self.folder / name)),
                 *extra,
             ],
@@ -347,3 +370,61 @@ def test_the_driver_killed_mid_sweep_resumes(
     assert (summary["reused"], summary["simulated"]) == (held, N_RUNS - held)
     assert summary["failed"] == 0 and summary["total"] == N_RUNS
     assert_complete_and_equal(db, reference)
+
+
+def test_a_run_that_kills_its_worker_is_stored_failed_and_the_sweep_goes_on(
+    reference: Path, tmp_path: Path
+):
+    """allowed-failures 0 (the default is 3): the first death of a worker under a run makes it
+    ``KilledWorker``: stored as ``failed``; the nanny restarts the worker and the other runs are
+    simulated, equal to loky's; the rerun has nothing to do."""
+    grid = tmp_path / "killer.toml"
+    grid.write_text(
+        GRID_TOML.replace("k1 = [1, 5, 10, 30, 60]", "k1 = [10, 30]")
+        .replace("k2 = [1, 3, 10, 20, 40, 70, 100]", "k2 = [1, 10]")
+        .replace("r_o = [0.1, 0.3]", "r_o = [0.1]")
+    )
+    preload, kills = tmp_path / "kill_preload.py", tmp_path / "kills.txt"
+    preload.write_text(KILL_PRELOAD)
+    cluster = Cluster(tmp_path)
+    try:
+        cluster.start_scheduler(
+            env={**cluster.env, "DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES": "0"}
+        )
+        cluster.start_worker(
+            "killed",
+            "--preload",
+            str(preload),
+            env={**cluster.env, "KILL_LOG": str(kills)},
+            nanny=True,
+        )
+        cluster.wait_for_workers(1)
+        db = tmp_path / "killer.sqlite"
+        # --jobs 1: one run in flight. A worker's death counts against every task it held,
+        # queued ones too, so with more in flight the runs queued behind the killer would be
+        # KilledWorker as well at allowed-failures 0 (measured: 2 failed of 4)
+        command = [str(BIN / "cbfsweep"), *run_args(grid, db, cluster.address), "--jobs", "1"]
+        first = subprocess.run(command, capture_output=True, timeout=WAIT_S, env=cluster.env)
+        assert first.returncode == 0, first.stderr.decode()[-2000:]
+        summary = json.loads(first.stdout)
+        assert (summary["simulated"], summary["failed"]) == (4, 1)
+        assert "failed: KilledWorker" in first.stderr.decode()
+        assert len(kills.read_text().split()) == 1  # allowed-failures + 1 deaths
+        again = subprocess.run(command, capture_output=True, timeout=WAIT_S, env=cluster.env)
+        assert again.returncode == 0 and json.loads(again.stdout)["nothing_to_do"] is True
+    finally:
+        cluster.stop()
+    with Store.open(db) as store, Store.open(reference) as whole:
+        runs, expected = store.runs_frame(), whole.runs_frame()
+    failed = runs[runs["status"] == "failed"]
+    assert list(zip(failed["k1"], failed["k2"], strict=True)) == [(30.0, 1.0)]
+    assert failed["error"].iloc[0].startswith("KilledWorker: Attempted to run task")
+    assert "on 1 different workers" in failed["error"].iloc[0]
+    simulated = runs[runs["status"] != "failed"]
+    assert len(simulated) == 3
+    same = expected[expected["run_id"].isin(simulated["run_id"])]
+    assert simulated["error"].isna().all() and same["error"].isna().all()
+    # (the column's dtype follows the failed row's text, so compare the rest)
+    pd.testing.assert_frame_equal(
+        stable(simulated).drop(columns="error"), stable(same).drop(columns="error")
+    )
