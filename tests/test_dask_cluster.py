@@ -304,7 +304,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
 
 def test_a_worker_killed_mid_sweep_loses_no_run(
     cluster: Cluster, grid_file: Path, reference: Path, tmp_path: Path
-):
+) -> None:
     victim, flag = cluster.victim, cluster.flag
     cluster.wait_for_workers(2)
     db = tmp_path / "worker_killed.sqlite"
@@ -340,7 +340,7 @@ def test_a_worker_killed_mid_sweep_loses_no_run(
 
 def test_the_driver_killed_mid_sweep_resumes(
     cluster: Cluster, grid_file: Path, reference: Path, tmp_path: Path
-):
+) -> None:
     kill_group(cluster.victim)  # killed by the first test already, unless it ran alone
     cluster.start_worker("second", "--preload", "cbfsweep.pipeline.sweep")
     db = tmp_path / "driver_killed.sqlite"
@@ -374,7 +374,7 @@ def test_the_driver_killed_mid_sweep_resumes(
 
 def test_a_run_that_kills_its_worker_is_stored_failed_and_the_sweep_goes_on(
     reference: Path, tmp_path: Path
-):
+) -> None:
     """allowed-failures 0 (the default is 3): the first death of a worker under a run makes it
     ``KilledWorker``: stored as ``failed``; the nanny restarts the worker and the other runs are
     simulated, equal to loky's; the rerun has nothing to do."""
