@@ -52,6 +52,19 @@ def cases() -> dict[str, Scenario]:
     }
 
 
+def batch_us(scenario: Scenario) -> float:
+    """CPU µs per run-step of a 49-run lockstep batch (every other paper gain on both axes at
+    r_o = 0.6 m) on a fresh simulator: what a sweep pays, nominal run and meshes included."""
+    from cbfsweep.pipeline.grids import PAPER_GAINS
+
+    gains = PAPER_GAINS[::2]
+    specs = [RunSpec(SPEC.r_o, k1, k2) for k1 in gains for k2 in gains]
+    sim = Simulator(scenario)
+    started = time.thread_time()
+    sim.run_batch(specs)
+    return (time.thread_time() - started) / (len(specs) * scenario.steps) * 1e6
+
+
 def step_us(sim: Simulator) -> float:
     started = time.thread_time()
     sim.run(SPEC)
@@ -79,7 +92,15 @@ def qp_states(sim: Simulator) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=3)
+    parser.add_argument("--batch", action="store_true", help="49-run lockstep batches instead")
     args = parser.parse_args()
+    if args.batch:
+        per_step = {name: batch_us(sc) for name, sc in cases().items()}
+        print(f"{'case (49-run batch)':32s} {'µs/run-step':>12s} {'× paper (same activity)':>24s}")
+        for name, value in per_step.items():
+            base = "paper, inactive" if "inactive" in name else "paper, active"
+            print(f"{name:32s} {value:12.2f} {value / per_step[base]:24.2f}")
+        return 0
     sims = {name: Simulator(sc) for name, sc in cases().items()}
     times: dict[str, list[float]] = {name: [] for name in sims}
     for _ in range(args.reps):
