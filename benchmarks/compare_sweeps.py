@@ -38,7 +38,10 @@ def compare(a: pd.DataFrame, b: pd.DataFrame, rel: float, abs_: float) -> tuple[
         if column in SKIP or column in KEY or f"{column}_b" not in both:
             continue
         x, y = both[f"{column}_a"], both[f"{column}_b"]
-        if x.dtype == object or y.dtype == object:
+        if x.isna().all() and y.isna().all():  # e.g. qp_first_failure_t without failures
+            out[column] = 0.0
+            continue
+        if not (pd.api.types.is_numeric_dtype(x) and pd.api.types.is_numeric_dtype(y)):
             out[column] = float((x.astype(str) != y.astype(str)).sum())
             continue
         x, y = x.to_numpy(dtype=float), y.to_numpy(dtype=float)

@@ -245,13 +245,15 @@ class Simulator:
         for first in range(0, len(specs), size):
             chunk = list(specs[first : first + size])
             started = time.perf_counter()
-            traces, _ = step_batch(
-                plant,
-                [s.r_o for s in chunk],
-                [s.k1 for s in chunk],
-                [s.k2 for s in chunk],
-                nominal,
-            )
+            # a diverging run overflows before its next logged step says so: not a warning
+            with np.errstate(over="ignore", invalid="ignore"):
+                traces, _ = step_batch(
+                    plant,
+                    [s.r_o for s in chunk],
+                    [s.k1 for s in chunk],
+                    [s.k2 for s in chunk],
+                    nominal,
+                )
             wall = (time.perf_counter() - started) / len(chunk)
             out += [
                 self._result(spec, trace, wall) for spec, trace in zip(chunk, traces, strict=True)
