@@ -18,6 +18,10 @@ an ordinary run of a results database, found again on a rerun):
     family, where ``train --db`` refuses ("no grid runs, so no gain range"). The gain range is
     the paper grid's [1, 100], the family's search box; the held-out runs are stored in ``DB``
     (rerun: nothing simulated). Writes ``{"loso_folds": [...]}`` as ``train --json`` does.
+``grid-partial --build-json B --train-json T --db DB --grid-db GRID --out JSON``
+    At every (point, r_o) whose 196 brute-force runs are all in ``GRID`` (so also while
+    ``make family-grid`` is unfinished): the search's answer and the held-out (LOSO) run of
+    ``T``, each scored together with that grid, as a fraction of its best.
 ``loso-regret --train-json JSON --db DB --out JSON``
     Those folds (or ``train --loso --json``'s) in a database without a grid: each held-out run
     is scored together with every run the database holds at its (point, r_o) and compared
@@ -254,6 +258,65 @@ def loso(dataset: Path, db: Path, kind: str, top_ranks: int | None, jobs: int) -
     }
 
 
+def grid_partial(build_json: Path, train_json: Path, db: Path, grid_db: Path) -> dict[str, Any]:
+    """The search's answers and the held-out runs of ``train_json``, each scored together with
+    the brute-force grid of its (point, r_o) in ``grid_db``, at every (point, r_o) whose 196
+    grid runs are all there (a partial ``make family-grid`` too)."""
+    build = json.loads(build_json.read_text(encoding="utf-8"))
+    folds = json.loads(train_json.read_text(encoding="utf-8"))["loso_folds"]
+    held = {(f["scenario_hash"], round(float(f["r_o"]), 9)): f for f in folds}
+    rows = []
+    with Store.open(db, read_only=True) as store, Store.open(grid_db, read_only=True) as grid:
+        known = judged_runs(store)
+        grid_runs = judged_runs(grid, grid_only=True)
+        for search in build["per_search"]:
+            key, r_o = str(search["scenario_hash"]), float(search["r_o"])
+            at = grid_runs[
+                (grid_runs["scenario_hash"] == key)
+                & np.isclose(grid_runs["r_o"].to_numpy(float), r_o, rtol=0, atol=1e-9)
+            ]
+            if len(at) != len(PAPER_GAINS) ** 2:
+                continue
+            here = known[
+                (known["scenario_hash"] == key)
+                & np.isclose(known["r_o"].to_numpy(float), r_o, rtol=0, atol=1e-9)
+            ]
+            answer = here[here["run_id"] == search["run_id"]].iloc[0]
+            fold = held[(key, round(r_o, 9))]
+            mine = np.isclose(
+                here["k1"].to_numpy(float), float(fold["k1"]), rtol=1e-9
+            ) & np.isclose(here["k2"].to_numpy(float), float(fold["k2"]), rtol=1e-9)
+            predicted = here[mine].iloc[0]
+            first = scored_with_grid(at, answer.to_dict())
+            second = scored_with_grid(at, predicted.to_dict())
+            rows.append(
+                {
+                    "obstacle_phase": search["obstacle_phase"],
+                    "t_move": search["t_move"],
+                    "r_o": r_o,
+                    "search_k1": search["k1"],
+                    "search_k2": search["k2"],
+                    "search_ratio": first["ratio"],
+                    "loso_k1": float(fold["k1"]),
+                    "loso_k2": float(fold["k2"]),
+                    "loso_good_run": bool(fold["good_run"]),
+                    "loso_regret_vs_grid": 1.0 - second["ratio"],
+                    "grid_best_k1": first["best_k1"],
+                    "grid_best_k2": first["best_k2"],
+                }
+            )
+    regrets = [r["loso_regret_vs_grid"] for r in rows]
+    return {
+        "searches_with_grid": len(rows),
+        "searches": len(build["per_search"]),
+        "rows": rows,
+        "search_ratio_mean": float(np.mean([r["search_ratio"] for r in rows])) if rows else None,
+        "search_ratio_min": float(np.min([r["search_ratio"] for r in rows])) if rows else None,
+        "loso_regret_mean": float(np.mean(regrets)) if rows else None,
+        "loso_regret_max": float(np.max(regrets)) if rows else None,
+    }
+
+
 def write_json(data: dict[str, Any], out: Path) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
@@ -285,11 +348,26 @@ def main(argv: list[str] | None = None) -> None:
     regret.add_argument("--train-json", type=Path, required=True)
     regret.add_argument("--db", type=Path, required=True)
     regret.add_argument("--out", type=Path, required=True)
+    partial = sub.add_parser("grid-partial")
+    partial.add_argument("--build-json", type=Path, required=True)
+    partial.add_argument("--train-json", type=Path, required=True)
+    partial.add_argument("--db", type=Path, required=True)
+    partial.add_argument("--grid-db", type=Path, required=True)
+    partial.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     if args.step == "offgrid-grids":
         offgrid_grids(args.db, args.dir, args.jobs)
     elif args.step == "offgrid":
         write_json(offgrid(args.model, args.db, args.dir, args.refine), args.out)
+    elif args.step == "grid-partial":
+        result = grid_partial(args.build_json, args.train_json, args.db, args.grid_db)
+        print(
+            f"{result['searches_with_grid']}/{result['searches']} searches with a complete grid: "
+            f"search answer / grid best mean {result['search_ratio_mean']}, min "
+            f"{result['search_ratio_min']}; LOSO regret vs the grid mean "
+            f"{result['loso_regret_mean']}, max {result['loso_regret_max']}"
+        )
+        write_json(result, args.out)
     elif args.step == "loso":
         write_json(loso(args.dataset, args.db, args.model, args.top_ranks, args.jobs), args.out)
     else:
