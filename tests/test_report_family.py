@@ -22,7 +22,9 @@ from cbfsweep.cli import app
 from cbfsweep.render.report_family import (
     OFF_GRID_GOAL,
     REFINED_GOAL,
+    FamilyInputs,
     cost_table,
+    grid_comparison,
     offgrid_table,
     read_family,
 )
@@ -159,3 +161,17 @@ def test_a_folder_without_build_json_is_refused(
     )
     assert_one_error_line(code, err, "no build.json")
     assert not out.exists()
+
+
+def test_grid_comparison_verdict_follows_the_regrets(tmp_path: Path) -> None:
+    def loso(mean: float) -> dict:
+        return {"loso": {"runs": 45, "good": 45, "regret_mean": mean, "regret_max": 2 * mean}}
+
+    inputs = FamilyInputs(tmp_path, build={}, grid_loso=loso(0.020), search_vs_grid=loso(0.029))
+    table = grid_comparison(inputs)
+    assert table is not None and list(table["table"]) == ["brute-force grid", "search-built"]
+    assert table.iloc[1, -1] == "met"  # 0.9 points worse: within one point
+    inputs.search_vs_grid = loso(0.031)
+    assert grid_comparison(inputs).iloc[1, -1] == "not met"  # type: ignore[union-attr]
+    inputs.grid_loso = None
+    assert grid_comparison(inputs) is None
