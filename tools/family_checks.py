@@ -22,6 +22,9 @@ an ordinary run of a results database, found again on a rerun):
     At every (point, r_o) whose 196 brute-force runs are all in ``GRID`` (so also while
     ``make family-grid`` is unfinished): the search's answer and the held-out (LOSO) run of
     ``T``, each scored together with that grid, as a fraction of its best.
+``grid-subset --grid-db GRID --table T --out T2``
+    ``T``'s rows at the points whose brute-force grid is complete in ``GRID``: a partial
+    ``make family-grid`` compared on the points it finished (``train --loso --db GRID``).
 ``loso-regret --train-json JSON --db DB --out JSON``
     Those folds (or ``train --loso --json``'s) in a database without a grid: each held-out run
     is scored together with every run the database holds at its (point, r_o) and compared
@@ -317,6 +320,25 @@ def grid_partial(build_json: Path, train_json: Path, db: Path, grid_db: Path) ->
     }
 
 
+def complete_points(grid_db: Path, points_radii: int) -> set[str]:
+    """Scenario hashes with all ``points_radii`` × 196 grid runs in ``grid_db``."""
+    with Store.open(grid_db, read_only=True) as grid:
+        runs = judged_runs(grid, grid_only=True)
+    counts = runs.groupby("scenario_hash").size()
+    return set(counts[counts == points_radii * len(PAPER_GAINS) ** 2].index)
+
+
+def grid_subset(grid_db: Path, table: Path, radii: int, out: Path) -> int:
+    """Write ``table``'s rows at the points whose brute-force grid is complete; their count."""
+    from cbfsweep.pipeline.dataset import read_dataset, write_dataset
+
+    keep = complete_points(grid_db, radii)
+    frame = read_dataset(table)
+    frame = frame[frame["scenario_hash"].isin(keep)].reset_index(drop=True)
+    write_dataset(frame, out)
+    return len(keep)
+
+
 def write_json(data: dict[str, Any], out: Path) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
@@ -354,6 +376,11 @@ def main(argv: list[str] | None = None) -> None:
     partial.add_argument("--db", type=Path, required=True)
     partial.add_argument("--grid-db", type=Path, required=True)
     partial.add_argument("--out", type=Path, required=True)
+    subset = sub.add_parser("grid-subset")
+    subset.add_argument("--grid-db", type=Path, required=True)
+    subset.add_argument("--table", type=Path, required=True)
+    subset.add_argument("--radii", type=int, default=5)
+    subset.add_argument("--out", type=Path, required=True)
     args = parser.parse_args(argv)
     if args.step == "offgrid-grids":
         offgrid_grids(args.db, args.dir, args.jobs)
@@ -368,6 +395,9 @@ def main(argv: list[str] | None = None) -> None:
             f"{result['loso_regret_mean']}, max {result['loso_regret_max']}"
         )
         write_json(result, args.out)
+    elif args.step == "grid-subset":
+        n = grid_subset(args.grid_db, args.table, args.radii, args.out)
+        print(f"{args.out}: the {n} point(s) whose grid is complete in {args.grid_db}")
     elif args.step == "loso":
         write_json(loso(args.dataset, args.db, args.model, args.top_ranks, args.jobs), args.out)
     else:
