@@ -238,8 +238,10 @@ def test_dataset_of_one_point_of_a_family_is_the_single_scenario_table(family_db
     assert list(table.columns) == list(DATASET_COLUMNS)
 
 
-def test_a_single_scenario_database_gives_todays_table(smoke_db: Path):
-    with Store.open(smoke_db) as store:
+def test_a_single_scenario_database_gives_todays_table(smoke_db: Path, tmp_path: Path):
+    db = tmp_path / "smoke.sqlite"  # the session's smoke database is shared: score a copy
+    shutil.copy(smoke_db, db)
+    with Store.open(db) as store:
         write_scores(store)
         table = top_k(store, k=2)
         assert list(store.runs_frame().columns) == list(RUN_COLUMNS)
