@@ -248,10 +248,12 @@ LOCKSTEP_RUNS = 32
 def lockstep_chunks(
     todo: Sequence[tuple[str, RunSpec]], jobs: int | None
 ) -> list[list[tuple[str, RunSpec]]]:
-    """``todo`` cut into lockstep batches: at most :data:`LOCKSTEP_RUNS` runs, and at least
-    four batches per worker when there are enough runs (so that workers finish together)."""
+    """``todo`` cut into lockstep batches: at most :data:`LOCKSTEP_RUNS` runs, and with
+    several workers at least four batches per worker when there are enough runs (so that the
+    workers finish together)."""
     workers = max(1, jobs or 1)
-    size = max(1, min(LOCKSTEP_RUNS, -(-len(todo) // (4 * workers))))
+    size = LOCKSTEP_RUNS if workers == 1 else -(-len(todo) // (4 * workers))
+    size = max(1, min(LOCKSTEP_RUNS, size))
     return [list(todo[i : i + size]) for i in range(0, len(todo), size)]
 
 
