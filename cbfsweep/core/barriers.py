@@ -277,16 +277,3 @@ class SphereBarriers:
             float(h.min()),
             bool(np.all(b >= 0.0)),
         )
-
-    def constraint_matrix(self, rows: BarrierRows, J: list[Matrix], M_inv: Matrix) -> Matrix:
-        """A, shape (pairs, nv): A_k = S_k J_i M⁻¹ [m²/(N·m·s²)].
-
-        Args:
-            rows: :meth:`rows` of this state.
-            J: Each body sphere's translational Jacobian, world-aligned, (3, nv) [m/rad].
-            M_inv: Inverse joint-space inertia, (nv, nv).
-        """
-        SJ = np.array(
-            [np.asarray(rows.gradient[k]).dot(J[i]) for k, (i, _) in enumerate(self.pairs)]
-        )
-        return SJ.dot(M_inv)

@@ -277,7 +277,7 @@ def _filter_torque(
 ) -> tuple[Array, QpStatus, Array]:
     """τ_qp of one run at one step, its status and M⁻¹.
 
-    A_k = 2 d_kᵀ J_i M⁻¹ (:meth:`~cbfsweep.core.barriers.SphereBarriers.constraint_matrix`).
+    A_k = 2 d_kᵀ J_i M⁻¹ (the row of :class:`~cbfsweep.core.barriers.SphereBarriers`).
     """
     model = plant.model
     n_bodies = len(plant.frame_ids)
