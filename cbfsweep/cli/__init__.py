@@ -1,27 +1,48 @@
 """The ``cbfsweep`` command line: the only place that prints, draws progress and maps errors.
 
-Each command module has its own ``typer.Typer()`` (``app``); :data:`app` merges them with
+Each command module has its own ``typer.Typer()`` (``app``); the root app merges them with
 ``add_typer`` and no group name, so every command keeps its own name (``cbfsweep run``).
+
+``cbfsweep COMMAND`` imports only COMMAND's module (:data:`COMMAND_MODULES`): the model and
+plot libraries (scikit-learn, skops, matplotlib) take seconds to import, and ``simulate`` or
+``run`` need none of them. Help, and a name that is no command, load every module.
 """
 
 from __future__ import annotations
 
+import importlib
 import sys
+from collections.abc import Sequence
+from typing import Any
 
 import typer
 
 from ..exceptions import CbfsweepError
 from .common import EXIT_BAD_INPUT
 
-app = typer.Typer(
-    name="cbfsweep",
-    help="Sweep, score and learn ECBF safety-filter gains for a UR10 arm.",
-    add_completion=False,
-    pretty_exceptions_enable=False,
-)
+#: The command modules, in the order their commands are listed in the help.
+MODULES = ("simulate_cmd", "sweep_cmd", "model_cmd", "scenarios_cmd", "search_cmd", "report_cmd")
+
+#: Each command and the module that defines it (tests/test_cli_dispatch.py holds this equal to
+#: what the modules register).
+COMMAND_MODULES = {
+    "simulate": "simulate_cmd",
+    "run": "sweep_cmd",
+    "runs": "sweep_cmd",
+    "export": "sweep_cmd",
+    "score": "model_cmd",
+    "dataset": "model_cmd",
+    "train": "model_cmd",
+    "predict": "model_cmd",
+    "validate": "model_cmd",
+    "scenarios": "scenarios_cmd",
+    "search": "search_cmd",
+    "compare-search": "search_cmd",
+    "build-dataset": "search_cmd",
+    "report": "report_cmd",
+}
 
 
-@app.callback(invoke_without_command=True)
 def _root(ctx: typer.Context) -> None:
     """Sweep, score and learn ECBF safety-filter gains for a UR10 arm."""
     if ctx.invoked_subcommand is None:  # `cbfsweep` alone: the help, and exit code 2
@@ -31,23 +52,45 @@ def _root(ctx: typer.Context) -> None:
         raise typer.Exit(EXIT_BAD_INPUT)
 
 
-from . import (  # noqa: E402
-    model_cmd,
-    report_cmd,
-    scenarios_cmd,
-    search_cmd,
-    simulate_cmd,
-    sweep_cmd,
-)
+def build_app(modules: Sequence[str] = MODULES) -> typer.Typer:
+    """The root app with the commands of ``modules`` (names from :data:`MODULES`)."""
+    root = typer.Typer(
+        name="cbfsweep",
+        help="Sweep, score and learn ECBF safety-filter gains for a UR10 arm.",
+        add_completion=False,
+        pretty_exceptions_enable=False,
+    )
+    root.callback(invoke_without_command=True)(_root)
+    for name in MODULES:
+        if name in modules:
+            root.add_typer(importlib.import_module(f"{__name__}.{name}").app)
+    return root
 
-for _module in (simulate_cmd, sweep_cmd, model_cmd, scenarios_cmd, search_cmd, report_cmd):
-    app.add_typer(_module.app)
+
+def app_for(args: Sequence[str]) -> typer.Typer:
+    """The root app that ``cbfsweep ARGS`` needs: the invoked command's module only."""
+    command = next((a for a in args if not a.startswith("-")), None)
+    module = COMMAND_MODULES.get(command) if command is not None else None
+    return build_app((module,) if module is not None else MODULES)
+
+
+_full_app: typer.Typer | None = None
+
+
+def __getattr__(name: str) -> Any:
+    """``cbfsweep.cli.app``: the root app with every command (built on first use)."""
+    global _full_app
+    if name == "app":
+        if _full_app is None:
+            _full_app = build_app()
+        return _full_app
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def main() -> None:
     """Console-script entry point: one line on stderr and exit code 2 for bad input."""
     try:
-        code = app(standalone_mode=False)
+        code = app_for(sys.argv[1:])(standalone_mode=False)
     except typer.Abort:
         sys.stderr.write("cbfsweep: interrupted\n")
         sys.exit(130)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import pandas as pd
 import typer
@@ -28,21 +28,7 @@ from ..pipeline.dataset import (
     top_k,
     write_dataset,
 )
-from ..pipeline.surrogate import (
-    MODEL_KINDS,
-    MODEL_SUFFIX,
-    TARGET_SPACES,
-    GainModel,
-    GainPrediction,
-    parse_radii,
-)
-from ..pipeline.validate import (
-    LOCAL_FACTOR,
-    Training,
-    Validation,
-    train_in_database,
-    validate_in_database,
-)
+from ..pipeline.grids import LOCAL_FACTOR
 from ..results.score import (
     EFFORTS,
     NORMALISATIONS,
@@ -77,6 +63,10 @@ from .search_cmd import (
     refine_prediction,
 )
 from .simulate_cmd import print_summary, result_payload
+
+if TYPE_CHECKING:  # scikit-learn and skops take seconds to import: train/predict/validate only
+    from ..pipeline.surrogate import GainPrediction
+    from ..pipeline.validate import Training, Validation
 
 #: This module's commands, merged into the root ``cbfsweep`` app (no group name).
 app = typer.Typer()
@@ -354,6 +344,9 @@ def train(
     """
     configure_logging(verbose)
     with cli_errors():
+        from ..pipeline.surrogate import MODEL_KINDS, MODEL_SUFFIX, TARGET_SPACES
+        from ..pipeline.validate import train_in_database
+
         _choice("--model", model, MODEL_KINDS)
         _choice("--target-space", target_space, TARGET_SPACES)
         check_output_path(out, (MODEL_SUFFIX,), option="--out")
@@ -553,6 +546,8 @@ def predict(
     """
     configure_logging(verbose)
     with cli_errors():
+        from ..pipeline.surrogate import GainModel
+
         if refine is not None:
             check_refine_budget(refine)
         gain_model = GainModel.load(model_path)
@@ -632,6 +627,9 @@ def validate(
     """
     configure_logging(verbose)
     with cli_errors():
+        from ..pipeline.surrogate import GainModel, parse_radii
+        from ..pipeline.validate import validate_in_database
+
         values = parse_radii(radii)
         gain_model = GainModel.load(model_path)
         validation = validate_in_database(

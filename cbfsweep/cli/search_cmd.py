@@ -17,7 +17,6 @@ from ..core.config import RunSpec, Scenario, load_scenario, read_toml, scenario_
 from ..exceptions import ConfigError
 from ..pipeline.grids import Grid
 from ..pipeline.sweep import check_specs
-from ..render.search_figures import plot_curves
 from ..results.store import Store
 from ..search import (
     DEFAULT_BUDGET,
@@ -459,6 +458,8 @@ def _strategy_names(strategies: str) -> list[str]:
 
 def _write_comparison(comparison: Comparison, out_dir: Path) -> tuple[Path, Path]:
     """The figure and the per-search rows of ``compare-search``, each written atomically."""
+    from ..render.search_figures import plot_curves  # matplotlib: only when drawing
+
     plot = write_atomically(
         out_dir / "search_compare.png",
         lambda path: plot_curves(comparison.trials, path),

@@ -43,6 +43,8 @@ _GRID_KEYS = ("name", "r_o", "k1", "k2", "p1", "p2", "paired", "scenario")
 MAX_AXIS_VALUES = 10_000
 #: Most runs one grid may have (the paper's has 1764).
 MAX_GRID_RUNS = 1_000_000
+#: Default ratio between neighbouring gains of a validation's local grid (``validate``).
+LOCAL_FACTOR = 1.5
 
 
 def _significant(x: float) -> float:

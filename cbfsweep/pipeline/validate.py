@@ -45,6 +45,7 @@ from .dataset import (
     read_dataset,
     resolve_scenario_hash,
 )
+from .grids import LOCAL_FACTOR
 from .scenario_features import scenario_feature_values, unlearned_differences
 from .surrogate import (
     FEATURES,
@@ -60,9 +61,6 @@ from .surrogate import (
 from .sweep import Execution, NewSweep, execute, plan_runs
 
 logger = logging.getLogger(__name__)
-
-#: Default ratio between neighbouring gains of the local grid.
-LOCAL_FACTOR = 1.5
 
 
 def local_grid(

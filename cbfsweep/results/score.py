@@ -23,7 +23,6 @@ from typing import Any, Protocol
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
-from scipy.stats import kendalltau
 
 from ..exceptions import ConfigError, StoreError
 from .store import transaction
@@ -423,6 +422,8 @@ def ranking_agreement(runs: pd.DataFrame, k: int = 5) -> pd.DataFrame:
         ``top_k_overlap`` (runs in both top-k sets, 0..k), ``same_best`` and the best
         ``(k1, k2)`` under each effort.
     """
+    from scipy.stats import kendalltau  # scipy.stats takes 1.6 s to import: only here
+
     if k < 1:
         raise ConfigError(f"k must be at least 1, got {k}")
     total = score_frame(runs, effort="ctrl_effort")
