@@ -10,7 +10,8 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from cbfsweep.core.config import RunSpec, Scenario
+from cbfsweep.core import lockstep
+from cbfsweep.core.config import ObstacleSpec, RunSpec, Scenario
 from cbfsweep.core.simulate import Simulator
 
 SHORT = Scenario(t_end=6.0, t_move=5.0)
@@ -130,3 +131,62 @@ def test_whole_arm_spheres_from_their_joints_match_pinocchio_frames():
             assert np.allclose(J[i], pin.getFrameJacobian(model, data, f, world)[:3], atol=1e-14)
         # and ṗ = J q̇ (the Jacobian is the velocity's)
         assert np.allclose(np.einsum("bcn,n->bc", J, v), pd[slot], atol=1e-12)
+
+
+def _traces_equal(a, b) -> None:
+    for x, y in zip(a, b, strict=True):
+        for name in ("q", "v", "a_ref", "tau_qp", "tau", "gravity", "p", "h_min", "clearance"):
+            assert np.array_equal(getattr(x, name), getattr(y, name), equal_nan=True), name
+        assert np.array_equal(x.status, y.status)
+        assert (x.done, x.finite, x.start) == (y.done, y.finite, y.start)
+
+
+@pytest.mark.parametrize(
+    "scenario",
+    [
+        SHORT,
+        Scenario(
+            t_end=4.0,
+            t_move=3.5,
+            bodies="arm",
+            obstacles=(
+                ObstacleSpec(phase=0.5),
+                ObstacleSpec(radius=0.08, phase=0.7, velocity=(0.0, 0.3, 0.0)),
+            ),
+        ),
+    ],
+    ids=["paper", "arm-moving"],
+)
+def test_windows_of_quiet_steps_change_no_bit(scenario: Scenario, monkeypatch):
+    """Stepping ahead while no filter acts gives the bits of stepping every step in full: for
+    runs that collide, stall, pass, diverge, start from the nominal run, and the nominal run."""
+    sim = Simulator(scenario)
+    plant, nominal = sim.plant, sim.nominal
+    specs = [*SPECS, RunSpec(0.5, 1e8, 1e-6)]
+    args = ([s.r_o for s in specs], [s.k1 for s in specs], [s.k2 for s in specs])
+    calls = []
+    step = lockstep._Window.step
+
+    def counted(self, *a, **kw):
+        out = step(self, *a, **kw)
+        calls.append(out.kept)
+        return out
+
+    monkeypatch.setattr(lockstep._Window, "step", counted)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for start in (None, nominal):
+            full, _ = lockstep.step_batch(plant, *args, start, windows=False)
+            assert not calls
+            windowed, _ = lockstep.step_batch(plant, *args, start)
+            _traces_equal(full, windowed)
+            assert sum(calls) > plant.steps // 4  # windows took a real share of the steps
+            calls.clear()
+        off = [
+            lockstep.step_batch(
+                plant, [1.0], [1.0], [1.0], None, filter_on=False, keep_kinematics=True, windows=w
+            )
+            for w in (False, True)
+        ]
+        _traces_equal(off[0][0], off[1][0])
+        for key in ("p", "p_dot", "p_acc", "q_end", "v_end"):
+            assert np.array_equal(off[0][1][key], off[1][1][key]), key

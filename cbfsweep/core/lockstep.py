@@ -20,8 +20,12 @@ Every run of a scenario is the nominal run (τ_qp = 0 throughout) until its filt
 :class:`NominalRun` simulates that run once per scenario and keeps its kinematics; the first
 step at which a run's bounds b = ḧ_nom + κ2 ḣ + κ1 h go negative is then a vectorised look-up,
 and the run joins the batch at that step from the nominal state, with its arrays up to there
-copied from the nominal run. All arithmetic is elementwise in a fixed order, so a run gives the
-same bits alone, in any batch, and with or without the nominal run (tests/test_lockstep.py).
+copied from the nominal run. Later, while no running run's filter acts, the batch steps ahead
+in windows (:class:`_Window`): the controller's linear recurrence for up to
+:data:`WINDOW_MAX` steps, the kinematics of each, and the pair terms of all of them at once,
+kept up to the first step at which some filter wakes. All arithmetic is elementwise in a
+fixed order, so a run gives the same bits alone, in any batch, with or without the nominal run
+and with or without windows (tests/test_lockstep.py).
 """
 
 from __future__ import annotations
@@ -324,6 +328,141 @@ def _rk4_step(
     return q_next, v_next
 
 
+#: Steps of a batch's first window, and the most one window holds: a window that keeps all its
+#: steps is followed by one twice as long (see :class:`_Window`).
+WINDOW_MIN = 8
+WINDOW_MAX = 128
+
+
+@dataclass
+class WindowSteps:
+    """The steps a window computed; its first ``kept`` steps are the batch's next steps.
+
+    Attributes:
+        kept: Steps before the first at which some running run's filter wakes.
+        q, v, a_ref: Each run's state and reference acceleration, (n, length, nv).
+        p, p_dot, p_acc: Each body sphere's kinematics, (n, length, bodies, 3).
+        h, dd: Each pair's h and |d|², (n, length, pairs).
+    """
+
+    kept: int
+    q: Array
+    v: Array
+    a_ref: Array
+    p: Array
+    p_dot: Array
+    p_acc: Array
+    h: Array
+    dd: Array
+
+
+class _Window:
+    """Steps a batch ahead while no filter acts, with the arithmetic of a full step.
+
+    While every b ≥ 0, τ_qp = 0 and the closed loop is the controller's linear recurrence
+    (q̈ = a_ref). A window runs that recurrence for ``length`` steps, computes every body's
+    kinematics at each (Pinocchio, per run and step, as a full step does), then the pair terms
+    and bounds of all its steps in one call of :func:`~cbfsweep.core.barriers.pair_terms`. It
+    keeps the steps before the first at which some running run has a bound b < 0 (or NaN) or a
+    state that is not finite; the loop takes that step in full. Every value comes from the same
+    elementwise operations as in a full step, so a run's bits do not depend on windows.
+
+    A window that keeps no step costs about one full step; after one, the loop waits for twice
+    as many quiet full steps (at most :data:`WINDOW_MAX`) before it tries again.
+    """
+
+    def __init__(self, plant: Plant, n_runs: int, joint_kinematics: bool) -> None:
+        nv, nb, w = plant.nv, len(plant.frame_ids), WINDOW_MAX
+        self.size = WINDOW_MIN
+        self.cooldown = 0  # quiet full steps to wait before the next window
+        self.quiet_steps = 0
+        self.q, self.v, self.a_ref = (np.empty((n_runs, w, nv)) for _ in range(3))
+        self.flat = [np.empty((n_runs * w, nb, 3)) for _ in range(3)]
+        self.joints = (
+            JointKinematics(plant.model, plant.frame_ids, n_runs * w) if joint_kinematics else None
+        )
+        self.dt_ = np.full(nv, plant.dt)
+        self.kp_, self.kd_ = np.full(nv, plant.kp), np.full(nv, plant.kd)
+
+    def ready(self) -> bool:
+        return self.quiet_steps >= self.cooldown
+
+    def step(
+        self,
+        plant: Plant,
+        data: pin.Data,
+        k: int,
+        length: int,
+        q: Array,
+        v: Array,
+        alive: npt.NDArray[np.bool_],
+        rm2: Array,
+        k1: Array,
+        k2: Array,
+        filter_on: bool,
+        centres: Array,
+    ) -> WindowSteps:
+        """Steps k … k + length − 1 of the running runs, whose state (q, v) at step k is
+        replaced by the state after the kept steps. rm2, k1, k2: the runs' (r_m², κ1, κ2);
+        centres: the obstacles' centres at these steps (or the static ones)."""
+        model, frame_ids = plant.model, plant.frame_ids
+        n = len(q)
+        qw, vw, aw = self.q[:n, :length], self.v[:n, :length], self.a_ref[:n, :length]
+        ff, dt_, kp_, kd_ = plant.feedforward, self.dt_, self.kp_, self.kd_
+        q_j, v_j = q.copy(), v.copy()
+        for j in range(length):  # the full step's arithmetic with q̈ = a_ref
+            a_ref = ff[k + j] - (kd_ * v_j + kp_ * q_j)
+            qw[:, j], vw[:, j], aw[:, j] = q_j, v_j, a_ref
+            v_j = v_j + a_ref * dt_
+            q_j = q_j + v_j * dt_
+        fp, fv, fa = (f[: n * length] for f in self.flat)
+        fk = pin.forwardKinematics
+        if self.joints is None:  # as _kinematics, collected in lists and copied once
+            world = pin.LOCAL_WORLD_ALIGNED
+            place, velocity, accel = (
+                pin.updateFramePlacement,
+                pin.getFrameVelocity,
+                pin.getFrameClassicalAcceleration,
+            )
+            ps, vs, accs = [], [], []
+            for slot in range(n):
+                q_s, v_s, a_s = qw[slot], vw[slot], aw[slot]
+                for j in range(length):
+                    fk(model, data, q_s[j], v_s[j], a_s[j])
+                    for frame_id in frame_ids:
+                        ps.append(place(model, data, frame_id).translation)
+                        vs.append(velocity(model, data, frame_id, world).linear)
+                        accs.append(accel(model, data, frame_id, world).linear)
+            nb = len(frame_ids)
+            fp[...] = np.reshape(ps, (n * length, nb, 3))
+            fv[...] = np.reshape(vs, (n * length, nb, 3))
+            fa[...] = np.reshape(accs, (n * length, nb, 3))
+        else:
+            for slot in range(n):
+                for j in range(length):
+                    fk(model, data, qw[slot, j], vw[slot, j], aw[slot, j])
+                    self.joints.read(data, slot * length + j)
+            self.joints.spheres(n * length, fp, fv, fa)
+        shape = (n, length, len(frame_ids), 3)
+        p, p_dot, p_acc = fp.reshape(shape), fv.reshape(shape), fa.reshape(shape)
+        terms = pair_terms(p, p_dot, p_acc, centres, plant.velocities)
+        h = terms.dd - rm2[:, None, :]
+        unsafe = ~(np.isfinite(qw).all(axis=2) & np.isfinite(vw).all(axis=2))
+        if filter_on:
+            bounds = ecbf_bounds(terms, h, k1[:, None], k2[:, None])
+            unsafe |= ~(bounds.min(axis=2) >= 0.0)
+        unsafe &= alive[:, None]
+        woken = np.flatnonzero(unsafe.any(axis=0))
+        kept = int(woken[0]) if len(woken) else length
+        if kept < length:
+            q[...], v[...] = qw[:, kept], vw[:, kept]
+        else:
+            q[...], v[...] = q_j, v_j
+        self.quiet_steps = 0
+        self.cooldown = 0 if kept else min(2 * self.cooldown + 1, WINDOW_MAX)
+        return WindowSteps(kept, qw, vw, aw, p, p_dot, p_acc, h, terms.dd)
+
+
 def batch_size(plant: Plant) -> int:
     """Runs per batch: as many as :data:`BATCH_BYTES` of per-step arrays allow, at most 64."""
     per_run = plant.steps * (8 * (6 * plant.nv + 3 + 1) + 1)
@@ -339,6 +478,7 @@ def step_batch(
     *,
     filter_on: bool = True,
     keep_kinematics: bool = False,
+    windows: bool = True,
 ) -> tuple[list[Trace], dict[str, Array]]:
     """Step the runs (r_o, κ1, κ2) of one scenario in lockstep.
 
@@ -349,6 +489,8 @@ def step_batch(
             state. None: every run starts at step 0.
         filter_on: False: the nominal run (no row ever binds).
         keep_kinematics: Also return each body's p, ṗ, p̈_nom at every step (of slot 0).
+        windows: Step ahead in windows while no filter acts (:class:`_Window`); False: every
+            step in full (the same bits, slower; for tests and benchmarks).
 
     Returns:
         One :class:`Trace` per run (in the order given), and ``q_end``, ``v_end`` (and, with
@@ -433,7 +575,16 @@ def step_batch(
     )
     first = int(starts[0]) if n_runs else steps
     c_static = centres_all[0]
-    for k in range(first, steps):
+    # Windows of steps while no filter acts (see _Window): allowed when an inactive step is
+    # kinematics only and τ_qp = 0 needs no solver.
+    window = (
+        _Window(plant, n_runs, joint_kinematics is not None)
+        if windows and not plant.torque_in_loop and (plant.skips_when_safe or not filter_on)
+        else None
+    )
+    quiet = nominal is None  # runs that join from the nominal run join at their wake step
+    k = first
+    while k < steps:
         if n < n_runs and starts[n] == k:
             m = n
             while m < n_runs and starts[m] == k:
@@ -443,8 +594,38 @@ def step_batch(
             else:
                 q[n:m], v[n:m] = plant.q0, 0.0
             n = m
+            quiet = nominal is None
         if n == 0:
+            k += 1
             continue
+        if window is not None and quiet and window.ready():
+            end = int(starts[n]) if n < n_runs else steps
+            length = min(window.size, end - k)
+            if length >= WINDOW_MIN:
+                w = window.step(
+                    plant, data, k, length, q[:n], v[:n], alive[:n], RM2[:n], K1[:n], K2[:n],
+                    filter_on, centres_all[k : k + length] if moving else c_static,
+                )  # fmt: skip
+                j = w.kept
+                if j:
+                    Q[:n, k : k + j] = w.q[:, :j]
+                    V[:n, k : k + j] = w.v[:, :j]
+                    AREF[:n, k : k + j] = w.a_ref[:, :j]
+                    P[:n, k : k + j] = w.p[:, :j, 0]
+                    h_w = w.h[:, :j]
+                    H[:n, k : k + j] = h_w[..., 0] if n_pairs == 1 else h_w.min(axis=2)
+                    if track_bodies:
+                        gap = np.fmin.reduce(np.sqrt(w.dd[:, :j]) - RSUM[:n, None, :], axis=1)
+                        np.fmin(clearance[:n], gap, out=clearance[:n])
+                    if kin is not None:
+                        kin["p"][k : k + j] = w.p[0, :j]
+                        kin["p_dot"][k : k + j] = w.p_dot[0, :j]
+                        kin["p_acc"][k : k + j] = w.p_acc[0, :j]
+                    k += j
+                if j == length:  # every step of the window kept: try a longer one
+                    window.size = min(2 * window.size, WINDOW_MAX)
+                    continue
+                window.size = WINDOW_MIN  # a filter wakes at step k: a full step
         qn, vn = q[:n], v[:n]
         a_ref = ff[k] - (kd_ * vn + kp_ * qn)
         if joint_kinematics is None:
@@ -523,6 +704,10 @@ def step_batch(
         else:
             v[:n] = vn + qdd * dt_
             q[:n] = qn + v[:n] * dt_
+        quiet = qdd is a_ref  # no running slot's filter acted at this step
+        if window is not None:
+            window.quiet_steps = window.quiet_steps + 1 if quiet else 0
+        k += 1
     for slot in range(n):
         if alive[slot]:
             q_end[slot], v_end[slot] = q[slot], v[slot]
