@@ -74,18 +74,20 @@ def step_us(sim: Simulator) -> float:
 def qp_states(sim: Simulator) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
     """(A, b, τ_nom) of every multi-row QP a run hands to the filter with a violated row."""
     states: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
-    solve = SafetyFilter.solve_rows
+    solve = SafetyFilter.solve_batch
 
-    def record(self: SafetyFilter, A: np.ndarray, b: np.ndarray, tau: np.ndarray):  # type: ignore[no-untyped-def]
-        if len(b) > 1 and (b < 0).any():
-            states.append((A.copy(), b.copy(), tau.copy()))
+    def record(self: SafetyFilter, A: np.ndarray, b: np.ndarray, tau=None):  # type: ignore[no-untyped-def]
+        for i in range(len(b)):
+            if b.shape[1] > 1 and (b[i] < 0).any():
+                t = tau[i] if tau is not None else np.zeros(A.shape[2])
+                states.append((A[i].copy(), b[i].copy(), t.copy()))
         return solve(self, A, b, tau)
 
-    SafetyFilter.solve_rows = record  # type: ignore[method-assign]
+    SafetyFilter.solve_batch = record  # type: ignore[method-assign]
     try:
         sim.run(SPEC)
     finally:
-        SafetyFilter.solve_rows = solve  # type: ignore[method-assign]
+        SafetyFilter.solve_batch = solve  # type: ignore[method-assign]
     return states
 
 

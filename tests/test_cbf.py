@@ -121,3 +121,46 @@ def test_auto_picks_closed_form_unless_effort_limits():
         resolve_solver("cplex-typo", effort_limits=False)
     with pytest.raises(SolverError, match="one inequality"):
         resolve_solver(CLOSED_FORM, effort_limits=True)
+
+
+def _batch_states(seed: int, m: int, rows: int) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(m, rows, 6))
+    b = rng.normal(size=(m, rows))
+    b[: m // 4] = np.abs(b[: m // 4])  # some states with every row satisfied
+    return A, b
+
+
+@pytest.mark.parametrize("rows", [1, 3])
+def test_a_batch_gives_each_state_the_bits_it_has_alone(rows: int):
+    """solve_batch over many states equals solve_rows state by state, bit for bit, in any
+    order of the batch; every τ_qp it returns satisfies its rows (or the QP said FAILED)."""
+    f = SafetyFilter(6, LOCK, CLOSED_FORM)
+    A, b = _batch_states(rows, 64, rows)
+    x, status = f.solve_batch(A, b)
+    perm = np.random.default_rng(7).permutation(len(b))
+    x_perm, status_perm = f.solve_batch(A[perm], b[perm])
+    assert np.array_equal(x_perm, x[perm]) and np.array_equal(status_perm, status[perm])
+    for i in range(len(b)):
+        x_i, status_i = f.solve_rows(A[i], b[i], np.zeros(6))
+        assert np.array_equal(x_i, x[i]) and status_i == status[i]
+        if status[i] == QpStatus.INACTIVE:
+            assert (b[i] >= 0).all() and not x[i].any()
+        elif status[i] == QpStatus.ACTIVE:
+            assert (A[i] @ x[i] <= b[i] + 1e-6).all()
+            assert np.abs(x[i][list(LOCK)]).max() <= 1e-9  # daqp holds the lock to rounding
+    assert {int(s) for s in status} >= {QpStatus.INACTIVE, QpStatus.ACTIVE}
+
+
+def test_batched_rows_equal_the_textbook_product():
+    """constraint_rows = 2 dᵀ J M⁻¹ and matvec = M x, to rounding, over a batch."""
+    from cbfsweep.core.barriers import constraint_rows, matvec
+
+    rng = np.random.default_rng(3)
+    d, J = rng.normal(size=(5, 4, 3)), rng.normal(size=(5, 4, 3, 6))
+    M_inv = rng.normal(size=(5, 6, 6))
+    A = constraint_rows(d, J, M_inv)
+    expected = np.einsum("mpc,mpcn,mnk->mpk", 2 * d, J, M_inv)
+    assert np.allclose(A, expected, rtol=1e-13, atol=1e-13)
+    x = rng.normal(size=(5, 6))
+    assert np.allclose(matvec(M_inv, x), np.einsum("mij,mj->mi", M_inv, x), rtol=1e-13)

@@ -179,8 +179,12 @@ def test_windows_of_quiet_steps_change_no_bit(scenario: Scenario, monkeypatch):
             assert not calls
             windowed, _ = lockstep.step_batch(plant, *args, start)
             _traces_equal(full, windowed)
-            assert sum(calls) > plant.steps // 4  # windows took a real share of the steps
-            calls.clear()
+            calls.clear()  # a stalling run keeps its batch out of windows once it wakes
+        one = ([0.2], [10.0], [10.0])  # alone, a run spends most of its quiet steps in windows
+        full, _ = lockstep.step_batch(plant, *one, None, windows=False)
+        windowed, _ = lockstep.step_batch(plant, *one, None)
+        _traces_equal(full, windowed)
+        assert sum(calls) > int((windowed[0].status == 0).sum()) // 2
         off = [
             lockstep.step_batch(
                 plant, [1.0], [1.0], [1.0], None, filter_on=False, keep_kinematics=True, windows=w

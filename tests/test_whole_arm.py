@@ -251,17 +251,19 @@ def test_clarabel_agrees_with_the_default_path_on_real_multi_row_states(monkeypa
     """Every multi-row QP with a violated row of a real whole-arm run (r_o = 0.6 m), solved by
     the default path (closed form where exact, else daqp) and by Clarabel: equal to 1e-6."""
     states = []
-    solve = SafetyFilter.solve_rows
+    solve = SafetyFilter.solve_batch
 
-    def record(self, A, b, tau):
-        if len(b) > 1 and (b < 0).any():
-            states.append((A.copy(), b.copy(), tau.copy()))
+    def record(self, A, b, tau=None):
+        for i in range(len(b)):
+            if b.shape[1] > 1 and (b[i] < 0).any():
+                t = tau[i] if tau is not None else np.zeros(A.shape[2])
+                states.append((A[i].copy(), b[i].copy(), t.copy()))
         return solve(self, A, b, tau)
 
-    monkeypatch.setattr(SafetyFilter, "solve_rows", record)
+    monkeypatch.setattr(SafetyFilter, "solve_batch", record)
     sim = Simulator(Scenario(bodies="arm"))
     sim.run(RunSpec(0.6, 15.0, 5.0))
-    monkeypatch.setattr(SafetyFilter, "solve_rows", solve)
+    monkeypatch.setattr(SafetyFilter, "solve_batch", solve)
     assert len(states) > 1000
     default = SafetyFilter(6, sim.locked, "closed-form")
     clarabel = SafetyFilter(6, sim.locked, "clarabel")

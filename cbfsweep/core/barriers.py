@@ -200,6 +200,38 @@ def pair_terms(
     return PairTerms(d, dd, h_dot, h_ddot)
 
 
+def constraint_rows(d: Matrix, J: Matrix, M_inv: Matrix) -> Matrix:
+    """A_k = 2 d_kᵀ J_i M⁻¹ of every pair, for a batch of states: the row A τ_qp ≤ b.
+
+    Args:
+        d: p_i − c_j of every pair [m], shape (m, pairs, 3).
+        J: The translational Jacobian of each pair's body sphere, world-aligned [m/rad],
+            shape (m, pairs, 3, nv).
+        M_inv: M(q)⁻¹ of each state [1/(kg·m²)], shape (m, nv, nv).
+
+    Returns:
+        A [m²/(N·m·s²)], shape (m, pairs, nv). The sums run in a fixed order (no BLAS), so a
+        state's rows have the same bits in a batch of any size.
+    """
+    s = d + d
+    SJ = s[..., 0, None] * J[..., 0, :] + s[..., 1, None] * J[..., 1, :]
+    SJ = SJ + s[..., 2, None] * J[..., 2, :]
+    M = M_inv[:, None, :, :]
+    A = SJ[..., 0, None] * M[..., 0, :]
+    for i in range(1, M_inv.shape[-1]):
+        A = A + SJ[..., i, None] * M[..., i, :]
+    return A
+
+
+def matvec(M: Matrix, x: Matrix) -> Matrix:
+    """M x over a leading batch axis, M (m, r, n) and x (m, n) → (m, r), summed in a fixed
+    order (the same bits in a batch of any size)."""
+    out = M[..., 0] * x[:, None, 0]
+    for i in range(1, M.shape[-1]):
+        out = out + M[..., i] * x[:, None, i]
+    return out
+
+
 def ecbf_bounds(terms: PairTerms, h: Matrix, k1: Matrix | float, k2: Matrix | float) -> Matrix:
     """b = ḧ_nom + κ2 ḣ + κ1 h of every pair (the row A τ_qp ≤ b) [m²/s²]."""
     return terms.h_ddot + k2 * terms.h_dot + k1 * h

@@ -26,6 +26,7 @@ import qpsolvers
 import scipy.sparse as sp
 
 from ..exceptions import ScenarioError, SolverError
+from .barriers import matvec
 
 logger = logging.getLogger(__name__)
 
@@ -246,41 +247,73 @@ class SafetyFilter:
             tau_nom: Nominal torque [N·m], shape (nv,) (used with effort limits).
         """
         if self.solver == CLOSED_FORM:
-            if b >= 0.0:
-                return self._zero, QpStatus.INACTIVE
-            af = a[self.free]
-            norm2 = float(af @ af)
-            if norm2 <= INFEASIBLE_NORM2:
-                return self._zero, QpStatus.FAILED
-            x = np.zeros(self.nv)
-            x[self.free] = af * (b / norm2)
-            return x, QpStatus.ACTIVE
+            return self.solve_rows(a[None, :], np.array([b], dtype=float), tau_nom)
         return self._solve_with_backend(a, b, tau_nom)
 
     def solve_rows(self, A: Matrix, b: Vector, tau_nom: Vector) -> tuple[Vector, QpStatus]:
-        """τ_qp for several ECBF rows A τ_qp ≤ b (one per body–obstacle pair).
-
-        If every b ≥ 0 (and no effort limits), τ_qp = 0 is the exact optimum and no solver
-        runs. On the closed-form path, one violated row whose closed-form step leaves every
-        other row satisfied (within :data:`ROW_SLACK`) is exact too; otherwise (and always
-        with a named solver) the QP goes to qpsolvers: the chosen solver, or
-        :data:`MULTI_ROW_SOLVER` on the closed-form path.
+        """τ_qp for several ECBF rows A τ_qp ≤ b (one per body–obstacle pair) of one state:
+        :meth:`solve_batch` of one.
 
         Args:
             A: Rows, shape (m, nv). b: Bounds, shape (m,). tau_nom: shape (nv,) [N·m].
         """
-        if len(b) == 1:
-            return self.solve(A[0], float(b[0]), tau_nom)
         if self.solver == CLOSED_FORM:
-            violated = [k for k in range(len(b)) if not b[k] >= 0.0]
-            if not violated:
-                return self._zero, QpStatus.INACTIVE
-            if len(violated) == 1:
-                x, status = self.solve(A[violated[0]], float(b[violated[0]]), tau_nom)
-                if status == QpStatus.ACTIVE and bool(np.all(A.dot(x) <= b + ROW_SLACK)):
-                    return x, status
-            return self._solve_dense(A, b, tau_nom, MULTI_ROW_SOLVER)
+            x, status = self.solve_batch(A[None], np.asarray(b, dtype=float)[None], tau_nom[None])
+            return x[0], QpStatus(int(status[0]))
+        if len(b) == 1:
+            return self._solve_with_backend(A[0], float(b[0]), tau_nom)
         return self._solve_dense(A, b, tau_nom, self.solver)
+
+    def solve_batch(
+        self, A: Matrix, b: Matrix, tau_nom: Matrix | None = None
+    ) -> tuple[Matrix, npt.NDArray[np.int8]]:
+        """τ_qp of a batch of states, and each one's :class:`QpStatus`.
+
+        On the closed-form path, in numpy across the batch: if every b ≥ 0 (and no effort
+        limits), τ_qp = 0 is the exact optimum and no solver runs. One violated row gives the
+        exact x_f = a_f · b / |a_f|² (infeasible if |a_f|² ≤ :data:`INFEASIBLE_NORM2`), kept
+        when it leaves every other row satisfied within :data:`ROW_SLACK`; any other state
+        goes to :data:`MULTI_ROW_SOLVER`. Sums run in a fixed order, so a state's τ_qp has the
+        same bits in a batch of any size. With a named solver each state goes to it.
+
+        Args:
+            A: Rows, shape (m, rows, nv). b: Bounds, shape (m, rows).
+            tau_nom: Nominal torques [N·m], shape (m, nv) (used with effort limits), or None.
+
+        Returns:
+            τ_qp, shape (m, nv); status, shape (m,).
+        """
+        m, rows, nv = A.shape
+        x = np.zeros((m, nv))
+        status = np.zeros(m, dtype=np.int8)
+        tau = tau_nom if tau_nom is not None else np.zeros((m, nv))
+        if self.solver != CLOSED_FORM:
+            for i in range(m):
+                x[i], status[i] = self.solve_rows(A[i], b[i], tau[i])
+            return x, status
+        violated = ~(b >= 0.0)
+        count = violated.sum(axis=1)
+        dense = count > 1
+        one = np.flatnonzero(count == 1)
+        if len(one):
+            row = violated[one].argmax(axis=1)
+            af = A[one, row][:, self.free]
+            bound = b[one, row]
+            norm2 = np.zeros(len(one))
+            for j in range(af.shape[1]):
+                norm2 = norm2 + af[:, j] * af[:, j]
+            ok = ~(norm2 <= INFEASIBLE_NORM2)
+            solved = one[ok]
+            x[solved[:, None], self.free] = af[ok] * (bound[ok] / norm2[ok])[:, None]
+            status[solved] = QpStatus.ACTIVE
+            status[one[~ok]] = QpStatus.FAILED
+            if rows > 1:  # the other rows must hold, else the QP decides
+                holds = np.zeros(len(one), dtype=bool)
+                holds[ok] = (matvec(A[solved], x[solved]) <= b[solved] + ROW_SLACK).all(axis=1)
+                dense[one[~holds]] = True
+        for i in np.flatnonzero(dense).tolist():
+            x[i], status[i] = self._solve_dense(A[i], b[i], tau[i], MULTI_ROW_SOLVER)
+        return x, status
 
     def _solve_dense(
         self, A: Matrix, b: Vector, tau_nom: Vector, solver: str

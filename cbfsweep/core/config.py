@@ -557,7 +557,9 @@ def scenario_hash(scenario: Scenario) -> str:
 #: 4: the lockstep loop (core/lockstep.py): the plant's q̈ is a_ref − M⁻¹ τ_qp (computed torque
 #: cancels the dynamics exactly) and τ, G come from RNEA after the loop; trajectories move at
 #: the rounding level (docs/performance.md gives the full-sweep comparison).
-SIMULATION_VERSION = 4
+#: 5: the filter's rows A = 2 dᵀ J M⁻¹, the closed form and M⁻¹ τ_qp run across the woken runs
+#: of a step with sums in a fixed order instead of BLAS dot products (rounding level).
+SIMULATION_VERSION = 5
 
 
 def run_id(scenario: Scenario, spec: RunSpec, solver: str) -> str:

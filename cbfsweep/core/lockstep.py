@@ -6,7 +6,7 @@ torque held over the step (zero-order hold):
     a_ref = q̈_d − K_d(q̇ − q̇_d) − K_p(q − q_d) = f_k − (K_d q̇ + K_p q)   (controller)
     each body sphere's p_i, ṗ_i and p̈_i,nom = J_i a_ref + J̇_i q̇   (one forwardKinematics)
     rows (h, ḣ, b) of every body–obstacle pair            (barriers.pair_terms, ecbf_bounds)
-    τ_qp = 0 if every b ≥ 0, else the QP (J_i, M⁻¹ only then)   (cbf.SafetyFilter.solve_rows)
+    τ_qp = 0 if every b ≥ 0, else the QP (J_i, M⁻¹ only then)   (cbf.SafetyFilter.solve_batch)
     q̈ = a_ref − M⁻¹ τ_qp,   q̇ ← q̇ + q̈ dt,  q ← q + q̇ dt            (semi-implicit Euler)
 
 Computed torque cancels the dynamics: with τ = τ_nom − τ_qp and τ_nom = M a_ref + C q̇ + G,
@@ -37,7 +37,7 @@ import numpy as np
 import numpy.typing as npt
 import pinocchio as pin
 
-from .barriers import MovingSphere, ecbf_bounds, pair_terms
+from .barriers import MovingSphere, constraint_rows, ecbf_bounds, matvec, pair_terms
 from .cbf import CLOSED_FORM, QpStatus, SafetyFilter
 
 Array = npt.NDArray[np.float64]
@@ -183,18 +183,27 @@ def _kinematics(
     out_v: Array,
     out_a: Array,
 ) -> None:
-    """p_i, ṗ_i, p̈_i (classical, world-aligned) of each body frame for one state, into out_*."""
-    pin.forwardKinematics(model, data, q, v, a)
+    """p_i, ṗ_i, p̈_i (classical, world-aligned) of each body frame for states (m, nv), into
+    out_* (m, bodies, 3): one forwardKinematics and three frame calls per body and state,
+    collected in lists and copied once."""
+    fk = pin.forwardKinematics
     world = pin.LOCAL_WORLD_ALIGNED
     place, velocity, accel = (
         pin.updateFramePlacement,
         pin.getFrameVelocity,
         pin.getFrameClassicalAcceleration,
     )
-    for i, frame_id in enumerate(frame_ids):
-        out_p[i] = place(model, data, frame_id).translation
-        out_v[i] = velocity(model, data, frame_id, world).linear
-        out_a[i] = accel(model, data, frame_id, world).linear
+    ps, vs, accs = [], [], []
+    for i in range(len(q)):
+        fk(model, data, q[i], v[i], a[i])
+        for frame_id in frame_ids:
+            ps.append(place(model, data, frame_id).translation)
+            vs.append(velocity(model, data, frame_id, world).linear)
+            accs.append(accel(model, data, frame_id, world).linear)
+    shape = out_p.shape
+    out_p[...] = np.reshape(ps, shape)
+    out_v[...] = np.reshape(vs, shape)
+    out_a[...] = np.reshape(accs, shape)
 
 
 class JointKinematics:
@@ -269,7 +278,7 @@ def _cross(x: Array, y: Array) -> Array:
 JOINT_KINEMATICS_BODIES = 3
 
 
-def _filter_torque(
+def _filter_torques(
     plant: Plant,
     data: pin.Data,
     q: Array,
@@ -278,27 +287,36 @@ def _filter_torque(
     tau_nom: Array | None,
     joints: JointKinematics | None = None,
     p: Array | None = None,
-) -> tuple[Array, QpStatus, Array]:
-    """τ_qp of one run at one step, its status and M⁻¹.
+) -> tuple[Array, npt.NDArray[np.int8], Array]:
+    """τ_qp of the runs whose filter wakes at one step, their statuses and M⁻¹.
 
-    A_k = 2 d_kᵀ J_i M⁻¹ (the row of :class:`~cbfsweep.core.barriers.SphereBarriers`).
+    Pinocchio gives each run's body Jacobians J_i and M⁻¹; the rows
+    A_k = 2 d_kᵀ J_i M⁻¹ (:func:`~cbfsweep.core.barriers.constraint_rows`) and the QP
+    (:meth:`~cbfsweep.core.cbf.SafetyFilter.solve_batch`) then run across these runs at once.
+
+    Args:
+        q: Their configurations, (m, nv). d: p_i − c_j of every pair, (m, pairs, 3).
+        b: The bounds, (m, pairs). tau_nom: τ_nom, (m, nv), or None.
+        joints, p: The whole-arm path: joint kinematics and the sphere centres (m, bodies, 3).
     """
-    model = plant.model
+    model, nv = plant.model, plant.nv
+    m, n_pairs = b.shape
     n_bodies = len(plant.frame_ids)
-    if joints is None:
-        pin.computeJointJacobians(model, data, q)
-        world = pin.LOCAL_WORLD_ALIGNED
-        jacobians = [pin.getFrameJacobian(model, data, f, world)[:3] for f in plant.frame_ids]
-        SJ = np.array([(d[k] + d[k]).dot(jacobians[k % n_bodies]) for k in range(len(b))])
-    else:
-        assert p is not None
-        J = joints.jacobians(model, data, q, p)  # (bodies, 3, nv)
-        J_pairs = np.tile(J, (len(b) // n_bodies, 1, 1))
-        SJ = np.einsum("kc,kcn->kn", d + d, J_pairs)
-    M_inv = pin.computeMinverse(model, data, q)
-    A = SJ.dot(M_inv)
-    tau = tau_nom if tau_nom is not None else np.zeros(plant.nv)
-    tau_qp, status = plant.qp.solve_rows(A, b, tau)
+    J = np.empty((m, n_bodies, 3, nv))
+    M_inv = np.empty((m, nv, nv))
+    world = pin.LOCAL_WORLD_ALIGNED
+    for i in range(m):
+        if joints is None:
+            pin.computeJointJacobians(model, data, q[i])
+            for body, frame_id in enumerate(plant.frame_ids):
+                J[i, body] = pin.getFrameJacobian(model, data, frame_id, world)[:3]
+        else:
+            assert p is not None
+            J[i] = joints.jacobians(model, data, q[i], p[i])
+        M_inv[i] = pin.computeMinverse(model, data, q[i])
+    J_pairs = J if n_pairs == n_bodies else np.tile(J, (1, n_pairs // n_bodies, 1, 1))
+    A = constraint_rows(d, J_pairs, M_inv)
+    tau_qp, status = plant.qp.solve_batch(A, b, tau_nom)
     return tau_qp, status, M_inv
 
 
@@ -416,28 +434,14 @@ class _Window:
             v_j = v_j + a_ref * dt_
             q_j = q_j + v_j * dt_
         fp, fv, fa = (f[: n * length] for f in self.flat)
-        fk = pin.forwardKinematics
-        if self.joints is None:  # as _kinematics, collected in lists and copied once
-            world = pin.LOCAL_WORLD_ALIGNED
-            place, velocity, accel = (
-                pin.updateFramePlacement,
-                pin.getFrameVelocity,
-                pin.getFrameClassicalAcceleration,
-            )
-            ps, vs, accs = [], [], []
-            for slot in range(n):
-                q_s, v_s, a_s = qw[slot], vw[slot], aw[slot]
-                for j in range(length):
-                    fk(model, data, q_s[j], v_s[j], a_s[j])
-                    for frame_id in frame_ids:
-                        ps.append(place(model, data, frame_id).translation)
-                        vs.append(velocity(model, data, frame_id, world).linear)
-                        accs.append(accel(model, data, frame_id, world).linear)
-            nb = len(frame_ids)
-            fp[...] = np.reshape(ps, (n * length, nb, 3))
-            fv[...] = np.reshape(vs, (n * length, nb, 3))
-            fa[...] = np.reshape(accs, (n * length, nb, 3))
+        if self.joints is None:
+            flat = (n * length, self.q.shape[2])
+            _kinematics(
+                model, data, frame_ids, qw.reshape(flat), vw.reshape(flat), aw.reshape(flat), fp,
+                fv, fa,
+            )  # fmt: skip
         else:
+            fk = pin.forwardKinematics
             for slot in range(n):
                 for j in range(length):
                     fk(model, data, qw[slot, j], vw[slot, j], aw[slot, j])
@@ -629,11 +633,7 @@ def step_batch(
         qn, vn = q[:n], v[:n]
         a_ref = ff[k] - (kd_ * vn + kp_ * qn)
         if joint_kinematics is None:
-            for slot in range(n):
-                _kinematics(
-                    model, data, frame_ids, qn[slot], vn[slot], a_ref[slot], pos[slot],
-                    vel[slot], acc[slot],
-                )  # fmt: skip
+            _kinematics(model, data, frame_ids, qn, vn, a_ref, pos[:n], vel[:n], acc[:n])
         else:
             for slot in range(n):
                 pin.forwardKinematics(model, data, qn[slot], vn[slot], a_ref[slot])
@@ -656,25 +656,25 @@ def step_batch(
                 need = np.arange(n)
             if len(need):
                 qdd = a_ref.copy()
-                for slot in need.tolist():
-                    if not alive[slot]:
-                        continue
-                    tau_slot = tau_nom[slot] if tau_nom is not None else None
-                    x, status, M_inv = _filter_torque(
+                woken = need[alive[need]]
+                if len(woken):
+                    x, status, M_inv = _filter_torques(
                         plant,
                         data,
-                        qn[slot],
-                        terms.d[slot],
-                        bounds[slot],
-                        tau_slot,
+                        qn[woken],
+                        terms.d[woken],
+                        bounds[woken],
+                        tau_nom[woken] if tau_nom is not None else None,
                         joint_kinematics,
-                        pos[slot],
+                        pos[woken],
                     )
-                    STATUS[slot, k] = status
-                    if status == QpStatus.ACTIVE:
-                        TAU_QP[slot, k] = x
+                    STATUS[woken, k] = status
+                    acting = status == QpStatus.ACTIVE
+                    if acting.any():
+                        slots, x_on = woken[acting], x[acting]
+                        TAU_QP[slots, k] = x_on
                         if not plant.rk4:
-                            qdd[slot] = a_ref[slot] - M_inv.dot(x)
+                            qdd[slots] = a_ref[slots] - matvec(M_inv[acting], x_on)
         Q[:n, k] = qn
         V[:n, k] = vn
         AREF[:n, k] = a_ref
