@@ -339,16 +339,13 @@ class MeshClearance:
 
     def _joint_poses(self, qs: Array) -> tuple[Array, Array]:
         """Rotations (n, J, 3, 3) and translations (n, J, 3) of the used joints, world frame."""
-        n = len(qs)
-        rotations = np.empty((n, len(self._joints), 3, 3))
-        translations = np.empty((n, len(self._joints), 3))
-        for s, q in enumerate(qs):
-            pin.forwardKinematics(self.model, self.data, q)
-            for j, joint in enumerate(self._joints):
-                pose = self.data.oMi[joint].homogeneous
-                rotations[s, j] = pose[:3, :3]
-                translations[s, j] = pose[:3, 3]
-        return rotations, translations
+        model, data, joints = self.model, self.data, self._joints
+        fk, poses = pin.forwardKinematics, []
+        for q in qs:  # Pinocchio's matrices collected in a list and copied once
+            fk(model, data, q)
+            poses += [data.oMi[joint].homogeneous for joint in joints]
+        pose = np.reshape(poses, (len(qs), len(joints), 4, 4))
+        return pose[:, :, :3, :3], pose[:, :, :3, 3]
 
     def _check(self, qs: Array, centres: Array, radii: Array) -> tuple[Array, Array, Array]:
         qs = np.asarray(qs, dtype=float)
