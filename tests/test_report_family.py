@@ -175,3 +175,21 @@ def test_grid_comparison_verdict_follows_the_regrets(tmp_path: Path) -> None:
     assert grid_comparison(inputs).iloc[1, -1] == "not met"  # type: ignore[union-attr]
     inputs.grid_loso = None
     assert grid_comparison(inputs) is None
+
+
+def test_report_with_a_family_model_predicts_in_the_reports_scenario(
+    family_dir: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """``report --model`` of a model trained on a family table feeds it the drawn scenario's
+    features (here obstacle_phase) for Figures 3 and 4 instead of failing on r_o alone."""
+    folder, _ = family_dir
+    db = tmp_path / "grid.sqlite"  # the family's grid runs (the report draws grid runs)
+    invoke("run", "--grid", str(folder / "tiny.toml"), "--db", str(db))
+    out = tmp_path / "report"
+    model = str(folder / "gains.skops")
+    invoke("report", "--db", str(db), "--out", str(out), "--model", model, "--model", model,
+           "--predicted-radii", "0.12")  # fmt: skip
+    md = (out / "report.md").read_text()
+    assert (out / "fig3_predicted.png").stat().st_size > 1000
+    assert (out / "fig4_models.png").stat().st_size > 1000
+    assert "Figure 3" in md

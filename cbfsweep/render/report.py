@@ -196,7 +196,7 @@ def _add_models(
         for path, gain_model in models[1:]:
             say(f"comparison: gains predicted by the {gain_model.kind} model")
             compared.append((path, gain_model, predicted_runs(gain_model, sim, predicted_radii)))
-        figure_model_gains(compared, training, report.out_dir / "fig4_models.png")
+        figure_model_gains(compared, training, report.out_dir / "fig4_models.png", sim.scenario)
         kinds = ", ".join(f"{m.kind} ({p.name})" for p, m, _ in compared)
         report.figures.append(
             Figure(

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from ..core.barriers import SphereObstacle
-from ..core.config import RunSpec
+from ..core.config import RunSpec, Scenario
 from ..core.simulate import RunResult, Simulator
 from ..exceptions import StoreError
 from ..pipeline.surrogate import GainModel, GainPrediction
@@ -153,9 +153,10 @@ PredictedRun = tuple[GainPrediction, RunResult]
 
 def predicted_runs(model: GainModel, sim: Simulator, radii: Sequence[float]) -> list[PredictedRun]:
     """The model's gains at each radius [m], simulated in ``sim``'s scenario (Figure 3's runs)."""
+    features = model.features_of(sim.scenario, "the report's scenario")  # a family model's
     out = []
     for r_o in radii:
-        prediction = model.predict(r_o)
+        prediction = model.predict(r_o, features)
         out.append((prediction, sim.run(RunSpec(r_o, prediction.k1, prediction.k2))))
     return out
 
@@ -212,16 +213,20 @@ def figure_model_gains(
     models: Sequence[tuple[Path, GainModel, Sequence[PredictedRun]]],
     training: pd.DataFrame,
     path: Path,
+    scenario: Scenario | None = None,
 ) -> None:
     """κ1(r_o) and κ2(r_o) of each model (clipped to its gain range), its simulated
-    predictions (filled: good run, ×: not) and Table 1's best gains (black dots)."""
+    predictions (filled: good run, ×: not) and Table 1's best gains (black dots). A family
+    model's other features are those of ``scenario`` (the report's)."""
     radii = [p.r_o for _, _, runs in models for p, _ in runs]
     for _, model, _ in models:
         radii += list(model.metadata.r_o_values)
     grid = np.linspace(min(radii), max(radii), 121)
     curves = []
     for i, (file, model, runs) in enumerate(models):
-        mean, _, _ = model.predict_raw(grid)
+        features = model.features_of(scenario, "the report's scenario")
+        X = np.column_stack([grid, *(np.full(len(grid), features[f]) for f in features)])
+        mean, _, _ = model.predict_raw(X if features else grid)
         lo, hi = model.metadata.gain_range
         points = [(p.r_o, p.k1, p.k2, r.metrics.good_run) for p, r in runs]
         colour = PREDICTED_COLOURS[i] if i < len(PREDICTED_COLOURS) else None
