@@ -194,3 +194,20 @@ def test_windows_of_quiet_steps_change_no_bit(scenario: Scenario, monkeypatch):
         _traces_equal(off[0][0], off[1][0])
         for key in ("p", "p_dot", "p_acc", "q_end", "v_end"):
             assert np.array_equal(off[0][1][key], off[1][1][key]), key
+
+
+def test_joint_kinematics_of_many_states_at_once_equal_one_by_one():
+    """read_states (Pinocchio's matrices collected in lists) gives the bits of read, state by
+    state: Pinocchio's Motion.vector is a view into its data, which the next fk overwrites."""
+    sim = Simulator(Scenario(bodies="arm"))
+    model, plant = sim.plant.model, sim.plant
+    data = model.createData()
+    rng = np.random.default_rng(0)
+    q, v, a = (rng.normal(size=(5, model.nv)) for _ in range(3))
+    one = lockstep.JointKinematics(model, plant.frame_ids, 5)
+    many = lockstep.JointKinematics(model, plant.frame_ids, 5)
+    for i in range(5):
+        pin.forwardKinematics(model, data, q[i], v[i], a[i])
+        one.read(data, i)
+    many.read_states(model, data, q, v, a)
+    assert np.array_equal(one.pose, many.pose) and np.array_equal(one.motion, many.motion)

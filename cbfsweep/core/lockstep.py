@@ -236,6 +236,21 @@ class JointKinematics:
             motion[i, 0] = data.v[j].vector
             motion[i, 1] = data.a[j].vector
 
+    def read_states(self, model: pin.Model, data: pin.Data, q: Array, v: Array, a: Array) -> None:
+        """``forwardKinematics`` of each state (m, nv) and :meth:`read` of it into slot i,
+        Pinocchio's matrices collected in lists and copied once (the same values)."""
+        fk, joints = pin.forwardKinematics, self.joints
+        poses, motions = [], []
+        for i in range(len(q)):
+            fk(model, data, q[i], v[i], a[i])
+            for j in joints:  # .homogeneous is a new array, .vector a view into data
+                poses.append(data.oMi[j].homogeneous)
+                motions.append(data.v[j].vector.copy())
+                motions.append(data.a[j].vector.copy())
+        m = len(q)
+        self.pose[:m] = np.reshape(poses, (m, len(joints), 4, 4))
+        self.motion[:m] = np.reshape(motions, (m, len(joints), 2, 6))
+
     def spheres(self, n: int, out_p: Array, out_v: Array, out_a: Array) -> None:
         """p, ṗ, p̈ of every sphere of the runs in slots [0, n), into out_* (n, bodies, 3)."""
         pose = self.pose[:n, self.of_body]  # (n, bodies, 4, 4)
@@ -441,11 +456,10 @@ class _Window:
                 fv, fa,
             )  # fmt: skip
         else:
-            fk = pin.forwardKinematics
-            for slot in range(n):
-                for j in range(length):
-                    fk(model, data, qw[slot, j], vw[slot, j], aw[slot, j])
-                    self.joints.read(data, slot * length + j)
+            flat = (n * length, self.q.shape[2])
+            self.joints.read_states(
+                model, data, qw.reshape(flat), vw.reshape(flat), aw.reshape(flat)
+            )
             self.joints.spheres(n * length, fp, fv, fa)
         shape = (n, length, len(frame_ids), 3)
         p, p_dot, p_acc = fp.reshape(shape), fv.reshape(shape), fa.reshape(shape)
@@ -635,9 +649,7 @@ def step_batch(
         if joint_kinematics is None:
             _kinematics(model, data, frame_ids, qn, vn, a_ref, pos[:n], vel[:n], acc[:n])
         else:
-            for slot in range(n):
-                pin.forwardKinematics(model, data, qn[slot], vn[slot], a_ref[slot])
-                joint_kinematics.read(data, slot)
+            joint_kinematics.read_states(model, data, qn, vn, a_ref)
             joint_kinematics.spheres(n, pos, vel, acc)
         terms = pair_terms(
             pos[:n], vel[:n], acc[:n], centres_all[k] if moving else c_static, velocities
