@@ -242,17 +242,18 @@ def simulate_one(
 
 #: Most runs of one lockstep batch task (core/lockstep.py shares the Python cost of a step among
 #: them; the simulator splits a batch further when its arrays would pass lockstep.BATCH_BYTES).
-LOCKSTEP_RUNS = 32
+LOCKSTEP_RUNS = 64
 
 
 def lockstep_chunks(
     todo: Sequence[tuple[str, RunSpec]], jobs: int | None
 ) -> list[list[tuple[str, RunSpec]]]:
     """``todo`` cut into lockstep batches: at most :data:`LOCKSTEP_RUNS` runs, and with
-    several workers at least four batches per worker when there are enough runs (so that the
-    workers finish together)."""
+    several workers at least two batches per worker when there are enough runs (so that the
+    workers finish together; smaller batches cost more per run: 0.49 s at 8 runs, 0.30 s at
+    32, 0.27 s at 64 on the paper grid at r_o = 0.2 m, docs/performance.md)."""
     workers = max(1, jobs or 1)
-    size = LOCKSTEP_RUNS if workers == 1 else -(-len(todo) // (4 * workers))
+    size = LOCKSTEP_RUNS if workers == 1 else -(-len(todo) // (2 * workers))
     size = max(1, min(LOCKSTEP_RUNS, size))
     return [list(todo[i : i + size]) for i in range(0, len(todo), size)]
 
