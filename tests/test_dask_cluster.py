@@ -6,9 +6,11 @@ worker stays dead, so the sweep must finish on the one left) on 127.0.0.1, and `
 run them (docs/distributed.md). Every moment of an interruption is an event, never a guess of
 the wall clock:
 
-- the worker to be killed holds its third task (a ``--preload`` module wraps ``simulate_one``
-  in that worker only) and says so in a file; once it holds and the driver has stored runs, it
-  is killed with SIGKILL. The sweep cannot end before: the held run is unfinished;
+- the runs go out in lockstep batches of 18 (``lockstep_chunks``: two per worker thread); the
+  worker to be killed holds its first task (a ``--preload`` module wraps ``simulate_batch`` and
+  ``simulate_one`` in that worker only) and says so in a file; once it holds and the driver has
+  stored runs, it is killed with SIGKILL. The sweep cannot end before: the held runs are
+  unfinished;
 - the driver stores ``HELD`` runs, then holds in its store until it is killed with SIGKILL.
 
 Every process is killed (its process group) when the module ends, passed or failed, and every
@@ -58,48 +60,70 @@ N_RUNS = 70
 VOLATILE = ["wall_time_s", "created_at", "sweep_id"]
 WAIT_S = 240.0  # bound of every wait: far above what a loaded 2-core machine needs
 
-#: ``dask worker --preload`` of the worker to be killed: it simulates HANG_AFTER runs, then
-#: holds in the next one (bounded) and writes that run to HANG_FLAG (temporary name, rename).
+#: ``dask worker --preload`` of the worker to be killed: it simulates HANG_AFTER tasks (lockstep
+#: batches, or single runs), then holds in the next one (bounded) and writes its runs to
+#: HANG_FLAG (temporary name, rename).
 HANG_PRELOAD = """
 import json, os, time
 from pathlib import Path
 from cbfsweep.pipeline import sweep
 
 _simulate_one = getattr(sweep.simulate_one, "unwrapped", sweep.simulate_one)
+_simulate_batch = getattr(sweep.simulate_batch, "unwrapped", sweep.simulate_batch)
 _started = 0
 
-def simulate_one(scenario, solver, spec, *args, **kwargs):
+def _hold_after(specs):
     global _started
     _started += 1
     if _started > int(os.environ["HANG_AFTER"]):
         flag = Path(os.environ["HANG_FLAG"])
-        flag.with_suffix(".tmp").write_text(json.dumps([spec.r_o, spec.k1, spec.k2]))
+        flag.with_suffix(".tmp").write_text(json.dumps([[s.r_o, s.k1, s.k2] for s in specs]))
         flag.with_suffix(".tmp").rename(flag)
         time.sleep(300)  # bounded: the test kills this worker long before
         os._exit(4)
+
+def simulate_one(scenario, solver, spec, *args, **kwargs):
+    _hold_after([spec])
     return _simulate_one(scenario, solver, spec, *args, **kwargs)
 
+def simulate_batch(scenario, solver, items, *args, **kwargs):
+    _hold_after([spec for _, spec in items])
+    return _simulate_batch(scenario, solver, items, *args, **kwargs)
+
 simulate_one.unwrapped = _simulate_one
+simulate_batch.unwrapped = _simulate_batch
 sweep.simulate_one = simulate_one
+sweep.simulate_batch = simulate_batch
 """
 
 #: ``dask worker --preload``: the run κ1 = 30, κ2 = 1 kills its worker process (SIGKILL to itself),
-#: as a run that crashes Pinocchio or exhausts memory would; each death is a line in KILL_LOG.
+#: as a run that crashes Pinocchio or exhausts memory would, alone or in a batch; each death is
+#: a line in KILL_LOG.
 KILL_PRELOAD = """
 import os, signal
 from cbfsweep.pipeline import sweep
 
 _simulate_one = getattr(sweep.simulate_one, "unwrapped", sweep.simulate_one)
+_simulate_batch = getattr(sweep.simulate_batch, "unwrapped", sweep.simulate_batch)
 
-def simulate_one(scenario, solver, spec, *args, **kwargs):
-    if (spec.k1, spec.k2) == (30.0, 1.0):
+def _kill_at(specs):
+    if any((spec.k1, spec.k2) == (30.0, 1.0) for spec in specs):
         with open(os.environ["KILL_LOG"], "a") as log:
             log.write(f"{os.getpid()}\\n")
         os.kill(os.getpid(), signal.SIGKILL)
+
+def simulate_one(scenario, solver, spec, *args, **kwargs):
+    _kill_at([spec])
     return _simulate_one(scenario, solver, spec, *args, **kwargs)
 
+def simulate_batch(scenario, solver, items, *args, **kwargs):
+    _kill_at([spec for _, spec in items])
+    return _simulate_batch(scenario, solver, items, *args, **kwargs)
+
 simulate_one.unwrapped = _simulate_one
+simulate_batch.unwrapped = _simulate_batch
 sweep.simulate_one = simulate_one
+sweep.simulate_batch = simulate_batch
 """
 
 #: A real ``cbfsweep run`` whose store writes HELD runs one by one, then holds (bounded) until
@@ -282,7 +306,7 @@ def reference(grid_file: Path, tmp_path_factory: pytest.TempPathFactory) -> Path
 
 @pytest.fixture(scope="module")
 def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
-    """A scheduler, a worker that stays and the worker to be killed (it holds its third run).
+    """A scheduler, a worker that stays and the worker to be killed (it holds its first task).
 
     Both workers import cbfsweep as they start (``--preload``), so that this overlaps the
     reference sweep; the tests wait for them.
@@ -293,7 +317,7 @@ def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
         the_cluster.start_worker("steady", "--preload", "cbfsweep.pipeline.sweep")
         preload = the_cluster.folder / "hang_preload.py"
         preload.write_text(HANG_PRELOAD)
-        hang_env = {**the_cluster.env, "HANG_AFTER": "2", "HANG_FLAG": str(the_cluster.flag)}
+        hang_env = {**the_cluster.env, "HANG_AFTER": "0", "HANG_FLAG": str(the_cluster.flag)}
         the_cluster.victim = the_cluster.start_worker(
             "victim", "--preload", str(preload), env=hang_env
         )
@@ -318,7 +342,7 @@ def test_a_worker_killed_mid_sweep_loses_no_run(
             env=cluster.env,
         )
     try:
-        # the victim holds its third run (so the sweep cannot end) and runs are stored
+        # the victim holds its first task (so the sweep cannot end) and runs are stored
         wait_until(lambda: flag.exists() and stored_rows(db) >= 1, "a held run", driver)
         at_kill = stored_rows(db)
         kill_group(victim)
@@ -332,10 +356,12 @@ def test_a_worker_killed_mid_sweep_loses_no_run(
     assert summary["simulated"] == N_RUNS and summary["failed"] == 0
     assert summary["reused"] == 0
     assert_complete_and_equal(db, reference)
-    held = json.loads(flag.read_text())  # the run the victim died in ran again elsewhere
+    held = json.loads(flag.read_text())  # the runs the victim died in ran again elsewhere
+    assert len(held) > 1  # a lockstep batch, not a single run
     with Store.open(db) as store:
         runs = store.runs_frame()
-    assert ((runs["r_o"] == held[0]) & (runs["k1"] == held[1]) & (runs["k2"] == held[2])).sum() == 1
+    for r_o, k1, k2 in held:
+        assert ((runs["r_o"] == r_o) & (runs["k1"] == k1) & (runs["k2"] == k2)).sum() == 1
 
 
 def test_the_driver_killed_mid_sweep_resumes(
@@ -375,8 +401,10 @@ def test_the_driver_killed_mid_sweep_resumes(
 def test_a_run_that_kills_its_worker_is_stored_failed_and_the_sweep_goes_on(
     reference: Path, tmp_path: Path
 ) -> None:
-    """allowed-failures 0 (the default is 3): the first death of a worker under a run makes it
-    ``KilledWorker``: stored as ``failed``; the nanny restarts the worker and the other runs are
+    """allowed-failures 0 (the default is 3): the first death of a worker under a task makes it
+    ``KilledWorker``. The 4 runs go out in one batch (``lockstep_chunks`` for ``--jobs 1``): the
+    batch dies once and is sent again as single runs; the crashing run dies
+    again and is stored as ``failed``; the nanny restarts the worker and the other 3 runs are
     simulated, equal to loky's; the rerun has nothing to do."""
     grid = tmp_path / "killer.toml"
     grid.write_text(
@@ -400,16 +428,19 @@ def test_a_run_that_kills_its_worker_is_stored_failed_and_the_sweep_goes_on(
         )
         cluster.wait_for_workers(1)
         db = tmp_path / "killer.sqlite"
-        # --jobs 1: one run in flight. A worker's death counts against every task it held,
+        # --jobs 1: one task in flight. A worker's death counts against every task it held,
         # queued ones too, so with more in flight the runs queued behind the killer would be
-        # KilledWorker as well at allowed-failures 0 (measured: 2 failed of 4)
+        # KilledWorker as well at allowed-failures 0 (measured with single-run tasks: 2 failed
+        # of 4)
         command = [str(BIN / "cbfsweep"), *run_args(grid, db, cluster.address), "--jobs", "1"]
         first = subprocess.run(command, capture_output=True, timeout=WAIT_S, env=cluster.env)
         assert first.returncode == 0, first.stderr.decode()[-2000:]
         summary = json.loads(first.stdout)
         assert (summary["simulated"], summary["failed"]) == (4, 1)
         assert "failed: KilledWorker" in first.stderr.decode()
-        assert len(kills.read_text().split()) == 1  # allowed-failures + 1 deaths
+        assert "its runs go out one by one" in first.stderr.decode()
+        # allowed-failures + 1 deaths under the batch, then as many under the run alone
+        assert len(kills.read_text().split()) == 2
         again = subprocess.run(command, capture_output=True, timeout=WAIT_S, env=cluster.env)
         assert again.returncode == 0 and json.loads(again.stdout)["nothing_to_do"] is True
     finally:

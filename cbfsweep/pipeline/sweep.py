@@ -24,7 +24,7 @@ import threading
 import time
 import traceback
 import uuid
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import CancelledError
 from dataclasses import dataclass, field, replace
@@ -441,41 +441,63 @@ def _execute_dask(
 ) -> Iterator[RunRecord]:
     """The records of ``todo`` simulated on a Dask cluster, in completion order.
 
-    One future per run, at most ``jobs`` in flight (-1: all submitted, the scheduler queues
-    them). A worker lost while it runs a task is the scheduler's to handle: the task runs again
-    elsewhere, and after ``distributed.scheduler.allowed-failures`` lost workers (default 3) it
-    errs with ``KilledWorker``; that run becomes a ``failed`` record and the sweep goes on.
-    (joblib's Dask backend hung here instead.) A lost scheduler, or a task that errs for any
-    other reason, ends the call with :class:`ClusterError`; what arrived is stored by the caller.
+    The runs go out in lockstep batches (:func:`lockstep_chunks` for the cluster's worker
+    threads, or ``jobs`` if fewer; a batch of one run is a ``simulate_one`` task), one future
+    per batch, at most ``jobs`` in flight (-1: all submitted, the scheduler queues them). A
+    worker lost while it runs a task is the scheduler's to handle: the task runs again
+    elsewhere, and after ``distributed.scheduler.allowed-failures`` lost workers (default 3)
+    it errs with ``KilledWorker``. A batch that errs so is sent again as one task per run, so
+    that only the run that kills its workers is lost; a single run that errs so becomes a
+    ``failed`` record and the sweep goes on. (joblib's Dask backend hung here instead.) A lost
+    scheduler, or a task that errs for any other reason, ends the call with
+    :class:`ClusterError`; what arrived is stored by the caller.
     """
     import distributed
 
     client, own_client = dask_client(plan.execution.scheduler)
     scenario, solver, jobs = plan.scenario, plan.solver, plan.execution.jobs
     token = uuid.uuid4().hex[:8]  # task keys unique to this call, readable on the dashboard
-    waiting = iter(todo)
-    in_flight: dict[Any, tuple[str, RunSpec]] = {}
+    threads = sum(client.nthreads().values())
+    if jobs is not None and jobs >= 1:
+        threads = min(threads, jobs) if threads else jobs
+    waiting: deque[list[tuple[str, RunSpec]]] = deque(lockstep_chunks(todo, threads))
+    in_flight: dict[Any, list[tuple[str, RunSpec]]] = {}
     completed = distributed.as_completed()
 
-    def submit_next() -> None:
-        item = next(waiting, None)
-        if item is not None:
-            rid, spec = item
+    def submit(chunk: list[tuple[str, RunSpec]]) -> None:
+        first = chunk[0][0]
+        if len(chunk) == 1:
+            rid, spec = chunk[0]
             future = client.submit(
                 simulate_one, scenario, solver, spec, rid, key, key=f"simulate_one-{rid}-{token}"
             )
-            in_flight[future] = item
-            completed.add(future)
+        else:
+            future = client.submit(
+                simulate_batch, scenario, solver, chunk, key,
+                key=f"simulate_batch-{first}-{len(chunk)}-{token}",
+            )  # fmt: skip
+        in_flight[future] = chunk
+        completed.add(future)
+
+    def submit_next() -> None:
+        if waiting:
+            submit(waiting.popleft())
 
     try:
-        for _ in range(len(todo) if jobs is None or jobs < 1 else jobs):
+        for _ in range(len(waiting) if jobs is None or jobs < 1 else jobs):
             submit_next()
         for future in completed:
-            rid, spec = in_flight.pop(future)
-            record = _dask_record(future, rid, spec, key, solver, client)
+            chunk = in_flight.pop(future)
+            records = _dask_records(future, chunk, key, solver, client)
             future.release()
+            if records is None:  # a batch that killed its workers: one task per run
+                logger.warning(
+                    "a batch of %d runs killed its Dask workers; its runs go out one by one",
+                    len(chunk),
+                )
+                waiting.extendleft([item] for item in reversed(chunk))
             submit_next()
-            yield record
+            yield from records or ()
     finally:
         if in_flight:
             client.cancel(list(in_flight), force=True)
@@ -483,28 +505,32 @@ def _execute_dask(
             client.close()
 
 
-def _dask_record(
-    future: Any, rid: str, spec: RunSpec, key: str, solver: str, client: Any
-) -> RunRecord:
-    """The record of one finished future; a run that killed its workers becomes ``failed``.
+def _dask_records(
+    future: Any, chunk: list[tuple[str, RunSpec]], key: str, solver: str, client: Any
+) -> list[RunRecord] | None:
+    """The records of one finished future (a batch, or a single run); None for a batch of
+    several runs that killed its workers; a single run that did becomes ``failed``.
 
     ``future.result()`` waits when the result was lost with its worker after the future
     finished (Dask computes it again).
 
     Raises:
         ClusterError: The future was cancelled (the scheduler was lost) or the task raised
-            (simulate_one catches the simulation's errors, so this is the worker's setup:
-            e.g. cbfsweep missing or of another version there).
+            (simulate_one and simulate_batch catch the simulation's errors, so this is the
+            worker's setup: e.g. cbfsweep missing or of another version there).
     """
     import distributed
 
     try:
-        record: RunRecord = future.result()
+        result = future.result()
     except distributed.KilledWorker as exc:
+        if len(chunk) > 1:
+            return None
         # "Attempted to run task ... on N different workers, but all those workers died
         # while running it. The last worker ..."; N = allowed-failures + 1
         first = str(exc).split(". ")[0]
-        return RunRecord.failed(rid, key, solver, spec, f"KilledWorker: {first}")
+        rid, spec = chunk[0]
+        return [RunRecord.failed(rid, key, solver, spec, f"KilledWorker: {first}")]
     except CancelledError:
         address = getattr(client.scheduler, "address", "")
         raise ClusterError(
@@ -513,12 +539,17 @@ def _dask_record(
             "the same command to resume"
         ) from None
     except Exception as exc:
+        _, spec = chunk[0]
+        what = (
+            f"run r_o={spec.r_o:g} k1={spec.k1:g} k2={spec.k2:g}"
+            if len(chunk) == 1
+            else f"batch of {len(chunk)} runs from r_o={spec.r_o:g} k1={spec.k1:g} k2={spec.k2:g}"
+        )
         raise ClusterError(
-            f"a Dask worker could not run the task of run r_o={spec.r_o:g} k1={spec.k1:g} "
-            f"k2={spec.k2:g}: {type(exc).__name__}: {exc} (is the same cbfsweep installed on "
-            "every worker?)"
+            f"a Dask worker could not run the task of {what}: {type(exc).__name__}: {exc} "
+            "(is the same cbfsweep installed on every worker?)"
         ) from None
-    return record
+    return [result] if isinstance(result, RunRecord) else list(result)
 
 
 def dask_client(scheduler: Any) -> tuple[Any, bool]:
