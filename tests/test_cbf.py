@@ -164,3 +164,42 @@ def test_batched_rows_equal_the_textbook_product():
     assert np.allclose(A, expected, rtol=1e-13, atol=1e-13)
     x = rng.normal(size=(5, 6))
     assert np.allclose(matvec(M_inv, x), np.einsum("mij,mj->mi", M_inv, x), rtol=1e-13)
+
+
+@pytest.mark.parametrize("lock", [LOCK, ()])
+def test_daqp_called_directly_gives_the_bits_of_qpsolvers(
+    lock: tuple[int, ...], monkeypatch: pytest.MonkeyPatch
+):
+    """The multi-row path calls daqp without qpsolvers (here qpsolvers refuses to be called
+    from the filter): the same x, bit for bit, as ``qpsolvers.solve_problem(..., "daqp")`` on
+    the QP of ``build_qp_rows``, with and without the wrist lock; an unsatisfiable QP fails
+    on both."""
+    import qpsolvers
+
+    from cbfsweep.core import cbf
+
+    from cbfsweep.core.cbf import build_qp_rows
+
+    f = SafetyFilter(6, lock, CLOSED_FORM)
+    A, b = _batch_states(5, 300, 4)
+    b[:, 0] = -np.abs(b[:, 0]) - 1e-3  # at least one violated row
+    solved = 0
+    for i in range(len(b)):
+        qp = build_qp_rows(A[i], b[i], lock)
+        problem = qpsolvers.Problem(qp.H, qp.c, qp.G, qp.h_qp, qp.A_eq, qp.b_eq)
+        expected = qpsolvers.solve_problem(problem, solver="daqp")
+        with monkeypatch.context() as patch:
+            patch.setattr(cbf, "_run_solver", None)  # not called: daqp directly
+            x, status = f._solve_dense(A[i], b[i], np.zeros(6), "daqp")
+        if not expected.found:
+            assert status == QpStatus.FAILED and not x.any()
+            continue
+        assert status == QpStatus.ACTIVE and np.array_equal(x, expected.x)
+        assert (A[i] @ x <= b[i] + 1e-6).all()
+        solved += int((b[i] < 0).sum() > 1)
+    assert solved > 50  # many-row QPs solved, not only failures
+    # a <= -1 and a >= +1 on the same free joint: no x
+    A_bad = np.zeros((2, 6))
+    A_bad[0, 0], A_bad[1, 0] = 1.0, -1.0
+    x, status = f._solve_dense(A_bad, np.array([-1.0, -1.0]), np.zeros(6), "daqp")
+    assert status == QpStatus.FAILED and not x.any()

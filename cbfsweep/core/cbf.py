@@ -1,4 +1,5 @@
-"""The safety filter: build the ECBF QP, then solve it (the only module that imports qpsolvers).
+"""The safety filter: build the ECBF QP, then solve it (the only module that imports qpsolvers
+and daqp).
 
 The QP of one control step, in our names (H, c, G, h_qp, A_eq, b_eq):
 
@@ -20,6 +21,9 @@ from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
 
+from ctypes import c_int
+
+import daqp
 import numpy as np
 import numpy.typing as npt
 import qpsolvers
@@ -318,6 +322,12 @@ class SafetyFilter:
     def _solve_dense(
         self, A: Matrix, b: Vector, tau_nom: Vector, solver: str
     ) -> tuple[Vector, QpStatus]:
+        if solver == "daqp" and self.effort_limit is None:
+            x_daqp = self._solve_daqp(A, b)
+            if x_daqp is None:
+                return self._zero, QpStatus.FAILED
+            active = bool(np.any(b < 0.0)) or bool(np.any(np.abs(x_daqp) > 1e-9))
+            return x_daqp, QpStatus.ACTIVE if active else QpStatus.INACTIVE
         qp = build_qp_rows(A, b, self.locked, tau_nom, self.effort_limit)
         if solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers:
             G: Matrix | sp.csc_matrix = sp.csc_matrix(qp.G)
@@ -332,6 +342,31 @@ class SafetyFilter:
             return self._zero, QpStatus.FAILED
         active = bool(np.any(b < 0.0)) or bool(np.any(np.abs(x) > 1e-9))
         return np.asarray(x, dtype=float), QpStatus.ACTIVE if active else QpStatus.INACTIVE
+
+    def _solve_daqp(self, A: Matrix, b: Vector) -> Vector | None:
+        """daqp's solution of the rows A x ≤ b and the lock, called directly: the arrays
+        qpsolvers' daqp interface passes for this QP (inequalities, then the lock's equalities
+        with sense 5; lower bounds −1e30), so the same bits in about a quarter of the time
+        (``tests/test_cbf.py``); None when daqp fails or raises."""
+        n, rows, locked = self.nv, len(b), self.locked
+        total = rows + len(locked)
+        constraints = np.zeros((total, n))
+        constraints[:rows] = A
+        constraints[rows + np.arange(len(locked)), list(locked)] = 1.0
+        upper = np.zeros(total)
+        upper[:rows] = b
+        sense = np.zeros(total, dtype=c_int)
+        sense[rows:] = 5
+        try:
+            x, _, exitflag, _ = daqp.solve(
+                2.0 * np.eye(n), np.zeros(n), constraints, upper, np.full(total, -1e30), sense
+            )
+        except Exception as exc:
+            logger.debug("daqp raised %s", exc)
+            return None
+        if exitflag <= 0 or x is None or not np.all(np.isfinite(x)):
+            return None
+        return np.asarray(x, dtype=float)
 
     def _solve_with_backend(self, a: Vector, b: float, tau_nom: Vector) -> tuple[Vector, QpStatus]:
         n = self.nv
