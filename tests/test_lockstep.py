@@ -133,6 +133,22 @@ def test_whole_arm_spheres_from_their_joints_match_pinocchio_frames():
         assert np.allclose(np.einsum("bcn,n->bc", J, v), pd[slot], atol=1e-12)
 
 
+def test_sphere_jacobians_of_many_states_have_the_bits_of_each_alone():
+    """jacobians_of (the batch path of the woken runs) equals jacobians state by state."""
+    from cbfsweep.core.lockstep import JointKinematics
+
+    sim = Simulator(Scenario(bodies="arm"))
+    model, data = sim.robot.model, sim.robot.model.createData()
+    kin = JointKinematics(model, sim.plant.frame_ids, 1)
+    rng = np.random.default_rng(11)
+    qs = rng.uniform(-2.0, 2.0, (9, model.nv))
+    ps = rng.normal(size=(9, len(sim.plant.frame_ids), 3))
+    batch = kin.jacobians_of(model, data, qs, ps)
+    for i in range(len(qs)):
+        assert np.array_equal(batch[i], kin.jacobians(model, data, qs[i], ps[i]))
+    assert np.array_equal(kin.jacobians_of(model, data, qs[::-1], ps[::-1]), batch[::-1])
+
+
 def _traces_equal(a, b) -> None:
     for x, y in zip(a, b, strict=True):
         for name in ("q", "v", "a_ref", "tau_qp", "tau", "gravity", "p", "h_min", "clearance"):

@@ -265,20 +265,35 @@ class JointKinematics:
         out_a[:n] = np.einsum("nbij,nbj->nbi", R, a_r)
 
     def jacobians(self, model: pin.Model, data: pin.Data, q: Array, p: Array) -> Array:
-        """Each sphere's translational Jacobian, world-aligned, (bodies, 3, nv), at q.
+        """Each sphere's translational Jacobian, world-aligned, (bodies, 3, nv), at q:
+        :meth:`jacobians_of` one state."""
+        return self.jacobians_of(model, data, q[None], p[None])[0]
 
-        J_p = J_v − [p − t]× J_ω from the carrying joint's Jacobian (one call per joint).
+    def jacobians_of(self, model: pin.Model, data: pin.Data, qs: Array, ps: Array) -> Array:
+        """The spheres' translational Jacobians, world-aligned, (m, bodies, 3, nv), of states
+        qs (m, nv) with sphere centres ps (m, bodies, 3).
+
+        J_p = J_v − [p − t]× J_ω from the carrying joint's Jacobian: one
+        ``computeJointJacobians`` and one call per joint for each state, collected in lists;
+        the cross products run once for all states (elementwise, so each state's bits are
+        those it has alone).
         """
-        pin.computeJointJacobians(model, data, q)
-        world = pin.LOCAL_WORLD_ALIGNED
-        joint = np.array([pin.getJointJacobian(model, data, j, world) for j in self.joints])
-        J = joint[self.of_body]  # (bodies, 6, nv)
-        s = p - np.array([data.oMi[j].translation for j in self.joints])[self.of_body]
-        Jw = J[:, 3:, :]
-        s0, s1, s2 = s[:, 0, None], s[:, 1, None], s[:, 2, None]
-        w0, w1, w2 = Jw[:, 0], Jw[:, 1], Jw[:, 2]
-        cross = np.stack([s1 * w2 - s2 * w1, s2 * w0 - s0 * w2, s0 * w1 - s1 * w0], axis=1)
-        return J[:, :3, :] - cross
+        world, joints = pin.LOCAL_WORLD_ALIGNED, self.joints
+        compute, joint_jacobian = pin.computeJointJacobians, pin.getJointJacobian
+        jacobians, origins = [], []
+        for q in qs:
+            compute(model, data, q)
+            jacobians += [joint_jacobian(model, data, j, world) for j in joints]
+            origins += [data.oMi[j].translation.copy() for j in joints]  # a view into data
+        m, nj = len(qs), len(joints)
+        joint = np.reshape(jacobians, (m, nj, 6, model.nv))
+        J = joint[:, self.of_body]  # (m, bodies, 6, nv)
+        s = ps - np.reshape(origins, (m, nj, 3))[:, self.of_body]
+        Jw = J[:, :, 3:, :]
+        s0, s1, s2 = s[:, :, 0, None], s[:, :, 1, None], s[:, :, 2, None]
+        w0, w1, w2 = Jw[:, :, 0], Jw[:, :, 1], Jw[:, :, 2]
+        cross = np.stack([s1 * w2 - s2 * w1, s2 * w0 - s0 * w2, s0 * w1 - s1 * w0], axis=2)
+        return np.asarray(J[:, :, :3, :] - cross)
 
 
 def _cross(x: Array, y: Array) -> Array:
@@ -320,15 +335,17 @@ def _filter_torques(
     J = np.empty((m, n_bodies, 3, nv))
     M_inv = np.empty((m, nv, nv))
     world = pin.LOCAL_WORLD_ALIGNED
-    for i in range(m):
-        if joints is None:
+    if joints is None:
+        for i in range(m):
             pin.computeJointJacobians(model, data, q[i])
             for body, frame_id in enumerate(plant.frame_ids):
                 J[i, body] = pin.getFrameJacobian(model, data, frame_id, world)[:3]
-        else:
-            assert p is not None
-            J[i] = joints.jacobians(model, data, q[i], p[i])
-        M_inv[i] = pin.computeMinverse(model, data, q[i])
+            M_inv[i] = pin.computeMinverse(model, data, q[i])
+    else:
+        assert p is not None
+        J[...] = joints.jacobians_of(model, data, q, p)
+        for i in range(m):
+            M_inv[i] = pin.computeMinverse(model, data, q[i])
     J_pairs = J if n_pairs == n_bodies else np.tile(J, (1, n_pairs // n_bodies, 1, 1))
     A = constraint_rows(d, J_pairs, M_inv)
     tau_qp, status = plant.qp.solve_batch(A, b, tau_nom)
