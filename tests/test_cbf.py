@@ -177,7 +177,6 @@ def test_daqp_called_directly_gives_the_bits_of_qpsolvers(
     import qpsolvers
 
     from cbfsweep.core import cbf
-
     from cbfsweep.core.cbf import build_qp_rows
 
     f = SafetyFilter(6, lock, CLOSED_FORM)

@@ -17,11 +17,10 @@ from __future__ import annotations
 
 import logging
 import warnings
+from ctypes import c_int
 from dataclasses import dataclass
 from enum import IntEnum
 from typing import Any
-
-from ctypes import c_int
 
 import daqp
 import numpy as np
