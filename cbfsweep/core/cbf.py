@@ -322,11 +322,15 @@ class SafetyFilter:
         self, A: Matrix, b: Vector, tau_nom: Vector, solver: str
     ) -> tuple[Vector, QpStatus]:
         if solver == "daqp" and self.effort_limit is None:
-            x_daqp = self._solve_daqp(A, b)
-            if x_daqp is None:
-                return self._zero, QpStatus.FAILED
-            active = bool(np.any(b < 0.0)) or bool(np.any(np.abs(x_daqp) > 1e-9))
-            return x_daqp, QpStatus.ACTIVE if active else QpStatus.INACTIVE
+            x = self._solve_daqp(A, b)
+        else:
+            x = self._solve_qpsolvers(A, b, tau_nom, solver)
+        if x is None:
+            return self._zero, QpStatus.FAILED
+        active = bool(np.any(b < 0.0)) or bool(np.any(np.abs(x) > 1e-9))
+        return np.asarray(x, dtype=float), QpStatus.ACTIVE if active else QpStatus.INACTIVE
+
+    def _solve_qpsolvers(self, A: Matrix, b: Vector, tau_nom: Vector, solver: str) -> Vector | None:
         qp = build_qp_rows(A, b, self.locked, tau_nom, self.effort_limit)
         if solver in qpsolvers.sparse_solvers and solver not in qpsolvers.dense_solvers:
             G: Matrix | sp.csc_matrix = sp.csc_matrix(qp.G)
@@ -336,11 +340,7 @@ class SafetyFilter:
             )
         else:
             G, H, A_eq = qp.G, qp.H, qp.A_eq
-        x = _run_solver(qpsolvers.Problem(H, qp.c, G, qp.h_qp, A_eq, qp.b_eq), solver)
-        if x is None:
-            return self._zero, QpStatus.FAILED
-        active = bool(np.any(b < 0.0)) or bool(np.any(np.abs(x) > 1e-9))
-        return np.asarray(x, dtype=float), QpStatus.ACTIVE if active else QpStatus.INACTIVE
+        return _run_solver(qpsolvers.Problem(H, qp.c, G, qp.h_qp, A_eq, qp.b_eq), solver)
 
     def _solve_daqp(self, A: Matrix, b: Vector) -> Vector | None:
         """daqp's solution of the rows A x ≤ b and the lock, called directly: the arrays

@@ -340,12 +340,11 @@ def _filter_torques(
             pin.computeJointJacobians(model, data, q[i])
             for body, frame_id in enumerate(plant.frame_ids):
                 J[i, body] = pin.getFrameJacobian(model, data, frame_id, world)[:3]
-            M_inv[i] = pin.computeMinverse(model, data, q[i])
     else:
         assert p is not None
         J[...] = joints.jacobians_of(model, data, q, p)
-        for i in range(m):
-            M_inv[i] = pin.computeMinverse(model, data, q[i])
+    for i in range(m):  # M⁻¹ from q alone: independent of the Jacobian calls before
+        M_inv[i] = pin.computeMinverse(model, data, q[i])
     J_pairs = J if n_pairs == n_bodies else np.tile(J, (1, n_pairs // n_bodies, 1, 1))
     A = constraint_rows(d, J_pairs, M_inv)
     tau_qp, status = plant.qp.solve_batch(A, b, tau_nom)
