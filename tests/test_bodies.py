@@ -19,7 +19,9 @@ from cbfsweep.core.bodies import (
     robot_name,
 )
 from cbfsweep.core.meshes import (
+    POSE_MARGIN,
     MeshClearance,
+    _ChainPoses,
     geometry_triangles,
     link_geometries,
     load_collision,
@@ -210,6 +212,45 @@ def test_branch_and_bound_equals_brute_force(ur10: tuple[Arm, MeshClearance]) ->
             one = clearance.min_clearance(qs[s : s + 1], centres[s : s + 1, j : j + 1],
                                           radii[j : j + 1], exhaustive=True)  # fmt: skip
             assert bounds[s, j] <= one.distance + 1e-12
+
+
+@pytest.mark.parametrize("name", ROBOTS)
+def test_numpy_chain_poses_equal_pinocchio(name: str) -> None:
+    """The numpy poses that rank the branch and bound are Pinocchio's, to far below the
+    1e-9 m margin they get (the Panda's chain has prismatic and unaligned finger joints)."""
+    model = pin.buildModelFromUrdf(str(builtin_urdf(name)))
+    joints = list(range(1, model.njoints))
+    chain = _ChainPoses.build(model, joints)
+    assert chain is not None
+    rng = np.random.default_rng(7)
+    low = np.where(np.isfinite(model.lowerPositionLimit), model.lowerPositionLimit, -3.0)
+    high = np.where(np.isfinite(model.upperPositionLimit), model.upperPositionLimit, 3.0)
+    qs = rng.uniform(low, high, size=(50, model.nq))
+    rotations, translations = chain.poses(qs)
+    data = model.createData()
+    for s, q in enumerate(qs):
+        pin.forwardKinematics(model, data, q)
+        for k, joint in enumerate(joints):
+            assert np.abs(rotations[s, k] - data.oMi[joint].rotation).max() < 1e-12
+            assert np.abs(translations[s, k] - data.oMi[joint].translation).max() < 1e-12
+    assert POSE_MARGIN >= 1e3 * 1e-12
+
+
+def test_numpy_bounds_leave_the_distance_unchanged(ur10: tuple[Arm, MeshClearance]) -> None:
+    """Pinocchio's poses for every bound (the chain off) give the same bits as numpy's."""
+    _, clearance = ur10
+    qs = joint_line(200)
+    rng = np.random.default_rng(3)
+    centres = rng.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 1.0], size=(200, 2, 3))
+    radii = np.array([0.15, 0.3])
+    with_numpy = clearance.min_clearance(qs, centres, radii)
+    chain, clearance._chain = clearance._chain, None
+    try:
+        with_pinocchio = clearance.min_clearance(qs, centres, radii)
+    finally:
+        clearance._chain = chain
+    assert chain is not None
+    assert with_numpy[:4] == with_pinocchio[:4]
 
 
 def test_an_obstacle_in_the_forearm_gives_a_negative_distance(

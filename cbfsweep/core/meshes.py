@@ -1,9 +1,9 @@
 """The URDF collision meshes of an arm, and their true clearance to sphere obstacles (coal).
 
 This is the ground truth that the sphere models of :mod:`cbfsweep.core.bodies` approximate. It is
-far too slow for the control loop (one coal mesh-sphere distance costs ~12 µs, a whole arm
-~100 µs), but cheap enough to check the logged samples of a run (docs/scenario.md, section
-"Whole-arm sphere models").
+far too slow for the control loop (one coal distance from a UR10 link mesh to a sphere costs
+25–140 µs here, the nearer the dearer), but cheap enough to check the logged samples of a run
+by branch and bound (docs/scenario.md, section "Whole-arm sphere models").
 
 Signed distance. A link's collision geometry counts as the soup of its surface triangles, not
 as a solid: the value of a link-sphere pair is ``min over triangles T of dist(c, T) − r``, with
@@ -237,6 +237,109 @@ class MeshDistance(NamedTuple):
     evaluated: int
 
 
+#: How far below Pinocchio's poses [m] the numpy poses of :class:`_ChainPoses` may move a
+#: sphere bound: the two agree to ~1e-15 m over an arm's reach (tests/test_bodies.py checks
+#: 1e-12), so 1e-9 m keeps every bound a true lower bound of the mesh distance.
+POSE_MARGIN = 1e-9
+
+
+class _ChainPoses:
+    """World poses of some joints over many configurations at once, in numpy.
+
+    Each joint's pose is its parent's, times its placement in the parent, times its motion:
+    a rotation about a constant axis (revolute) or a shift along one (prismatic). That covers
+    every joint with one configuration variable and a constant motion axis (Pinocchio's RX,
+    RY, RZ, PX, PY, PZ and their unaligned forms); :meth:`build` gives None for a chain with
+    any other joint, and the caller keeps Pinocchio. These poses rank and prune the branch
+    and bound of :meth:`MeshClearance.min_clearance` only (lowered by :data:`POSE_MARGIN`);
+    coal always gets Pinocchio's poses, so the distance is the same to the bit.
+    """
+
+    def __init__(
+        self,
+        chain: list[tuple[int, int, Array, Array, Array, bool]],
+        outputs: list[int],
+    ) -> None:
+        # chain: (joint, parent's slot or -1, placement rotation, placement translation,
+        # axis, revolute) in kinematic order; outputs: the slot of each requested joint.
+        self._chain = chain
+        self._outputs = outputs
+
+    @classmethod
+    def build(cls, model: pin.Model, joints: Sequence[int]) -> _ChainPoses | None:
+        """The chain from the root to ``joints``, or None if a joint on it is not covered."""
+        needed: set[int] = set()
+        for joint in joints:
+            while joint > 0:
+                needed.add(joint)
+                joint = int(model.parents[joint])
+        order = sorted(needed)  # a parent's index is below its children's in Pinocchio
+        slot = {joint: k for k, joint in enumerate(order)}
+        chain = []
+        for joint in order:
+            jmodel = model.joints[joint]
+            if jmodel.nq != 1 or jmodel.nv != 1:
+                return None
+            jdata = jmodel.createData()
+            jmodel.calc(jdata, pin.neutral(model))
+            subspace = np.array(jdata.S).reshape(6)
+            linear, angular = subspace[:3], subspace[3:]
+            at_zero = np.array(jdata.M.homogeneous)
+            if not np.allclose(at_zero, np.eye(4), atol=1e-12):
+                return None
+            if np.allclose(linear, 0.0, atol=1e-12) and np.isclose(np.linalg.norm(angular), 1.0):
+                axis, revolute = angular, True
+            elif np.allclose(angular, 0.0, atol=1e-12) and np.isclose(np.linalg.norm(linear), 1.0):
+                axis, revolute = linear, False
+            else:
+                return None
+            placement = model.jointPlacements[joint]
+            parent = int(model.parents[joint])
+            chain.append(
+                (
+                    int(jmodel.idx_q),
+                    slot.get(parent, -1),
+                    np.array(placement.rotation),
+                    np.array(placement.translation),
+                    np.array(axis, dtype=float),
+                    revolute,
+                )
+            )
+        return cls(chain, [slot[j] for j in joints])
+
+    def poses(self, qs: Array) -> tuple[Array, Array]:
+        """Rotations (n, J, 3, 3) and translations (n, J, 3) of the requested joints."""
+        n = len(qs)
+        rotations: list[Array] = []
+        translations: list[Array] = []
+        for idx_q, parent, R0, p0, axis, revolute in self._chain:
+            value = qs[:, idx_q]
+            if revolute:  # Rodrigues: R = I cos θ + sin θ [u]× + (1 − cos θ) u uᵀ
+                cos, sin = np.cos(value), np.sin(value)
+                ux, uy, uz = axis
+                cross = np.array([[0.0, -uz, uy], [uz, 0.0, -ux], [-uy, ux, 0.0]])
+                motion = (
+                    cos[:, None, None] * np.eye(3)
+                    + sin[:, None, None] * cross
+                    + (1.0 - cos)[:, None, None] * np.outer(axis, axis)
+                )
+                local_R, local_p = R0 @ motion, np.broadcast_to(p0, (n, 3))
+            else:
+                local_R = np.broadcast_to(R0, (n, 3, 3))
+                local_p = p0 + value[:, None] * (R0 @ axis)
+            if parent < 0:
+                rotations.append(np.asarray(local_R))
+                translations.append(np.asarray(local_p))
+            else:
+                R_parent, p_parent = rotations[parent], translations[parent]
+                rotations.append(R_parent @ local_R)
+                translations.append(np.einsum("nij,nj->ni", R_parent, local_p) + p_parent)
+        return (
+            np.stack([rotations[k] for k in self._outputs], axis=1),
+            np.stack([translations[k] for k in self._outputs], axis=1),
+        )
+
+
 class MeshClearance:
     """True distance from the collision meshes of some links to sphere obstacles.
 
@@ -303,6 +406,7 @@ class MeshClearance:
         self._ball_radius = np.array([r for _, _, r in balls], dtype=float)
         self._request = coal.DistanceRequest()
         self._result = coal.DistanceResult()
+        self._chain = _ChainPoses.build(model, self._joints)
 
     @staticmethod
     def _cover_balls(
@@ -425,7 +529,9 @@ class MeshClearance:
         Branch and bound, exact: coal runs for the (sample, obstacle, joint) triples in
         increasing order of their sphere bound (the balls on a joint hold the geometries on
         it), and stops at the first whose bound is not below the smallest mesh distance found;
-        no later triple can be nearer.
+        no later triple can be nearer. The bounds come from numpy poses of all samples at once
+        (:class:`_ChainPoses`, lowered by :data:`POSE_MARGIN`); Pinocchio poses only the
+        samples that coal evaluates, so the distance does not depend on the numpy poses.
 
         Args:
             qs: Logged configurations, shape (n, nq) [rad].
@@ -435,8 +541,12 @@ class MeshClearance:
                 bound is tested against).
         """
         qs, centres, radii = self._check(qs, centres, radii)
-        rotations, translations = self._joint_poses(qs)
-        bounds = self._bounds(rotations, translations, centres, radii)
+        if self._chain is None:
+            rotations, translations = self._joint_poses(qs)
+            bounds = self._bounds(rotations, translations, centres, radii)
+        else:  # numpy poses for the bounds; coal gets Pinocchio's, sample by sample
+            bounds = self._bounds(*self._chain.poses(qs), centres, radii) - POSE_MARGIN
+        poses: dict[int, tuple[Array, Array]] = {}
         order = np.argsort(bounds, axis=None, kind="stable")
         spheres = [coal.Sphere(float(r)) for r in radii]
         best = (np.inf, -1, -1, -1)
@@ -445,7 +555,14 @@ class MeshClearance:
             s, j, joint = np.unravel_index(int(flat), bounds.shape)
             if bounds[s, j, joint] == np.inf or (not exhaustive and bounds[s, j, joint] >= best[0]):
                 break
-            value, k = self._mesh_distance(rotations[s], translations[s], centres[s, j],
+            if self._chain is None:
+                rotation, translation = rotations[s], translations[s]
+            else:
+                if int(s) not in poses:
+                    sample_R, sample_p = self._joint_poses(qs[s : s + 1])
+                    poses[int(s)] = (sample_R[0], sample_p[0])
+                rotation, translation = poses[int(s)]
+            value, k = self._mesh_distance(rotation, translation, centres[s, j],
                                            spheres[j], int(joint))  # fmt: skip
             evaluated += len(self._joint_objects[joint])
             if value < best[0]:
