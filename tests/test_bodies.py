@@ -19,7 +19,7 @@ from cbfsweep.core.bodies import (
     robot_name,
 )
 from cbfsweep.core.meshes import (
-    POSE_MARGIN,
+    NUMPY_MARGIN,
     MeshClearance,
     _ChainPoses,
     geometry_triangles,
@@ -233,7 +233,7 @@ def test_numpy_chain_poses_equal_pinocchio(name: str) -> None:
         for k, joint in enumerate(joints):
             assert np.abs(rotations[s, k] - data.oMi[joint].rotation).max() < 1e-12
             assert np.abs(translations[s, k] - data.oMi[joint].translation).max() < 1e-12
-    assert POSE_MARGIN >= 1e3 * 1e-12
+    assert NUMPY_MARGIN >= 1e3 * 1e-12
 
 
 def test_numpy_bounds_leave_the_distance_unchanged(ur10: tuple[Arm, MeshClearance]) -> None:
@@ -251,6 +251,42 @@ def test_numpy_bounds_leave_the_distance_unchanged(ur10: tuple[Arm, MeshClearanc
         clearance._chain = chain
     assert chain is not None
     assert with_numpy[:4] == with_pinocchio[:4]
+
+
+def test_numpy_soup_distance_is_the_point_triangle_minimum(
+    ur10: tuple[Arm, MeshClearance],
+) -> None:
+    """The numpy distances that choose coal's triples skip only triangles that cannot be the
+    nearest: they equal the brute force over every triangle of the joint."""
+    _, clearance = ur10
+    rng = np.random.default_rng(11)
+    for joint, triangles in enumerate(clearance._joint_triangles):
+        points = rng.uniform(-0.8, 0.8, size=(300, 3))
+        points[:20] = triangles[rng.integers(len(triangles), size=20)].mean(axis=1)  # on it
+        got = clearance._soup_distance(joint, points)
+        assert np.abs(got - point_triangle_distance(points, triangles)).max() < 1e-12
+
+
+def test_both_ways_of_ranking_coal_give_the_same_distance(
+    ur10: tuple[Arm, MeshClearance], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Numpy distances (few kept triples) and sphere bounds (past NUMPY_TRIPLES) only choose
+    where coal runs: the same distance, bit for bit, as the brute force."""
+    import cbfsweep.core.meshes as meshes
+
+    _, clearance = ur10
+    qs = joint_line(120)
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        centres = rng.uniform([-0.7, -0.7, 0.0], [0.7, 0.7, 1.1], size=(1, 2, 3)).repeat(120, 0)
+        radii = rng.uniform(0.05, 0.3, size=2)
+        brute = clearance.min_clearance(qs, centres, radii, exhaustive=True)
+        ranked = clearance.min_clearance(qs, centres, radii)
+        monkeypatch.setattr(meshes, "NUMPY_TRIPLES", 0)
+        bounded = clearance.min_clearance(qs, centres, radii)
+        monkeypatch.undo()
+        assert ranked.distance == bounded.distance == brute.distance
+        assert ranked.evaluated <= bounded.evaluated
 
 
 def test_an_obstacle_in_the_forearm_gives_a_negative_distance(

@@ -183,6 +183,12 @@ def point_triangle_distance(points: Array, triangles: Array) -> Array:
     """
     p = np.asarray(points, dtype=float).reshape(-1, 1, 3)
     tri = np.asarray(triangles, dtype=float).reshape(1, -1, 3, 3)
+    return np.asarray(np.linalg.norm(p - _closest_points(p, tri), axis=-1).min(axis=1), dtype=float)
+
+
+def _closest_points(p: Array, tri: Array) -> Array:
+    """The closest point of each (filled) triangle ``tri`` (..., 3, 3) to each point ``p``
+    (..., 3), the two broadcast against each other [m]."""
     a, b, c = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
     ab, ac, ap = b - a, c - a, p - a
     d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
@@ -214,7 +220,7 @@ def point_triangle_distance(points: Array, triangles: Array) -> Array:
     ]
     for mask, point in regions:
         closest = np.where(mask[..., None], point, closest)
-    return np.asarray(np.linalg.norm(p - closest, axis=-1).min(axis=1), dtype=float)
+    return np.asarray(closest)
 
 
 class MeshDistance(NamedTuple):
@@ -237,10 +243,19 @@ class MeshDistance(NamedTuple):
     evaluated: int
 
 
-#: How far below Pinocchio's poses [m] the numpy poses of :class:`_ChainPoses` may move a
-#: sphere bound: the two agree to ~1e-15 m over an arm's reach (tests/test_bodies.py checks
-#: 1e-12), so 1e-9 m keeps every bound a true lower bound of the mesh distance.
-POSE_MARGIN = 1e-9
+#: The margin [m] by which :meth:`MeshClearance.min_clearance` trusts a value computed in
+#: numpy rather than by coal on Pinocchio's poses: the numpy poses of :class:`_ChainPoses`
+#: agree with Pinocchio's, and the numpy point-triangle distances with coal's mesh-sphere
+#: distances, to ~1e-15 m (tests/test_bodies.py checks 1e-12), so a numpy value lowered by
+#: 1e-9 m is a true lower bound of coal's.
+NUMPY_MARGIN = 1e-9
+
+#: Most (sample, obstacle, joint) triples whose numpy distances rank the coal calls of
+#: :meth:`MeshClearance.min_clearance`. Past it (a link whose distance barely changes over
+#: the run, so that every sample stays within its sphere bound's slack) numpy costs more per
+#: triple than coal (about 0.23 against 0.19 ms for a UR10 link), and coal runs on each in the
+#: order of its bound.
+NUMPY_TRIPLES = 256
 
 
 class _ChainPoses:
@@ -251,7 +266,7 @@ class _ChainPoses:
     every joint with one configuration variable and a constant motion axis (Pinocchio's RX,
     RY, RZ, PX, PY, PZ and their unaligned forms); :meth:`build` gives None for a chain with
     any other joint, and the caller keeps Pinocchio. These poses rank and prune the branch
-    and bound of :meth:`MeshClearance.min_clearance` only (lowered by :data:`POSE_MARGIN`);
+    and bound of :meth:`MeshClearance.min_clearance` only (lowered by :data:`NUMPY_MARGIN`);
     coal always gets Pinocchio's poses, so the distance is the same to the bit.
     """
 
@@ -407,6 +422,27 @@ class MeshClearance:
         self._request = coal.DistanceRequest()
         self._result = coal.DistanceResult()
         self._chain = _ChainPoses.build(model, self._joints)
+        # Each joint's triangles in the joint's frame, with a ball around each triangle.
+        self._joint_triangles: list[Array] = []
+        self._triangle_balls: list[tuple[Array, Array]] = []
+        self._triangle_planes: list[tuple[Array, Array]] = []
+        for members in self._joint_objects:
+            soup = np.concatenate(
+                [
+                    self._triangles[k] @ self._object_placements[k][0].T
+                    + self._object_placements[k][1]
+                    for k in members
+                ]
+            ) if members else np.zeros((0, 3, 3))  # fmt: skip
+            centre = soup.mean(axis=1)
+            radius = np.linalg.norm(soup - centre[:, None, :], axis=-1).max(axis=1, initial=0.0)
+            normal = np.cross(soup[:, 1] - soup[:, 0], soup[:, 2] - soup[:, 0])
+            length = np.linalg.norm(normal, axis=1)
+            normal = np.divide(normal, length[:, None], out=np.zeros_like(normal),
+                               where=length[:, None] > 0)  # fmt: skip
+            self._joint_triangles.append(soup)
+            self._triangle_balls.append((centre, radius * (1 + 1e-9) + 1e-12))
+            self._triangle_planes.append((normal, (normal * centre).sum(axis=1)))
 
     @staticmethod
     def _cover_balls(
@@ -521,17 +557,59 @@ class MeshClearance:
                 best, best_object = value, k
         return float(best), best_object
 
+    def _soup_distance(self, joint: int, points: Array) -> Array:
+        """Distance [m] from each point (k, 3), in joint ``joint``'s frame, to the nearest of
+        its geometries' triangles, in numpy. Only the triangles that may hold the nearest
+        point are measured: the nearest is no farther than the nearest centroid (a point of
+        its triangle), and a triangle is no nearer than its plane nor than the ball around it.
+        """
+        triangles = self._joint_triangles[joint]
+        centre, radius = self._triangle_balls[joint]
+        normal, offset = self._triangle_planes[joint]
+        out = np.empty(len(points))
+        step = max(1, 1_000_000 // max(1, len(triangles)))
+        for lo in range(0, len(points), step):
+            p = points[lo : lo + step]
+            gap = np.linalg.norm(p[:, None, :] - centre[None], axis=-1)  # (k, t)
+            reach = gap.min(axis=1) * (1 + 1e-12) + 1e-15
+            plane = np.abs(p @ normal.T - offset)
+            rows, cols = np.nonzero(np.maximum(gap - radius, plane) <= reach[:, None])
+            d = np.linalg.norm(p[rows] - _closest_points(p[rows], triangles[cols]), axis=-1)
+            out[lo : lo + step] = np.minimum.reduceat(d, np.searchsorted(rows, np.arange(len(p))))
+        return out
+
+    def _numpy_values(
+        self, rotations: Array, translations: Array, centres: Array, radii: Array,
+        triples: tuple[npt.NDArray[np.intp], ...],
+    ) -> Array:  # fmt: skip
+        """The signed distance of each (sample, obstacle, joint) triple, in numpy [m]."""
+        samples, obstacles, joints = triples
+        out = np.empty(len(samples))
+        for joint in np.unique(joints):
+            sel = joints == joint
+            s, j = samples[sel], obstacles[sel]
+            # R⁻¹ (c − t): each obstacle centre in the joint's frame.
+            offset = centres[s, j] - translations[s, joint]
+            local = np.einsum("kji,kj->ki", rotations[s, joint], offset)
+            out[sel] = self._soup_distance(int(joint), local) - radii[j]
+        return out
+
     def min_clearance(
         self, qs: Array, centres: Array, radii: Array, *, exhaustive: bool = False
     ) -> MeshDistance:
         """The minimum signed mesh-to-sphere distance over samples, links and obstacles.
 
-        Branch and bound, exact: coal runs for the (sample, obstacle, joint) triples in
-        increasing order of their sphere bound (the balls on a joint hold the geometries on
-        it), and stops at the first whose bound is not below the smallest mesh distance found;
-        no later triple can be nearer. The bounds come from numpy poses of all samples at once
-        (:class:`_ChainPoses`, lowered by :data:`POSE_MARGIN`); Pinocchio poses only the
-        samples that coal evaluates, so the distance does not depend on the numpy poses.
+        Branch and bound, exact, in two stages. The sphere bounds of every (sample, obstacle,
+        joint) triple (the balls on a joint hold the geometries on it) keep the triples whose
+        bound is below the numpy distance of the triple with the lowest bound. Those get their
+        distance in numpy (point to triangle, on the numpy poses of :class:`_ChainPoses`), and
+        coal runs on them from the nearest up, on Pinocchio's poses, until a numpy distance
+        lowered by :data:`NUMPY_MARGIN` is not below the smallest coal distance found: no
+        later triple can be nearer. The distance is coal's (or, for an overlap, the
+        point-triangle minimum below), whatever the numpy values; they only choose which
+        triples coal runs on, usually one or two. Past :data:`NUMPY_TRIPLES` kept triples,
+        coal runs on them in the order of their bound instead, until a bound is not below the
+        smallest distance found.
 
         Args:
             qs: Logged configurations, shape (n, nq) [rad].
@@ -541,21 +619,44 @@ class MeshClearance:
                 bound is tested against).
         """
         qs, centres, radii = self._check(qs, centres, radii)
-        if self._chain is None:
+        if self._chain is None or exhaustive:
             rotations, translations = self._joint_poses(qs)
             bounds = self._bounds(rotations, translations, centres, radii)
         else:  # numpy poses for the bounds; coal gets Pinocchio's, sample by sample
-            bounds = self._bounds(*self._chain.poses(qs), centres, radii) - POSE_MARGIN
+            rotations, translations = self._chain.poses(qs)
+            bounds = self._bounds(rotations, translations, centres, radii) - NUMPY_MARGIN
+        if exhaustive:  # every triple, in the order of its bound
+            order = np.argsort(bounds, axis=None, kind="stable")
+            triples = np.unravel_index(order[np.isfinite(bounds.flat[order])], bounds.shape)
+            values = np.full(len(triples[0]), -np.inf)
+        else:
+            # The numpy value of the triple with the lowest bound is an upper bound of the
+            # minimum; the triples whose bound is below it get their numpy value, and coal
+            # runs on them from the lowest value up, until a value (lowered by the margin) is
+            # not below the smallest coal distance found.
+            first = np.unravel_index(int(np.argmin(bounds)), bounds.shape)
+            if not np.isfinite(bounds[first]):
+                triples = (np.zeros(0, dtype=int),) * 3
+            else:
+                ceiling = self._numpy_values(rotations, translations, centres, radii,
+                                             tuple(np.array([i]) for i in first))  # fmt: skip
+                triples = np.nonzero(bounds < ceiling[0] + NUMPY_MARGIN)
+            if len(triples[0]) <= NUMPY_TRIPLES:
+                values = self._numpy_values(rotations, translations, centres, radii, triples)
+                order = np.argsort(values, kind="stable")
+            else:  # coal on each, in the order of its bound (numpy would cost more)
+                values = bounds[triples]
+                order = np.argsort(values, kind="stable")
+            triples = tuple(t[order] for t in triples)
+            values = values[order]
         poses: dict[int, tuple[Array, Array]] = {}
-        order = np.argsort(bounds, axis=None, kind="stable")
         spheres = [coal.Sphere(float(r)) for r in radii]
         best = (np.inf, -1, -1, -1)
         evaluated = 0
-        for flat in order:
-            s, j, joint = np.unravel_index(int(flat), bounds.shape)
-            if bounds[s, j, joint] == np.inf or (not exhaustive and bounds[s, j, joint] >= best[0]):
+        for s, j, joint, estimate in zip(*triples, values, strict=True):
+            if estimate - NUMPY_MARGIN >= best[0]:
                 break
-            if self._chain is None:
+            if self._chain is None or exhaustive:
                 rotation, translation = rotations[s], translations[s]
             else:
                 if int(s) not in poses:
