@@ -385,13 +385,9 @@ def test_the_driver_killed_mid_sweep_resumes(
         kill_group(driver)  # kill -9 of the driver, its workers' tasks in flight
     assert stored_rows(db) == held
 
-    resumed = subprocess.run(
-        [str(BIN / "cbfsweep"), *run_args(grid_file, db, cluster.address)],
-        capture_output=True,
-        timeout=WAIT_S,
-        env=cluster.env,
-    )
-    assert resumed.returncode == 0, resumed.stderr.decode()[-2000:]
+    # the same command again, in this process (a second start of the command line costs ~3 s)
+    resumed = CliRunner().invoke(app, run_args(grid_file, db, cluster.address))
+    assert resumed.exit_code == 0, resumed.output[-2000:]
     summary = json.loads(resumed.stdout)
     assert (summary["reused"], summary["simulated"]) == (held, N_RUNS - held)
     assert summary["failed"] == 0 and summary["total"] == N_RUNS
@@ -441,8 +437,8 @@ def test_a_run_that_kills_its_worker_is_stored_failed_and_the_sweep_goes_on(
         assert "its runs go out one by one" in first.stderr.decode()
         # allowed-failures + 1 deaths under the batch, then as many under the run alone
         assert len(kills.read_text().split()) == 2
-        again = subprocess.run(command, capture_output=True, timeout=WAIT_S, env=cluster.env)
-        assert again.returncode == 0 and json.loads(again.stdout)["nothing_to_do"] is True
+        again = CliRunner().invoke(app, command[1:])  # in this process: nothing to simulate
+        assert again.exit_code == 0 and json.loads(again.stdout)["nothing_to_do"] is True
     finally:
         cluster.stop()
     with Store.open(db) as store, Store.open(reference) as whole:
