@@ -2,8 +2,9 @@
 
 A ``dask scheduler`` and two ``dask worker`` processes (one thread each, no nanny: a killed
 worker stays dead, so the sweep must finish on the one left) on 127.0.0.1, and ``cbfsweep run
---backend dask --scheduler ADDRESS`` on a 70-run grid (3 s runs), all as subprocesses, as users
-run them (docs/distributed.md). Every moment of an interruption is an event, never a guess of
+--backend dask --scheduler ADDRESS`` on a 70-run grid (2 s runs), all as subprocesses, as users
+run them (docs/distributed.md); only the reruns that check a resume run the same command in this
+process. Every moment of an interruption is an event, never a guess of
 the wall clock:
 
 - the runs go out in lockstep batches of 18 (``lockstep_chunks``: two per worker thread); the
@@ -42,8 +43,9 @@ pytestmark = pytest.mark.slow
 distributed = pytest.importorskip("distributed")
 
 BIN = Path(sys.executable).parent
-#: 2 radii × 5 × 7 gains, each run the default scenario cut to 3 s (a quarter of the steps, to
-#: keep the three sweeps of 70 runs short; collided, stalled and good runs all occur).
+#: 2 radii × 5 × 7 gains, each run the default scenario cut to 2 s (a sixth of the steps, to
+#: keep the three sweeps of 70 runs short; collided, stalled and good runs all occur: 16, 46
+#: and 8).
 GRID_TOML = """\
 [grid]
 name = "dask-fault"
@@ -52,8 +54,8 @@ k1 = [1, 5, 10, 30, 60]
 k2 = [1, 3, 10, 20, 40, 70, 100]
 
 [scenario]
-t_end = 3.0
-t_move = 2.5
+t_end = 2.0
+t_move = 1.5
 """
 N_RUNS = 70
 #: Columns that depend on when, and in which sweep, a run was simulated.
@@ -371,7 +373,7 @@ def test_the_driver_killed_mid_sweep_resumes(
     cluster.start_worker("second", "--preload", "cbfsweep.pipeline.sweep")
     db = tmp_path / "driver_killed.sqlite"
     flag = tmp_path / "held"
-    held = 20
+    held = 10  # inside the first batch to arrive (18 runs)
     driver = subprocess.Popen(
         [sys.executable, "-c", HOLDING_RUN, *run_args(grid_file, db, cluster.address)],
         stdout=subprocess.DEVNULL,
