@@ -258,6 +258,27 @@ def lockstep_chunks(
     return [list(todo[i : i + size]) for i in range(0, len(todo), size)]
 
 
+def wake_order(
+    scenario: Scenario, solver: str, todo: Sequence[tuple[str, RunSpec]]
+) -> list[tuple[str, RunSpec]]:
+    """``todo`` in the order of the step at which each run's filter first wakes (stable).
+
+    A lockstep batch pays the Python of a step for as long as any of its runs is running, and
+    its runs start at their wake steps (:mod:`cbfsweep.core.lockstep`); batches of runs that
+    wake together share more of their steps. The order changes no run's bits, only which runs
+    share a batch. The wake steps come from this process's simulator of the scenario (the one
+    :func:`check_specs` built) and its nominal run; a scenario whose runs do not start from the
+    nominal run keeps its order.
+    """
+    simulator = worker_simulator(scenario, solver)
+    if not simulator.shares_nominal:
+        return list(todo)
+    nominal, plant = simulator.nominal, simulator.plant
+    radii = {r_o: plant.pair_radii(r_o)[0] for r_o in {spec.r_o for _, spec in todo}}
+    wake = [nominal.wake_step(radii[spec.r_o], spec.k1, spec.k2) for _, spec in todo]
+    return [todo[i] for i in sorted(range(len(todo)), key=wake.__getitem__)]
+
+
 def simulate_batch(
     scenario: Scenario,
     solver: str,
@@ -422,6 +443,8 @@ def _execute(todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str) -> It
     jobs, backend = plan.execution.jobs, plan.execution.backend
     if backend == "loky":
         chunks = lockstep_chunks(todo, jobs)
+        if len(chunks) > 1:
+            chunks = lockstep_chunks(wake_order(scenario, solver, todo), jobs)
         if jobs == 1 or len(chunks) == 1:
             for chunk in chunks:
                 yield from simulate_batch(scenario, solver, chunk, key)
@@ -460,7 +483,10 @@ def _execute_dask(
     threads = sum(client.nthreads().values())
     if jobs is not None and jobs >= 1:
         threads = min(threads, jobs) if threads else jobs
-    waiting: deque[list[tuple[str, RunSpec]]] = deque(lockstep_chunks(todo, threads))
+    chunks = lockstep_chunks(todo, threads)
+    if len(chunks) > 1:
+        chunks = lockstep_chunks(wake_order(scenario, solver, todo), threads)
+    waiting: deque[list[tuple[str, RunSpec]]] = deque(chunks)
     in_flight: dict[Any, list[tuple[str, RunSpec]]] = {}
     completed = distributed.as_completed()
 
@@ -928,6 +954,7 @@ __all__ = [
     "simulate_one",
     "start_sweep",
     "sweep_grid",
+    "wake_order",
     "watch_parent",
     "worker_simulator",
 ]
