@@ -619,10 +619,12 @@ class MeshClearance:
                 bound is tested against).
         """
         qs, centres, radii = self._check(qs, centres, radii)
-        if self._chain is None or exhaustive:
+        pinocchio_poses = self._chain is None or exhaustive  # else coal's come sample by sample
+        if pinocchio_poses:
             rotations, translations = self._joint_poses(qs)
             bounds = self._bounds(rotations, translations, centres, radii)
         else:  # numpy poses for the bounds; coal gets Pinocchio's, sample by sample
+            assert self._chain is not None
             rotations, translations = self._chain.poses(qs)
             bounds = self._bounds(rotations, translations, centres, radii) - NUMPY_MARGIN
         if exhaustive:  # every triple, in the order of its bound
@@ -656,7 +658,7 @@ class MeshClearance:
         for s, j, joint, estimate in zip(*triples, values, strict=True):
             if estimate - NUMPY_MARGIN >= best[0]:
                 break
-            if self._chain is None or exhaustive:
+            if pinocchio_poses:
                 rotation, translation = rotations[s], translations[s]
             else:
                 if int(s) not in poses:

@@ -279,6 +279,17 @@ def wake_order(
     return [todo[i] for i in sorted(range(len(todo)), key=wake.__getitem__)]
 
 
+def _sweep_chunks(
+    scenario: Scenario, solver: str, todo: Sequence[tuple[str, RunSpec]], jobs: int | None
+) -> list[list[tuple[str, RunSpec]]]:
+    """The lockstep batches of a sweep: :func:`lockstep_chunks` of ``todo`` in
+    :func:`wake_order` when there is more than one batch (within one, the order is moot)."""
+    chunks = lockstep_chunks(todo, jobs)
+    if len(chunks) > 1:
+        chunks = lockstep_chunks(wake_order(scenario, solver, todo), jobs)
+    return chunks
+
+
 def simulate_batch(
     scenario: Scenario,
     solver: str,
@@ -442,9 +453,7 @@ def _execute(todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str) -> It
     scenario, solver = plan.scenario, plan.solver
     jobs, backend = plan.execution.jobs, plan.execution.backend
     if backend == "loky":
-        chunks = lockstep_chunks(todo, jobs)
-        if len(chunks) > 1:
-            chunks = lockstep_chunks(wake_order(scenario, solver, todo), jobs)
+        chunks = _sweep_chunks(scenario, solver, todo, jobs)
         if jobs == 1 or len(chunks) == 1:
             for chunk in chunks:
                 yield from simulate_batch(scenario, solver, chunk, key)
@@ -483,10 +492,7 @@ def _execute_dask(
     threads = sum(client.nthreads().values())
     if jobs is not None and jobs >= 1:
         threads = min(threads, jobs) if threads else jobs
-    chunks = lockstep_chunks(todo, threads)
-    if len(chunks) > 1:
-        chunks = lockstep_chunks(wake_order(scenario, solver, todo), threads)
-    waiting: deque[list[tuple[str, RunSpec]]] = deque(chunks)
+    waiting = deque(_sweep_chunks(scenario, solver, todo, threads))
     in_flight: dict[Any, list[tuple[str, RunSpec]]] = {}
     completed = distributed.as_completed()
 
