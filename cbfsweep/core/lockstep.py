@@ -339,7 +339,7 @@ def _filter_torques(
         for i in range(m):
             pin.computeJointJacobians(model, data, q[i])
             for body, frame_id in enumerate(plant.frame_ids):
-                J[i, body] = pin.getFrameJacobian(model, data, frame_id, world)[:3]
+                J[i, body] = pin.getFrameJacobian(model, data, frame_id, world).reshape(6, nv)[:3]
     else:
         assert p is not None
         J[...] = joints.jacobians_of(model, data, q, p)

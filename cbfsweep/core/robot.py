@@ -215,7 +215,7 @@ class Robot:
         J = pin.computeFrameJacobian(
             self.model, self.data, q, self.frame_id, pin.LOCAL_WORLD_ALIGNED
         )
-        return np.array(J[:3])
+        return np.array(J.reshape(6, self.nv)[:3])  # (6,) when nv = 1
 
     def jdot_v(self, q: Vector, v: Vector) -> Vector:
         """J̇(q, v)·v, the classical (not spatial) drift acceleration of the point [m/s²]."""
