@@ -224,7 +224,7 @@ class Store:
             connection.execute("PRAGMA query_only = ON")
             try:
                 connection.execute("SELECT count(*) FROM sqlite_master").fetchone()
-            except sqlite3.OperationalError as exc:
+            except sqlite3.Error as exc:  # a damaged file raises DatabaseError, not Operational
                 if getattr(exc, "sqlite_errorname", "") != "SQLITE_CANTOPEN":
                     raise refusal(path, exc) from None
                 connection.close()
