@@ -1,0 +1,29 @@
+"""The compiled (numba) kernel: the model's physics as ``@njit`` functions on plain arrays.
+
+- :mod:`.model`: a ``pin.Model`` (from the URDF) as arrays (:class:`ChainModel`,
+  :class:`FrameSet`); joints other than 1-DoF revolute/prismatic are refused;
+- :mod:`.workspace`: the arrays the kernel writes, allocated once;
+- :mod:`.kinematics`: joint poses, motion subspaces, body motions, frame positions,
+  Jacobians and drifts J̇v;
+- :mod:`.dynamics`: body inertias, CRBA, RNEA, Cholesky;
+- :mod:`.terms`: one step's terms in one call.
+
+Pinocchio builds the model and is the reference: ``tests/test_kernel_physics.py`` holds each
+quantity to it. Functions compile on first use and are cached on disk (``cache=True``).
+"""
+
+from __future__ import annotations
+
+from .model import PRISMATIC, REVOLUTE, ChainModel, FrameSet, chain_model, frame_set
+from .workspace import Workspace, workspace
+
+__all__ = [
+    "PRISMATIC",
+    "REVOLUTE",
+    "ChainModel",
+    "FrameSet",
+    "Workspace",
+    "chain_model",
+    "frame_set",
+    "workspace",
+]

@@ -1,0 +1,247 @@
+"""The compiled kernel (cbfsweep.core.kernel) against Pinocchio, quantity by quantity.
+
+For the UR10, UR5 and Panda of example-robot-data (with their whole-arm sphere frames, built
+by the same ``Robot``/``body_frames`` the simulator uses, and the tool frame) on 50 seeded
+random states each, and for a made-up tree that uses every supported joint type, armature and a
+branch. Tolerances are relative to the largest entry of Pinocchio's array of the state
+(``close``): entries that are zero in exact arithmetic (a Jacobian column of a joint that does
+not move the frame along an axis, the drift of a frame on a joint axis) differ by rounding
+around 0, where an entrywise relative error means nothing. M⁻¹ goes through a Cholesky factor
+here and through Pinocchio's own algorithm there, so the two differ by about κ(M)·ε: the worst
+state seen has κ(M) = 2.4e4 and differs by 1e-13, still inside 1e-12.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from cbfsweep.core.body_frames import body_frames
+from cbfsweep.core.config import Scenario
+from cbfsweep.core.kernel import ChainModel, FrameSet, Workspace, chain_model, frame_set, workspace
+from cbfsweep.core.kernel.dynamics import (
+    cholesky,
+    cholesky_inverse,
+    cholesky_solve,
+    inverse_dynamics,
+    mass_matrix,
+)
+from cbfsweep.core.kernel.terms import state_terms
+from cbfsweep.core.robot import Robot
+from cbfsweep.exceptions import ConfigError
+
+RTOL = 1e-12
+STATES = 50
+
+#: robot -> (tool frame, q0 of the right length)
+ARMS = {
+    "ur10": ("tool0", None),
+    "ur5": ("tool0", None),
+    "panda": ("panda_hand", (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.0, 0.0)),
+}
+
+
+class Arm:
+    """A Pinocchio model with its kernel twin, frames and work arrays."""
+
+    def __init__(self, model: pin.Model, frame_ids: list[int]) -> None:
+        self.model = model
+        self.data = model.createData()
+        self.frame_ids = frame_ids
+        self.chain: ChainModel = chain_model(model)
+        self.frames: FrameSet = frame_set(model, frame_ids)
+        self.ws: Workspace = workspace(self.chain, self.frames)
+
+
+def robot_arm(name: str) -> Arm:
+    frame, q0 = ARMS[name]
+    kwargs = {"q0": q0} if q0 is not None else {}
+    scenario = Scenario(robot=name, frame=frame, bodies="arm", **kwargs)
+    robot = Robot(scenario)
+    bodies = body_frames(robot, scenario)
+    ids = [b.frame_id for b in bodies]
+    for name_ in ("tool0", "panda_hand_tcp", "panda_leftfinger", "panda_rightfinger"):
+        if robot.model.existFrame(name_):
+            ids.append(robot.model.getFrameId(name_))
+    return Arm(robot.model, ids)
+
+
+def tree_model() -> pin.Model:
+    """Every supported joint type on a tree with a branch, random placements and inertias."""
+    rng = np.random.default_rng(7)
+    model = pin.Model()
+    joints = [
+        (0, pin.JointModelRZ()),
+        (1, pin.JointModelRevoluteUnaligned(*(rng.normal(size=3)))),
+        (2, pin.JointModelPX()),
+        (3, pin.JointModelRY()),
+        (4, pin.JointModelPrismaticUnaligned(*(rng.normal(size=3)))),
+        (3, pin.JointModelRX()),  # a branch: joints 5 and 6 both hang from joint 3
+        (6, pin.JointModelPZ()),
+        (7, pin.JointModelPY()),
+    ]
+    for k, (parent, joint) in enumerate(joints):
+        placement = pin.SE3(pin.exp3(rng.normal(size=3)), rng.uniform(-0.4, 0.4, 3))
+        j = model.addJoint(parent, joint, placement, f"j{k}")
+        A = rng.normal(size=(3, 3))
+        inertia = pin.Inertia(rng.uniform(0.5, 5.0), rng.uniform(-0.2, 0.2, 3), A @ A.T + np.eye(3))
+        model.appendBodyToJoint(j, inertia, pin.SE3.Identity())
+        model.addFrame(
+            pin.Frame(
+                f"f{k}",
+                j,
+                0,
+                pin.SE3(pin.exp3(rng.normal(size=3)), rng.normal(size=3) * 0.3),
+                pin.FrameType.OP_FRAME,
+            )
+        )
+    model.armature = rng.uniform(0.0, 0.5, model.nv)
+    model.gravity.linear = np.array([0.3, -0.2, -9.81])
+    return model
+
+
+@pytest.fixture(scope="module", params=[*ARMS, "tree"])
+def arm(request: pytest.FixtureRequest) -> Arm:
+    if request.param == "tree":
+        model = tree_model()
+        ids = [model.getFrameId(f"f{k}") for k in range(model.njoints - 1)]
+        return Arm(model, ids)
+    return robot_arm(request.param)
+
+
+def states(arm: Arm, seed: int = 20231213) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    nv = arm.model.nv
+    return [
+        (rng.uniform(-np.pi, np.pi, nv), rng.uniform(-3.0, 3.0, nv), rng.uniform(-10, 10, nv))
+        for _ in range(STATES)
+    ]
+
+
+def close(kernel: np.ndarray, reference: np.ndarray, rtol: float = RTOL) -> float:
+    """Largest difference relative to the largest reference entry; asserts it is ≤ rtol."""
+    kernel, reference = np.asarray(kernel), np.asarray(reference)
+    assert kernel.shape == reference.shape
+    error = float(np.max(np.abs(kernel - reference)) / np.max(np.abs(reference)))
+    assert error <= rtol, f"relative difference {error:.3e} > {rtol:g}"
+    return error
+
+
+def test_frame_positions_jacobians_and_drifts(arm: Arm) -> None:
+    m, d, ws = arm.model, arm.data, arm.ws
+    assert len(arm.frame_ids) > 1
+    for q, v, _ in states(arm):
+        assert state_terms(arm.chain, arm.frames, q, v, ws)
+        pin.forwardKinematics(m, d, q, v, np.zeros(m.nv))
+        pin.updateFramePlacements(m, d)
+        pin.computeJointJacobians(m, d, q)
+        positions = np.array([d.oMf[f].translation for f in arm.frame_ids])
+        jacobians = np.array(
+            [pin.getFrameJacobian(m, d, f, pin.LOCAL_WORLD_ALIGNED) for f in arm.frame_ids]
+        )
+        drifts = np.array(
+            [
+                pin.getFrameClassicalAcceleration(m, d, f, pin.LOCAL_WORLD_ALIGNED).linear
+                for f in arm.frame_ids
+            ]
+        )
+        close(ws.frame_p, positions)
+        close(ws.J, jacobians)
+        close(ws.drift, drifts)
+
+
+def test_mass_matrix_nonlinear_effects_and_gravity(arm: Arm) -> None:
+    m, d, ws = arm.model, arm.data, arm.ws
+    gravity = np.zeros(m.nv)
+    for q, v, _ in states(arm):
+        assert state_terms(arm.chain, arm.frames, q, v, ws)
+        M = pin.crba(m, d, q)
+        close(ws.M, np.triu(M) + np.triu(M, 1).T)
+        close(ws.nle, pin.nonLinearEffects(m, d, q, v))
+        inverse_dynamics(arm.chain, q, ws.zeros, ws.zeros, ws, gravity)
+        close(gravity, pin.computeGeneralizedGravity(m, d, q))
+        assert np.array_equal(ws.M, ws.M.T)
+        assert np.all(np.linalg.eigvalsh(ws.M) > 0)
+
+
+def test_inverse_dynamics_equals_rnea(arm: Arm) -> None:
+    m, d, ws = arm.model, arm.data, arm.ws
+    tau = np.zeros(m.nv)
+    for q, v, a in states(arm):
+        inverse_dynamics(arm.chain, q, v, a, ws, tau)
+        close(tau, pin.rnea(m, d, q, v, a))
+        # τ = M a + (C v + G): the two algorithms agree with each other as well
+        state_terms(arm.chain, arm.frames, q, v, ws)
+        close(tau, ws.M @ a + ws.nle)
+
+
+def test_cholesky_inverse_and_solve(arm: Arm) -> None:
+    m, d, ws = arm.model, arm.data, arm.ws
+    Minv = np.zeros((m.nv, m.nv))
+    x = np.zeros(m.nv)
+    for q, _, a in states(arm):
+        mass_matrix(arm.chain, q, ws, ws.M)
+        assert cholesky(ws.M, ws.L)
+        assert np.array_equal(np.triu(ws.L, 1), np.zeros_like(ws.L))
+        close(ws.L @ ws.L.T, ws.M)
+        cholesky_inverse(ws.L, Minv)
+        reference = pin.computeMinverse(m, d, q)
+        close(Minv, np.triu(reference) + np.triu(reference, 1).T)
+        cholesky_solve(ws.L, a, x)
+        close(x, np.linalg.solve(ws.M, a))
+
+
+def test_cholesky_refuses_an_indefinite_matrix() -> None:
+    L = np.zeros((2, 2))
+    assert not cholesky(np.array([[1.0, 2.0], [2.0, 1.0]]), L)
+    assert cholesky(np.array([[4.0, 2.0], [2.0, 2.0]]), L)
+    assert np.array_equal(L, np.array([[2.0, 0.0], [1.0, 1.0]]))
+
+
+def test_drift_is_the_time_derivative_of_the_jacobian(arm: Arm) -> None:
+    """J̇v ≈ (J(q + εv) − J(q − εv)) v / 2ε, the central difference along the motion."""
+    ws, eps = arm.ws, 1e-6
+    J_plus, J_minus = np.zeros_like(ws.J), np.zeros_like(ws.J)
+    for q, v, _ in states(arm)[:10]:
+        state_terms(arm.chain, arm.frames, q + eps * v, v, ws)
+        J_plus[:] = ws.J
+        state_terms(arm.chain, arm.frames, q - eps * v, v, ws)
+        J_minus[:] = ws.J
+        state_terms(arm.chain, arm.frames, q, v, ws)
+        difference = (J_plus[:, :3] - J_minus[:, :3]) @ v / (2 * eps)
+        close(ws.drift, difference, rtol=1e-7)
+
+
+def test_unit_axes_of_unaligned_joints_are_normalised() -> None:
+    model = tree_model()
+    chain = chain_model(model)
+    assert np.allclose(np.linalg.norm(chain.axis, axis=1), 1.0, rtol=0, atol=1e-15)
+    assert chain.parent.tolist() == [-1, 0, 1, 2, 3, 2, 5, 6]
+    assert chain.kind.tolist() == [0, 0, 1, 0, 1, 0, 1, 1]
+
+
+@pytest.mark.parametrize(
+    ("joint", "kind"),
+    [
+        (pin.JointModelFreeFlyer(), "JointModelFreeFlyer"),
+        (pin.JointModelSpherical(), "JointModelSpherical"),
+        (pin.JointModelRUBZ(), "JointModelRUBZ"),
+        (pin.JointModelPlanar(), "JointModelPlanar"),
+    ],
+)
+def test_other_joint_types_are_refused_naming_the_joint(joint: object, kind: str) -> None:
+    model = pin.Model()
+    first = model.addJoint(0, pin.JointModelRZ(), pin.SE3.Identity(), "shoulder")
+    model.addJoint(first, joint, pin.SE3.Identity(), "odd_joint")
+    with pytest.raises(ConfigError, match=f"joint 'odd_joint' is {kind}") as error:
+        chain_model(model)
+    assert "\n" not in str(error.value)
+
+
+def test_unknown_frames_are_refused() -> None:
+    model = tree_model()
+    with pytest.raises(ConfigError, match="frame 'nope' is not a frame"):
+        frame_set(model, ["f0", "nope"])
+    with pytest.raises(ConfigError, match="frame id 999"):
+        frame_set(model, [999])
