@@ -6,6 +6,10 @@ Each command module has its own ``typer.Typer()`` (``app``); the root app merges
 ``cbfsweep COMMAND`` imports only COMMAND's module (:data:`COMMAND_MODULES`): the model and
 plot libraries (scikit-learn, skops, matplotlib) take seconds to import, and ``simulate`` or
 ``run`` need none of them. Help, and a name that is no command, load every module.
+
+The help is click's plain text (``rich_markup_mode=None``, which the root passes to every
+command): help strings are shown as written, so ``[m]`` and ``[scenario]`` are a unit and a
+TOML table, not rich markup, and a flag is shown without a value.
 """
 
 from __future__ import annotations
@@ -46,9 +50,7 @@ COMMAND_MODULES = {
 def _root(ctx: typer.Context) -> None:
     """Sweep, score and learn ECBF safety-filter gains for a UR10 arm."""
     if ctx.invoked_subcommand is None:  # `cbfsweep` alone: the help, and exit code 2
-        text = ctx.get_help()  # typer's rich help prints itself and returns ""
-        if text:
-            typer.echo(text)
+        typer.echo(ctx.get_help())
         raise typer.Exit(EXIT_BAD_INPUT)
 
 
@@ -59,6 +61,7 @@ def build_app(modules: Sequence[str] = MODULES) -> typer.Typer:
         help="Sweep, score and learn ECBF safety-filter gains for a UR10 arm.",
         add_completion=False,
         pretty_exceptions_enable=False,
+        rich_markup_mode=None,
     )
     root.callback(invoke_without_command=True)(_root)
     for name in MODULES:

@@ -105,7 +105,7 @@ EffortOption = Annotated[
 ]
 ScenarioOption = Annotated[
     Path | None,
-    typer.Option("--scenario", help="TOML file whose \\[scenario] overrides defaults."),
+    typer.Option("--scenario", help="TOML file whose [scenario] overrides defaults."),
 ]
 ScenarioHashOption = Annotated[
     str | None,
@@ -118,7 +118,7 @@ SolverOption = Annotated[
 
 
 SearchROOption = Annotated[
-    float | None, typer.Option("--r-o", parser=strict_float, help="Obstacle radius \\[m], > 0.")
+    float | None, typer.Option("--r-o", parser=strict_float, help="Obstacle radius [m], > 0.")
 ]
 SearchAllRadiiOption = Annotated[
     bool, typer.Option("--all-radii", help="Search every r_o of the grid; write the table.")
