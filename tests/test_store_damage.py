@@ -3,8 +3,10 @@ made worse (readers on a damaged file, a creation on a full disk, a database beh
 
 from __future__ import annotations
 
+import errno
 import os
 import shutil
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -12,6 +14,10 @@ from model_db import FakeRun, build_db
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
+from cbfsweep.core.config import Scenario
+from cbfsweep.exceptions import StoreError
+from cbfsweep.results import database
+from cbfsweep.results.store import Store
 
 
 @pytest.fixture(scope="module")
@@ -84,3 +90,83 @@ def test_a_reader_on_a_damaged_database_says_so_in_one_line(
     assert str(db) in lines[0] and reason in lines[0]
     assert db.read_bytes() == before
     assert not out.exists() or not any(out.iterdir())
+
+
+# --- a database created on a full disk ----------------------------------------------------------
+
+
+@pytest.fixture()
+def small_disk(tmp_path: Path):
+    """A tmpfs folder whose size the test sets (``resize(kib)``); skipped where mount is refused."""
+    folder = tmp_path / "small"
+    folder.mkdir()
+    if shutil.which("mount") is None or os.geteuid() != 0:
+        pytest.skip("mounting a small tmpfs needs root")
+    made = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=64k", "tmpfs", str(folder)], capture_output=True
+    )
+    if made.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs here: {made.stderr.decode().strip()}")
+
+    def resize(kib: int, keep: bool = False) -> Path:
+        """Empty the folder and make it ``kib`` KiB; ``keep``: keep it and add 1 MiB."""
+        if keep:
+            kib += 1024
+        else:
+            for entry in folder.iterdir():
+                entry.unlink()
+        subprocess.run(["mount", "-o", f"remount,size={kib}k", str(folder)], check=True)
+        return folder
+
+    try:
+        yield resize
+    finally:
+        subprocess.run(["umount", "--lazy", str(folder)], check=True)
+
+
+def test_a_database_created_on_a_full_disk_is_whole_or_absent(small_disk):
+    outcomes = set()
+    for kib in (8, 40, 64, 72, 80, 100, 120, 140, 160, 200):
+        folder = small_disk(kib)
+        db = folder / "x.sqlite"
+        try:
+            Store.create_or_open(db).close()
+        except StoreError as exc:
+            assert str(db) in str(exc) and "the disk is full" in str(exc), exc
+            assert sorted(p.name for p in folder.iterdir()) == [], kib
+            outcomes.add("refused")
+            continue
+        names = sorted(p.name for p in folder.iterdir())
+        assert names == ["x.sqlite", "x.sqlite.lock"], (kib, names)
+        small_disk(kib, keep=True)  # room again: the database is whole and takes a write
+        with Store.open(db) as store:
+            store.add_scenario(Scenario())
+        with Store.open(db, read_only=True) as store:
+            assert len(store.query("SELECT * FROM scenarios")) == 1
+        outcomes.add("created")
+    assert outcomes == {"refused", "created"}  # the sizes cross the disk-full boundary
+
+
+def test_a_creation_that_fails_at_its_fsync_leaves_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    def full(fd: int) -> None:
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(database.os, "fsync", full)
+    db = tmp_path / "x.sqlite"
+    with pytest.raises(StoreError, match="cannot create the database: No space left on device"):
+        Store.create_or_open(db)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_new_database_whose_first_open_fails_is_removed(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+):
+    def refuse(cls: type[Store], path: Path, lock: object) -> Store:
+        raise StoreError(f"{path}: cannot open for writing: the disk is full")
+
+    monkeypatch.setattr(Store, "_open_for_writing", classmethod(refuse))
+    with pytest.raises(StoreError, match="the disk is full"):
+        Store.create_or_open(tmp_path / "x.sqlite")
+    assert list(tmp_path.iterdir()) == []

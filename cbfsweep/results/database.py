@@ -20,7 +20,7 @@ from pathlib import Path
 from urllib.parse import quote
 
 from ..exceptions import StoreError
-from .files import file_head, process_alive, remove_quietly
+from .files import file_head, fsync_dir, process_alive, remove_quietly
 
 logger = logging.getLogger(__name__)
 
@@ -258,29 +258,53 @@ def refusal(path: Path, exc: sqlite3.Error) -> StoreError:
     return StoreError(f"{path}: cannot read the database: {sqlite_reason(exc)}")
 
 
-def create_database(path: Path) -> None:
-    """Build a new database at ``path`` under a temporary name and hard-link it into place."""
+def create_database(path: Path) -> bool:
+    """Build a new database at ``path``, whole or not at all; whether this call made it.
+
+    The schema is written to ``.<name>.creating-<pid>`` beside ``path`` in SQLite's rollback
+    journal mode (so at COMMIT every page is in the file itself, nothing waits in a ``-wal``
+    for a checkpoint that a full disk could fail), checked (``PRAGMA quick_check`` and
+    :func:`check_database`), fsynced, and hard-linked to ``path`` (a link never replaces a
+    database someone created meanwhile), and the folder fsynced. The temporary file and its
+    ``-journal``/``-wal``/``-shm`` are removed whether it succeeds or fails; on failure
+    nothing is under ``path``. The first writer turns on WAL.
+
+    Raises:
+        StoreError: ``"<path>: cannot create the database: <reason>"``.
+    """
     temporary = path.with_name(f".{path.name}.creating-{os.getpid()}")
-    temporary.unlink(missing_ok=True)
+    leftovers = (temporary, *(Path(f"{temporary}{s}") for s in ("-journal", "-wal", "-shm")))
+    for leftover in leftovers:
+        remove_quietly(leftover, quiet=True)
     try:
-        with sqlite3.connect(
+        connection = sqlite3.connect(
             sqlite_uri(temporary, mode="rwc"), uri=True, isolation_level=None
-        ) as connection:
-            connection.execute("PRAGMA journal_mode = WAL")
+        )
+        try:
+            connection.execute("PRAGMA journal_mode = DELETE")
+            connection.execute("PRAGMA synchronous = FULL")
             connection.executescript(f"BEGIN;\n{schema_sql()}\nCOMMIT;")
-        connection.close()
-        try:  # a hard link never replaces a database someone created meanwhile
-            os.link(temporary, path)
-            logger.info("created %s", path)
-        except FileExistsError:
-            pass
+            try:
+                check_database(connection, path)
+            except StoreError as exc:
+                raise StoreError(f"{path}: cannot create the database: {exc}") from None
         finally:
-            temporary.unlink(missing_ok=True)
+            connection.close()
+        with temporary.open("rb+") as handle:
+            os.fsync(handle.fileno())
+        try:
+            os.link(temporary, path)
+        except FileExistsError:
+            return False
+        fsync_dir(path.parent)
+        logger.info("created %s", path)
+        return True
     except (sqlite3.Error, OSError) as exc:
-        for leftover in (temporary, *(Path(f"{temporary}{s}") for s in RESERVED_SUFFIXES[:3])):
-            remove_quietly(leftover)
-        reason = sqlite_reason(exc) if isinstance(exc, sqlite3.Error) else exc.strerror
+        reason = sqlite_reason(exc) if isinstance(exc, sqlite3.Error) else exc.strerror or exc
         raise StoreError(f"{path}: cannot create the database: {reason}") from None
+    finally:
+        for leftover in leftovers:
+            remove_quietly(leftover, quiet=True)
 
 
 def check_writable(path: Path) -> None:

@@ -62,7 +62,8 @@ from .database import (
     transaction,
 )
 from .features import feature_frame, with_features
-from .files import EXPORT_FORMATS, fsync_dir, write_frame
+from .files import EXPORT_FORMATS, fsync_dir, remove_quietly, write_frame
+from .json_files import check_shape, parse_json
 from .records import METRIC_COLUMNS, RUN_COLUMNS, STATUSES, RunRecord, python_row, typed_frame
 from .trajectories import (
     TRAJECTORY_DIR_KEY,
@@ -255,12 +256,16 @@ class Store:
             raise StoreError(f"{path}: cannot create its folder: {exc.strerror}") from None
         check_writable(path)
         lock = WriteLock.acquire(path)
+        created = False
         try:
             remove_stale_creations(path)
             if not path.exists():
-                create_database(path)
+                created = create_database(path)
             return cls._open_for_writing(path, lock)
         except BaseException:
+            if created:  # its first open failed (a full disk): no database rather than one
+                for name in (path, *(Path(f"{path}{s}") for s in RESERVED_SUFFIXES[:2])):
+                    remove_quietly(name, quiet=True)
             lock.release(refused=True)
             raise
 
@@ -409,7 +414,14 @@ class Store:
             ).fetchone()
         if row is None:
             raise StoreError(f"{self.path}: no scenario with hash {scenario_hash!r}")
-        return scenario_from_dict(json.loads(row[0]), source=f"scenario {scenario_hash}")
+        source = f"{self.path}: scenario {scenario_hash}"
+        values = check_shape(
+            parse_json(row[0], source=source, error=StoreError),
+            {"*": "any"},
+            source=source,
+            error=StoreError,
+        )
+        return scenario_from_dict(values, source=f"scenario {scenario_hash}")
 
     def export_runs(
         self,
