@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_bad_input import assert_one_error_line, run_main
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
@@ -107,3 +108,190 @@ def test_a_one_joint_arm_runs_through_simulate_and_run(tmp_path: Path):
     assert summary["total"] == 18 and summary["failed"] == 0
     with Store.open(db, read_only=True) as store:
         assert set(store.runs_frame()["status"]) <= {"good", "collided", "stalled"}
+
+
+# --- JSON that is not what it should be -------------------------------------------------------
+
+DEEP = "[" * 100_000 + "]" * 100_000
+SHALLOW_BUT_DEEP = '{"a": ' * 40 + "1" + "}" * 40
+
+
+@pytest.fixture(scope="module")
+def tiny_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A database of one short run (0.3 s)."""
+    folder = tmp_path_factory.mktemp("tiny")
+    grid = folder / "one.toml"
+    grid.write_text(
+        "[grid]\nr_o = [0.2]\nk1 = [10]\nk2 = [10]\n[scenario]\nt_move = 0.2\nt_end = 0.3\n"
+    )
+    db = folder / "one.sqlite"
+    done = runner.invoke(app, ["run", "--grid", str(grid), "--db", str(db)])
+    assert done.exit_code == 0, done.output
+    return db
+
+
+def _family(folder: Path, **files: str) -> Path:
+    folder.mkdir()
+    build = {
+        "per_search": [{"r_o": 0.2, "k1": 10.0, "k2": 10.0, "simulations": 3}],
+        "simulations": 3,
+        "grid_runs": 9,
+        "fraction": 1 / 3,
+        "features": ["obstacle_phase"],
+        "strategy": "greedy",
+    }
+    (folder / "build.json").write_text(json.dumps(build))
+    for name, text in files.items():
+        (folder / f"{name}.json").write_text(text)
+    return folder
+
+
+@pytest.mark.parametrize(
+    ("files", "needles"),
+    [
+        ({"build": DEEP}, ("build.json", "nested deeper than 32")),
+        ({"build": SHALLOW_BUT_DEEP}, ("build.json", "nested 40 levels deep, more than 32")),
+        ({"offgrid": DEEP}, ("offgrid.json", "nested deeper")),
+        ({"build": '{"per_search": []}'}, ("build.json", "simulations: missing")),
+        (
+            {
+                "build": json.dumps(
+                    {
+                        "per_search": [{"r_o": "0.2", "simulations": 3}],
+                        "simulations": 3,
+                        "grid_runs": 9,
+                        "fraction": 0.3,
+                        "features": [],
+                        "strategy": "greedy",
+                    }
+                )
+            },
+            ("build.json", "per_search[0].r_o: expected a number, got str"),
+        ),
+        (
+            {"train_mlp": '{"loso": {}, "loso_folds": [{"scenario_hash": 1}]}'},
+            ("train_mlp.json", "loso_folds[0].scenario_hash: expected a string, got int 1"),
+        ),
+        (
+            {"offgrid": '{"points": [], "refine": "8"}'},
+            ("offgrid.json", "refine: expected an integer, got str"),
+        ),
+        (
+            {"grid_train_mlp": '{"loso": []}'},
+            ("grid_train_mlp.json", "loso: expected an object, got a list"),
+        ),
+        ({"loso_mlp": "{not json"}, ("loso_mlp.json", "not valid JSON")),
+    ],
+)
+def test_a_family_folder_s_bad_json_is_one_line_naming_file_and_field(
+    tiny_db: Path, tmp_path: Path, files: dict[str, str], needles: tuple[str, ...]
+):
+    folder = _family(tmp_path / "family", **files)
+    out = tmp_path / "report"
+    code, _, err = run_main(
+        ["report", "--db", str(tiny_db), "--out", str(out), "--family", str(folder)]
+    )
+    assert_one_error_line(code, err, *needles)
+    assert not out.exists()
+
+
+def test_a_family_feature_of_the_wrong_type_is_named(tiny_db: Path, tmp_path: Path):
+    folder = _family(tmp_path / "family")
+    build = json.loads((folder / "build.json").read_text())
+    build["per_search"][0]["obstacle_phase"] = [0.5]
+    (folder / "build.json").write_text(json.dumps(build))
+    code, _, err = run_main(
+        ["report", "--db", str(tiny_db), "--out", str(tmp_path / "r"), "--family", str(folder)]
+    )
+    assert_one_error_line(
+        code, err, "build.json", "per_search[0].obstacle_phase: expected a number"
+    )
+
+
+def test_deep_json_as_validation_is_one_line(tiny_db: Path, tmp_path: Path):
+    deep = tmp_path / "validation.json"
+    deep.write_text(DEEP)
+    code, _, err = run_main(
+        ["report", "--db", str(tiny_db), "--out", str(tmp_path / "r"), "--validation", str(deep)]
+    )
+    assert_one_error_line(code, err, str(deep), "nested deeper than 32")
+
+
+def _model_with_metadata(tmp_path: Path, metadata: str) -> Path:
+    import skops.io as sio
+
+    from cbfsweep.pipeline.surrogate import TRUSTED_TYPES
+
+    source = Path(__file__).parent / "data" / "old_model_mlp.skops"
+    untrusted = sio.get_untrusted_types(file=source)
+    assert set(untrusted) <= set(TRUSTED_TYPES)
+    payload = sio.load(source, trusted=untrusted)
+    payload["metadata"] = metadata
+    path = tmp_path / "hostile.skops"
+    sio.dump(payload, path)
+    return path
+
+
+@pytest.mark.parametrize(
+    ("metadata", "needles"),
+    [
+        (DEEP, ("the model's metadata", "nested deeper than 32")),
+        ('{"kind": 3}', ("the model's metadata", "kind: expected a string, got int 3")),
+        (
+            '{"kind": "mlp", "seed": 0, "target_space": "linear", "features": "r_o"}',
+            ("the model's metadata", "features: expected a list, got str"),
+        ),
+    ],
+)
+def test_a_model_s_bad_metadata_is_one_line_naming_the_file(
+    tmp_path: Path, metadata: str, needles: tuple[str, ...]
+):
+    model = _model_with_metadata(tmp_path, metadata)
+    code, _, err = run_main(["predict", "--model", str(model), "--r-o", "0.2"])
+    assert_one_error_line(code, err, str(model), *needles)
+
+
+@pytest.mark.parametrize(
+    ("stored", "needle"), [("{broken", "not valid JSON"), ("[1, 2]", "expected an object")]
+)
+def test_a_stored_scenario_that_does_not_parse_is_one_line(
+    tiny_db: Path, tmp_path: Path, stored: str, needle: str
+):
+    import shutil
+    import sqlite3
+
+    db = tmp_path / "copy.sqlite"
+    shutil.copy(tiny_db, db)
+    with sqlite3.connect(db) as connection:
+        connection.execute("UPDATE scenarios SET scenario_json = ?", (stored,))
+    code, _, err = run_main(["scenarios", "--db", str(db)])
+    assert_one_error_line(code, err, str(db), "scenario ", needle)
+
+
+# --- a training table with absurd values ------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("column", "value", "needle"),
+    [
+        ("k1", "1e308", "row 3: k1 = 1e+308, beyond the ±1e+12"),
+        ("r_o", "1e308", "row 3: r_o = 1e+308"),
+        ("score", "-1e300", "row 3: score = -1e+300"),
+        ("k2", "-5", "row 3: k2 must be positive, found -5"),
+        ("score", "inf", "column score has 1 missing or non-finite value(s), the first in row 3"),
+    ],
+)
+def test_a_training_table_with_absurd_values_names_the_row(
+    tmp_path: Path, column: str, value: str, needle: str
+):
+    rows = [{"r_o": r, "k1": 10.0, "k2": 10.0, "score": 0.5, "rank": 1} for r in (0.1, 0.2, 0.3)]
+    text = "r_o,k1,k2,score,rank\n" + "".join(
+        ",".join(value if (i == 2 and key == column) else str(v) for key, v in row.items()) + "\n"
+        for i, row in enumerate(rows)
+    )
+    table = tmp_path / "absurd.csv"
+    table.write_text(text)
+    out = tmp_path / "model.skops"
+    code, _, err = run_main(["train", "--dataset", str(table), "--out", str(out)])
+    assert_one_error_line(code, err, str(table), needle)
+    assert not out.exists()

@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import numpy.typing as npt
 import pandas as pd
 
 from ..core.config import Scenario, load_scenario
@@ -40,6 +41,9 @@ DATASET_COLUMNS = ("r_o", "k1", "k2", "score", "rank")
 FAMILY_FIXED_COLUMNS = ("r_o", "k1", "k2", "score", "rank", "scenario_hash")
 #: File formats the table can be written to and read from, by suffix.
 FORMATS = (".csv", ".parquet")
+#: Largest magnitude of any number of a training table: far beyond any radius [m], gain or
+#: score, and small enough that the models' scalings and squares stay finite.
+MAX_TABLE_MAGNITUDE = 1e12
 
 
 def is_family_table(table: pd.DataFrame) -> bool:
@@ -191,9 +195,10 @@ def validate_dataset(table: pd.DataFrame, source: str = "training table") -> pd.
     scenario_hash, r_o and rank.
 
     Raises:
-        ConfigError: Missing columns, no rows, non-numeric or non-finite values,
-            r_o ≤ 0, gains ≤ 0, a rank below 1, or (family) an empty scenario_hash or a
-            feature column of no name.
+        ConfigError: Missing columns, no rows, non-numeric or non-finite values, a value
+            beyond ±:data:`MAX_TABLE_MAGNITUDE`, r_o ≤ 0, gains ≤ 0, a rank below 1 (the
+            message names the first such row, counted from 1), or (family) an empty
+            scenario_hash or a feature column of no name.
     """
     missing = [c for c in DATASET_COLUMNS if c not in table.columns]
     if missing:
@@ -214,14 +219,30 @@ def validate_dataset(table: pd.DataFrame, source: str = "training table") -> pd.
         array = values.to_numpy(dtype=float, na_value=math.nan)
         if not np.all(np.isfinite(array)):
             bad = int((~np.isfinite(array)).sum())
-            raise ConfigError(f"{source}: column {column} has {bad} missing or non-finite value(s)")
+            raise ConfigError(
+                f"{source}: column {column} has {bad} missing or non-finite value(s), "
+                f"the first in row {_first_row(~np.isfinite(array))}"
+            )
+        if np.any(np.abs(array) > MAX_TABLE_MAGNITUDE):
+            row = _first_row(np.abs(array) > MAX_TABLE_MAGNITUDE)
+            raise ConfigError(
+                f"{source}: row {row}: {column} = {array[row - 1]:g}, beyond the "
+                f"±{MAX_TABLE_MAGNITUDE:g} a training table may hold"
+            )
         out[column] = array
     for column, label in (("r_o", "r_o [m]"), ("k1", "k1"), ("k2", "k2")):
         if (out[column] <= 0).any():
-            worst = float(out[column].min())
-            raise ConfigError(f"{source}: {label} must be positive, found {worst:g}")
-    if (out["rank"] < 1).any() or not np.all(out["rank"] == np.round(out["rank"])):
-        raise ConfigError(f"{source}: rank must hold integers ≥ 1")
+            row = _first_row(out[column].to_numpy() <= 0)
+            raise ConfigError(
+                f"{source}: row {row}: {label} must be positive, found "
+                f"{float(out[column].iloc[row - 1]):g}"
+            )
+    ranks = out["rank"].to_numpy()
+    if (ranks < 1).any() or not np.all(ranks == np.round(ranks)):
+        row = _first_row((ranks < 1) | (ranks != np.round(ranks)))
+        raise ConfigError(
+            f"{source}: row {row}: rank must hold integers ≥ 1, found {ranks[row - 1]:g}"
+        )
     out["rank"] = out["rank"].astype(int)
     if not is_family_table(table):
         return out.sort_values(["r_o", "rank"], kind="stable").reset_index(drop=True)
@@ -230,6 +251,11 @@ def validate_dataset(table: pd.DataFrame, source: str = "training table") -> pd.
     out.insert(1 + len(features), "scenario_hash", hashes.astype(str))
     order = [*features, "scenario_hash", "r_o", "rank"]
     return out.sort_values(order, kind="stable").reset_index(drop=True)
+
+
+def _first_row(bad: npt.NDArray[np.bool_]) -> int:
+    """The first row (counted from 1, below a CSV's header line) where ``bad`` holds."""
+    return int(np.flatnonzero(bad)[0]) + 1
 
 
 def dataset_sha256(table: pd.DataFrame) -> str:

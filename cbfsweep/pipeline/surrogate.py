@@ -67,6 +67,7 @@ from .. import __version__
 from ..core.config import Scenario, scenario_from_dict, scenario_hash
 from ..exceptions import ConfigError, ModelError
 from ..results.files import file_head, write_atomically
+from ..results.json_files import check_shape, parse_json
 from .dataset import dataset_sha256, feature_columns, validate_dataset
 from .scenario_features import (
     is_scenario_feature,
@@ -120,6 +121,25 @@ _ZIP_MAGIC = b"PK\x03\x04"
 #: First bytes of a pickle (protocol ≥ 2) and of joblib's compressed pickles.
 _PICKLE_MAGICS = (b"\x80", b"\x78", b"\x1f\x8b", b"BZh", b"\xfd7zXZ", b"]\x00\x00", b'\x04"M\x18')
 _PICKLE_SUFFIXES = (".joblib", ".pkl", ".pickle")
+#: The types of the metadata's fields as :meth:`ModelMetadata.as_dict` writes them
+#: (``results.json_files``); the values are checked when the metadata is built.
+METADATA_SHAPE = {
+    "kind": "string",
+    "seed": "integer",
+    "target_space": "string",
+    "features": ["string"],
+    "targets": ["string"],
+    "dataset_sha256": "string",
+    "dataset_rows": "integer",
+    "r_o_values": ["number"],
+    "gain_range": ["number"],
+    "versions?": {"*": "string"},
+    "created_at?": "string",
+    "dataset_path?": "string",
+    "scenario_hash?": "string",
+    "feature_ranges?": "any",
+    "top_ranks?": "integer?",
+}
 
 
 class BestGainInterpolator(RegressorMixin, BaseEstimator):
@@ -759,13 +779,16 @@ class GainModel:
                 f"this cbfsweep reads versions "
                 f"{', '.join(map(str, READABLE_FORMAT_VERSIONS))}"
             )
+        text = payload.get("metadata") or "{}"
+        source = f"{path}: the model's metadata"
+        if not isinstance(text, str | bytes):
+            raise ModelError(f"{source} is not JSON text")
+        values = parse_json(text, source=source, error=ModelError)
+        check_shape(values, METADATA_SHAPE, source=source, error=ModelError)
         try:
-            values = json.loads(payload.get("metadata") or "{}")
-        except (TypeError, ValueError) as exc:
-            raise ModelError(f"{path}: the model's metadata is not JSON: {exc}") from None
-        if not isinstance(values, dict):
-            raise ModelError(f"{path}: the model's metadata is not a JSON object")
-        metadata = ModelMetadata.from_dict(values)
+            metadata = ModelMetadata.from_dict(values)
+        except ModelError as exc:
+            raise ModelError(f"{path}: {exc}") from None
         for warning in caught:
             logger.warning("%s: %s", path, warning.message)
         estimator = payload.get("estimator")

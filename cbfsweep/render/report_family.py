@@ -22,7 +22,6 @@ figures, not copied from the inputs.
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -34,6 +33,7 @@ import pandas as pd
 
 from ..exceptions import ConfigError
 from ..pipeline.surrogate import GainModel
+from ..results.json_files import check_shape, read_json_file
 from ..results.store import Store
 from .family_figures import figure_family_gains
 from .report_tables import provenance_table
@@ -65,15 +65,53 @@ class FamilyInputs:
     model: GainModel | None = None
 
 
-def _read_json(path: Path, keys: Sequence[str]) -> dict[str, Any]:
-    try:
-        data = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError) as exc:
-        raise ConfigError(f"{path}: not a readable JSON file ({type(exc).__name__})") from None
-    missing = [key for key in keys if not isinstance(data, dict) or key not in data]
-    if missing:
-        raise ConfigError(f"{path}: lacks {', '.join(missing)}")
+#: The fields this module reads from each file, and their types (``results.json_files``).
+_FOLD = {"scenario_hash": "string", "r_o": "number", "k1": "number", "k2": "number"}
+_OFFGRID_NUMBERS = (
+    *("obstacle_phase", "t_move", "r_o", "k1", "k2", "ratio"),
+    *("refined_k1", "refined_k2", "refined_ratio", "grid_best_k1", "grid_best_k2"),
+)
+SHAPES: dict[str, dict[str, Any]] = {
+    "build": {
+        "per_search": [
+            {"r_o": "number", "k1?": "number?", "k2?": "number?", "simulations": "integer"}
+        ],
+        "simulations": "integer",
+        "grid_runs": "integer",
+        "fraction": "number",
+        "features": ["string"],
+        "strategy": "string",
+    },
+    "train": {"loso": "any", "loso_folds": [{**_FOLD, "good_run": "boolean"}]},
+    "loso": {"folds": [{"scenario_hash": "string", "r_o": "number", "regret?": "number?"}]},
+    "offgrid": {
+        "points": [
+            dict.fromkeys(_OFFGRID_NUMBERS, "number")
+            | {"good_run": "boolean", "simulations": "integer"}
+        ],
+        "refine": "integer",
+    },
+    "grid_loso": {"loso": {"regret_mean": "number"}},
+}
+
+
+def _read_json(path: Path, shape: str) -> dict[str, Any]:
+    data: dict[str, Any] = check_shape(read_json_file(path), SHAPES[shape], source=str(path))
     return data
+
+
+def _check_features(
+    path: Path, shape_field: str, records: Sequence[dict[str, Any]], names: Sequence[str]
+) -> None:
+    """Each record's scenario features (its own ``features`` object, else its own keys) that
+    are there are numbers."""
+    for index, record in enumerate(records):
+        given = record.get("features")
+        source = given if isinstance(given, dict) else record
+        for name in names:
+            if name in source:
+                field = f"{shape_field}[{index}].{name}"
+                check_shape(source[name], "number", source=str(path), field=field)
 
 
 def read_family(folder: Path | str) -> FamilyInputs:
@@ -89,21 +127,24 @@ def read_family(folder: Path | str) -> FamilyInputs:
     build_path = folder / "build.json"
     if not build_path.is_file():
         raise ConfigError(f"--family {folder}: no build.json (cbfsweep build-dataset --json)")
-    build = _read_json(
-        build_path, ("per_search", "simulations", "grid_runs", "fraction", "features", "strategy")
-    )
+    build = _read_json(build_path, "build")
+    _check_features(build_path, "per_search", build["per_search"], build["features"])
     inputs = FamilyInputs(folder, build)
     for kind in MODEL_KINDS:
         if (folder / f"train_{kind}.json").is_file():
-            inputs.train[kind] = _read_json(folder / f"train_{kind}.json", ("loso", "loso_folds"))
+            train_path = folder / f"train_{kind}.json"
+            inputs.train[kind] = _read_json(train_path, "train")
+            _check_features(
+                train_path, "loso_folds", inputs.train[kind]["loso_folds"], build["features"]
+            )
         if (folder / f"loso_{kind}.json").is_file():
-            inputs.loso[kind] = _read_json(folder / f"loso_{kind}.json", ("folds",))
+            inputs.loso[kind] = _read_json(folder / f"loso_{kind}.json", "loso")
     if (folder / "offgrid.json").is_file():
-        inputs.offgrid = _read_json(folder / "offgrid.json", ("points", "refine"))
+        inputs.offgrid = _read_json(folder / "offgrid.json", "offgrid")
     if (folder / "grid_train_mlp.json").is_file():
-        inputs.grid_loso = _read_json(folder / "grid_train_mlp.json", ("loso",))
+        inputs.grid_loso = _read_json(folder / "grid_train_mlp.json", "grid_loso")
     if (folder / "search_vs_grid_mlp.json").is_file():
-        inputs.search_vs_grid = _read_json(folder / "search_vs_grid_mlp.json", ("loso",))
+        inputs.search_vs_grid = _read_json(folder / "search_vs_grid_mlp.json", "grid_loso")
     if (folder / "gains.skops").is_file():
         inputs.model = GainModel.load(folder / "gains.skops")
     return inputs

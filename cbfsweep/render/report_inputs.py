@@ -9,7 +9,6 @@ command writes.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +19,7 @@ import pandas as pd
 from ..exceptions import ConfigError
 from ..pipeline.surrogate import GainModel
 from ..results.files import file_head
+from ..results.json_files import read_json_file
 
 SEARCH_COLUMNS = ("r_o", "strategy", "simulations", "regret")
 #: Columns every validation table has (``cbfsweep validate --json``: one object per radius).
@@ -90,10 +90,7 @@ def read_validation_table(path: Path) -> pd.DataFrame:
     if not path.is_file():
         raise ConfigError(f"{path}: no such file")
     if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"{path}: not valid JSON ({exc})") from None
+        data = read_json_file(path)
         rows = data.get("radii") if isinstance(data, dict) else data
         if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
             raise ConfigError(

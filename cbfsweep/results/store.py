@@ -53,6 +53,7 @@ from .database import (
     create_database,
     expected_schema_version,
     query_sql,
+    real_path,
     refusal,
     remove_stale_creations,
     schema_facts,
@@ -113,7 +114,7 @@ def trajectory_dir(db_path: Path | str) -> Path:
     ``meta`` (every database made by this version) and for a path with no database yet;
     ``x/paper.parquet`` for one made by an earlier version (no ``meta`` row).
     """
-    path = Path(db_path)
+    path = real_path(db_path)
     if path.is_file():
         try:
             with Store.open(path, read_only=True) as store:
@@ -174,7 +175,7 @@ class Store:
                 schema version; or (writing) read-only, or being written by another process
                 (the message names its pid).
         """
-        path = Path(path)
+        path = real_path(path)
         check_file(path)
         if read_only:
             return cls._open_read_only(path)
@@ -246,7 +247,7 @@ class Store:
         half-initialised file behind. The write lock is taken first, so two processes never
         create or write the same database at once.
         """
-        path = Path(path)
+        path = real_path(path)
         if path.exists():
             return cls.open(path)
         check_new_name(path)
