@@ -16,8 +16,10 @@ from typer.testing import CliRunner
 from cbfsweep.cli import app
 from cbfsweep.core.config import Scenario
 from cbfsweep.exceptions import StoreError
+from cbfsweep.pipeline.grids import Grid
+from cbfsweep.pipeline.sweep import run_sweep
 from cbfsweep.results import database
-from cbfsweep.results.store import Store
+from cbfsweep.results.store import Store, trajectory_dir
 
 
 @pytest.fixture(scope="module")
@@ -170,3 +172,37 @@ def test_a_new_database_whose_first_open_fails_is_removed(
     with pytest.raises(StoreError, match="the disk is full"):
         Store.create_or_open(tmp_path / "x.sqlite")
     assert list(tmp_path.iterdir()) == []
+
+
+# --- a database reached through a symbolic link -------------------------------------------------
+
+SHORT = Scenario(t_end=1.0, t_move=0.8)
+TINY = Grid(name="tiny", radii=(0.2,), k1s=(10.0, 40.0), k2s=(5.0,))
+
+
+def test_a_database_behind_a_link_is_the_database_itself(tmp_path: Path):
+    real = tmp_path / "real" / "x.sqlite"
+    with Store.create_or_open(real) as store:
+        assert run_sweep(store, TINY, SHORT, jobs=1).simulated == 2
+    folder = real.with_name("x.sqlite-trajectories")
+    before = sorted(p.name for p in folder.iterdir())
+    (tmp_path / "elsewhere").mkdir()
+    link = tmp_path / "elsewhere" / "link.db"
+    link.symlink_to(real)
+    linked_folder = tmp_path / "linked"
+    linked_folder.symlink_to(real.parent, target_is_directory=True)
+    for name in (link, linked_folder / "x.sqlite"):
+        assert trajectory_dir(name) == folder
+        with Store.open(name, read_only=True) as store:
+            assert store.trajectory_dir == folder
+        with Store.open(name) as store:  # one lock for every name: the second writer waits
+            assert store.trajectory_dir == folder
+            for other in (real, link, linked_folder / "x.sqlite"):
+                with pytest.raises(StoreError, match="already open for writing"):
+                    Store.open(other)
+            again = run_sweep(store, TINY, SHORT, jobs=1)  # every run found: none again
+            assert again.nothing_to_do and again.simulated == 0
+    assert sorted(p.name for p in folder.iterdir()) == before
+    assert sorted(p.name for p in link.parent.iterdir()) == ["link.db"]  # no lock, no folder
+    result = CliRunner().invoke(app, ["runs", "--db", str(link), "--json"])
+    assert result.exit_code == 0 and '"count": 2' in result.stdout

@@ -127,6 +127,18 @@ def sqlite_uri(path: Path | str, **params: str) -> str:
     return f"file:{escaped}?{query}" if query else f"file:{escaped}"
 
 
+def real_path(path: Path | str) -> Path:
+    """The database file itself: ``path`` with its symbolic links resolved (its own and its
+    folders'), so that every name of one database shares one write lock and one trajectory
+    folder; ``path`` as given when no link is involved (or a loop of links, which opens fail)."""
+    given = Path(path)
+    try:
+        resolved = given.resolve()
+    except (OSError, RuntimeError):
+        return given
+    return given if resolved == Path(os.path.abspath(given)) else resolved
+
+
 def check_new_name(path: Path) -> None:
     """Refuse to create a database whose name is that of another database's own file."""
     if path.name.startswith(".") and CREATING.search(path.name):
@@ -405,6 +417,7 @@ __all__ = [
     "added_since",
     "expected_schema_version",
     "query_sql",
+    "real_path",
     "schema_sql",
     "sqlite_errors",
     "sqlite_reason",
