@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 import pytest
+from precision import ACROSS_CPUS, REFIT_ACROSS_CPUS
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
@@ -136,6 +137,7 @@ def test_a_family_model_records_its_feature_names_and_ranges(models, kind, tmp_p
     loaded = GainModel.load(model.save(tmp_path / f"{kind}.skops"))
     assert loaded.metadata == meta and loaded.metadata.ranges == meta.ranges
     query = np.array([[0.25, 0.42, 8.5], [0.15, 0.6, 11.0]])
+    # the same weights and the same arithmetic on this machine: bit for bit (tests/precision.py)
     for a, b in zip(model.predict_raw(query), loaded.predict_raw(query), strict=True):
         if a is None:
             assert b is None
@@ -228,21 +230,33 @@ def _old_predictions() -> dict[str, dict[str, list[float]]]:
     return json.loads((DATA / "old_model_predictions.json").read_text())
 
 
+#: How closely a model's predictions on this CPU match those stored with the old files: the
+#: MLP's forward pass goes through BLAS (tests/precision.py); interp is numpy's elementwise
+#: arithmetic and np.interp, the same operations in the same order on any CPU: bit for bit.
+STORED_PREDICTIONS_RTOL = {"mlp": ACROSS_CPUS, "interp": 0.0}
+
+#: The same for a model fitted again here on the old files' table (an L-BFGS fit for the MLP).
+REFIT_RTOL = {"mlp": REFIT_ACROSS_CPUS, "interp": 0.0}
+
+
 @pytest.mark.parametrize("kind", ["mlp", "interp"])
 def test_an_old_model_file_still_loads_and_predicts(kind: str):
     model = GainModel.load(DATA / f"old_model_{kind}.skops")
     assert model.metadata.features == ("r_o",) and model.metadata.feature_ranges is None
     assert model.metadata.ranges == {"r_o": (0.1, 0.4)}
     assert model.features_of(Scenario()) == {}
+    rtol = STORED_PREDICTIONS_RTOL[kind]
     for r_o, (k1, k2) in _old_predictions()[kind].items():
         prediction = model.predict(float(r_o))
-        assert (prediction.k1, prediction.k2) == (k1, k2)
+        np.testing.assert_allclose([prediction.k1, prediction.k2], [k1, k2], rtol=rtol, atol=0)
         assert prediction.features == {} and not prediction.extrapolated
     assert model.predict(0.5).out_of_range == ("r_o",)
     path = DATA / f"old_model_{kind}.skops"
     result = runner.invoke(app, ["predict", "--model", str(path), "--r-o", "0.25", "--json"])
     assert result.exit_code == 0, result.output
-    assert json.loads(result.stdout)["k1"] == _old_predictions()[kind]["0.25"][0]
+    shown = json.loads(result.stdout)["k1"]
+    np.testing.assert_allclose(shown, _old_predictions()[kind]["0.25"][0], rtol=rtol, atol=0)
+    assert shown == model.predict(0.25).k1  # the same computation on this machine: exact
 
 
 def _old_table() -> pd.DataFrame:
@@ -263,14 +277,17 @@ def _old_table() -> pd.DataFrame:
 
 @pytest.mark.parametrize("kind", ["mlp", "interp"])
 def test_a_single_feature_model_is_the_one_fitted_before_features(kind: str):
-    """Refitting the old files' table gives their predictions: the paper's models unchanged."""
+    """Refitting the old files' table gives their predictions: the paper's models unchanged
+    (to REFIT_RTOL: the files were fitted on another CPU)."""
     old = GainModel.load(DATA / f"old_model_{kind}.skops")
     if old.metadata.versions.get("scikit-learn") != importlib.metadata.version("scikit-learn"):
         pytest.skip("the old files were fitted with another scikit-learn")
     new = fit_model(_old_table(), kind, seed=0, scenario=Scenario())
     assert new.metadata.dataset_sha256 == old.metadata.dataset_sha256
     radii = np.array([0.05, 0.15, 0.25, 0.35, 0.5])
-    np.testing.assert_array_equal(new.predict_raw(radii)[0], old.predict_raw(radii)[0])
+    np.testing.assert_allclose(
+        new.predict_raw(radii)[0], old.predict_raw(radii)[0], rtol=REFIT_RTOL[kind], atol=0
+    )
 
 
 def test_a_newer_format_version_is_refused(tmp_path: Path, models):

@@ -61,6 +61,7 @@ def test_save_load_gives_the_same_predictions(models, kind: str, tmp_path: Path)
     model = models[kind]
     path = model.save(tmp_path / f"{kind}.skops")
     loaded = GainModel.load(path)
+    # the same weights and the same arithmetic on this machine: bit for bit (tests/precision.py)
     for a, b in zip(model.predict_raw(QUERY), loaded.predict_raw(QUERY), strict=True):
         if a is None:
             assert b is None
@@ -73,6 +74,7 @@ def test_save_load_gives_the_same_predictions(models, kind: str, tmp_path: Path)
 @pytest.mark.parametrize("kind", MODEL_KINDS)
 def test_the_same_seed_gives_the_same_model(table, models, kind: str):
     again = fit_model(table, kind, seed=3)
+    # the same fit twice on this machine: bit for bit; across CPUs see tests/precision.py
     np.testing.assert_array_equal(again.predict_raw(QUERY)[0], models[kind].predict_raw(QUERY)[0])
 
 
