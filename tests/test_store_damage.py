@@ -4,6 +4,7 @@ made worse (readers on a damaged file, a creation on a full disk, a database beh
 from __future__ import annotations
 
 import errno
+import hashlib
 import os
 import shutil
 import subprocess
@@ -34,6 +35,15 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def _database(built: Path, path: Path) -> Path:
     shutil.copy(built, path)
     return path
+
+
+def checksums(folder: Path) -> dict[str, str]:
+    """sha256 of every file under ``folder`` (links followed), by relative path."""
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
 
 
 # --- readers on a damaged database --------------------------------------------------------------
@@ -206,3 +216,39 @@ def test_a_database_behind_a_link_is_the_database_itself(tmp_path: Path):
     assert sorted(p.name for p in link.parent.iterdir()) == ["link.db"]  # no lock, no folder
     result = CliRunner().invoke(app, ["runs", "--db", str(link), "--json"])
     assert result.exit_code == 0 and '"count": 2' in result.stdout
+
+
+# --- an export onto the database's own files ----------------------------------------------------
+
+
+def test_an_export_onto_the_databases_own_files_is_refused(tmp_path: Path):
+    db = tmp_path / "x.sqlite"
+    with Store.create_or_open(db) as store:
+        run_sweep(store, TINY, SHORT, jobs=1)
+        first, second = sorted(store.runs_frame()["run_id"])
+        folder = store.trajectory_dir
+    (tmp_path / "alias").symlink_to(folder, target_is_directory=True)
+    before = checksums(tmp_path)
+    targets = [
+        (["--run-id", first], folder / f"{second}.parquet"),  # another run's trajectory
+        (["--run-id", first], folder / f"{first}.parquet"),  # its own
+        ([], folder / f"{first}.parquet"),  # the runs table over a trajectory
+        ([], folder / "new.csv"),
+        ([], tmp_path / "alias" / f"{second}.parquet"),
+        ([], tmp_path / "x.sqlite-wal.csv"),  # only a name like it: allowed below
+    ]
+    for extra, out in targets[:-1]:
+        result = CliRunner().invoke(app, ["export", "--db", str(db), "--out", str(out), *extra])
+        assert result.exit_code == 2, (out, result.output)
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and "must not overwrite stored results" in lines[0], lines
+        assert checksums(tmp_path) == before
+    with Store.open(db, read_only=True) as store:
+        for out in (db, Path(f"{db}-wal"), tmp_path / "x.sqlite.lock"):
+            with pytest.raises(StoreError, match="is a file of the database"):
+                store.export_runs(out)
+    assert checksums(tmp_path) == before
+    result = CliRunner().invoke(app, ["export", "--db", str(db), "--out", str(targets[-1][1])])
+    assert result.exit_code == 0 and targets[-1][1].is_file()
+    with Store.open(db) as store:
+        assert run_sweep(store, TINY, SHORT, jobs=1).nothing_to_do

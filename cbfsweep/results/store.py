@@ -432,15 +432,33 @@ class Store:
         sweep_id: int | None = None,
     ) -> int:
         """Write the runs (as :meth:`runs_frame`) to ``out`` (.parquet or .csv); the count."""
+        self._refuse_own_file(out)
         frame = self.runs_frame(r_o=r_o, status=status, sweep_id=sweep_id)
         write_frame(frame, out)
         return len(frame)
 
     def export_trajectory(self, run_id: str, out: Path | str) -> int:
         """Write one run's trajectory to ``out`` (.parquet or .csv); the number of samples."""
+        self._refuse_own_file(out)
         frame = self.trajectory(run_id)
         write_frame(frame, out)
         return len(frame)
+
+    def _refuse_own_file(self, out: Path | str) -> None:
+        """Refuse an export onto a file of this database: the SQLite file, a file SQLite or
+        cbfsweep keeps beside it, or anything in its trajectory folder (links resolved)."""
+        target = Path(out).resolve()
+        database = self.path.resolve()
+        own = {database, lock_path(database)} | {
+            Path(f"{database}{suffix}") for suffix in ("-wal", "-shm", "-journal")
+        }
+        folder = self.trajectory_dir.resolve()
+        if target in own or target == folder or folder in target.parents:
+            what = "a file of the database" if target in own else "in the trajectory folder of"
+            raise StoreError(
+                f"{out}: is {what} {self.path}; an export must not overwrite stored results, "
+                "write it elsewhere"
+            )
 
     def sweeps_frame(self) -> pd.DataFrame:
         """Every sweep with its number of stored runs, newest first (``sweeps`` query)."""
