@@ -31,6 +31,9 @@ from cbfsweep.core.kernel.terms import state_terms
 from cbfsweep.core.robot import Robot
 from cbfsweep.exceptions import ConfigError
 
+#: The first run on a machine compiles the kernel (tens of seconds); later runs load numba's cache.
+pytestmark = pytest.mark.slow
+
 RTOL = 1e-12
 STATES = 50
 

@@ -16,7 +16,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from .kinematics import cross, joint_motions, joint_placements, motion_subspaces
+from .kinematics import cross, joint_motions, joint_placements, mat3_vec, motion_subspaces
 from .model import ChainModel
 from .workspace import Workspace
 
@@ -38,19 +38,17 @@ def body_inertias(model: ChainModel, R: Array, p: Array, h: Array, I_O: Array) -
         m = model.mass[k]
         com = model.com[k]
         Ic = model.inertia[k]
-        c0 = p[k, 0] + R[k, 0, 0] * com[0] + R[k, 0, 1] * com[1] + R[k, 0, 2] * com[2]
-        c1 = p[k, 1] + R[k, 1, 0] * com[0] + R[k, 1, 1] * com[1] + R[k, 1, 2] * com[2]
-        c2 = p[k, 2] + R[k, 2, 0] * com[0] + R[k, 2, 1] * com[1] + R[k, 2, 2] * com[2]
+        x0, x1, x2 = mat3_vec(R[k], com[0], com[1], com[2])
+        c0, c1, c2 = p[k, 0] + x0, p[k, 1] + x1, p[k, 2] + x2
         h[k, 0], h[k, 1], h[k, 2] = m * c0, m * c1, m * c2
         cc = c0 * c0 + c1 * c1 + c2 * c2
         for i in range(3):
             ci = c0 if i == 0 else (c1 if i == 1 else c2)
+            # row i of R I_c, then its products with the rows of R: (R I_c Rᵀ)_ij
+            r0, r1, r2 = mat3_vec(Ic.T, R[k, i, 0], R[k, i, 1], R[k, i, 2])
             for j in range(3):
                 cj = c0 if j == 0 else (c1 if j == 1 else c2)
-                rot = 0.0
-                for a in range(3):
-                    row = R[k, i, 0] * Ic[0, a] + R[k, i, 1] * Ic[1, a] + R[k, i, 2] * Ic[2, a]
-                    rot += row * R[k, j, a]
+                rot = r0 * R[k, j, 0] + r1 * R[k, j, 1] + r2 * R[k, j, 2]
                 I_O[k, i, j] = rot + m * ((cc if i == j else 0.0) - ci * cj)
 
 
@@ -121,37 +119,27 @@ def rnea_forces(model: ChainModel, ws: Workspace, a: Array, tau: Array) -> None:
     n = model.parent.shape[0]
     h, I_O, vel, acc, f = ws.h, ws.I_O, ws.vel, ws.acc, ws.force
     for k in range(n):
-        m = model.mass[k]
-        # momentum I v and the inertial force I a
-        x0, x1, x2 = cross(vel[k, 3], vel[k, 4], vel[k, 5], h[k, 0], h[k, 1], h[k, 2])
-        y0, y1, y2 = cross(h[k, 0], h[k, 1], h[k, 2], vel[k, 0], vel[k, 1], vel[k, 2])
-        p0, p1, p2 = m * vel[k, 0] + x0, m * vel[k, 1] + x1, m * vel[k, 2] + x2
-        x0, x1, x2 = cross(acc[k, 3], acc[k, 4], acc[k, 5], h[k, 0], h[k, 1], h[k, 2])
-        z0, z1, z2 = cross(h[k, 0], h[k, 1], h[k, 2], acc[k, 0], acc[k, 1], acc[k, 2])
-        f[k, 0], f[k, 1], f[k, 2] = m * acc[k, 0] + x0, m * acc[k, 1] + x1, m * acc[k, 2] + x2
-        L0, L1, L2 = y0, y1, y2
-        for i in range(3):
-            Iw = I_O[k, i, 0] * vel[k, 3] + I_O[k, i, 1] * vel[k, 4] + I_O[k, i, 2] * vel[k, 5]
-            Ia = I_O[k, i, 0] * acc[k, 3] + I_O[k, i, 1] * acc[k, 4] + I_O[k, i, 2] * acc[k, 5]
-            if i == 0:
-                L0 += Iw
-                f[k, 3] = z0 + Ia
-            elif i == 1:
-                L1 += Iw
-                f[k, 4] = z1 + Ia
-            else:
-                L2 += Iw
-                f[k, 5] = z2 + Ia
-        # plus v ×* (I v)
-        c0, c1, c2 = cross(vel[k, 3], vel[k, 4], vel[k, 5], p0, p1, p2)
-        d0, d1, d2 = cross(vel[k, 0], vel[k, 1], vel[k, 2], p0, p1, p2)
-        e0, e1, e2 = cross(vel[k, 3], vel[k, 4], vel[k, 5], L0, L1, L2)
-        f[k, 0] += c0
-        f[k, 1] += c1
-        f[k, 2] += c2
-        f[k, 3] += d0 + e0
-        f[k, 4] += d1 + e1
-        f[k, 5] += d2 + e2
+        m, h0, h1, h2 = model.mass[k], h[k, 0], h[k, 1], h[k, 2]
+        v0, v1, v2, w0, w1, w2 = vel[k, 0], vel[k, 1], vel[k, 2], vel[k, 3], vel[k, 4], vel[k, 5]
+        a0, a1, a2, b0, b1, b2 = acc[k, 0], acc[k, 1], acc[k, 2], acc[k, 3], acc[k, 4], acc[k, 5]
+        # momentum I v = (m v_O + ω × h, h × v_O + I_O ω)
+        x0, x1, x2 = cross(w0, w1, w2, h0, h1, h2)
+        p0, p1, p2 = m * v0 + x0, m * v1 + x1, m * v2 + x2
+        x0, x1, x2 = cross(h0, h1, h2, v0, v1, v2)
+        y0, y1, y2 = mat3_vec(I_O[k], w0, w1, w2)
+        L0, L1, L2 = x0 + y0, x1 + y1, x2 + y2
+        # I a, the same map applied to the acceleration (a_O, α)
+        x0, x1, x2 = cross(b0, b1, b2, h0, h1, h2)
+        f0, f1, f2 = m * a0 + x0, m * a1 + x1, m * a2 + x2
+        x0, x1, x2 = cross(h0, h1, h2, a0, a1, a2)
+        y0, y1, y2 = mat3_vec(I_O[k], b0, b1, b2)
+        f3, f4, f5 = x0 + y0, x1 + y1, x2 + y2
+        # plus v ×* (I v) = (ω × p, v_O × p + ω × L)
+        x0, x1, x2 = cross(w0, w1, w2, p0, p1, p2)
+        f[k, 0], f[k, 1], f[k, 2] = f0 + x0, f1 + x1, f2 + x2
+        x0, x1, x2 = cross(v0, v1, v2, p0, p1, p2)
+        y0, y1, y2 = cross(w0, w1, w2, L0, L1, L2)
+        f[k, 3], f[k, 4], f[k, 5] = f3 + x0 + y0, f4 + x1 + y1, f5 + x2 + y2
     for k in range(n - 1, -1, -1):
         tau[k] = model.armature[k] * a[k]
         for i in range(6):
@@ -162,7 +150,7 @@ def rnea_forces(model: ChainModel, ws: Workspace, a: Array, tau: Array) -> None:
                 f[lam, i] += f[k, i]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")  # a call boundary costs more than its body
 def pose_terms(model: ChainModel, q: Array, ws: Workspace) -> None:
     """Everything that depends on q alone: joint poses, motion subspaces, body inertias.
 

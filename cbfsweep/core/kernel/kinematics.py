@@ -19,12 +19,22 @@ from .model import REVOLUTE, ChainModel, FrameSet
 Array = npt.NDArray[np.float64]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def cross(
     a0: float, a1: float, a2: float, b0: float, b1: float, b2: float
 ) -> tuple[float, float, float]:
     """a × b of two 3-vectors given by components (no array is made)."""
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+
+
+@njit(cache=True)
+def mat3_vec(A: Array, x0: float, x1: float, x2: float) -> tuple[float, float, float]:
+    """A x of a 3×3 array and a 3-vector given by components (no array is made)."""
+    return (
+        A[0, 0] * x0 + A[0, 1] * x1 + A[0, 2] * x2,
+        A[1, 0] * x0 + A[1, 1] * x1 + A[1, 2] * x2,
+        A[2, 0] * x0 + A[2, 1] * x1 + A[2, 2] * x2,
+    )
 
 
 @njit(cache=True)
@@ -102,9 +112,7 @@ def motion_subspaces(model: ChainModel, R: Array, p: Array, S: Array) -> None:
     """
     for k in range(model.parent.shape[0]):
         u = model.axis[k]
-        a0 = R[k, 0, 0] * u[0] + R[k, 0, 1] * u[1] + R[k, 0, 2] * u[2]
-        a1 = R[k, 1, 0] * u[0] + R[k, 1, 1] * u[1] + R[k, 1, 2] * u[2]
-        a2 = R[k, 2, 0] * u[0] + R[k, 2, 1] * u[1] + R[k, 2, 2] * u[2]
+        a0, a1, a2 = mat3_vec(R[k], u[0], u[1], u[2])
         if model.kind[k] == REVOLUTE:
             S[k, 0], S[k, 1], S[k, 2] = cross(p[k, 0], p[k, 1], p[k, 2], a0, a1, a2)
             S[k, 3], S[k, 4], S[k, 5] = a0, a1, a2
@@ -247,5 +255,6 @@ __all__ = [
     "frame_positions",
     "joint_motions",
     "joint_placements",
+    "mat3_vec",
     "motion_subspaces",
 ]

@@ -1,0 +1,205 @@
+"""Cost of the compiled kernel's pieces per state, against Pinocchio's Python calls.
+
+Run with ``.venv/bin/python benchmarks/bench_kernel.py [--robot ur10] [--states 2000]``.
+It measures, for one robot (its tool frame, and with ``--bodies arm``, the default, its
+whole-arm sphere frames, as the simulator builds them):
+
+(a) compile time: a fresh process with an empty numba cache (``NUMBA_CACHE_DIR`` a new
+    temporary folder) importing the kernel and calling ``state_terms`` once, then a second
+    process loading what the first cached;
+(b) µs per state of each kernel piece, called from a compiled loop over the states (what a
+    compiled run pays): the joint poses and body inertias, frame positions, one frame
+    Jacobian, one drift J̇v, CRBA, RNEA for C v + G, Cholesky, and ``state_terms`` (all of
+    them for every frame); also ``state_terms`` called once per state from Python;
+(c) µs per state of the Pinocchio calls that give the same quantities from Python (each
+    timed alone, results copied out as the simulator copies them).
+
+Times are this thread's CPU time (``time.thread_time``), the median of 5 repetitions. The
+figures go to docs/performance.md by hand.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+
+import numpy as np
+import pinocchio as pin
+from numba import njit
+
+from cbfsweep.core.body_frames import body_frames
+from cbfsweep.core.config import Scenario
+from cbfsweep.core.kernel import ChainModel, FrameSet, Workspace, chain_model, frame_set, workspace
+from cbfsweep.core.kernel.dynamics import cholesky, crba, pose_terms, rnea_forces
+from cbfsweep.core.kernel.kinematics import (
+    frame_classical_acceleration,
+    frame_jacobian,
+    frame_positions,
+    joint_motions,
+)
+from cbfsweep.core.kernel.terms import state_terms
+from cbfsweep.core.robot import Robot
+
+TOOLS = {"ur10": "tool0", "ur5": "tool0", "panda": "panda_hand"}
+Q0 = {"panda": (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.0, 0.0)}
+
+_COMPILE = """
+import time
+t0 = time.perf_counter()
+import numpy as np
+from cbfsweep.core.kernel import chain_model, frame_set, workspace
+from cbfsweep.core.kernel.terms import state_terms
+from cbfsweep.core.robot import Robot
+from cbfsweep.core.config import Scenario
+robot = Robot(Scenario())
+chain = chain_model(robot.model)
+frames = frame_set(robot.model, [robot.frame_id])
+ws = workspace(chain, frames)
+t1 = time.perf_counter()
+state_terms(chain, frames, np.zeros(6), np.zeros(6), ws)
+print(t1 - t0, time.perf_counter() - t1)
+"""
+
+
+def compile_times() -> tuple[float, float]:
+    """Seconds of the first ``state_terms`` call: with an empty cache, then from the cache."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = {**os.environ, "NUMBA_CACHE_DIR": cache, "OMP_NUM_THREADS": "1"}
+        out = []
+        for _ in range(2):
+            done = subprocess.run(
+                [sys.executable, "-c", _COMPILE], env=env, capture_output=True, text=True
+            )
+            done.check_returncode()
+            out.append(float(done.stdout.split()[1]))
+    return out[0], out[1]
+
+
+@njit(cache=False)
+def _loop(piece: int, chain: ChainModel, frames: FrameSet, Q: np.ndarray, V: np.ndarray,
+          ws: Workspace) -> float:  # fmt: skip
+    total = 0.0
+    last = frames.joint.shape[0] - 1
+    for s in range(Q.shape[0]):
+        q, v = Q[s], V[s]
+        if piece == 0:
+            pose_terms(chain, q, ws)
+        elif piece == 1:
+            frame_positions(frames, ws.R, ws.p, ws.frame_p)
+        elif piece == 2:
+            frame_jacobian(chain, frames, last, ws.S, ws.frame_p, ws.J[last])
+        elif piece == 3:
+            joint_motions(chain, ws.S, v, ws.zeros, False, ws.vel, ws.acc)
+            frame_classical_acceleration(frames, last, ws.vel, ws.acc, ws.frame_p, ws.drift[last])
+        elif piece == 4:
+            crba(chain, ws, ws.M)
+        elif piece == 5:
+            joint_motions(chain, ws.S, v, ws.zeros, True, ws.vel, ws.acc)
+            rnea_forces(chain, ws, ws.zeros, ws.nle)
+        elif piece == 6:
+            cholesky(ws.M, ws.L)
+        else:
+            state_terms(chain, frames, q, v, ws)
+        total += ws.M[0, 0] + ws.nle[0]
+    return total
+
+
+PIECES = (
+    "joint poses, subspaces, body inertias",
+    "frame positions (all frames)",
+    "one frame Jacobian",
+    "one drift J̇v (body motions + point)",
+    "CRBA M(q)",
+    "RNEA C v + G",
+    "Cholesky of M",
+    "state_terms (everything, all frames)",
+)
+
+
+def median_us(fn: Callable[[], object], count: int, repeats: int = 5) -> float:
+    times = []
+    for _ in range(repeats):
+        t0 = time.thread_time()
+        fn()
+        times.append((time.thread_time() - t0) / count * 1e6)
+    return statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--robot", default="ur10", choices=sorted(TOOLS))
+    parser.add_argument("--states", type=int, default=2000)
+    parser.add_argument("--bodies", default="arm", choices=("ee", "arm"), help="frames")
+    parser.add_argument("--no-compile", action="store_true", help="skip (a)")
+    args = parser.parse_args()
+
+    kwargs = {"q0": Q0[args.robot]} if args.robot in Q0 else {}
+    scenario = Scenario(robot=args.robot, frame=TOOLS[args.robot], bodies=args.bodies, **kwargs)
+    robot = Robot(scenario)
+    ids = [b.frame_id for b in body_frames(robot, scenario)]
+    model, data = robot.model, robot.data  # after body_frames: adding frames renews data
+    chain = chain_model(model)
+    frames = frame_set(model, ids)
+    ws = workspace(chain, frames)
+    rng = np.random.default_rng(0)
+    n = model.nv
+    Q = rng.uniform(-np.pi, np.pi, (args.states, n))
+    V = rng.uniform(-2.0, 2.0, (args.states, n))
+    print(f"{args.robot}: n = {n} joints, {len(ids)} frames, {args.states} states")
+
+    if not args.no_compile:
+        cold, warm = compile_times()
+        print(f"(a) first state_terms call: {cold:.2f} s with an empty cache, {warm:.2f} s cached")
+
+    print("(b) kernel, µs per state, from a compiled loop")
+    for piece, label in enumerate(PIECES):
+        state_terms(chain, frames, Q[0], V[0], ws)
+        _loop(piece, chain, frames, Q[:2], V[:2], ws)
+        us = median_us(lambda p=piece: _loop(p, chain, frames, Q, V, ws), args.states)
+        print(f"    {label:<40} {us:7.3f}")
+
+    def python_calls() -> None:
+        for q, v in zip(Q, V, strict=True):
+            state_terms(chain, frames, q, v, ws)
+
+    print(f"    {'state_terms, one Python call per state':<40} "
+          f"{median_us(python_calls, args.states):7.3f}")  # fmt: skip
+
+    fid = ids[-1]
+    zero = np.zeros(n)
+    lwa = pin.LOCAL_WORLD_ALIGNED
+    calls: dict[str, Callable[[np.ndarray, np.ndarray], object]] = {
+        "framesForwardKinematics + oMf copies": lambda q, v: (
+            pin.framesForwardKinematics(model, data, q),
+            [np.array(data.oMf[f].translation) for f in ids],
+        ),
+        "computeFrameJacobian (one frame)": lambda q, v: np.array(
+            pin.computeFrameJacobian(model, data, q, fid, lwa)
+        ),
+        "forwardKinematics(q, v, 0) + drift": lambda q, v: (
+            pin.forwardKinematics(model, data, q, v, zero),
+            pin.updateFramePlacement(model, data, fid),
+            np.array(pin.getFrameClassicalAcceleration(model, data, fid, lwa).linear),
+        ),
+        "crba": lambda q, v: np.array(pin.crba(model, data, q)),
+        "nonLinearEffects": lambda q, v: np.array(pin.nonLinearEffects(model, data, q, v)),
+        "computeMinverse": lambda q, v: np.array(pin.computeMinverse(model, data, q)),
+    }
+    print("(c) Pinocchio from Python, µs per state")
+    for label, call in calls.items():
+
+        def run(call: Callable[[np.ndarray, np.ndarray], object] = call) -> None:
+            for q, v in zip(Q, V, strict=True):
+                call(q, v)
+
+        print(f"    {label:<40} {median_us(run, args.states):7.3f}")
+
+
+if __name__ == "__main__":
+    main()
