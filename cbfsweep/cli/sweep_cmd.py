@@ -31,10 +31,12 @@ from ..pipeline.family import FamilyPlan, plan_family, sweep_family
 from ..pipeline.grids import BUILTIN, Grid, load_grid
 from ..pipeline.sweep import (
     BACKENDS,
+    DEFAULT_SCHEDULER_TIMEOUT,
     Execution,
     RunPlan,
     SweepProgress,
     SweepSummary,
+    check_scheduler_address,
     dask_client,
     plan_runs,
     sweep_grid,
@@ -73,6 +75,14 @@ def _grid_and_scenario(grid_arg: str, scenario_file: Path | None) -> tuple[Grid,
     if in_grid_file:
         return grid, load_scenario(grid_arg)
     return grid, load_scenario(scenario_file)
+
+
+def _scheduler_address(text: str) -> str:
+    """``--scheduler``: a Dask scheduler address another process can reach, or one error line."""
+    try:
+        return check_scheduler_address(text)
+    except ConfigError as exc:
+        raise typer.BadParameter(str(exc)) from None
 
 
 @contextmanager
@@ -176,7 +186,21 @@ def run_command(
     ] = "loky",
     scheduler: Annotated[
         str | None,
-        typer.Option("--scheduler", help="Dask scheduler address (required with --backend dask)."),
+        typer.Option(
+            "--scheduler",
+            parser=_scheduler_address,
+            help="Dask scheduler address (required with --backend dask).",
+        ),
+    ] = None,
+    scheduler_timeout: Annotated[
+        float | None,
+        typer.Option(
+            "--scheduler-timeout",
+            parser=strict_float,
+            metavar="SECONDS",
+            help=f"Seconds to wait for the Dask scheduler to answer "
+            f"(default {DEFAULT_SCHEDULER_TIMEOUT:g}).",
+        ),
     ] = None,
     scenario: Annotated[
         Path | None,
@@ -193,24 +217,26 @@ def run_command(
     """Simulate every run of a grid that the database lacks; rerun to resume or to check."""
     configure_logging(verbose)
     with cli_errors():
+        if scheduler_timeout is not None and backend != "dask":
+            raise ConfigError("--scheduler-timeout needs --backend dask")
+        if scheduler_timeout is not None and not scheduler_timeout > 0:
+            raise ConfigError(
+                "--scheduler-timeout must be a positive number of seconds, "
+                f"got {scheduler_timeout:g}"
+            )
+        timeout = DEFAULT_SCHEDULER_TIMEOUT if scheduler_timeout is None else scheduler_timeout
+        execution = Execution(jobs, backend, scheduler, timeout)
         the_grid, the_scenario = _grid_and_scenario(grid, scenario)
         if the_grid.scenario_axes:
-            family = plan_family(
-                the_grid, the_scenario, solver, execution=Execution(jobs, backend, scheduler)
-            )
-            _run_family(family, db, backend, scheduler, retry_failed, json_out)
+            family = plan_family(the_grid, the_scenario, solver, execution=execution)
+            _run_family(family, db, backend, scheduler, timeout, retry_failed, json_out)
             return
-        plan = plan_runs(
-            the_scenario,
-            the_grid.specs(),
-            solver,
-            execution=Execution(jobs, backend, scheduler),
-        )
+        plan = plan_runs(the_scenario, the_grid.specs(), solver, execution=execution)
         n_jobs = plan.execution.jobs or 1
         view = _ProgressView(err_console if json_out else console, the_grid, db, backend, n_jobs)
         with ExitStack() as stack:
             if backend == "dask":  # refused before the database is opened: nothing written
-                client, own_client = dask_client(scheduler)
+                client, own_client = dask_client(scheduler, timeout)
                 if own_client:
                     stack.callback(client.close)
                 plan = plan.with_scheduler(client)
@@ -234,6 +260,7 @@ def _run_family(
     db: Path,
     backend: str,
     scheduler: str | None,
+    scheduler_timeout: float,
     retry_failed: bool,
     json_out: bool,
 ) -> None:
@@ -247,7 +274,7 @@ def _run_family(
     )
     with ExitStack() as stack:
         if backend == "dask":  # refused before the database is opened: nothing written
-            client, own_client = dask_client(scheduler)
+            client, own_client = dask_client(scheduler, scheduler_timeout)
             if own_client:
                 stack.callback(client.close)
             family = family.with_scheduler(client)

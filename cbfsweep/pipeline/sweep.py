@@ -17,8 +17,10 @@ from __future__ import annotations
 import importlib.metadata
 import json
 import logging
+import math
 import os
 import platform
+import re
 import subprocess
 import threading
 import time
@@ -486,7 +488,7 @@ def _execute_dask(
     """
     import distributed
 
-    client, own_client = dask_client(plan.execution.scheduler)
+    client, own_client = dask_client(plan.execution.scheduler, plan.execution.scheduler_timeout)
     scenario, solver, jobs = plan.scenario, plan.solver, plan.execution.jobs
     token = uuid.uuid4().hex[:8]  # task keys unique to this call, readable on the dashboard
     threads = sum(client.nthreads().values())
@@ -584,15 +586,135 @@ def _dask_records(
     return [result] if isinstance(result, RunRecord) else list(result)
 
 
-def dask_client(scheduler: Any) -> tuple[Any, bool]:
+#: Seconds a sweep waits for its Dask scheduler to answer (to connect, then to say it is a
+#: Dask scheduler) before it gives up: the default of ``--scheduler-timeout``.
+DEFAULT_SCHEDULER_TIMEOUT = 10.0
+#: The address schemes by which another process reaches a scheduler (a bare HOST:PORT is tcp).
+SCHEDULER_SCHEMES = ("tcp", "tls")
+#: A scheduler of this process (``LocalCluster(processes=False)``): library callers only.
+_IN_PROCESS_SCHEME = "inproc"
+_HOST = re.compile(r"\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9_.-]+")
+
+
+def check_scheduler_address(address: str, *, in_process: bool = False) -> str:
+    """``address`` if it names a Dask scheduler another process can reach, else ConfigError.
+
+    Accepted: ``tcp://HOST:PORT``, ``tls://HOST:PORT`` and ``HOST:PORT`` (tcp); HOST a name,
+    an IPv4 address or a bracketed IPv6 one (``[::1]``), PORT 1..65535. With ``in_process``,
+    also the ``inproc://`` address of a scheduler in this process.
+
+    Raises:
+        ConfigError: Anything else (empty, no port, another scheme such as ``file://``, a
+            path after the port), naming what was received.
+    """
+    text = str(address)
+    expected = "a Dask scheduler address is tcp://HOST:PORT, tls://HOST:PORT or HOST:PORT"
+    scheme, sep, rest = text.partition("://")
+    if not sep:
+        scheme, rest = "tcp", text
+    if in_process and scheme == _IN_PROCESS_SCHEME and rest.count("/") == 2:
+        return text
+    if scheme not in SCHEDULER_SCHEMES:
+        raise ConfigError(f"{expected}, got {text!r} (scheme {scheme!r})")
+    host, colon, port = rest.rpartition(":")
+    if not colon or not port:
+        raise ConfigError(f"{expected}, got {text!r} (no port)")
+    if not port.isascii() or not port.isdigit() or not 1 <= int(port) <= 65535:
+        raise ConfigError(f"{expected}, got {text!r} (the port must be 1 to 65535)")
+    if not _HOST.fullmatch(host):
+        raise ConfigError(f"{expected}, got {text!r} (no host name or address before the port)")
+    return text
+
+
+def check_scheduler_timeout(seconds: float) -> float:
+    """``seconds`` if it is a finite number > 0, else ConfigError."""
+    if (
+        isinstance(seconds, bool)
+        or not isinstance(seconds, int | float)
+        or not math.isfinite(seconds)
+        or seconds <= 0
+    ):
+        raise ConfigError(
+            f"the Dask scheduler timeout must be a positive number of seconds, got {seconds!r}"
+        )
+    return float(seconds)
+
+
+def _probe_scheduler(address: str, timeout: float) -> None:
+    """Ask ``address`` who it is; return when a Dask scheduler answers within ``timeout`` s.
+
+    ``distributed.Client(address, timeout=...)`` bounds only the TCP connect: a server that
+    accepts and then never answers Dask's handshake holds it forever, and one that answers
+    something else makes it raise whatever the bytes decode to. This asks for the identity
+    (one ``identity`` message, the scheduler's reply names its type) under one deadline, in a
+    thread of its own so that a running event loop of the caller is never in the way.
+
+    Raises:
+        ConfigError: Nothing answered in time, the connection failed, or the answer is not a
+            Dask scheduler's.
+    """
+    import asyncio
+    from concurrent.futures import ThreadPoolExecutor
+
+    from distributed.comm import CommClosedError, connect
+    from distributed.security import Security
+
+    async def identity() -> Any:
+        # connect's own retries end first, so that a refused connection says so
+        comm = await connect(
+            address, timeout=0.8 * timeout, **Security().get_connection_args("client")
+        )
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    async def bounded() -> Any:
+        return await asyncio.wait_for(identity(), timeout)
+
+    where = f"cannot reach the Dask scheduler {address}"
+    unlike = "(is a Dask scheduler listening there?)"
+    with ThreadPoolExecutor(1, thread_name_prefix="cbfsweep-probe") as pool:
+        try:
+            reply = pool.submit(asyncio.run, bounded()).result()
+        except TimeoutError:
+            raise ConfigError(f"{where}: no Dask answer within {timeout:g} s {unlike}") from None
+        except CommClosedError:
+            raise ConfigError(
+                f"{where}: the connection closed without a Dask answer {unlike}"
+            ) from None
+        except OSError as exc:  # connect gave up: say why its last attempt failed
+            root: BaseException = exc
+            while root.__cause__ is not None or root.__context__ is not None:
+                root = root.__cause__ or root.__context__  # type: ignore[assignment]
+            why = getattr(root, "strerror", None) or ""
+            raise ConfigError(
+                f"{where}: no connection within {timeout:g} s{f' ({why})' if why else ''}"
+            ) from None
+        except Exception as exc:  # the bytes of another protocol, decoded as Dask's
+            raise ConfigError(
+                f"{where}: the answer is not Dask's ({type(exc).__name__}) {unlike}"
+            ) from None
+    kind = reply.get("type") if isinstance(reply, dict) else None
+    if kind != "Scheduler":
+        if isinstance(kind, str) and kind:
+            raise ConfigError(f"{where}: it answered as a Dask {kind}, not a scheduler")
+        raise ConfigError(f"{where}: the answer is not a Dask scheduler's {unlike}")
+
+
+def dask_client(scheduler: Any, timeout: float = DEFAULT_SCHEDULER_TIMEOUT) -> tuple[Any, bool]:
     """(client, whether we created it) for a scheduler address, a Client, or the default.
 
     Call it before opening the database for writing: a missing ``--scheduler`` or an
-    unreachable one is then refused before anything is written.
+    unreachable one is then refused before anything is written. An address is checked
+    (:func:`check_scheduler_address`; an ``inproc://`` one of this process too), then asked
+    whether it is a Dask scheduler, all within ``timeout`` seconds, before the client connects.
 
     Raises:
         ConfigError: dask is not installed, no scheduler was given and there is no current
-            client, or the scheduler cannot be reached.
+            client, a malformed address or timeout, or no Dask scheduler answered at the
+            address within ``timeout``.
     """
     try:
         import distributed
@@ -609,10 +731,14 @@ def dask_client(scheduler: Any) -> tuple[Any, bool]:
             raise ConfigError(
                 "the dask backend needs --scheduler ADDRESS (e.g. tcp://host:8786)"
             ) from None
+    address = check_scheduler_address(str(scheduler), in_process=True)
+    timeout = check_scheduler_timeout(timeout)
+    if not address.startswith(f"{_IN_PROCESS_SCHEME}://"):
+        _probe_scheduler(address, timeout)
     try:
-        return distributed.Client(str(scheduler), timeout=30), True
+        return distributed.Client(address, timeout=timeout), True
     except (OSError, TimeoutError) as exc:
-        raise ConfigError(f"cannot reach the Dask scheduler {scheduler}: {exc}") from None
+        raise ConfigError(f"cannot reach the Dask scheduler {address}: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -626,11 +752,14 @@ class Execution:
         backend: ``loky`` or ``dask``.
         scheduler: dask: a scheduler address or a ``distributed.Client`` (None: the
             current client).
+        scheduler_timeout: dask: seconds to wait for the scheduler at an address to answer
+            (:func:`dask_client`).
     """
 
     jobs: int | None = None
     backend: str = "loky"
     scheduler: Any = None
+    scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT
 
 
 @dataclass(frozen=True)
@@ -671,13 +800,18 @@ def plan_runs(
     """Check ``specs`` once and compute their run ids; nothing is simulated or written.
 
     Raises:
-        ConfigError: Invalid backend or jobs, a scheduler without the dask backend, an
-            unknown solver, a robot whose joint count the store cannot hold, or a radius whose
-            obstacle contains the start pose (ScenarioError).
+        ConfigError: Invalid backend or jobs, a scheduler without the dask backend, a
+            malformed scheduler address or timeout, an unknown solver, a robot whose joint
+            count the store cannot hold, or a radius whose obstacle contains the start pose
+            (ScenarioError).
     """
     n_jobs = effective_jobs(execution.backend, execution.jobs)
     if execution.scheduler is not None and execution.backend != "dask":
         raise ConfigError("--scheduler needs --backend dask")
+    if execution.backend == "dask":
+        check_scheduler_timeout(execution.scheduler_timeout)
+        if isinstance(execution.scheduler, str):
+            check_scheduler_address(execution.scheduler, in_process=True)
     resolved = check_specs(scenario, solver, specs)
     return RunPlan(
         scenario,
