@@ -19,7 +19,7 @@ from cbfsweep.results.score import (
     scoring_inputs,
     write_scores,
 )
-from cbfsweep.results.store import Store
+from cbfsweep.results.store import Store, transaction
 
 # r_o = 0.1: two good runs (efforts 100, 200; tsep 2, 1), one collided (cheap but worthless),
 # one failed; r_o = 0.2: one good, one stalled.
@@ -106,6 +106,9 @@ class _FailingStore:
 
     def query(self, name: str, params: Any = None) -> pd.DataFrame:
         return self._store.query(name, params)
+
+    def writing(self, failure: str) -> Any:
+        return transaction(self.connection, failure)  # type: ignore[arg-type]
 
 
 def test_a_failed_write_leaves_the_previous_scores(db: Path):

@@ -9,7 +9,10 @@ import sqlite3
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
+from cbfsweep.cli import app
+from cbfsweep.core.config import Scenario
 from cbfsweep.results.records import ARM_METRIC_COLUMNS, RUN_COLUMNS
 from cbfsweep.results.store import Store, expected_schema_version
 
@@ -46,10 +49,12 @@ def test_version_1_is_read_as_it_is(tmp_path: Path):
     assert db.read_bytes() == before  # a reader changes nothing
 
 
-def test_version_1_is_upgraded_when_opened_for_writing(tmp_path: Path):
+def test_version_1_is_upgraded_by_the_first_write(tmp_path: Path):
     db = tmp_path / "old.sqlite"
     _version_1_database(db)
     with Store.open(db) as store:
+        assert store.runs_frame().loc[0, "ctrl_effort"] == 1.0
+        store.add_scenario(Scenario())
         assert store.runs_frame().loc[0, "ctrl_effort"] == 1.0
     with sqlite3.connect(db) as connection:
         (version,) = connection.execute(
@@ -72,3 +77,36 @@ def test_a_newer_version_is_refused(tmp_path: Path):
     with pytest.raises(Exception, match="schema version 99"):
         Store.open(db)
     assert db.read_bytes() == copy.read_bytes()
+
+
+def _schema_version(db: Path) -> str:
+    with sqlite3.connect(db) as connection:
+        (version,) = connection.execute(
+            "SELECT value FROM meta WHERE key = 'schema_version'"
+        ).fetchone()
+    connection.close()
+    return str(version)
+
+
+def test_a_writer_refused_before_it_writes_leaves_an_older_database_as_it_was(tmp_path: Path):
+    db = tmp_path / "old.sqlite"
+    _version_1_database(db)
+    with sqlite3.connect(db) as connection:
+        connection.execute("DELETE FROM runs")  # score refuses a database without runs
+    connection.close()
+    connection = sqlite3.connect(db, isolation_level=None)
+    assert connection.execute("PRAGMA journal_mode = WAL").fetchone() == ("wal",)  # as made
+    connection.close()
+    before = {p.name: p.read_bytes() for p in tmp_path.iterdir()}
+    result = CliRunner().invoke(app, ["score", "--db", str(db)])
+    assert result.exit_code == 2 and "no runs to score" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    after = {p.name: p.read_bytes() for p in tmp_path.iterdir() if p.suffix != ".lock"}
+    assert after == before and _schema_version(db) == "1"
+    with Store.open(db) as store:  # opened for writing, nothing written: still version 1
+        assert store.schema_version == "1" and len(store.runs_frame()) == 0
+    assert _schema_version(db) == "1" and db.read_bytes() == before[db.name]
+    with Store.open(db) as store:  # the first write upgrades it
+        store.add_scenario(Scenario())
+        assert store.schema_version == expected_schema_version()
+    assert _schema_version(db) == expected_schema_version()

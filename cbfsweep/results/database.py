@@ -186,10 +186,16 @@ def added_since(version: str) -> frozenset[str]:
     return frozenset(names)
 
 
-def _migrate(
-    connection: sqlite3.Connection, path: Path, version: str, rows: dict[str, str]
-) -> dict[str, str]:
-    """Upgrade a database of an older schema version in one transaction; its new meta rows."""
+def migrate(connection: sqlite3.Connection, path: Path, version: str) -> str:
+    """Upgrade a database of schema ``version`` inside the caller's open transaction; the
+    version it now has.
+
+    The store runs it inside the transaction of a writer's first write
+    (:meth:`Store.writing`), so the upgrade commits with that write or not at all: a command
+    refused before it writes, or whose first write fails, leaves an older database as it was.
+    """
+    if not connection.in_transaction:
+        raise StoreError(f"{path}: an upgrade must run inside a write transaction")
     current = version
     while current in MIGRATIONS:
         target = str(int(current) + 1)
@@ -199,20 +205,34 @@ def _migrate(
         except OSError as exc:
             raise StoreError(f"cannot read the migration {script}: {exc}") from None
         with sqlite_errors(f"{path}: upgrading from schema version {current} failed"):
-            connection.executescript(f"BEGIN IMMEDIATE;\n{text}\nCOMMIT;")
-        logger.info("%s: upgraded from schema version %s to %s", path, current, target)
+            for statement in _statements(text):
+                connection.execute(statement)
+        logger.info("%s: upgrading from schema version %s to %s", path, current, target)
         current = target
-    with sqlite_errors(f"{path}: reading meta failed"):
-        return dict(connection.execute("SELECT key, value FROM meta").fetchall())
+    return current
 
 
-def check_database(
-    connection: sqlite3.Connection, path: Path, *, writable: bool = False
-) -> dict[str, str]:
+def _statements(script: str) -> list[str]:
+    """The SQL statements of a migration script, one by one (``execute`` takes one; an
+    ``executescript`` would commit the transaction it must stay in)."""
+    statements, pending = [], ""
+    for line in script.splitlines(keepends=True):
+        pending += line
+        if sqlite3.complete_statement(pending):
+            statements.append(pending.strip())
+            pending = ""
+    if pending.strip() and not all(
+        part.strip().startswith("--") or not part.strip() for part in pending.splitlines()
+    ):
+        raise StoreError(f"a migration ends in an incomplete statement: {pending.strip()[:80]}")
+    return statements
+
+
+def check_database(connection: sqlite3.Connection, path: Path) -> dict[str, str]:
     """Refuse a foreign, other-version, damaged or incomplete database; its ``meta`` rows.
 
-    A database of an older schema version in :data:`MIGRATIONS` is upgraded when ``writable``
-    and read as it is otherwise.
+    A database of an older schema version in :data:`MIGRATIONS` is read as it is (a writer
+    upgrades it at its first write, :func:`migrate`).
 
     Foreign (no ``meta`` table, or another application_id), damaged (SQLite reports
     corruption, ``PRAGMA quick_check`` is not ``ok``, or a table of the schema is missing) and
@@ -237,10 +257,9 @@ def check_database(
     version = rows.get("schema_version")
     not_yet: frozenset[str] = frozenset()
     if version in MIGRATIONS and version != expected:
-        if writable:
-            rows = _migrate(connection, path, version, rows)
-        else:  # read as it is: the columns it lacks read as NULL, the tables as empty
-            not_yet = added_since(str(version))
+        # read as it is (a writer upgrades it at its first write, Store.writing): the
+        # columns it lacks read as NULL, the tables as empty
+        not_yet = added_since(str(version))
     elif version != expected:
         raise StoreError(
             f"{path}: cbfsweep database of schema version {rows.get('schema_version')}, but this "
@@ -416,6 +435,7 @@ __all__ = [
     "SQL_DIR",
     "added_since",
     "expected_schema_version",
+    "migrate",
     "query_sql",
     "real_path",
     "schema_sql",

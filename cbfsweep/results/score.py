@@ -16,6 +16,7 @@ import logging
 import math
 import sqlite3
 from collections.abc import Mapping
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any, Protocol
@@ -25,7 +26,6 @@ import numpy.typing as npt
 import pandas as pd
 
 from ..exceptions import ConfigError, StoreError
-from .store import transaction
 
 logger = logging.getLogger(__name__)
 
@@ -258,6 +258,12 @@ class ResultsStore(Protocol):
     def query(self, name: str, params: Mapping[str, Any] | None = None) -> pd.DataFrame: ...
 
 
+class WritableStore(ResultsStore, Protocol):
+    """What :func:`write_scores` needs: also a write transaction (``Store.writing``)."""
+
+    def writing(self, failure: str) -> AbstractContextManager[None]: ...
+
+
 class GridStore(Protocol):
     """What :func:`grid_run_ids` needs of a results database."""
 
@@ -353,7 +359,7 @@ def grid_gain_range(store: ResultsStore, scenario_hash: str | None = None) -> tu
 
 
 def write_scores(
-    store: ResultsStore,
+    store: WritableStore,
     effort: str = "ctrl_effort",
     normalise: str = "scenario",
     safety: str = "ee",
@@ -364,17 +370,18 @@ def write_scores(
         ConfigError: ``effort`` or ``normalise`` is not one of the known choices.
         StoreError: The database has no runs or cannot be written.
     """
-    runs = scoring_inputs(store)
-    if runs.empty:
-        raise StoreError("the database has no runs to score; run `cbfsweep run` first")
-    scores = score_frame(runs, effort=effort, normalise=normalise, safety=safety)
-    scored_at = datetime.now(UTC).isoformat(timespec="seconds")
-    rows = [
-        (run_id, float(score), effort, normalise, scored_at, safety)
-        for run_id, score in zip(runs["run_id"], scores, strict=True)
-    ]
     connection = store.connection
-    with transaction(connection, "cannot write the scores table"):
+    # read inside the write: an older schema is upgraded first, and a refusal rolls it back
+    with store.writing("cannot write the scores table"):
+        runs = scoring_inputs(store)
+        if runs.empty:
+            raise StoreError("the database has no runs to score; run `cbfsweep run` first")
+        scores = score_frame(runs, effort=effort, normalise=normalise, safety=safety)
+        scored_at = datetime.now(UTC).isoformat(timespec="seconds")
+        rows = [
+            (run_id, float(score), effort, normalise, scored_at, safety)
+            for run_id, score in zip(runs["run_id"], scores, strict=True)
+        ]
         connection.execute(_DELETE_SCORES)
         connection.executemany(_INSERT_SCORE, rows)
     good = int((scores > 0).sum())

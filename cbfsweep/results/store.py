@@ -32,6 +32,7 @@ import re
 import sqlite3
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
@@ -52,6 +53,7 @@ from .database import (
     connect_read_only,
     create_database,
     expected_schema_version,
+    migrate,
     query_sql,
     real_path,
     refusal,
@@ -158,6 +160,7 @@ class Store:
             with sqlite_errors(f"{path}: reading meta failed"):
                 meta = dict(connection.execute("SELECT key, value FROM meta").fetchall())
         self.trajectory_dir = trajectory_folder(path, meta)
+        self.schema_version = str(meta.get("schema_version"))
 
     # -- opening ---------------------------------------------------------------------------
 
@@ -196,7 +199,7 @@ class Store:
         except sqlite3.Error as exc:
             raise StoreError(f"{path}: cannot open: {sqlite_reason(exc)}") from None
         try:
-            meta = check_database(connection, path, writable=True)
+            meta = check_database(connection, path)  # an older schema: upgraded at 1st write
             with sqlite_errors(f"{path}: cannot open for writing"):
                 connection.execute("PRAGMA foreign_keys = ON")
                 connection.execute("PRAGMA journal_mode = WAL")
@@ -466,10 +469,26 @@ class Store:
 
     # -- writing ---------------------------------------------------------------------------
 
+    @contextmanager
+    def writing(self, failure: str) -> Iterator[None]:
+        """One write transaction (:func:`cbfsweep.results.database.transaction`); in the first
+        one of a database of an older schema version, its upgrade first (:func:`migrate`), so
+        the upgrade commits with that write or not at all: a command refused before it
+        writes (or inside this block) leaves the file as it was."""
+        self._require_writable()
+        old = self.schema_version
+        try:
+            with transaction(self.connection, failure):
+                if old != expected_schema_version():
+                    self.schema_version = migrate(self.connection, self.path, old)
+                yield
+        except BaseException:
+            self.schema_version = old  # rolled back with the write
+            raise
+
     def _write(self, sql: str, rows: Sequence[Mapping[str, Any]] | Sequence[Sequence[Any]]) -> int:
         """Run ``sql`` for each row in one transaction; the number of rows changed."""
-        self._require_writable()
-        with transaction(self.connection, f"{self.path}: write failed"):
+        with self.writing(f"{self.path}: write failed"):
             before = self.connection.total_changes
             self.connection.executemany(sql, rows)
             return self.connection.total_changes - before
@@ -601,7 +620,7 @@ class Store:
         rows = [r.as_row(sweep_id, created_at) for r in batch]
         kept = [row for row in rows if row["run_id"] not in damaged]
         replaced = [row for row in rows if row["run_id"] in damaged]
-        with transaction(self.connection, f"{self.path}: writing {len(batch)} runs failed"):
+        with self.writing(f"{self.path}: writing {len(batch)} runs failed"):
             before = self.connection.total_changes
             self.connection.executemany(_UPSERT_RUN, kept)
             self.connection.executemany(_REPLACE_RUN, replaced)
