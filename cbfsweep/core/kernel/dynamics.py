@@ -102,22 +102,20 @@ def crba(model: ChainModel, ws: Workspace, M: Array) -> None:
 
 
 @njit(cache=True)
-def rnea_forces(model: ChainModel, ws: Workspace, a: Array, tau: Array) -> None:
-    """The backward pass of RNEA: body forces, summed to the root, projected on the joints.
+def body_forces(
+    model: ChainModel, h: Array, I_O: Array, vel: Array, acc: Array, force: Array
+) -> None:
+    """The force each body needs for its motion: fₖ = Iₖ aₖ + vₖ ×* (Iₖ vₖ),
 
-        fₖ = Iₖ aₖ + vₖ ×* (Iₖ vₖ),   f_λ += fₖ (from the tip down),   τₖ = Sₖ · fₖ + armatureₖ q̈ₖ,
-
-    with v ×* f = (ω × f_lin, v_O × f_lin + ω × f_ang).
+    with v ×* f = (ω × f_lin, v_O × f_lin + ω × f_ang) (Newton-Euler, world axes at O).
 
     Args:
-        model: The chain.
-        ws: Workspace with ``S``, ``h``, ``I_O``, ``vel`` and ``acc`` filled
-            (:func:`joint_motions` with gravity); ``force`` is overwritten.
-        a: Joint accelerations, shape (n,) [rad/s²] (for the armature term).
-        tau: Out: joint torques, shape (n,) [N·m].
+        model: The chain (masses [kg]).
+        h, I_O: Body inertias from :func:`body_inertias`, shapes (n, 3), (n, 3, 3).
+        vel, acc: Body motions from :func:`joint_motions` (with gravity), shape (n, 6).
+        force: Out: shape (n, 6) [N, N·m].
     """
     n = model.parent.shape[0]
-    h, I_O, vel, acc, f = ws.h, ws.I_O, ws.vel, ws.acc, ws.force
     for k in range(n):
         m, h0, h1, h2 = model.mass[k], h[k, 0], h[k, 1], h[k, 2]
         v0, v1, v2, w0, w1, w2 = vel[k, 0], vel[k, 1], vel[k, 2], vel[k, 3], vel[k, 4], vel[k, 5]
@@ -136,18 +134,47 @@ def rnea_forces(model: ChainModel, ws: Workspace, a: Array, tau: Array) -> None:
         f3, f4, f5 = x0 + y0, x1 + y1, x2 + y2
         # plus v ×* (I v) = (ω × p, v_O × p + ω × L)
         x0, x1, x2 = cross(w0, w1, w2, p0, p1, p2)
-        f[k, 0], f[k, 1], f[k, 2] = f0 + x0, f1 + x1, f2 + x2
+        force[k, 0], force[k, 1], force[k, 2] = f0 + x0, f1 + x1, f2 + x2
         x0, x1, x2 = cross(v0, v1, v2, p0, p1, p2)
         y0, y1, y2 = cross(w0, w1, w2, L0, L1, L2)
-        f[k, 3], f[k, 4], f[k, 5] = f3 + x0 + y0, f4 + x1 + y1, f5 + x2 + y2
+        force[k, 3], force[k, 4], force[k, 5] = f3 + x0 + y0, f4 + x1 + y1, f5 + x2 + y2
+
+
+@njit(cache=True)
+def joint_torques(model: ChainModel, S: Array, a: Array, force: Array, tau: Array) -> None:
+    """The backward pass of RNEA: f_λ += fₖ from the tip down, τₖ = Sₖ · fₖ + armatureₖ q̈ₖ.
+
+    Args:
+        model: The chain.
+        S: Motion subspaces, shape (n, 6).
+        a: Joint accelerations, shape (n,) [rad/s²] (for the armature term).
+        force: Body forces from :func:`body_forces`; overwritten by the subtree sums, (n, 6).
+        tau: Out: joint torques, shape (n,) [N·m].
+    """
+    n = model.parent.shape[0]
     for k in range(n - 1, -1, -1):
         tau[k] = model.armature[k] * a[k]
         for i in range(6):
-            tau[k] += ws.S[k, i] * f[k, i]
+            tau[k] += S[k, i] * force[k, i]
         lam = model.parent[k]
         if lam >= 0:
             for i in range(6):
-                f[lam, i] += f[k, i]
+                force[lam, i] += force[k, i]
+
+
+@njit(cache=True)
+def rnea_forces(model: ChainModel, ws: Workspace, a: Array, tau: Array) -> None:
+    """RNEA's passes after the body motions: :func:`body_forces`, then :func:`joint_torques`.
+
+    Args:
+        model: The chain.
+        ws: Workspace with ``S``, ``h``, ``I_O``, ``vel`` and ``acc`` filled
+            (:func:`joint_motions` with gravity); ``force`` is overwritten.
+        a: Joint accelerations, shape (n,) [rad/s²].
+        tau: Out: joint torques, shape (n,) [N·m].
+    """
+    body_forces(model, ws.h, ws.I_O, ws.vel, ws.acc, ws.force)
+    joint_torques(model, ws.S, a, ws.force, tau)
 
 
 @njit(cache=True, inline="always")  # a call boundary costs more than its body
@@ -261,12 +288,14 @@ def cholesky_inverse(L: Array, Minv: Array) -> None:
 
 
 __all__ = [
+    "body_forces",
     "body_inertias",
     "cholesky",
     "cholesky_inverse",
     "cholesky_solve",
     "crba",
     "inverse_dynamics",
+    "joint_torques",
     "mass_matrix",
     "pose_terms",
     "rnea_forces",
