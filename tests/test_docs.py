@@ -353,3 +353,95 @@ def test_oracle_greedy_example_matches_its_run(tmp_path: Path) -> None:
         facts["simulations"],
     )
     assert round(payload["score"], 3) == facts["score"]
+
+
+# --- figures that drift: each held against the code --------------------------------------
+
+
+def test_the_runs_table_of_results_md_is_runs_frame_s_columns_in_order(tmp_path: Path) -> None:
+    """docs/results.md lists the columns of ``runs`` in the order ``store.runs_frame()`` (and so
+    ``cbfsweep runs --json`` and ``export``) returns them."""
+    text = (DOCS / "results.md").read_text()
+    table = text.split("**runs**: one row per distinct run", 1)[1].split("\n\n", 2)[1]
+    documented = [
+        name
+        for line in table.splitlines()
+        if line.startswith("| `")
+        for name in re.findall(r"`([a-z0-9_]+)`", line.split(" | ")[0])
+    ]
+    with Store.create_or_open(tmp_path / "empty.sqlite") as store:
+        assert documented == list(store.runs_frame().columns)
+
+
+#: ``| `a.py`, `b.py` | ~700–840 | why |``: the modules of a row of the architecture table and
+#: its line count (``~N``, ``~A–B`` or ``A–B``).
+SIZE_ROW = re.compile(r"\| ((?:`[\w/.]+\.py`(?:, )?)+) \| ~?(\d+)(?:–(\d+))? \|")
+SIZE_SLACK = 0.15  # the page says "~": a module may grow or shrink this much before it is stale
+
+
+def test_the_module_sizes_of_architecture_md_are_the_modules_sizes() -> None:
+    text = (DOCS / "architecture.md").read_text()
+    section = text.split("## Modules over about 400 lines", 1)[1].split("\n## ", 1)[0]
+    rows = SIZE_ROW.findall(section)
+    assert len(rows) >= 5, section
+    listed = set()
+    for modules, low, high in rows:
+        for module in re.findall(r"`([\w/.]+\.py)`", modules):
+            lines = len((ROOT / "cbfsweep" / module).read_text().splitlines())
+            lo, hi = int(low) * (1 - SIZE_SLACK), int(high or low) * (1 + SIZE_SLACK)
+            said = f"~{low}" + (f"–{high}" if high else "")
+            assert lo <= lines <= hi, f"architecture.md: {module} has {lines} lines, not {said}"
+            listed.add(module)
+    for path in sorted((ROOT / "cbfsweep").rglob("*.py")):
+        module = path.relative_to(ROOT / "cbfsweep").as_posix()
+        lines = len(path.read_text().splitlines())
+        if lines > 400 * (1 + SIZE_SLACK):
+            assert module in listed, f"{module} has {lines} lines: not in the table"
+
+
+def test_the_scenarios_example_counts_the_runs_make_run_stores() -> None:
+    """docs/cli.md's ``scenarios`` example after make run: the paper grid's runs plus validate's
+    local grid (3 × 3 gain pairs) at each held-out radius of the Makefile."""
+    from cbfsweep.pipeline.grids import BUILTIN
+    from cbfsweep.pipeline.validate import local_grid
+
+    text = CLI_DOC.read_text()
+    block = text.split("$ cbfsweep scenarios --db results/paper.sqlite\n", 1)[1].split("```")[0]
+    (count,) = re.findall(r"^ [0-9a-f]{16}\s+(\d+)\s", block, flags=re.MULTILINE)
+    held_out = re.search(r"^else\nVALIDATE_RADII \?= (.+)$", (ROOT / "Makefile").read_text(), re.M)
+    assert held_out, "the Makefile's paper VALIDATE_RADII"
+    radii = held_out.group(1).split(",")
+    per_radius = len(local_grid(10.0, 10.0))  # away from the gain range's edges: 9 pairs
+    assert int(count) == len(BUILTIN["paper"]) + per_radius * len(radii) == 1800
+    assert (
+        f"the {len(BUILTIN['paper'])} runs of the paper grid and the {per_radius * len(radii)}"
+        in (" ".join(text.split()))
+    )
+
+
+#: The trajectory sizes docs/results.md gives: "40–100 kB per 12 s run of the paper scenario".
+TRAJECTORY_SIZE = re.compile(r"(\d+)–(\d+) kB per 12 s run of the paper scenario")
+
+
+@pytest.mark.slow
+def test_a_trajectory_file_is_the_size_results_md_gives(tmp_path: Path) -> None:
+    """A good, a collided and a stalled 12 s run of the paper scenario, stored by ``run``: each
+    trajectory file in the documented range (the paper sweep's runs are of these three kinds)."""
+    found = TRAJECTORY_SIZE.search(" ".join((DOCS / "results.md").read_text().split()))
+    assert found, "docs/results.md: no trajectory size"
+    low, high = (1000 * int(kb) for kb in found.groups())
+    grid = tmp_path / "kinds.toml"
+    grid.write_text(
+        '[grid]\nname = "kinds"\nr_o = [0.2]\npaired = true\nk1 = [10, 1, 10]\nk2 = [10, 1, 100]\n'
+    )
+    db = tmp_path / "kinds.sqlite"
+    result = runner.invoke(app, ["run", "--grid", str(grid), "--db", str(db), "--jobs", "1"])
+    assert result.exit_code == 0, result.output
+    with Store.open(db, read_only=True) as store:
+        runs = store.runs_frame()
+    assert sorted(runs["status"]) == ["collided", "good", "stalled"]
+    folder = db.with_name(db.name + "-trajectories")
+    sizes = {
+        row.status: (folder / f"{row.run_id}.parquet").stat().st_size for row in runs.itertuples()
+    }
+    assert all(low <= size <= high for size in sizes.values()), sizes
