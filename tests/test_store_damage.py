@@ -252,3 +252,44 @@ def test_an_export_onto_the_databases_own_files_is_refused(tmp_path: Path):
     assert result.exit_code == 0 and targets[-1][1].is_file()
     with Store.open(db) as store:
         assert run_sweep(store, TINY, SHORT, jobs=1).nothing_to_do
+
+
+# --- a trajectory folder that cannot take a file ------------------------------------------------
+
+
+def _sweep_rows(db: Path) -> int:
+    with Store.open(db, read_only=True) as store:
+        return len(store.sweeps_frame())
+
+
+def test_a_trajectory_folder_that_cannot_take_a_file_is_refused_before_any_run(tmp_path: Path):
+    db = tmp_path / "x.sqlite"
+    Store.create_or_open(db).close()
+    folder = tmp_path / "x.sqlite-trajectories"
+    folder.write_bytes(b"a file where the folder should be")  # refuses root as well
+    args = ["run", "--grid", "smoke", "--db", str(db)]
+    for _ in range(2):
+        result = CliRunner().invoke(app, args)
+        assert result.exit_code == 2, result.output
+        lines = result.stderr.strip().splitlines()
+        assert len(lines) == 1 and "is not a folder, so no run can be stored" in lines[0]
+        assert _sweep_rows(db) == 0  # no unfinished sweep row, attempt after attempt
+    with Store.open(db, read_only=True) as store:
+        assert len(store.runs_frame()) == 0 and len(store.query("SELECT * FROM scenarios")) == 0
+    assert folder.read_bytes() == b"a file where the folder should be"
+
+
+def test_a_read_only_trajectory_folder_is_refused_before_any_run(tmp_path: Path):
+    db = tmp_path / "x.sqlite"
+    with Store.create_or_open(db) as store:
+        folder = store.trajectory_dir
+        folder.mkdir()
+        folder.chmod(0o500)
+        try:
+            if os.access(folder, os.W_OK):
+                pytest.skip("this user writes into a read-only folder (root)")
+            with pytest.raises(StoreError, match="cannot write the trajectories of"):
+                run_sweep(store, TINY, SHORT, jobs=1)
+            assert len(store.sweeps_frame()) == 0 and len(store.runs_frame()) == 0
+        finally:
+            folder.chmod(0o700)

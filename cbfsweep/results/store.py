@@ -30,6 +30,7 @@ import math
 import os
 import re
 import sqlite3
+import tempfile
 import time
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -536,7 +537,12 @@ class Store:
         machine: Mapping[str, Any],
         resume: bool = True,
     ) -> int:
-        """A new ``sweeps`` row, or (``resume``) the unfinished one of the same grid; its id."""
+        """A new ``sweeps`` row, or (``resume``) the unfinished one of the same grid; its id.
+
+        Refused, before anything is written, where the trajectory folder cannot take a file
+        (:meth:`check_trajectories_writable`): a sweep never simulates what it cannot store.
+        """
+        self.check_trajectories_writable()
         key = self.add_scenario(scenario)
         if resume:
             previous = self.matching_sweep(grid_json, key, solver)
@@ -564,6 +570,27 @@ class Store:
         with sqlite_errors(f"{self.path}: reading the new sweep's id failed"):
             (sweep_id,) = self.connection.execute("SELECT max(id) FROM sweeps").fetchone()
         return int(sweep_id)
+
+    def check_trajectories_writable(self) -> None:
+        """Refuse a trajectory folder that cannot take a file (a read-only folder or mount, a
+        regular file in its place), creating the folder if missing; the probe is an anonymous
+        temporary file, so nothing is left in it."""
+        self._require_writable()
+        folder = self.trajectory_dir
+        if folder.exists() and not folder.is_dir():
+            raise StoreError(
+                f"{folder}: the trajectory folder of {self.path} is not a folder, so no run can "
+                "be stored; move that file away and rerun"
+            )
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=folder):
+                pass
+        except OSError as exc:
+            raise StoreError(
+                f"{folder}: cannot write the trajectories of {self.path} there "
+                f"({exc.strerror or exc}), so no run can be stored; make it writable and rerun"
+            ) from None
 
     def matching_sweep(
         self, grid_json: str, scenario_hash: str, solver: str
