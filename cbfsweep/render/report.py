@@ -213,10 +213,10 @@ def _add_models(
             (
                 "Gain models compared",
                 "Each model's gains at the radii of Figure 3, simulated in the report's "
-                "scenario. The model files do not store their leave-one-radius-out CV "
-                "(`cbfsweep train --json` prints it), so the models are compared in the "
-                f"loop: score is the paper's score ({effort}) normalised among the "
-                "compared models' runs at the same r_o (1 = the least effort and the "
+                "scenario. Each model file also holds its leave-one-radius-out CV "
+                "(`metadata.cv`), an error against the training table; here the models "
+                f"are compared in the loop: score is the paper's score ({effort}) normalised "
+                "among the compared models' runs at the same r_o (1 = the least effort and the "
                 "closest tracking of them; 0 = not a good run).",
                 model_comparison(compared, effort),
             )

@@ -55,8 +55,9 @@ def model_comparison(
     """Per model and radius: the predicted gains and how the simulated run went.
 
     ``score`` is the paper's score normalised among the compared models' runs at the same r_o
-    (``effort``; 1 = least effort and closest tracking of them, 0 = not a good run): the model
-    files do not store their leave-one-radius-out CV, so the models are compared in the loop.
+    (``effort``; 1 = least effort and closest tracking of them, 0 = not a good run): the models
+    are compared in the loop (each file's leave-one-radius-out CV, ``metadata.cv``, is an error
+    against the training table, not an outcome).
     """
     rows = []
     for path, model, runs in models:
