@@ -10,19 +10,72 @@ import os
 import re
 import sys
 import tempfile
+import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.console import Console
+from rich.console import Console, ConsoleDimensions
 from rich.logging import RichHandler
 
 from ..exceptions import CbfsweepError, ConfigError
 from ..results import files
 
-console = Console()
-err_console = Console(stderr=True)
+if TYPE_CHECKING:
+    from ..core.config import Scenario
+
+#: Width of a console that writes to a pipe or a file: wide enough that no table of the CLI is
+#: squeezed and no line is wrapped or cut (rich would assume 80 columns).
+PIPE_WIDTH = 4096
+
+
+class _Console(Console):
+    """A rich console as wide as its terminal; unbounded on a pipe or a file.
+
+    On a terminal, rich's own width (the terminal's, or ``COLUMNS``). Elsewhere (``| less``,
+    ``> log``, ``make run`` under a scheduler) tables keep their natural width and lines stay
+    whole, unless ``COLUMNS`` asks for a width.
+    """
+
+    @property
+    def size(self) -> ConsoleDimensions:
+        size = super().size
+        if self.is_terminal or os.environ.get("COLUMNS", "").isdigit():
+            return size
+        return ConsoleDimensions(PIPE_WIDTH, size.height)
+
+    @size.setter
+    def size(self, new_size: tuple[int, int]) -> None:
+        Console.size.fset(self, new_size)  # type: ignore[attr-defined]
+
+
+console = _Console()
+err_console = _Console(stderr=True)
+
+#: Seconds between two progress lines on a console that is not a terminal.
+PROGRESS_LINE_INTERVAL = 5.0
+
+
+class ProgressLines:
+    """Progress on a pipe or a log file: whole, plain lines instead of a redrawn bar.
+
+    :meth:`show` prints a line when :data:`PROGRESS_LINE_INTERVAL` seconds (read when the
+    object is made; 0 prints every line) have passed on the monotonic clock since the last
+    printed line (or since the object was made); a ``final`` line is always printed.
+    """
+
+    def __init__(self, target: Console) -> None:
+        self.target = target
+        self.interval = PROGRESS_LINE_INTERVAL
+        self.printed_at = time.monotonic()
+
+    def show(self, line: str, *, final: bool = False) -> None:
+        now = time.monotonic()
+        if final or now - self.printed_at >= self.interval:
+            self.target.print(line, markup=False, highlight=False, soft_wrap=True)
+            self.printed_at = now
+
 
 EXIT_BAD_INPUT = 2
 #: A command that ran but found no good run (search) or a gain that is not one (validate).
@@ -126,6 +179,20 @@ JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object.
 VerboseOption = Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")]
 
 
+class _LogHandler(RichHandler):
+    """Rich log records on a terminal; on a pipe or a file, one plain line per record."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if self.console.is_terminal:
+            super().emit(record)
+            return
+        try:
+            self.console.file.write(f"{record.levelname:<8} {self.format(record)}\n")
+            self.console.file.flush()
+        except Exception:
+            self.handleError(record)
+
+
 def configure_logging(verbose: bool) -> None:
     """Log warnings (or debug with ``verbose``) of cbfsweep to stderr.
 
@@ -133,7 +200,7 @@ def configure_logging(verbose: bool) -> None:
     too, as the ``py.warnings`` logger, shown only with ``verbose``: without it, a library's
     warning would stand as an extra stderr line before the one ``cbfsweep: error:`` line.
     """
-    handler = RichHandler(console=err_console, show_time=False, show_path=False)
+    handler = _LogHandler(console=err_console, show_time=False, show_path=False)
     logger = logging.getLogger("cbfsweep")
     logger.handlers.clear()
     logger.addHandler(handler)
@@ -193,3 +260,10 @@ def _json_safe(value: Any) -> Any:
 def print_json(payload: dict[str, Any]) -> None:
     """Print exactly one JSON object on stdout (non-finite numbers become null)."""
     sys.stdout.write(json.dumps(_json_safe(payload), sort_keys=False) + "\n")
+
+
+def protects_arm(scenario: Scenario) -> bool:
+    """Whether the filter of ``scenario`` keeps body spheres besides the end effector's out of
+    the obstacles (``bodies = "arm"`` or a list): then its runs' ``min_clearance_arm`` is the
+    arm's clearance, and the commands show it (else it is the end-effector sphere's alone)."""
+    return scenario.bodies != "ee"

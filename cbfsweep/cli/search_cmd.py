@@ -58,6 +58,7 @@ from .common import (
     MAX_SEED,
     DbOption,
     JsonOption,
+    ProgressLines,
     VerboseOption,
     check_output_path,
     cli_errors,
@@ -724,6 +725,7 @@ def _build_with_progress(
     top_k: int,
     warm_start: str,
 ) -> BuiltDataset:
+    """``build-dataset``'s searches with a rich bar on a terminal, plain lines elsewhere."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -734,6 +736,35 @@ def _build_with_progress(
 
     from ..search.build_dataset import build_family_dataset
 
+    def build(progress: Callable[[BuildProgress], None]) -> BuiltDataset:
+        return build_family_dataset(
+            store,
+            grid,
+            searches,
+            settings,
+            solver,
+            top_k=top_k,
+            warm_start=warm_start,
+            progress=progress,
+        )
+
+    def what(state: BuildProgress) -> str:
+        last = ""
+        if state.step is not None:
+            run = state.step.run
+            last = f"; last κ1 = {run.k1:g}, κ2 = {run.k2:g} {run.status}"
+        return (
+            f"{state.search.label()}: {state.simulations} simulations ({state.new_runs} new){last}"
+        )
+
+    if not err_console.is_terminal:
+        lines = ProgressLines(err_console)
+        return build(
+            lambda state: lines.show(
+                f"build-dataset: {state.finished}/{state.total} searches, {what(state)}",
+                final=state.finished == state.total,
+            )
+        )
     bar = Progress(
         TextColumn("[bold]build-dataset"),
         BarColumn(bar_width=24),
@@ -745,29 +776,7 @@ def _build_with_progress(
     )
     with bar:
         task = bar.add_task("searches", total=len(searches), what="")
-
-        def update(state: BuildProgress) -> None:
-            last = ""
-            if state.step is not None:
-                run = state.step.run
-                last = f"; last κ1 = {run.k1:g}, κ2 = {run.k2:g} {run.status}"
-            bar.update(
-                task,
-                completed=state.finished,
-                what=f"{state.search.label()}: {state.simulations} simulations "
-                f"({state.new_runs} new){last}",
-            )
-
-        return build_family_dataset(
-            store,
-            grid,
-            searches,
-            settings,
-            solver,
-            top_k=top_k,
-            warm_start=warm_start,
-            progress=update,
-        )
+        return build(lambda state: bar.update(task, completed=state.finished, what=what(state)))
 
 
 def _print_built(built: BuiltDataset, json_out: bool) -> None:

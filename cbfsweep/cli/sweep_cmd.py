@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime
 import signal
 import time
 from collections.abc import Iterator
@@ -46,6 +47,7 @@ from .common import (
     DEFAULT_DB,
     MAX_COUNT,
     MAX_ROW_ID,
+    ProgressLines,
     SweepDbOption,
     VerboseOption,
     check_output_path,
@@ -104,7 +106,12 @@ def _terminate_as_interrupt() -> Iterator[None]:
 
 
 class _ProgressView:
-    """The rich progress bar of a sweep: rate, ETA and counts of each outcome."""
+    """A sweep's progress: rate, ETA and counts of each outcome.
+
+    On a terminal, a rich bar. On a pipe or a file, whole plain lines (:class:`ProgressLines`:
+    one every few seconds, and the last), e.g. ``sweep: 120/1764 runs (6.8 %) in 0:00:17,
+    7.1 runs/s, ETA 0:04:02; good 3, collided 2, stalled 1, failed 0``.
+    """
 
     def __init__(self, target: Console, grid: Grid, db: Path, backend: str, jobs: int) -> None:
         self.target, self.grid, self.db, self.backend, self.jobs = target, grid, db, backend, jobs
@@ -121,14 +128,15 @@ class _ProgressView:
             transient=False,
         )
         self.task: TaskID | None = None
-        self.started = 0.0
+        self.lines: ProgressLines | None = None
+        self.started: float | None = None
         self.last: SweepProgress | None = None
 
     def __call__(self, state: SweepProgress) -> None:
         self.last = state
         if state.to_run == 0:  # every run is stored already: no bar to draw
             return
-        if self.task is None:
+        if self.started is None:
             workers = (
                 "in this process" if self.jobs == 1 else f"on {self.backend} (jobs={self.jobs})"
             )
@@ -136,10 +144,17 @@ class _ProgressView:
                 f"grid {self.grid.name}: {state.total} runs, {state.reused} already in "
                 f"{self.db}, {state.to_run} to simulate {workers}"
             )
-            self.started = time.perf_counter()
-            self.progress.start()
-            self.task = self.progress.add_task("sweep", total=state.to_run, rate="", counts="")
-        elapsed = time.perf_counter() - self.started
+            self.started = time.monotonic()
+            if self.target.is_terminal:
+                self.progress.start()
+                self.task = self.progress.add_task("sweep", total=state.to_run, rate="", counts="")
+            else:
+                self.lines = ProgressLines(self.target)
+        elapsed = time.monotonic() - self.started
+        if self.lines is not None:
+            self.lines.show(_plain_line(state, elapsed), final=state.simulated == state.to_run)
+            return
+        assert self.task is not None
         rate = f"{state.simulated / elapsed:.1f} runs/s" if state.simulated and elapsed else ""
         counts = (
             f"[green]good {state.good}[/] [red]coll {state.collided}[/] "
@@ -148,7 +163,8 @@ class _ProgressView:
         self.progress.update(self.task, completed=state.simulated, rate=rate, counts=counts)
 
     def stop(self) -> None:
-        self.progress.stop()
+        if self.task is not None:
+            self.progress.stop()
 
     def interrupted_line(self) -> str:
         """What an interrupted sweep says: how far it got, and how to resume."""
@@ -163,6 +179,26 @@ class _ProgressView:
 
 
 @app.command("run")
+def _clock(seconds: float) -> str:
+    """``0:04:02``: hours, minutes and seconds, like the bar's columns."""
+    return str(datetime.timedelta(seconds=int(seconds)))
+
+
+def _plain_line(state: SweepProgress, elapsed: float) -> str:
+    """One progress line of a sweep for a pipe or a log file (``elapsed`` in seconds)."""
+    done, to_run = state.simulated, state.to_run
+    line = f"sweep: {done}/{to_run} runs ({100 * done / to_run:.1f} %) in {_clock(elapsed)}"
+    if done and elapsed > 0:
+        rate = done / elapsed
+        line += f", {rate:.1f} runs/s"
+        if done < to_run:
+            line += f", ETA {_clock((to_run - done) / rate)}"
+    return (
+        f"{line}; good {state.good}, collided {state.collided}, stalled {state.stalled}, "
+        f"failed {state.failed}"
+    )
+
+
 def run_command(
     grid: Annotated[
         str,

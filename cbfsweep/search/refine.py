@@ -282,17 +282,21 @@ def refine_in_store(
     """:func:`refine` with every simulation stored in ``store`` (a ``search:refine`` sweep).
 
     Rerunning the same refinement reuses the stored runs (same gains, same run ids): it spends
-    no new simulation and returns the same answer; an interrupted one resumes.
+    no new simulation, writes nothing (no second ``sweeps`` row) and returns the same answer;
+    an interrupted one resumes its sweep.
     """
+    from .build_dataset import _ReplayingEvaluator
     from .evaluate import SimulationEvaluator
 
     checked = check_refine_budget(budget)
-    evaluator = SimulationEvaluator(
-        store,
-        scenario,
-        solver,
-        strategy="refine",
-        settings={"budget": checked, "start_k1": start.k1, "start_k2": start.k2},
+    evaluator = _ReplayingEvaluator(
+        SimulationEvaluator(
+            store,
+            scenario,
+            solver,
+            strategy="refine",
+            settings={"budget": checked, "start_k1": start.k1, "start_k2": start.k2},
+        )
     )
     result = refine(evaluator, r_o, start, checked, space=space, progress=progress)
     evaluator.close()
