@@ -178,7 +178,6 @@ class _ProgressView:
         )
 
 
-@app.command("run")
 def _clock(seconds: float) -> str:
     """``0:04:02``: hours, minutes and seconds, like the bar's columns."""
     return str(datetime.timedelta(seconds=int(seconds)))
@@ -199,6 +198,7 @@ def _plain_line(state: SweepProgress, elapsed: float) -> str:
     )
 
 
+@app.command("run")
 def run_command(
     grid: Annotated[
         str,
