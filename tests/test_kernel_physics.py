@@ -28,7 +28,9 @@ from cbfsweep.core.kernel.dynamics import (
     mass_matrix,
 )
 from cbfsweep.core.kernel.terms import state_terms
+from cbfsweep.core.kernel.tracking import tracking_run
 from cbfsweep.core.robot import Robot
+from cbfsweep.core.simulate import Simulator
 from cbfsweep.exceptions import ConfigError
 
 #: The first run on a machine compiles the kernel (tens of seconds); later runs load numba's cache.
@@ -248,3 +250,41 @@ def test_unknown_frames_are_refused() -> None:
         frame_set(model, ["f0", "nope"])
     with pytest.raises(ConfigError, match="frame id 999"):
         frame_set(model, [999])
+
+
+@pytest.mark.parametrize("robot", ["ur10", "panda"])
+def test_tracking_run_matches_the_simulator_with_the_filter_off(robot: str) -> None:
+    """The compiled computed-torque run against the simulator's nominal run (filter off).
+
+    The simulator integrates q̈ = a_ref; the kernel computes τ from the controller's model and
+    q̈ = M⁻¹(τ − C v − G) from the plant's (the same model here), so they differ by rounding.
+    """
+    if robot == "ur10":
+        scenario = Scenario()  # the paper's scenario, 12 000 steps
+    else:
+        scenario = Scenario(
+            robot="panda", frame="panda_hand", q0=ARMS["panda"][1], t_end=2.0, t_move=1.5
+        )
+    simulator = Simulator(scenario)
+    plant = simulator.plant
+    trace = simulator.nominal.trace
+    chain = chain_model(plant.model)
+    frames = frame_set(plant.model, [plant.frame_ids[0]])
+    steps, nv = plant.steps, plant.nv
+    Q, V, A_REF, TAU = (np.full((steps, nv), np.nan) for _ in range(4))
+    P = np.full((steps + 1, 3), np.nan)
+    q_end, v_end = np.zeros(nv), np.zeros(nv)
+    done = tracking_run(
+        chain, chain, frames, plant.q0, plant.feedforward, plant.kp, plant.kd, plant.dt,
+        workspace(chain, frames), workspace(chain, frames), Q, V, A_REF, TAU, P, q_end, v_end,
+    )  # fmt: skip
+    assert done == steps == trace.done
+    nominal = simulator.nominal
+    for kernel, reference in [
+        (np.vstack([Q, q_end]), np.vstack([trace.q, nominal.q_end])),
+        (np.vstack([V, v_end]), np.vstack([trace.v, nominal.v_end])),  # v_end alone is ~1e-12
+        (A_REF, trace.a_ref), (TAU, trace.tau), (P, trace.p),
+    ]:  # fmt: skip
+        close(kernel, reference, rtol=1e-9)
+    # the run really moves: the swept joint turns by the scenario's angle
+    assert abs(Q[-1, scenario.sweep_joint] - Q[0, scenario.sweep_joint]) > 1.0

@@ -42,6 +42,7 @@ class Workspace(NamedTuple):
         L: Lower Cholesky factor of M, shape (n, n).
         nle: C(q, v)v + G(q) [N·m], shape (n,).
         tau: Work vector for torques [N·m], shape (n,).
+        qdd: Work vector for joint accelerations [rad/s²], shape (n,).
         zeros: A vector of n zeros (a zero joint velocity or acceleration), shape (n,).
     """
 
@@ -63,6 +64,7 @@ class Workspace(NamedTuple):
     L: Array
     nle: Array
     tau: Array
+    qdd: Array
     zeros: Array
 
 
@@ -89,6 +91,7 @@ def workspace(model: ChainModel, frames: FrameSet) -> Workspace:
         L=np.zeros((n, n)),
         nle=np.zeros(n),
         tau=np.zeros(n),
+        qdd=np.zeros(n),
         zeros=np.zeros(n),
     )
 
