@@ -12,7 +12,10 @@ whole-arm sphere frames, as the simulator builds them):
     Jacobian, one drift J̇v, CRBA, RNEA for C v + G, Cholesky, and ``state_terms`` (all of
     them for every frame); also ``state_terms`` called once per state from Python;
 (c) µs per state of the Pinocchio calls that give the same quantities from Python (each
-    timed alone, results copied out as the simulator copies them).
+    timed alone, results copied out as the simulator copies them);
+(d) µs per step of ``tracking_run`` (one computed-torque run of the paper's UR10 scenario,
+    filter off, in one compiled call) beside the simulator's nominal run of the same scenario
+    (``lockstep.nominal_run``, which also computes every step's barrier kinematics).
 
 Times are this thread's CPU time (``time.thread_time``), the median of 5 repetitions. The
 figures go to docs/performance.md by hand.
@@ -44,7 +47,10 @@ from cbfsweep.core.kernel.kinematics import (
     joint_motions,
 )
 from cbfsweep.core.kernel.terms import state_terms
+from cbfsweep.core.kernel.tracking import tracking_run
+from cbfsweep.core.lockstep import nominal_run
 from cbfsweep.core.robot import Robot
+from cbfsweep.core.simulate import Simulator
 
 TOOLS = {"ur10": "tool0", "ur5": "tool0", "panda": "panda_hand"}
 Q0 = {"panda": (0.0, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.0, 0.0)}
@@ -55,7 +61,10 @@ t0 = time.perf_counter()
 import numpy as np
 from cbfsweep.core.kernel import chain_model, frame_set, workspace
 from cbfsweep.core.kernel.terms import state_terms
+from cbfsweep.core.kernel.tracking import tracking_run
+from cbfsweep.core.lockstep import nominal_run
 from cbfsweep.core.robot import Robot
+from cbfsweep.core.simulate import Simulator
 from cbfsweep.core.config import Scenario
 robot = Robot(Scenario())
 chain = chain_model(robot.model)
@@ -199,6 +208,23 @@ def main() -> None:
                 call(q, v)
 
         print(f"    {label:<40} {median_us(run, args.states):7.3f}")
+
+    plant = Simulator(Scenario()).plant
+    chain = chain_model(plant.model)
+    frames = frame_set(plant.model, [plant.frame_ids[0]])
+    steps, nv = plant.steps, plant.nv
+    logs = [np.empty((steps, nv)) for _ in range(4)]
+    run_args = (
+        chain, chain, frames, plant.q0, plant.feedforward, plant.kp, plant.kd, plant.dt,
+        workspace(chain, frames), workspace(chain, frames), *logs, np.empty((steps + 1, 3)),
+        np.empty(nv), np.empty(nv),
+    )  # fmt: skip
+    tracking_run(*run_args)
+    print(f"(d) one run of the paper's scenario ({steps} steps), µs per step")
+    compiled = median_us(lambda: tracking_run(*run_args), steps)
+    print(f"    {'tracking_run (compiled)':<40} {compiled:7.3f}")
+    print(f"    {'nominal_run (the simulator, Pinocchio)':<40} "
+          f"{median_us(lambda: nominal_run(plant), steps, repeats=3):7.3f}")  # fmt: skip
 
 
 if __name__ == "__main__":

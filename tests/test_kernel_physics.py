@@ -7,8 +7,8 @@ branch. Tolerances are relative to the largest entry of Pinocchio's array of the
 (``close``): entries that are zero in exact arithmetic (a Jacobian column of a joint that does
 not move the frame along an axis, the drift of a frame on a joint axis) differ by rounding
 around 0, where an entrywise relative error means nothing. M⁻¹ goes through a Cholesky factor
-here and through Pinocchio's own algorithm there, so the two differ by about κ(M)·ε: the worst
-state seen has κ(M) = 2.4e4 and differs by 1e-13, still inside 1e-12.
+here and through Pinocchio's own algorithm there (and q̈ against ``aba``), so the two differ by
+about κ(M)·ε: the worst state seen has κ(M) = 2.4e4 and differs by 1.6e-13, inside 1e-12.
 """
 
 from __future__ import annotations
@@ -28,7 +28,7 @@ from cbfsweep.core.kernel.dynamics import (
     mass_matrix,
 )
 from cbfsweep.core.kernel.terms import state_terms
-from cbfsweep.core.kernel.tracking import tracking_run
+from cbfsweep.core.kernel.tracking import forward_dynamics, tracking_run
 from cbfsweep.core.robot import Robot
 from cbfsweep.core.simulate import Simulator
 from cbfsweep.exceptions import ConfigError
@@ -195,6 +195,16 @@ def test_cholesky_inverse_and_solve(arm: Arm) -> None:
         close(Minv, np.triu(reference) + np.triu(reference, 1).T)
         cholesky_solve(ws.L, a, x)
         close(x, np.linalg.solve(ws.M, a))
+
+
+def test_forward_dynamics_equals_aba(arm: Arm) -> None:
+    """q̈ = M⁻¹(τ − C v − G) through CRBA and Cholesky against the articulated-body algorithm."""
+    m, d, ws = arm.model, arm.data, arm.ws
+    rng = np.random.default_rng(5)
+    for q, v, _ in states(arm):
+        tau = rng.uniform(-50.0, 50.0, m.nv)
+        assert forward_dynamics(arm.chain, q, v, tau, ws)
+        close(ws.qdd, pin.aba(m, d, q, v, tau))
 
 
 def test_cholesky_refuses_an_indefinite_matrix() -> None:

@@ -6,7 +6,8 @@
 - :mod:`.kinematics`: joint poses, motion subspaces, body motions, frame positions,
   Jacobians and drifts J̇v;
 - :mod:`.dynamics`: body inertias, CRBA, RNEA, Cholesky;
-- :mod:`.terms`: one step's terms in one call.
+- :mod:`.terms`: one step's terms in one call;
+- :mod:`.tracking`: forward dynamics and one whole computed-torque run (no filter).
 
 Pinocchio builds the model and is the reference: ``tests/test_kernel_physics.py`` holds each
 quantity to it. Functions compile on first use and are cached on disk (``cache=True``).
