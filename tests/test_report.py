@@ -434,8 +434,10 @@ def test_several_models_are_compared_and_the_first_is_figure_3(
     markdown = (out / "report.md").read_text()
     assert "gains predicted by the mlp model" in result.stdout
     assert (out / "fig3_predicted.png").is_file() and (out / "fig4_models.png").is_file()
-    assert "## Gain models compared" in markdown
-    compared = markdown.split("## Gain models compared")[2].split("## ")[0]
+    headings = [line for line in markdown.splitlines() if line.startswith("## ")]
+    assert len(headings) == len(set(headings)), headings
+    assert "## Gain models compared: κ1 and κ2 against r_o" in headings
+    compared = markdown.split("## Gain models compared: their gains simulated")[1].split("## ")[0]
     rows = [line for line in compared.splitlines() if line.startswith("| ") and "---" not in line]
     header, body = rows[0], rows[1:]
     assert "| model | file | r_o | k1 | k2 |" in header and "score" in header

@@ -29,6 +29,7 @@ from ..results.store import Store
 from .report_arm import add_whole_arm
 from .report_family import build_family_report
 from .report_figures import (
+    figure_1_absent,
     figure_2_radius,
     figure_fixed_gains,
     figure_four_gains,
@@ -125,33 +126,33 @@ def _write_report(
     report = Report(out, scenario_hash=key, scenario_note=scenario_note(store, key))
     report.notes += [report.scenario_note, score_source(store).note]
 
-    say("figure 1: fixed gains, two obstacle sizes")
-    caption = figure_fixed_gains(store, runs, sim, out / "fig1_fixed_gains.png")
-    report.figures.append(
-        Figure("fig1_fixed_gains.png", "Figure 1 — one gain pair, two obstacles", caption)
-    )
+    absent = figure_1_absent(runs)
+    if absent:
+        report.notes.append(absent)
+    else:
+        say("figure 1: fixed gains, two obstacle sizes")
+        caption = figure_fixed_gains(store, runs, sim, out / "fig1_fixed_gains.png")
+        report.figures.append(
+            Figure("fig1_fixed_gains.png", "Figure 1 — one gain pair, two obstacles", caption)
+        )
     r_o = figure_2_radius(runs)
-    say(f"figure 2: four gain pairs at r_o = {r_o:g} m")
-    caption = figure_four_gains(store, runs, sim, out / "fig2_four_gains.png", r_o)
-    report.figures.append(
-        Figure("fig2_four_gains.png", f"Figure 2 — r_o = {r_o:g} m, four gain pairs", caption)
-    )
+    if r_o is None:
+        report.notes.append(
+            "Figure 2 (the best run and other gain pairs at r_o = 0.2 m or the nearest radius "
+            "with a good run) is not drawn: no grid run of this scenario is good."
+        )
+    else:
+        say(f"figure 2: gain pairs at r_o = {r_o:g} m")
+        title, caption = figure_four_gains(store, runs, sim, out / "fig2_four_gains.png", r_o)
+        report.figures.append(Figure("fig2_four_gains.png", f"Figure 2 — {title}", caption))
     source = score_source(store)
     training, training_caption = training_table(store, key, top_k)
     if inputs.models:
         _add_models(report, inputs.models, sim, training, predicted_radii, source.effort, say)
     say("score heatmaps")
-    figure_heatmaps(runs, out / "heatmaps.png")
+    caption = figure_heatmaps(runs, out / "heatmaps.png")
     report.figures.append(
-        Figure(
-            "heatmaps.png",
-            "Score over κ1 × κ2, per obstacle radius",
-            "Bright cells are good runs with low effort and tracking separation; × collided "
-            "(mostly "
-            "complex ECBF poles, small κ2 against κ1), s stalled (κ2 large against κ1: the filter "
-            "brakes in front of the obstacle). The white box is the best cell of each radius; look "
-            "for it moving as r_o grows.",
-        )
+        Figure("heatmaps.png", "Score over κ1 × κ2, per obstacle radius", caption)
     )
     report.tables.append(
         (
@@ -201,7 +202,7 @@ def _add_models(
         report.figures.append(
             Figure(
                 "fig4_models.png",
-                "Gain models compared",
+                "Gain models compared: κ1 and κ2 against r_o",
                 f"κ1 and κ2 against r_o as each model predicts them ({kinds}; the first, "
                 f"{first.kind}, is the paper's model of Figure 3), clipped to the grid's gain "
                 "range, with Table 1's best gains per r_o as black dots. Markers are the "
@@ -211,7 +212,7 @@ def _add_models(
         )
         report.tables.append(
             (
-                "Gain models compared",
+                "Gain models compared: their gains simulated",
                 "Each model's gains at the radii of Figure 3, simulated in the report's "
                 "scenario. Each model file also holds its leave-one-radius-out CV "
                 "(`metadata.cv`), an error against the training table; here the models "

@@ -10,6 +10,7 @@ returns its caption's detail where the choice depends on the data.
 from __future__ import annotations
 
 import math
+import textwrap
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -51,21 +52,58 @@ def _gain_label(row: pd.Series) -> str:
     return f"κ1={row['k1']:g}, κ2={row['k2']:g}"
 
 
-def figure_fixed_gains(store: Store, runs: pd.DataFrame, sim: Simulator, path: Path) -> str:
-    """Figure 1: one gain pair, a small and a large obstacle; returns the caption detail."""
+def _gains_at_both_ends(runs: pd.DataFrame) -> tuple[float, float, pd.Index]:
+    """The smallest and largest radius [m] of ``runs`` and the (κ1, κ2) pairs run at both
+    (none when the two are one radius)."""
     radii = sorted(runs["r_o"].unique())
     small, large = radii[0], radii[-1]
+    a = runs[runs["r_o"] == small].set_index(["k1", "k2"]).index
+    b = runs[runs["r_o"] == large].set_index(["k1", "k2"]).index
+    return small, large, a.intersection(b) if small != large else a[:0]
+
+
+def figure_1_absent(runs: pd.DataFrame) -> str:
+    """Why Figure 1 cannot be drawn from ``runs``, as a sentence; empty when it can.
+
+    Figure 1 shows one gain pair at two obstacle radii: it needs two radii and a gain pair
+    simulated at both the smallest and the largest.
+    """
+    small, large, common = _gains_at_both_ends(runs)
+    if small == large:
+        return (
+            "Figure 1 (one gain pair at two obstacle radii) is not drawn: the grid runs of "
+            f"this scenario have one radius, r_o = {small:g} m."
+        )
+    if common.empty:
+        return (
+            "Figure 1 (one gain pair at two obstacle radii) is not drawn: no gain pair was "
+            f"simulated at both the smallest (r_o = {small:g} m) and the largest radius "
+            f"(r_o = {large:g} m)."
+        )
+    return ""
+
+
+def figure_fixed_gains(store: Store, runs: pd.DataFrame, sim: Simulator, path: Path) -> str:
+    """Figure 1: one gain pair, a small and a large obstacle; returns the caption detail.
+
+    Raises:
+        StoreError: :func:`figure_1_absent` of ``runs`` is not empty.
+    """
+    reason = figure_1_absent(runs)
+    if reason:
+        raise StoreError(reason)
+    small, large, common = _gains_at_both_ends(runs)
     a = runs[runs["r_o"] == small].set_index(["k1", "k2"])
     b = runs[runs["r_o"] == large].set_index(["k1", "k2"])
-    common = a.index.intersection(b.index)
-    if len(common) == 0:
-        raise StoreError("figure 1 needs one gain pair simulated at two radii")
     statuses = {g: {str(a.loc[g, "status"]), str(b.loc[g, "status"])} for g in common}
     contrast = [g for g in common if statuses[g] == {"good", "collided"}]
-    candidates = contrast or [g for g in common if len(statuses[g]) > 1] or list(common)
+    differ = [g for g in common if len(statuses[g]) > 1]
+    candidates = contrast or differ or list(common)
+
+    score_a, score_b = a["score"].to_dict(), b["score"].to_dict()
 
     def good_score(g: tuple[float, float]) -> float:
-        return float(max(a.loc[g, "score"], b.loc[g, "score"]))
+        return float(max(score_a[g], score_b[g]))
 
     gains = max(candidates, key=lambda g: (good_score(g), -g[0], -g[1]))
     rows = [a.loc[gains].copy(), b.loc[gains].copy()]
@@ -84,10 +122,13 @@ def figure_fixed_gains(store: Store, runs: pd.DataFrame, sim: Simulator, path: P
     caption = (
         f"The same gains (κ1 = {gains[0]:g}, κ2 = {gains[1]:g}) with the smallest "
         f"(r_o = {small:g} m, {rows[0]['status']}) and the largest obstacle "
-        f"(r_o = {large:g} m, {rows[1]['status']}); both obstacles are drawn. "
-        "Gains that are right for one obstacle size are not for another, which is why the gains "
-        "should depend on r_o."
+        f"(r_o = {large:g} m, {rows[1]['status']}); both obstacles are drawn."
     )
+    if differ:
+        caption += (
+            " Gains that are right for one obstacle size are not for another, which is why the "
+            "gains should depend on r_o."
+        )
     if rows[0]["status"] == "collided" and rows[1]["status"] == "good":
         caption += (
             " In this scenario it is the small obstacle that is hit, presumably because its "
@@ -96,30 +137,56 @@ def figure_fixed_gains(store: Store, runs: pd.DataFrame, sim: Simulator, path: P
             "around the large obstacle cannot brake in time (the paper's Figure 1 shows the "
             "opposite case)."
         )
-    elif not contrast:
+    elif differ and not contrast:
         caption += " No gain pair of this grid avoids one of the two obstacles and hits the other."
+    elif not differ:
+        caption += (
+            f" Each of the {len(common)} gain pairs simulated at both radii has the same "
+            "outcome at both: this grid shows no gain pair that is right for one obstacle size "
+            "and wrong for the other."
+        )
     return caption
 
 
-def figure_2_radius(runs: pd.DataFrame, r_o: float = 0.2) -> float:
-    """The radius Figure 2 draws: the swept radius nearest ``r_o`` [m] (the paper's 0.2 m)."""
-    radii = np.array(sorted(runs["r_o"].unique()))
+#: The number words of Figure 2's title (it draws one to four runs).
+_COUNT_WORDS = {1: "one", 2: "two", 3: "three", 4: "four"}
+
+
+def figure_2_radius(runs: pd.DataFrame, r_o: float = 0.2) -> float | None:
+    """The radius Figure 2 draws: of the swept radii with a good run, the one nearest ``r_o``
+    [m] (the paper's 0.2 m; the smaller of two as near); None when no run is good."""
+    good = runs[runs["status"] == "good"]
+    if good.empty:
+        return None
+    radii = np.array(sorted(good["r_o"].unique()))
     return float(radii[np.argmin(np.abs(radii - r_o))])
+
+
+def figure_2_title(r_o: float, pairs: int) -> str:
+    """Figure 2's heading: its radius [m] and how many gain pairs it draws."""
+    return f"r_o = {r_o:g} m, {_COUNT_WORDS.get(pairs, str(pairs))} gain pair" + (
+        "s" if pairs != 1 else ""
+    )
 
 
 def figure_four_gains(
     store: Store, runs: pd.DataFrame, sim: Simulator, path: Path, r_o: float = 0.2
-) -> str:
+) -> tuple[str, str]:
     """Figure 2: one radius, the best run, two more conservative good runs, one collision.
 
-    The radius is :func:`figure_2_radius` of ``r_o``.
+    The radius is :func:`figure_2_radius` of ``r_o``. Returns the title
+    (:func:`figure_2_title`) and the caption detail; the conservative runs and the collided
+    one are drawn when the radius has them.
+
+    Raises:
+        StoreError: No run of ``runs`` is good.
     """
     r_sel = figure_2_radius(runs, r_o)
+    if r_sel is None:
+        raise StoreError("figure 2 needs a good run")
     part = runs[runs["r_o"] == r_sel]
     good = part[part["status"] == "good"]
     good = good.iloc[best_first(good["score"], good["k1"], good["k2"], good["run_id"])]
-    if good.empty:
-        raise StoreError(f"figure 2 needs a good run at r_o = {r_sel:g} m")
     best = good.iloc[0]
     wider = good[good["min_clearance"] > best["min_clearance"]].sort_values("min_clearance")
     chosen: list[tuple[pd.Series, str, str]] = [(best, f"best: {_gain_label(best)}", "tab:green")]
@@ -132,23 +199,38 @@ def figure_four_gains(
         row = collided.iloc[len(collided) // 2]
         chosen.append((row, f"collides: {_gain_label(row)}", "tab:red"))
     curves = [_curve(store, row, label, colour) for row, label, colour in chosen]
-    fig = draw_paths(curves, [sim.obstacle(r_sel)], title=f"r_o = {r_sel:g} m, four gain pairs")
+    title = figure_2_title(r_sel, len(chosen))
+    fig = draw_paths(curves, [sim.obstacle(r_sel)], title=title)
     save(fig, path)
     parts = ", ".join(
         f"{label} (score {row['score']:.3f}, min clearance {row['min_clearance']:.3f} m)"
         for row, label, _ in chosen
     )
-    return (
+    caption = (
         f"r_o = {r_sel:g} m: {parts}. The best run hugs the barrier sphere (dotted) and returns "
-        "to the "
-        "path early; the conservative ones stay farther away and return later (more tracking "
-        "separation); the collided run enters the dashed circle (r_o + r_ee)."
+        "to the path early"
     )
+    if len(wider) >= 2:
+        caption += (
+            "; the conservative ones stay farther away and return later (more tracking separation)"
+        )
+    if not collided.empty:
+        caption += "; the collided run enters the dashed circle (r_o + r_ee)"
+    caption += "."
+    if len(wider) < 2:
+        caption += (
+            f" {'No good run' if wider.empty else 'One good run only'} at this radius stays "
+            "farther from the obstacle than the best, so no conservative pair is drawn."
+        )
+    if collided.empty:
+        caption += " No run at this radius collided."
+    return title, caption
 
 
 PREDICTED_COLOURS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown")
 
 PredictedRun = tuple[GainPrediction, RunResult]
+_PATHS_WORDS = {1: "the path", 2: "both paths"}
 
 
 def predicted_runs(model: GainModel, sim: Simulator, radii: Sequence[float]) -> list[PredictedRun]:
@@ -203,8 +285,10 @@ def figure_predicted(
     return (
         f"The {model.kind} model's gains for r_o = {', '.join(f'{r:g}' for r in radii)} m, "
         "simulated "
-        "(the network inside the control loop, as in the paper's Figure 3). Look for both paths "
-        "going around their obstacle and back onto the desired path before the end.",
+        "(the network inside the control loop, as in the paper's Figure 3). Look for "
+        f"{_PATHS_WORDS.get(len(runs), 'every path')} going around "
+        f"{'its' if len(runs) == 1 else 'their'} obstacle and back onto the desired path "
+        "before the end.",
         pd.DataFrame(rows),
     )
 
@@ -237,8 +321,15 @@ def figure_model_gains(
     save(draw_gain_curves(curves, reference), path)
 
 
-def figure_heatmaps(runs: pd.DataFrame, path: Path) -> None:
-    """A κ1 × κ2 score map per r_o: collided and stalled cells marked, best cell outlined."""
+HEATMAP_TITLE = "Score over the gain grid"
+HEATMAP_KEY = "(red × collided, orange s stalled, grey ! failed; white box = best)"
+
+
+def figure_heatmaps(runs: pd.DataFrame, path: Path) -> str:
+    """A κ1 × κ2 score map per r_o: collided and stalled cells marked, best cell outlined.
+
+    The title is wrapped to the figure's width. Returns the caption.
+    """
     radii = sorted(runs["r_o"].unique())
     k1s = sorted(runs["k1"].unique())
     k2s = sorted(runs["k2"].unique())
@@ -281,8 +372,20 @@ def figure_heatmaps(runs: pd.DataFrame, path: Path) -> None:
         shrink=0.6,
         label="score of good runs",
     )
-    fig.suptitle(
-        "Score over the gain grid (red × collided, orange s stalled, grey ! failed; "
-        "white box = best)"
-    )
+    one_line = f"{HEATMAP_TITLE} {HEATMAP_KEY}"
+    title = fig.suptitle(one_line)
+    width = title.get_window_extent().width  # pixels
+    if width > 0.96 * fig.bbox.width:  # on two lines or more, each narrower than the figure
+        per_line = max(20, int(len(one_line) * 0.9 * fig.bbox.width / width))
+        title.set_text(f"{HEATMAP_TITLE}\n{textwrap.fill(HEATMAP_KEY, width=per_line)}")
     save(fig, path)
+    caption = (
+        "Bright cells are good runs with low effort and tracking separation; × collided (mostly "
+        "complex ECBF poles, small κ2 against κ1), s stalled (κ2 large against κ1: the filter "
+        "brakes in front of the obstacle)."
+    )
+    if len(radii) > 1:
+        return caption + (
+            " The white box is the best cell of each radius; look for it moving as r_o grows."
+        )
+    return caption + f" The white box is the best cell (one radius, r_o = {radii[0]:g} m)."
