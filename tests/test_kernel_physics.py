@@ -13,6 +13,9 @@ about κ(M)·ε: the worst state seen has κ(M) = 2.4e4 and differs by 1.6e-13, 
 
 from __future__ import annotations
 
+import ast
+from pathlib import Path
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -298,3 +301,33 @@ def test_tracking_run_matches_the_simulator_with_the_filter_off(robot: str) -> N
         close(kernel, reference, rtol=1e-9)
     # the run really moves: the swept joint turns by the scenario's angle
     assert abs(Q[-1, scenario.sweep_joint] - Q[0, scenario.sweep_joint]) > 1.0
+
+
+KERNEL = Path(__file__).resolve().parents[1] / "cbfsweep" / "core" / "kernel"
+#: numpy calls that would allocate or call BLAS/LAPACK inside a compiled function
+FORBIDDEN_CALLS = {"zeros", "empty", "ones", "full", "array", "copy", "dot", "matmul", "linalg"}
+
+
+def _compiled_functions() -> list[tuple[str, ast.FunctionDef]]:
+    out = []
+    for path in sorted(KERNEL.glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.FunctionDef) and any(
+                "njit" in ast.unparse(d) for d in node.decorator_list
+            ):
+                out.append((f"{path.name}:{node.name}", node))
+    return out
+
+
+def test_compiled_functions_are_short_documented_and_allocate_nothing() -> None:
+    """Each @njit function: under 80 lines, a docstring, no `@`, no numpy allocation or BLAS."""
+    functions = _compiled_functions()
+    assert len(functions) >= 15
+    for name, node in functions:
+        assert node.end_lineno is not None
+        assert node.end_lineno - node.lineno + 1 < 80, name
+        assert ast.get_docstring(node), name
+        for inner in ast.walk(node):
+            assert not (isinstance(inner, ast.BinOp) and isinstance(inner.op, ast.MatMult)), name
+            if isinstance(inner, ast.Attribute) and isinstance(inner.value, ast.Name):
+                assert not (inner.value.id == "np" and inner.attr in FORBIDDEN_CALLS), name
