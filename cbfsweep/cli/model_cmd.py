@@ -34,6 +34,7 @@ from ..results.score import (
     NORMALISATIONS,
     SAFETIES,
     ScoreSummary,
+    judged_runs,
     outcome_counts,
     ranked_runs,
     ranking_agreement,
@@ -52,6 +53,7 @@ from .common import (
     configure_logging,
     console,
     print_json,
+    protects_arm,
     strict_float,
 )
 from .search_cmd import (
@@ -103,6 +105,11 @@ def _table(*columns: str, title: str | None = None) -> Table:
     return table
 
 
+def _count(n: int, noun: str, plural: str | None = None) -> str:
+    """``1 radius``, ``2 radii``, ``0 rows``: ``n`` and the noun in its number."""
+    return f"{n} {noun if n == 1 else (plural or noun + 's')}"
+
+
 def _records(frame: pd.DataFrame) -> list[dict[str, Any]]:
     return [
         {str(k): (v.item() if hasattr(v, "item") else v) for k, v in row.items()}
@@ -149,25 +156,122 @@ def score(
         with Store.open(db) as store:
             summary = write_scores(store, effort, normalise, safety)
             counts = outcome_counts(store)
-            best = ranked_runs(store, rank_max=1)
+            best = _with_clearances(store, ranked_runs(store, rank_max=1))
+            judged = judged_runs(store)
+            keys = judged["scenario_hash"].unique()
+            arm = {key for key in keys if protects_arm(store.scenario(key))}
             agreement = ranking_agreement(scoring_inputs(store)) if compare else None
-    _print_scores(summary, counts, best, agreement, json_out)
+    _print_scores(summary, counts, best, judged, arm, agreement, json_out)
+
+
+#: The clearances of a best run that ``score`` shows: the end effector's, the arm's body
+#: spheres', the collision meshes' [m].
+CLEARANCES = ("min_clearance", "min_clearance_arm", "min_clearance_mesh")
+#: The outcome columns of ``score``'s tables, in order.
+OUTCOMES = ("good", "collided", "stalled", "diverged", "failed")
+
+
+def _with_clearances(store: Store, best: pd.DataFrame) -> pd.DataFrame:
+    """``best`` with the :data:`CLEARANCES` of each run (NaN where not stored)."""
+    rows = store.runs_by_id(best["run_id"].astype(str))
+    values = {
+        name: [float(rows.get(str(r), {}).get(name, math.nan)) for r in best["run_id"]]
+        for name in CLEARANCES
+    }
+    return best.assign(**values)
+
+
+def _split_counts(judged: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Runs of each outcome per (scenario_hash, r_o): of the grid runs, and of the others
+    (held-out validation runs and searches' runs: scored, never ranked)."""
+    keys = ["scenario_hash", "r_o"]
+    out = []
+    for part in (judged[judged["grid_run"]], judged[~judged["grid_run"]]):
+        if part.empty:
+            out.append(pd.DataFrame(columns=[*keys, "runs", *OUTCOMES]))
+            continue
+        tally = pd.crosstab([part[k] for k in keys], part["status"])
+        tally = tally.reindex(columns=list(OUTCOMES), fill_value=0)
+        tally.insert(0, "runs", tally.sum(axis=1))
+        out.append(tally.reset_index())
+    return out[0], out[1]
+
+
+def _print_grid_radii(grid_counts: pd.DataFrame, best: pd.DataFrame, arm: set[str]) -> None:
+    """The table of the grid runs per r_o: outcomes, the best run and its clearances [m] (the
+    arm's where its scenario protects the arm, the meshes' where they were computed)."""
+    table = grid_counts.merge(
+        best[["scenario_hash", "r_o", "k1", "k2", "score", "run_id", *CLEARANCES]],
+        on=["scenario_hash", "r_o"],
+        how="left",
+    )
+    table["min_clearance_arm"] = table["min_clearance_arm"].where(table["scenario_hash"].isin(arm))
+    shown = [c for c in CLEARANCES if table[c].notna().any()] if len(table) else []
+    several = table["scenario_hash"].nunique() > 1
+    out = _table(
+        *(("scenario",) if several else ()),
+        "r_o [m]",
+        "runs",
+        *OUTCOMES,
+        "best run",
+        "κ1, κ2",
+        "score",
+        *(f"{name} [m]" for name in shown),
+    )
+    for row in _records(table):
+        cells = [str(row["scenario_hash"])] if several else []
+        cells += [f"{row['r_o']:g}", str(int(row["runs"]))]
+        cells += [str(int(row[c])) for c in OUTCOMES]
+        if isinstance(row["k1"], float) and math.isfinite(row["k1"]):
+            cells += [str(row["run_id"]), f"({row['k1']:g}, {row['k2']:g})", f"{row['score']:.4f}"]
+            cells += ["—" if math.isnan(row[c]) else f"{row[c]:.4f}" for c in shown]
+        else:
+            cells += ["—", "—", "no good run", *("—" for _ in shown)]
+        out.add_row(*cells)
+    console.print("grid runs, ranked per r_o (the best run and its clearances):")
+    console.print(out)
+
+
+def _print_other_radii(other_counts: pd.DataFrame, several: bool) -> None:
+    """The table of the runs no grid sweep holds (held-out validation, searches) per r_o."""
+    out = _table(
+        *(("scenario",) if several else ()),
+        "r_o [m]",
+        "runs",
+        *OUTCOMES,
+    )
+    for row in _records(other_counts):
+        cells = [str(row["scenario_hash"])] if several else []
+        cells += [f"{row['r_o']:g}", str(int(row["runs"]))]
+        cells += [str(int(row[c])) for c in OUTCOMES]
+        out.add_row(*cells)
+    console.print("other runs (held-out validation, searches), scored but never ranked:")
+    console.print(out)
 
 
 def _print_scores(
     summary: ScoreSummary,
     counts: pd.DataFrame,
     best: pd.DataFrame,
+    judged: pd.DataFrame,
+    arm: set[str],
     agreement: pd.DataFrame | None,
     json_out: bool,
 ) -> None:
-    """The JSON object or the table of ``score``: outcomes and the best run per r_o."""
+    """The JSON object or the tables of ``score``: outcomes per r_o, the best run of each
+    grid radius with its clearances, and the runs outside the grid apart."""
     effort, normalise = summary.effort, summary.normalise
+    grid_counts, other_counts = _split_counts(judged)
     table = counts.merge(
-        best[["scenario_hash", "r_o", "k1", "k2", "score", "run_id"]],
+        best[["scenario_hash", "r_o", "k1", "k2", "score", "run_id", *CLEARANCES]],
+        on=["scenario_hash", "r_o"],
+        how="left",
+    ).merge(
+        grid_counts[["scenario_hash", "r_o", "runs"]].rename(columns={"runs": "grid_runs"}),
         on=["scenario_hash", "r_o"],
         how="left",
     )
+    table["grid_runs"] = table["grid_runs"].fillna(0).astype(int)
     if json_out:
         payload: dict[str, Any] = {
             "runs": summary.runs,
@@ -183,34 +287,13 @@ def _print_scores(
         print_json(payload)
         return
     console.print(
-        f"scored {summary.runs} runs ({summary.good} good) with {effort}, "
+        f"scored {_count(summary.runs, 'run')} ({summary.good} good) with {effort}, "
         f"minima per {'scenario and r_o' if normalise == 'scenario' else 'database'}, "
         f"safety {summary.safety}"
     )
-    several = table["scenario_hash"].nunique() > 1
-    out = _table(
-        *(("scenario",) if several else ()),
-        "r_o [m]",
-        "runs",
-        "good",
-        "collided",
-        "stalled",
-        "diverged",
-        "failed",
-        "best κ1, κ2",
-        "score",
-    )
-    for row in _records(table):
-        cells = [str(row["scenario_hash"])] if several else []
-        cells += [f"{row['r_o']:g}"]
-        counts_of = ("runs", "good", "collided", "stalled", "diverged", "failed")
-        cells += [str(int(row[c] or 0)) for c in counts_of]
-        if isinstance(row["k1"], float) and math.isfinite(row["k1"]):
-            cells += [f"({row['k1']:g}, {row['k2']:g})", f"{row['score']:.4f}"]
-        else:
-            cells += ["—", "no good run"]
-        out.add_row(*cells)
-    console.print(out)
+    _print_grid_radii(grid_counts, best, arm)
+    if not other_counts.empty:
+        _print_other_radii(other_counts, several=judged["scenario_hash"].nunique() > 1)
     if agreement is not None:
         console.print("ranking under ctrl_effort vs ctrl_effort_dyn (good runs of each r_o):")
         cmp = _table("r_o [m]", "good", "Kendall τ", "top-5 overlap", "best", "best (dyn)")
@@ -272,10 +355,15 @@ def dataset(
     if json_out:
         print_json(payload)
         return
-    family = f"{points} scenario points, " if features else ""
-    console.print(f"wrote {len(table)} rows ({family}{len(per_radius)} radii, top {k}) to {out}")
+    family = f"{_count(points, 'scenario point')}, " if features else ""
+    console.print(
+        f"wrote {_count(len(table), 'row')} ({family}"
+        f"{_count(len(per_radius), 'radius', 'radii')}, top {k}) to {out}"
+    )
     if short:
-        console.print(f"[yellow]fewer than {k} good runs at r_o = {', '.join(short)} m[/]")
+        console.print(
+            f"[yellow]fewer than {_count(k, 'good run')} at r_o = {', '.join(short)} m[/]"
+        )
     view = _table("r_o [m]", *features, "rank", "κ1", "κ2", "score")
     for row in table.to_dict("records"):
         view.add_row(
@@ -394,7 +482,7 @@ def _print_training(training: Training, out: Path, what: str, json_out: bool) ->
         for name, (lo, hi) in meta.ranges.items()
     )
     console.print(
-        f"trained {what} on {meta.dataset_rows} rows, {ranges}; gains clipped to "
+        f"trained {what} on {_count(meta.dataset_rows, 'row')}, {ranges}; gains clipped to "
         f"[{meta.gain_range[0]:g}, {meta.gain_range[1]:g}]; wrote {out}"
     )
     if meta.scenario_hash and meta.scenario_features:
@@ -414,8 +502,8 @@ def _print_training(training: Training, out: Path, what: str, json_out: bool) ->
         figures = training.loso_summary
         console.print(
             f"LOSO: {figures['good']}/{figures['runs']} held-out runs good over "
-            f"{figures['points']} scenario points; regret vs each point's grid best mean "
-            f"{figures['regret_mean']:.1%}, worst {figures['regret_max']:.1%}"
+            f"{_count(int(figures['points']), 'scenario point')}; regret vs each point's grid "
+            f"best mean {figures['regret_mean']:.1%}, worst {figures['regret_max']:.1%}"
         )
     if meta.scenario_features and training.loso is None:
         console.print("[yellow]a family table: no cross-validation without --loso[/]")
@@ -588,7 +676,7 @@ def predict(
     for line in _prediction_lines(prediction, gain_model.kind):
         console.print(line)
     if result is not None:
-        print_summary(result)
+        print_summary(result, protects_arm(scenario_obj))
         verdict = (
             "a good run"
             if result.metrics.good_run
@@ -697,4 +785,9 @@ def _print_validation(validation: Validation, json_out: bool) -> None:
             bad = ", ".join(f"{r.prediction.r_o:g} m ({r.metrics.outcome})" for r in failures)
             console.print(f"[bold red]NOT every radius is a good run: {bad}[/]")
         else:
-            console.print(f"[bold green]every one of the {len(results)} radii is a good run[/]")
+            every = (
+                "the one radius is"
+                if len(results) == 1
+                else f"every one of the {len(results)} radii is"
+            )
+            console.print(f"[bold green]{every} a good run[/]")

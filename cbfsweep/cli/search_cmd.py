@@ -229,11 +229,10 @@ def _open_oracle(
 
 
 def _describe(payload: dict[str, Any]) -> str:
+    """The lines of one radius's search: its answer, its own score and, in oracle mode, the
+    answer and the grid's best on the grid's one scale (docs/search.md)."""
     if payload["found_good"]:
-        found = (
-            f"best κ1 = {payload['k1']:g}, κ2 = {payload['k2']:g} (score "
-            f"{payload['score']:.4f} among its runs, {payload['outcome']})"
-        )
+        found = f"best κ1 = {payload['k1']:g}, κ2 = {payload['k2']:g} ({payload['outcome']})"
     else:
         found = (
             "no good run found: every run of the search collided, stalled or failed (top of "
@@ -245,14 +244,28 @@ def _describe(payload: dict[str, Any]) -> str:
         f"({payload['new_runs']} new, {payload['proposals']} proposals); "
         f"stopped: {payload['stop_reason']}"
     )
-    if payload["oracle"]:
-        regret = payload["regret"]
+    if payload["found_good"]:
         text += (
-            f"\n  on the grid's scale: score {payload['grid_score']:.4f}, grid best "
-            f"{payload['grid_best']:.4f}"
-            + (f", regret {100 * regret:.1f} %" if regret is not None else "")
+            f"\n  search score {payload['score']:.4f}: scored among the search's own runs "
+            "(1 = the least effort and the closest tracking of what it saw)"
+            + ("; not comparable with a grid score" if payload["oracle"] else "")
         )
+    if payload["oracle"]:
+        text += "\n  " + _on_the_grid(payload)
     return text
+
+
+def _on_the_grid(payload: dict[str, Any]) -> str:
+    """Oracle mode: the search's answer and the grid's best, both scored among every grid run
+    of the radius, and how they compare (the share of the best, and the regret)."""
+    scale = f"scored among the {payload['grid_runs']} grid runs of r_o = {payload['r_o']:g} m"
+    grid_score, grid_best = payload["grid_score"], payload["grid_best"]
+    if payload["regret"] is None:  # measure gives none when no grid run is good
+        return f"grid score: no grid run is good ({scale}), so there is no grid best"
+    return (
+        f"grid score {grid_score:.4f} against the grid best {grid_best:.4f}, "
+        f"{grid_score / grid_best:.1%} of it (regret {payload['regret']:.1%}); both {scale}"
+    )
 
 
 @app.command()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -10,6 +11,7 @@ from rich.table import Table
 
 from ..core.cbf import AUTO
 from ..core.config import RunSpec, load_scenario
+from ..core.metrics import Metrics
 from ..core.simulate import RunResult, Simulator
 from .common import (
     JsonOption,
@@ -19,6 +21,7 @@ from .common import (
     configure_logging,
     console,
     print_json,
+    protects_arm,
     strict_float,
     write_atomically,
 )
@@ -44,8 +47,24 @@ def result_payload(result: RunResult) -> dict[str, object]:
     }
 
 
-def print_summary(result: RunResult) -> None:
-    """A readable table of one run's metrics."""
+def clearance_rows(m: Metrics, whole_arm: bool) -> list[tuple[str, str, str]]:
+    """The (metric, value, unit) rows of the arm's and the meshes' clearance of a run.
+
+    The body spheres' clearance when the run protects the arm (``whole_arm``: its closest body
+    and obstacle too); the collision meshes' clearance when it was computed (not NaN).
+    """
+    rows = []
+    if whole_arm and math.isfinite(m.min_clearance_arm):
+        rows.append(("min_clearance_arm (body spheres)", f"{m.min_clearance_arm:.4f}", "m"))
+        rows.append(("closest body / obstacle", f"{m.closest_body} / {m.closest_obstacle}", ""))
+    if math.isfinite(m.min_clearance_mesh):
+        rows.append(("min_clearance_mesh (URDF meshes)", f"{m.min_clearance_mesh:.4f}", "m"))
+    return rows
+
+
+def print_summary(result: RunResult, whole_arm: bool = False) -> None:
+    """A readable table of one run's metrics (``whole_arm``: its scenario protects the arm,
+    :func:`protects_arm`, so its body spheres' clearance is shown too)."""
     m = result.metrics
     spec = result.spec
     colour = {"good": "green", "collided": "red", "stalled": "yellow"}.get(m.outcome, "magenta")
@@ -60,6 +79,7 @@ def print_summary(result: RunResult) -> None:
     table.add_column("unit")
     rows = [
         ("min_clearance", f"{m.min_clearance:.4f}", "m"),
+        *clearance_rows(m, whole_arm),
         ("min_h", f"{m.min_h:.5f}", "m²"),
         ("end_error", f"{m.end_error:.4f}", "m"),
         ("collided / reached / good_run", f"{m.collided} / {m.reached} / {m.good_run}", ""),
@@ -75,6 +95,16 @@ def print_summary(result: RunResult) -> None:
     for row in rows:
         table.add_row(*row)
     console.print(table)
+    if whole_arm and m.collided_arm:
+        console.print(
+            f"[red]a body sphere entered obstacle {m.closest_obstacle}: {m.closest_body}, "
+            f"min_clearance_arm = {m.min_clearance_arm:.4f} m[/]"
+        )
+    if m.min_clearance_mesh < 0:
+        console.print(
+            f"[red]the protected links' collision meshes entered an obstacle: "
+            f"min_clearance_mesh = {m.min_clearance_mesh:.4f} m[/]"
+        )
     if m.qp_failures:
         console.print(
             f"[yellow]the QP had no solution at {m.qp_failures} steps (first at "
@@ -150,7 +180,7 @@ def simulate(
     if json_out:
         print_json(result_payload(result))
     else:
-        print_summary(result)
+        print_summary(result, protects_arm(simulator.scenario))
         for path in (plot, arm_plot, clearance_plot):
             if path is not None:
                 console.print(f"plot written to {path}")

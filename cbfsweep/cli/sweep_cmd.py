@@ -14,6 +14,7 @@ from typing import Annotated, Any
 import pandas as pd
 import typer
 from rich.console import Console
+from rich.markup import escape
 from rich.progress import (
     BarColumn,
     MofNCompleteColumn,
@@ -56,6 +57,7 @@ from .common import (
     console,
     err_console,
     print_json,
+    protects_arm,
     strict_float,
 )
 
@@ -405,6 +407,7 @@ def runs_command(
     configure_logging(verbose)
     with cli_errors(), Store.open(db, read_only=True) as store:
         frame = store.runs_frame(r_o=r_o, status=status, sweep_id=sweep)
+        arm = {key for key in frame["scenario_hash"].unique() if protects_arm(store.scenario(key))}
     if json_out:
         print_json({"db": str(db), "count": len(frame), "runs": _json_rows(frame)})
         return
@@ -420,10 +423,20 @@ def runs_command(
         ("ctrl_effort", "ctrl_effort", "N·m·s", "{:.1f}"),
         ("track_sep", "track_sep", "m·s", "{:.3f}"),
     ]
+    # the arm's sphere clearance where a run's scenario protects the arm (else it is the end
+    # effector's alone), the meshes' where it was computed
+    if "min_clearance_arm" in frame:  # not in a database of schema version 1
+        whole_arm = frame["scenario_hash"].isin(arm)
+        frame = frame.assign(min_clearance_arm=frame["min_clearance_arm"].where(whole_arm))
+    at = columns.index(("min_clearance", "min_clearance", "m", "{:.4f}")) + 1
+    for name in ("min_clearance_arm", "min_clearance_mesh"):
+        if name in frame and frame[name].notna().any():
+            columns.insert(at, (name, name, "m", "{:.4f}"))
+            at += 1
     features = [c for c in frame.columns if c not in RUN_COLUMNS]  # a family's (docs/grids.md)
     columns[2:2] = [(name, name, "", "{:g}") for name in features]
     for _, title, unit, _fmt in columns:
-        table.add_column(f"{title} [{unit}]" if unit else title, justify="right")
+        table.add_column(escape(f"{title} [{unit}]" if unit else title), justify="right")
     for row in frame.itertuples(index=False):
         values = []
         for name, _, _, fmt in columns:

@@ -559,7 +559,10 @@ def scenario_hash(scenario: Scenario) -> str:
 #: the rounding level (docs/performance.md gives the full-sweep comparison).
 #: 5: the filter's rows A = 2 dᵀ J M⁻¹, the closed form and M⁻¹ τ_qp run across the woken runs
 #: of a step with sums in a fixed order instead of BLAS dot products (rounding level).
-SIMULATION_VERSION = 5
+#: 6: min_clearance_mesh is the minimum over every step, not over the logged samples (up to
+#: 1.7 mm lower at r_o = 0.6 m); a run whose joints pass 500 times their velocity limits is
+#: ``diverged`` even if its state stayed finite (core/metrics.py, ``diverged``).
+SIMULATION_VERSION = 6
 
 
 def run_id(scenario: Scenario, spec: RunSpec, solver: str) -> str:

@@ -2,8 +2,8 @@
 
 This is the ground truth that the sphere models of :mod:`cbfsweep.core.bodies` approximate. It is
 far too slow for the control loop (one coal distance from a UR10 link mesh to a sphere costs
-25–140 µs here, the nearer the dearer), but cheap enough to check the logged samples of a run
-by branch and bound (docs/scenario.md, section "Whole-arm sphere models").
+25–140 µs here, the nearer the dearer), but cheap enough to check every state of a run by
+branch and bound (docs/scenario.md, section "Whole-arm sphere models").
 
 Signed distance. A link's collision geometry counts as the soup of its surface triangles, not
 as a solid: the value of a link-sphere pair is ``min over triangles T of dist(c, T) − r``, with
@@ -12,7 +12,7 @@ the obstacle's surface crosses the link's, and ``−value`` is how deep the obst
 the nearest triangle, measured from its centre (for a sphere against a triangle that is the
 penetration depth). A sphere wholly inside a link's closed surface, touching no triangle,
 would count as clear; an obstacle cannot get there without crossing the surface first, and
-the logged samples are 10 ms apart.
+a run's states are one step apart.
 
 coal (``coal.distance``) gives that value exactly when it is positive. When a mesh and the
 sphere overlap, coal returns the penetration of the first overlapping triangle its traversal
@@ -24,6 +24,7 @@ the geometry's triangles (:func:`point_triangle_distance`).
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import NamedTuple
@@ -258,6 +259,17 @@ NUMPY_MARGIN = 1e-9
 NUMPY_TRIPLES = 256
 
 
+#: Kept triples past which :meth:`MeshClearance.min_clearance` first raises their bounds by
+#: the motion between samples (:meth:`MeshClearance._prune_by_motion`), the distances it
+#: computes per round, and its most rounds (past them the kept triples go on as they are).
+MOTION_TRIPLES = 16
+MOTION_PICKS = 32
+MOTION_ROUNDS = 64
+
+#: Samples per window of :meth:`MeshClearance.min_clearance_path`: only its cost depends on it.
+PATH_STRIDE = 10
+
+
 class _ChainPoses:
     """World poses of some joints over many configurations at once, in numpy.
 
@@ -321,6 +333,30 @@ class _ChainPoses:
                 )
             )
         return cls(chain, [slot[j] for j in joints])
+
+    def motion_bounds(self, qs: Array, reach: Sequence[float]) -> Array:
+        """How far a point of each requested joint's link can move per unit of each
+        configuration variable, shape (J, nq) [m/rad or m/m], over the segments between any
+        two of the configurations ``qs`` (n, nq).
+
+        A point x of joint J's link, at most ``reach[J]`` from J's origin, moves under joint
+        i of J's chain at |q̇_i| |x − o_i| (revolute; o_i on its axis) or |q̇_i| (prismatic).
+        |x − o_i| is at most the sum over the joints k after i up to J of |placement_k| (plus
+        |q_k| for a prismatic k, whose largest value over ``qs`` bounds it on the segments)
+        plus ``reach[J]``. So between configurations a and b the point moves at most
+        Σ_i |a_i − b_i| L[J, i].
+        """
+        nq = qs.shape[1]
+        shift = np.abs(qs).max(axis=0)
+        out = np.zeros((len(self._outputs), nq))
+        for row, slot in enumerate(self._outputs):
+            lever = float(reach[row])
+            while slot >= 0:  # from the joint up to the root
+                idx_q, parent, _, p0, _, revolute = self._chain[slot]
+                out[row, idx_q] = lever if revolute else 1.0
+                lever += float(np.linalg.norm(p0)) + (0.0 if revolute else float(shift[idx_q]))
+                slot = parent
+        return out * (1 + 1e-9)
 
     def poses(self, qs: Array) -> tuple[Array, Array]:
         """Rotations (n, J, 3, 3) and translations (n, J, 3) of the requested joints."""
@@ -424,6 +460,7 @@ class MeshClearance:
         self._chain = _ChainPoses.build(model, self._joints)
         # Each joint's triangles in the joint's frame, with a ball around each triangle.
         self._joint_triangles: list[Array] = []
+        self._joint_reach: list[float] = []  # largest |x| of a corner, joint's frame [m]
         self._triangle_balls: list[tuple[Array, Array]] = []
         self._triangle_planes: list[tuple[Array, Array]] = []
         for members in self._joint_objects:
@@ -441,6 +478,8 @@ class MeshClearance:
             normal = np.divide(normal, length[:, None], out=np.zeros_like(normal),
                                where=length[:, None] > 0)  # fmt: skip
             self._joint_triangles.append(soup)
+            reach = np.linalg.norm(soup.reshape(-1, 3), axis=1).max(initial=0.0)
+            self._joint_reach.append(float(reach) * (1 + 1e-9) + 1e-12)
             self._triangle_balls.append((centre, radius * (1 + 1e-9) + 1e-12))
             self._triangle_planes.append((normal, (normal * centre).sum(axis=1)))
 
@@ -594,31 +633,156 @@ class MeshClearance:
             out[sel] = self._soup_distance(int(joint), local) - radii[j]
         return out
 
+    def _prune_by_motion(
+        self,
+        rotations: Array,
+        translations: Array,
+        centres: Array,
+        radii: Array,
+        bounds: Array,
+        start: tuple[float, tuple[int, ...]],
+        tolerance: float,
+    ) -> tuple[Array, float, tuple[int, ...]]:
+        """Raise the lower bounds (n, m, J) by the distances of some triples and the motion
+        between samples [m]; returns the bounds, the cut and its anchor triple.
+
+        In joint J's frame the triangles stay put and obstacle j's centre is at
+        x_s = R_sᵀ (c_s − p_s); the distance to the triangles is 1-Lipschitz in x, so the
+        numpy distance d_e of a triple bounds every sample s of the same obstacle and joint
+        by d_e − |x_s − x_e| (lowered by :data:`NUMPY_MARGIN`), and sets the cut to
+        min(d_e) + margin − ``tolerance``. Each round computes the distances of up to
+        :data:`MOTION_PICKS` triples below the cut, spread over them in sample order (and the
+        one with the lowest bound), until at most :data:`MOTION_TRIPLES` are below the cut or
+        :data:`MOTION_ROUNDS` rounds ran. This is what keeps many samples close in time cheap.
+        """
+        bounds = bounds.copy()
+        cut, anchor = start
+        known = np.zeros(bounds.shape, dtype=bool)
+        # Each obstacle's centre in each joint's frame, (n, m, J, 3).
+        offset = centres[:, :, None, :] - translations[:, None, :, :]
+        local = np.einsum("nJki,nmJk->nmJi", rotations, offset)
+        picks = tuple(np.array([i]) for i in anchor)
+        values = self._numpy_values(rotations, translations, centres, radii, picks)
+        for _ in range(MOTION_ROUNDS):
+            known[picks] = True
+            for s, j, joint, value in zip(*picks, values, strict=True):
+                gap = np.linalg.norm(local[:, j, joint] - local[s, j, joint], axis=1)
+                lower = value - NUMPY_MARGIN - gap * (1 + 1e-12)
+                bounds[:, j, joint] = np.maximum(bounds[:, j, joint], lower)
+                if value + NUMPY_MARGIN - tolerance < cut:
+                    cut, anchor = value + NUMPY_MARGIN - tolerance, (int(s), int(j), int(joint))
+            live = bounds < cut
+            if np.count_nonzero(live) <= MOTION_TRIPLES:
+                break
+            candidates = np.flatnonzero(live & ~known)
+            if not len(candidates):
+                break
+            step = -(-len(candidates) // MOTION_PICKS)
+            lowest = candidates[int(np.argmin(bounds.flat[candidates]))]
+            chosen = np.union1d(candidates[step // 2 :: step], [lowest])
+            picks = np.unravel_index(chosen, bounds.shape)
+            values = self._numpy_values(rotations, translations, centres, radii, picks)
+        return bounds, cut, anchor
+
+    def min_clearance_path(
+        self,
+        qs: Array,
+        centres: Array,
+        radii: Array,
+        *,
+        stride: int = PATH_STRIDE,
+        tolerance: float = 0.0,
+    ) -> MeshDistance:
+        """:meth:`min_clearance` over every sample of a path, by windows of ``stride`` samples.
+
+        The first sample of each window (its head) goes to :meth:`min_clearance`. Between a
+        head e and a sample s of its window every point of joint J's link moves at most
+        Σ_i |q_i(s) − q_i(e)| L[J, i] (:meth:`_ChainPoses.motion_bounds`) and the obstacle's
+        centre |c(s) − c(e)|, and the distance by no more than their sum; so the head's
+        sphere bound minus the window's largest such motion bounds every sample of the
+        window. Only the windows whose bound is below the heads' minimum (minus
+        ``tolerance``) go to :meth:`min_clearance`, sample by sample. The result is
+        :meth:`min_clearance` of all samples: the same guarantee (exact with ``tolerance``
+        0), whatever the stride; the stride only sets the cost. Without numpy chain poses
+        (:class:`_ChainPoses`) every sample goes to :meth:`min_clearance`.
+
+        Args:
+            qs, centres, radii: As for :meth:`min_clearance` (samples in path order: the
+                bound holds for any order, it prunes when neighbours are close).
+            stride: Samples per window, ≥ 1.
+        """
+        qs, centres, radii = self._check(qs, centres, radii)
+        if stride < 1:
+            raise ConfigError(f"stride must be >= 1, got {stride}")
+        n = len(qs)
+        if self._chain is None or n <= stride:
+            return self.min_clearance(qs, centres, radii, tolerance=tolerance)
+        heads = np.arange(0, n, stride)
+        best = self.min_clearance(qs[heads], centres[heads], radii, tolerance=tolerance)
+        best = best._replace(sample=int(heads[best.sample]))
+        rotations, translations = self._chain.poses(qs[heads])
+        bounds = self._bounds(rotations, translations, centres[heads], radii) - NUMPY_MARGIN
+        window = np.arange(n) // stride
+        lipschitz = self._chain.motion_bounds(qs, self._joint_reach)  # (J, nq)
+        arm_move = np.abs(qs - qs[heads][window]) @ lipschitz.T  # (n, J)
+        obstacle_move = np.linalg.norm(centres - centres[heads][window], axis=2)  # (n, m)
+        window_bounds = (
+            bounds
+            - np.maximum.reduceat(arm_move, heads)[:, None, :]
+            - np.maximum.reduceat(obstacle_move, heads)[:, :, None]
+        ).min(axis=(1, 2))
+        open_windows = window_bounds < best.distance + NUMPY_MARGIN - tolerance
+        rest = np.flatnonzero(open_windows[window] & (np.arange(n) % stride != 0))
+        evaluated = best.evaluated
+        if len(rest):
+            inner = self.min_clearance(qs[rest], centres[rest], radii, tolerance=tolerance)
+            evaluated += inner.evaluated
+            if inner.distance < best.distance:
+                best = inner._replace(sample=int(rest[inner.sample]))
+        logger.debug("path mesh clearance: %d of %d windows opened", open_windows.sum(),
+                     len(heads))  # fmt: skip
+        return best._replace(evaluated=evaluated)
+
     def min_clearance(
-        self, qs: Array, centres: Array, radii: Array, *, exhaustive: bool = False
+        self,
+        qs: Array,
+        centres: Array,
+        radii: Array,
+        *,
+        exhaustive: bool = False,
+        tolerance: float = 0.0,
     ) -> MeshDistance:
         """The minimum signed mesh-to-sphere distance over samples, links and obstacles.
 
-        Branch and bound, exact, in two stages. The sphere bounds of every (sample, obstacle,
+        Branch and bound, in three stages. The sphere bounds of every (sample, obstacle,
         joint) triple (the balls on a joint hold the geometries on it) keep the triples whose
-        bound is below the numpy distance of the triple with the lowest bound. Those get their
-        distance in numpy (point to triangle, on the numpy poses of :class:`_ChainPoses`), and
-        coal runs on them from the nearest up, on Pinocchio's poses, until a numpy distance
-        lowered by :data:`NUMPY_MARGIN` is not below the smallest coal distance found: no
-        later triple can be nearer. The distance is coal's (or, for an overlap, the
-        point-triangle minimum below), whatever the numpy values; they only choose which
-        triples coal runs on, usually one or two. Past :data:`NUMPY_TRIPLES` kept triples,
-        coal runs on them in the order of their bound instead, until a bound is not below the
+        bound is below the numpy distance of the triple with the lowest bound. Past
+        :data:`NUMPY_TRIPLES` kept triples (many samples near the minimum: a slow arm, or
+        samples close in time), the motion bound raises the bounds
+        (:meth:`_prune_by_motion`). The kept triples get their distance in numpy (point to
+        triangle, on the numpy poses of :class:`_ChainPoses`), and coal runs on them from the
+        nearest up, on Pinocchio's poses, until a numpy distance lowered by
+        :data:`NUMPY_MARGIN` is not below the smallest coal distance found: no later triple
+        can be nearer. The distance is coal's (or, for an overlap, the point-triangle minimum
+        below), whatever the numpy values; they only choose which triples coal runs on,
+        usually one or two. If still more than :data:`NUMPY_TRIPLES` triples are kept, coal
+        runs on them in the order of their bound instead, until a bound is not below the
         smallest distance found.
 
         Args:
-            qs: Logged configurations, shape (n, nq) [rad].
+            qs: Configurations, shape (n, nq) [rad].
             centres: Each obstacle's centre at each sample, shape (n, m, 3) [m].
             radii: Obstacle radii, shape (m,) [m].
             exhaustive: Run coal at every sample, obstacle and geometry (the brute force the
                 bound is tested against).
+            tolerance: [m], ≥ 0. A triple is dropped once its bound is above the smallest
+                distance found minus ``tolerance``: the result is a distance at one of the
+                samples, and no sample's is below it by more than ``tolerance`` (plus
+                :data:`NUMPY_MARGIN`). 0: the exact minimum.
         """
         qs, centres, radii = self._check(qs, centres, radii)
+        if not (math.isfinite(tolerance) and tolerance >= 0.0):
+            raise ConfigError(f"tolerance must be finite and >= 0 [m], got {tolerance}")
         pinocchio_poses = self._chain is None or exhaustive  # else coal's come sample by sample
         if pinocchio_poses:
             rotations, translations = self._joint_poses(qs)
@@ -642,7 +806,17 @@ class MeshClearance:
             else:
                 ceiling = self._numpy_values(rotations, translations, centres, radii,
                                              tuple(np.array([i]) for i in first))  # fmt: skip
-                triples = np.nonzero(bounds < ceiling[0] + NUMPY_MARGIN)
+                # The anchor (the triple whose numpy value sets the cut) stays in: with a
+                # tolerance its own bound may be above the cut.
+                cut = float(ceiling[0]) + NUMPY_MARGIN - tolerance
+                anchor: tuple[int, ...] = tuple(int(i) for i in first)
+                if np.count_nonzero(bounds < cut) > MOTION_TRIPLES:
+                    bounds, cut, anchor = self._prune_by_motion(
+                        rotations, translations, centres, radii, bounds, (cut, anchor), tolerance
+                    )
+                keep = bounds < cut
+                keep[anchor] = True
+                triples = np.nonzero(keep)
             if len(triples[0]) <= NUMPY_TRIPLES:
                 values = self._numpy_values(rotations, translations, centres, radii, triples)
                 order = np.argsort(values, kind="stable")

@@ -57,6 +57,23 @@ TRAJECTORY_COLUMNS: tuple[str, ...] = trajectory_columns(6)
 TRAJECTORY_UNITS: dict[str, str] = trajectory_units(6)
 
 
+#: A run whose joints reach this many times their URDF velocity limits has diverged, finite
+#: state or not. The paper's runs stay below 2.4 (the elbow during avoidance) and the Panda's
+#: light fingers, flung by the closed-form filter, reach about 140 in runs that end at the
+#: goal. A step that has lost the dynamics (κd·dt past 2) grows the velocities by a constant
+#: factor per step up to about 2e3, then to 1e17 and past 1e300 within 20 steps; a run that
+#: ends in that stretch is still finite.
+DIVERGED_VELOCITY_RATIO = 500.0
+
+
+def diverged(finite: bool, max_velocity_ratio: float) -> bool:
+    """Whether a run diverged: its state stopped being finite, or its joints went faster than
+    :data:`DIVERGED_VELOCITY_RATIO` times their URDF velocity limits. A ratio that is NaN or
+    infinite with a finite state (a joint whose URDF limit is 0) does not count."""
+    return not finite or (math.isfinite(max_velocity_ratio)
+                          and max_velocity_ratio > DIVERGED_VELOCITY_RATIO)  # fmt: skip
+
+
 @dataclass(frozen=True)
 class Metrics:
     """Scalar results of one run (names are part of the interface; see docs/scoring.md).
@@ -68,7 +85,7 @@ class Metrics:
         end_error: |p_ee(T_end) − p_d(T_end)| [m].
         reached: end_error ≤ reach_tol.
         finite: The state stayed finite to the end.
-        good_run: not collided and reached and finite.
+        good_run: not collided and reached and not :attr:`diverged`.
         ctrl_effort: Σ_k Σ_i |τ_i|·dt [N·m·s], the paper's RunCtrl.
         ctrl_effort_dyn: Σ_k Σ_i |τ_i − G_i(q)|·dt [N·m·s], effort beyond holding gravity.
         track_sep: Σ_k |p_ee − p_d|·dt [m·s], the paper's RunTsep.
@@ -85,7 +102,7 @@ class Metrics:
         collided_arm: min_clearance_arm < 0.
         closest_body: The body sphere of min_clearance_arm (its frame, and offset if any).
         closest_obstacle: The obstacle of min_clearance_arm (0 is the swept one).
-        min_clearance_mesh: min over the logged samples of the signed distance from the URDF
+        min_clearance_mesh: min over every step's state of the signed distance from the URDF
             collision meshes of the protected links to every obstacle [m] (coal; negative: a
             mesh enters an obstacle); NaN where not computed (a robot without a builtin model).
     """
@@ -114,9 +131,16 @@ class Metrics:
     min_clearance_mesh: float = math.nan
 
     @property
+    def diverged(self) -> bool:
+        """The state stopped being finite, or the joints passed :data:`DIVERGED_VELOCITY_RATIO`
+        times their velocity limits (:func:`diverged`)."""
+        return diverged(self.finite, self.max_velocity_ratio)
+
+    @property
     def outcome(self) -> str:
-        """``good``, ``collided``, ``stalled`` (safe but did not reach) or ``diverged``."""
-        if not self.finite:
+        """``diverged`` (decided first: a run that blew up is not a collision), ``collided``,
+        ``stalled`` (safe but did not reach) or ``good``."""
+        if self.diverged:
             return "diverged"
         if self.collided:
             return "collided"
@@ -155,10 +179,12 @@ class RunResult:
 
 
 __all__ = [
+    "DIVERGED_VELOCITY_RATIO",
     "TRAJECTORY_COLUMNS",
     "TRAJECTORY_UNITS",
     "Metrics",
     "RunResult",
+    "diverged",
     "trajectory_columns",
     "trajectory_units",
 ]

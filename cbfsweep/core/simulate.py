@@ -27,7 +27,7 @@ from .config import RunSpec, Scenario, run_id
 from .controller import computed_torque, reference_acceleration
 from .lockstep import NominalRun, Plant, Trace, batch_size, nominal_run, step_batch
 from .meshes import MeshClearance
-from .metrics import Metrics, RunResult, trajectory_columns
+from .metrics import Metrics, RunResult, diverged, trajectory_columns
 from .robot import Robot
 from .trajectory import control_times, desired_joint_motion
 
@@ -269,10 +269,10 @@ class Simulator:
         done = trace.done
         metrics = self._metrics(obstacles, trace, wall)
         idx = np.arange(0, done, sc.log_every)
-        if trace.finite:
+        if not metrics.diverged:  # every step's state, not only the logged ones
             metrics = dataclasses.replace(
                 metrics,
-                min_clearance_mesh=self.mesh_clearance(trace.q[idx], t_ref[idx], obstacles),
+                min_clearance_mesh=self.mesh_clearance(trace.q, t_ref[:done], obstacles),
             )
         trajectory = np.column_stack(
             [
@@ -304,15 +304,16 @@ class Simulator:
         return MeshClearance(self.robot.model, self.robot.urdf_path, protected_links(name))
 
     def mesh_clearance(self, qs: Array, t: Array, obstacles: list[MovingSphere]) -> float:
-        """min over the samples ``qs`` (shape (n, nv), at times ``t`` [s]) of the signed
-        distance from the protected links' collision meshes to every obstacle [m]; NaN for a
-        robot without a builtin model (:mod:`cbfsweep.core.meshes`, exact branch and bound)."""
+        """min over the states ``qs`` (shape (n, nv), at times ``t`` [s], in time order) of
+        the signed distance from the protected links' collision meshes to every obstacle [m];
+        NaN for a robot without a builtin model (:mod:`cbfsweep.core.meshes`, exact branch
+        and bound, :meth:`~cbfsweep.core.meshes.MeshClearance.min_clearance_path`)."""
         meshes = self._meshes
         if meshes is None or len(qs) == 0:
             return math.nan
         centres = np.stack([o.centres(t) for o in obstacles], axis=1)
         radii = np.array([o.radius for o in obstacles])
-        return meshes.min_clearance(qs, centres, radii).distance
+        return meshes.min_clearance_path(qs, centres, radii).distance
 
     def _metrics(self, obstacles: list[MovingSphere], trace: Trace, wall: float) -> Metrics:
         sc = self.scenario
@@ -342,6 +343,8 @@ class Simulator:
         collided = bool(min_clearance < 0.0)
         reached = bool(end_error <= sc.reach_tol)
         H = trace.h_min
+        max_velocity_ratio = float(np.nanmax(np.abs(trace.v) / limits.velocity))
+        blew_up = diverged(finite, max_velocity_ratio)
         return Metrics(
             min_clearance=min_clearance,
             collided=collided,
@@ -349,14 +352,14 @@ class Simulator:
             end_error=end_error,
             reached=reached,
             finite=finite,
-            good_run=bool(finite and reached and not collided),
+            good_run=bool(not blew_up and reached and not collided),
             ctrl_effort=float(np.abs(TAU).sum() * dt),
             ctrl_effort_dyn=float(np.abs(TAU - GRAV).sum() * dt),
             track_sep=float(sep.sum() * dt),
             qp_active_fraction=float(np.mean(STATUS == QpStatus.ACTIVE)) if steps else 0.0,
             qp_failures=len(failures),
             qp_first_failure_t=float(failures[0] * dt) if len(failures) else math.nan,
-            max_velocity_ratio=float(np.nanmax(np.abs(trace.v) / limits.velocity)),
+            max_velocity_ratio=max_velocity_ratio,
             max_effort_ratio=float(np.nanmax(np.abs(TAU) / limits.effort)),
             steps=steps,
             wall_time_s=wall,

@@ -15,7 +15,7 @@ import numpy.typing as npt
 import pandas as pd
 
 from ..core.config import RunSpec
-from ..core.metrics import TRAJECTORY_COLUMNS, Metrics, RunResult
+from ..core.metrics import DIVERGED_VELOCITY_RATIO, TRAJECTORY_COLUMNS, Metrics, RunResult
 from ..exceptions import StoreError
 
 STATUSES = ("good", "collided", "stalled", "diverged", "failed")
@@ -92,8 +92,13 @@ class RunRecord:
         """The record of a run that finished (status = its outcome, possibly ``diverged``)."""
         m = result.metrics
         error = None
-        if m.outcome == "diverged":
+        if m.outcome == "diverged" and not m.finite:
             error = f"the state became non-finite after {m.steps} steps"
+        elif m.outcome == "diverged":
+            error = (
+                f"the joints reached {m.max_velocity_ratio:.3g} times their velocity limits "
+                f"(diverged past {DIVERGED_VELOCITY_RATIO:g})"
+            )
         return cls(
             result.run_id,
             scenario_hash,
