@@ -116,3 +116,23 @@ def test_log_records_on_a_pipe_are_one_plain_line(capsys: pytest.CaptureFixture[
     message = "a warning longer than eighty columns, " * 4
     logging.getLogger("cbfsweep.test_cli_output").warning(message)
     assert capsys.readouterr().err == f"WARNING  {message}\n"
+
+
+def test_a_piped_search_status_is_plain_lines_on_stderr(tmp_path: Path) -> None:
+    """``compare-search``'s spinner on a terminal; on a pipe each of its texts, whole."""
+    from test_search_oracle import GAINS, RADII, write_sweep
+
+    from cbfsweep.core.config import RunSpec, Scenario
+    from cbfsweep.results.store import Store
+
+    db = tmp_path / "grid.sqlite"
+    with Store.create_or_open(db) as store:
+        grid = [RunSpec(r, k1, k2) for r in RADII for k1 in GAINS for k2 in GAINS]
+        write_sweep(store, "fixture", grid, Scenario())
+    args = ["compare-search", "--db", str(db), "--strategies", "greedy,random", "--seeds", "1"]
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(common, "PROGRESS_LINE_INTERVAL", 0.0)
+        result = runner.invoke(app, [*args, "--budget", "5", "--out-dir", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    expected = [f"r_o={r:g} {name} seed 0" for r in RADII for name in ("greedy", "random")]
+    assert sorted(result.stderr.splitlines()) == sorted(expected)

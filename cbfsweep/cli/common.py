@@ -13,7 +13,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, Protocol
 
 import typer
 from rich.console import Console, ConsoleDimensions
@@ -75,6 +75,32 @@ class ProgressLines:
         if final or now - self.printed_at >= self.interval:
             self.target.print(line, markup=False, highlight=False, soft_wrap=True)
             self.printed_at = now
+
+
+class StatusLine(Protocol):
+    """What a command's status shows: ``update(text)`` replaces the text."""
+
+    def update(self, text: str, /) -> None: ...
+
+
+class _PlainStatus:
+    """A status on a pipe or a file: each text a :class:`ProgressLines` line on stderr."""
+
+    def __init__(self) -> None:
+        self.lines = ProgressLines(err_console)
+
+    def update(self, text: str, /) -> None:
+        self.lines.show(text)
+
+
+@contextlib.contextmanager
+def status(text: str) -> Iterator[StatusLine]:
+    """A spinner with ``text`` on stderr on a terminal; elsewhere the updates as plain lines."""
+    if err_console.is_terminal:
+        with err_console.status(text) as spinner:
+            yield spinner
+    else:
+        yield _PlainStatus()
 
 
 EXIT_BAD_INPUT = 2

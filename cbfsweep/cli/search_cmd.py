@@ -66,6 +66,7 @@ from .common import (
     console,
     err_console,
     print_json,
+    status,
     strict_float,
     write_atomically,
 )
@@ -353,17 +354,17 @@ def _simulate(
     with Store.create_or_open(db) as store:
         if quiet:
             return search_simulated(store, chosen_scenario, solver or AUTO, radii, settings)
-        with err_console.status("search") as status:
+        with status("search") as line:
 
             def progress(radius: float) -> Callable[[Step, History], None]:
                 def update(step: Step, history: History) -> None:
                     run = step.run
-                    status.update(
+                    line.update(
                         f"r_o = {radius:g} m: {settings.strategy}, {history.simulations} "
                         f"simulations; last κ1 = {run.k1:g}, κ2 = {run.k2:g} {run.status}"
                     )
 
-                status.update(f"r_o = {radius:g} m: {settings.strategy} search")
+                line.update(f"r_o = {radius:g} m: {settings.strategy} search")
                 return update
 
             return search_simulated(
@@ -435,11 +436,11 @@ def compare_search(
         store, oracle = _open_oracle(db, scenario, scenario_key, solver)
         store.close()
         if tune:
-            with err_console.status(f"tuning Algorithm 1 on {len(oracle.radii)} radii"):
+            with status(f"tuning Algorithm 1 on {len(oracle.radii)} radii"):
                 tuning = tune_search(oracle, settings.params.ratio, effort)
         else:
             quiet = json_out or markdown
-            with contextlib.nullcontext() if quiet else err_console.status("comparing") as status:
+            with contextlib.nullcontext() if quiet else status("comparing") as line:
                 comparison = compare_strategies(
                     oracle,
                     names,
@@ -447,7 +448,7 @@ def compare_search(
                     budget=budget,
                     effort=effort,
                     params=settings.params,
-                    progress=None if status is None else status.update,
+                    progress=None if line is None else line.update,
                 )
             plot, csv = _write_comparison(comparison, out_dir)
     if tune:
@@ -590,11 +591,11 @@ def refine_prediction(
     with Store.create_or_open(db) as store:
         if quiet:
             return refine_in_store(store, scenario, solver, r_o, start, budget, space=space)
-        with err_console.status("refine") as status:
+        with status("refine") as line:
 
             def update(step: Step, history: History) -> None:
                 run = step.run
-                status.update(
+                line.update(
                     f"refine r_o = {r_o:g} m: {history.simulations}/{budget} simulations; "
                     f"last κ1 = {run.k1:g}, κ2 = {run.k2:g} {run.status}"
                 )
