@@ -1,5 +1,6 @@
--- cbfsweep results database, schema version 3 (versions 1 and 2 are upgraded by
--- sql/migrations/1_to_2.sql and 2_to_3.sql when opened for writing, and read as they are).
+-- cbfsweep results database, schema version 4 (versions 1 to 3 are upgraded by
+-- sql/migrations/1_to_2.sql, 2_to_3.sql and 3_to_4.sql at a writer's first write, and read as
+-- they are).
 -- The single source of truth for the tables: cbfsweep.store applies this file to a new
 -- database and checks `meta` when it opens one. Columns and units: docs/results.md.
 -- A change to any table is a new schema_version.
@@ -9,7 +10,7 @@ CREATE TABLE meta (
     value TEXT NOT NULL
 );
 INSERT INTO meta (key, value) VALUES ('application_id', 'cbfsweep');
-INSERT INTO meta (key, value) VALUES ('schema_version', '3');
+INSERT INTO meta (key, value) VALUES ('schema_version', '4');
 -- The folder of the Parquet trajectories beside the database ({name} = the database's file
 -- name, so x.sqlite and x.db never share one). A database without this row (made before it
 -- existed) uses the database's name with the suffix .parquet; the row adds no table, so the
@@ -112,4 +113,13 @@ CREATE TABLE scenario_features (
     value         REAL NOT NULL,
     position      INTEGER NOT NULL CHECK (position >= 0),
     PRIMARY KEY (scenario_hash, name)
+) WITHOUT ROWID;
+
+-- schema version 4: the SHA-256 of each run's trajectory file as it was written (hex), so a
+-- file whose content changed later (a damaged page, another run's file copied over it) is
+-- found, never served, and simulated again. A run stored by an earlier version has no row: its
+-- file is checked by the run id in its Parquet footer only.
+CREATE TABLE trajectory_checksums (
+    run_id TEXT PRIMARY KEY REFERENCES runs (run_id),
+    sha256 TEXT NOT NULL CHECK (length(sha256) = 64)
 ) WITHOUT ROWID;

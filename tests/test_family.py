@@ -19,7 +19,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
-from cbfsweep.core.config import load_scenario
+from cbfsweep.core.config import Scenario, load_scenario
 from cbfsweep.exceptions import ConfigError, StoreError
 from cbfsweep.pipeline.dataset import (
     DATASET_COLUMNS,
@@ -268,10 +268,12 @@ def test_a_bad_family_is_refused_before_the_database_exists(tmp_path: Path):
 
 
 def _version_2_copy(source: Path, target: Path) -> None:
-    """A database as schema version 2 left it: no scenario_features table."""
+    """A database as schema version 2 left it: no scenario_features table (nor the tables of
+    later versions)."""
     shutil.copy(source, target)
     with sqlite3.connect(target) as connection:
         connection.execute("DROP TABLE scenario_features")
+        connection.execute("DROP TABLE trajectory_checksums")
         connection.execute("UPDATE meta SET value = '2' WHERE key = 'schema_version'")
     connection.close()
 
@@ -286,15 +288,15 @@ def test_a_version_2_database_is_read_as_it_is_and_upgraded_for_writing(
         assert list(store.runs_frame().columns) == list(RUN_COLUMNS)
         assert store.feature_frame().empty
     assert db.read_bytes() == before
-    with Store.open(db):
-        pass
+    with Store.open(db) as store:  # its first write upgrades it
+        store.add_scenario(Scenario())
     with sqlite3.connect(db) as connection:
         (version,) = connection.execute(
             "SELECT value FROM meta WHERE key = 'schema_version'"
         ).fetchone()
         tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master")}
     connection.close()
-    assert version == expected_schema_version() == "3" and "scenario_features" in tables
+    assert version == expected_schema_version() == "4" and "scenario_features" in tables
 
 
 def test_an_impossible_point_is_named_and_refused_before_the_database_exists(tmp_path: Path):

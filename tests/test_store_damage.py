@@ -10,6 +10,7 @@ import shutil
 import subprocess
 from pathlib import Path
 
+import pandas as pd
 import pytest
 from model_db import FakeRun, build_db
 from typer.testing import CliRunner
@@ -21,6 +22,7 @@ from cbfsweep.pipeline.grids import Grid
 from cbfsweep.pipeline.sweep import run_sweep
 from cbfsweep.results import database
 from cbfsweep.results.store import Store, trajectory_dir
+from cbfsweep.results.trajectories import footer_names
 
 
 @pytest.fixture(scope="module")
@@ -293,3 +295,65 @@ def test_a_read_only_trajectory_folder_is_refused_before_any_run(tmp_path: Path)
             assert len(store.sweeps_frame()) == 0 and len(store.runs_frame()) == 0
         finally:
             folder.chmod(0o700)
+
+
+# --- a trajectory whose content changed under an intact footer ----------------------------------
+
+
+def _flip_a_data_page(path: Path) -> None:
+    """Invert 64 bytes in the middle of a Parquet file: its column data, not its footer."""
+    data = bytearray(path.read_bytes())
+    footer = int.from_bytes(data[-8:-4], "little") + 8
+    middle = (len(data) - footer) // 2
+    assert middle + 64 < len(data) - footer
+    data[middle : middle + 64] = bytes(b ^ 0xFF for b in data[middle : middle + 64])
+    path.write_bytes(bytes(data))
+
+
+def test_a_trajectory_damaged_under_an_intact_footer_is_resimulated_and_never_exported(
+    tmp_path: Path,
+):
+    db = tmp_path / "x.sqlite"
+    with Store.create_or_open(db) as store:
+        run_sweep(store, TINY, SHORT, jobs=1)
+        ids = sorted(store.runs_frame()["run_id"])
+        damaged, sound = ids
+        original = store.trajectory(damaged)
+        path = store.trajectory_path(damaged)
+    _flip_a_data_page(path)
+    assert footer_names(path, damaged)  # the footer check alone would pass it
+    with Store.open(db, read_only=True) as store:
+        assert store.existing_run_ids(ids) == {sound}
+        assert "trajectory file damaged" in str(store.trajectory_problem(damaged))
+    out = tmp_path / "traj.csv"
+    result = CliRunner().invoke(
+        app, ["export", "--db", str(db), "--run-id", damaged, "--out", str(out)]
+    )
+    assert result.exit_code == 2 and not out.exists()
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"run {damaged}: trajectory file damaged" in lines[0], lines
+    sound_bytes = Path(str(path).replace(damaged, sound)).read_bytes()
+    with Store.open(db) as store:
+        again = run_sweep(store, TINY, SHORT, jobs=1)
+        assert (again.simulated, again.nothing_to_do) == (1, False)  # that run only
+        pd.testing.assert_frame_equal(store.trajectory(damaged), original)
+        assert store.existing_run_ids(ids) == set(ids)
+        assert run_sweep(store, TINY, SHORT, jobs=1).nothing_to_do
+    assert Path(str(path).replace(damaged, sound)).read_bytes() == sound_bytes
+
+
+def test_a_run_stored_without_a_checksum_is_checked_by_its_footer(tmp_path: Path):
+    db = tmp_path / "x.sqlite"
+    with Store.create_or_open(db) as store:
+        run_sweep(store, TINY, SHORT, jobs=1)
+        ids = sorted(store.runs_frame()["run_id"])
+        (count,) = store.connection.execute("SELECT count(*) FROM trajectory_checksums").fetchone()
+        assert count == 2
+        store.connection.execute("DELETE FROM trajectory_checksums")  # as version 3 stored it
+        first = store.trajectory_path(ids[0])
+    with Store.open(db, read_only=True) as store:
+        assert store.existing_run_ids(ids) == set(ids)
+    shutil.copy(first, Path(str(first).replace(ids[0], ids[1])))  # another run's file
+    with Store.open(db, read_only=True) as store:
+        assert store.existing_run_ids(ids) == {ids[0]}
+        assert f"holds run {ids[0]}, not run {ids[1]}" in str(store.trajectory_problem(ids[1]))

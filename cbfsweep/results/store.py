@@ -13,8 +13,9 @@ modules below it: :mod:`cbfsweep.results.database` (the SQLite file: schema, che
 Invariants:
 - a row in ``runs`` always has its trajectory file (except status ``failed``, which has
   none): the file is written under a temporary name, synced and renamed before the row's
-  transaction commits; a file deleted or copied over later is detected (its Parquet metadata
-  names its run), never served, and its run is simulated again by the next sweep;
+  transaction commits; a file deleted, damaged or copied over later is detected (its bytes
+  against the SHA-256 stored with its run; for a run stored before schema version 4, the run
+  its Parquet metadata names), never served, and its run is simulated again by the next sweep;
 - a run_id is stored at most once: runs are shared across sweeps; a stored row is replaced
   only by the retry of a ``failed`` run or the re-simulation of a run whose file was bad;
 - a file that is missing, not SQLite, not a cbfsweep database, damaged or of another schema
@@ -363,13 +364,14 @@ class Store:
         """
         stored = self._stored_statuses(ids)
         present = self._trajectory_names() if stored else set()
+        digests = self._checksums(stored)
         found: set[str] = set()
         for run_id, status in stored.items():
             if status == "failed":
                 if include_failed:
                     found.add(run_id)
                 continue
-            problem = self.trajectory_problem(run_id, present)
+            problem = self.trajectory_problem(run_id, present, digests)
             if problem is None:
                 found.add(run_id)
             else:
@@ -389,10 +391,36 @@ class Store:
         """The names in the trajectory folder (one directory listing instead of a stat each)."""
         return folder_listing(self.trajectory_dir)
 
-    def trajectory_problem(self, run_id: str, names: set[str] | None = None) -> str | None:
+    def trajectory_problem(
+        self,
+        run_id: str,
+        names: set[str] | None = None,
+        checksums: Mapping[str, str] | None = None,
+    ) -> str | None:
         """What is wrong with the trajectory file of a stored run, or None when it is its own
-        (:func:`cbfsweep.results.trajectories.trajectory_problem`)."""
-        return trajectory_problem(self.trajectory_path(run_id), run_id, names)
+        (:func:`cbfsweep.results.trajectories.trajectory_problem`): its bytes against the
+        SHA-256 stored with it (``checksums``, by run_id, read here when None), or for a run
+        stored without one, the run id in its footer."""
+        if checksums is None:
+            checksums = self._checksums([run_id])
+        return trajectory_problem(
+            self.trajectory_path(run_id), run_id, names, checksums.get(run_id)
+        )
+
+    def _checksums(self, ids: Iterable[str]) -> dict[str, str]:
+        """The stored SHA-256 of the trajectory files of ``ids`` (those that have one; none in a
+        database of schema version 3 or older, read as it is)."""
+        if self.schema_version != expected_schema_version():
+            return {}
+        sql = (
+            "SELECT run_id, sha256 FROM trajectory_checksums "
+            "WHERE run_id IN (SELECT value FROM json_each(?))"
+        )
+        found: dict[str, str] = {}
+        with sqlite_errors(f"{self.path}: reading the trajectory checksums failed"):
+            for chunk in _chunks(list(ids)):
+                found.update(self.connection.execute(sql, (json.dumps(chunk),)).fetchall())
+        return found
 
     def trajectory_path(self, run_id: str) -> Path:
         """Where the trajectory of ``run_id`` is (or would be) stored."""
@@ -621,7 +649,8 @@ class Store:
         left as it is (its Parquet file is rewritten with identical content), except that a
         ``failed`` row is replaced by a run that did not fail (a retry), and so is a row whose
         trajectory file was missing or another run's (:meth:`trajectory_problem`, checked
-        before anything is written).
+        before anything is written). The SHA-256 of each file written is stored with its run
+        in the same transaction (``trajectory_checksums``).
         """
         self._require_writable()
         if not batch:
@@ -629,19 +658,20 @@ class Store:
         started = time.perf_counter()
         stored = self._stored_statuses(r.run_id for r in batch)
         names = self._trajectory_names() if stored else set()
+        digests = self._checksums(stored)
         damaged = {
             run_id
             for run_id, status in stored.items()
-            if status != "failed" and self.trajectory_problem(run_id, names) is not None
+            if status != "failed" and self.trajectory_problem(run_id, names, digests) is not None
         }
         written = [r for r in batch if r.trajectory is not None]
+        checksums: list[tuple[str, str]] = []
         if written:
             try:
                 self.trajectory_dir.mkdir(parents=True, exist_ok=True)
             except OSError as exc:
                 raise StoreError(f"{self.trajectory_dir}: cannot create: {exc.strerror}") from None
-            for record in written:
-                self._write_trajectory(record)
+            checksums = [(r.run_id, self._write_trajectory(r)) for r in written]
             fsync_dir(self.trajectory_dir)
         created_at = now_utc()
         rows = [r.as_row(sweep_id, created_at) for r in batch]
@@ -656,13 +686,18 @@ class Store:
                 "INSERT OR IGNORE INTO sweep_runs (sweep_id, run_id) VALUES (?, ?)",
                 [(sweep_id, r.run_id) for r in batch],
             )
+            self.connection.executemany(  # the files as now written, rewritten ones too
+                "INSERT INTO trajectory_checksums (run_id, sha256) VALUES (?, ?) "
+                "ON CONFLICT (run_id) DO UPDATE SET sha256 = excluded.sha256",
+                checksums,
+            )
         logger.debug(
             "stored %d runs (%d new) in %.3f s", len(batch), new, time.perf_counter() - started
         )
         return new
 
-    def _write_trajectory(self, record: RunRecord) -> None:
-        write_trajectory(self.trajectory_dir, record)
+    def _write_trajectory(self, record: RunRecord) -> str:
+        return write_trajectory(self.trajectory_dir, record)
 
 
 def _chunks(items: list[str]) -> Iterator[list[str]]:

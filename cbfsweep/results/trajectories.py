@@ -3,12 +3,14 @@
 ``x/paper.sqlite`` keeps its trajectories in ``x/paper.sqlite-trajectories/<run_id>.parquet``
 (a database of an earlier version: ``x/paper.parquet/``). Each file holds the run's columns
 (:func:`cbfsweep.core.metrics.trajectory_columns` of its robot) as float32, and in its metadata the
-run id, scenario, solver, gains and the column units; a file is trusted only when that run id
-is its run's (:func:`trajectory_problem`).
+run id, scenario, solver, gains and the column units; a file is trusted only when its bytes have
+the SHA-256 stored with its run, or (a run stored before schema version 4) when that run id is
+its run's (:func:`trajectory_problem`).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 from collections.abc import Mapping
@@ -71,10 +73,15 @@ def folder_listing(folder: Path) -> set[str]:
         raise StoreError(f"{folder}: cannot list: {exc.strerror}") from None
 
 
-def trajectory_problem(path: Path, run_id: str, names: set[str] | None = None) -> str | None:
+def trajectory_problem(
+    path: Path, run_id: str, names: set[str] | None = None, sha256: str | None = None
+) -> str | None:
     """What is wrong with the trajectory file of a stored run, or None when it is its own.
 
-    Checks that the file exists and that the ``run_id`` in its Parquet metadata is this run's,
+    With the ``sha256`` stored when the file was written (schema version 4), the file's bytes
+    must have that digest: a damaged page, a file cut short or another run's file is found
+    (0.3 s for 1800 files of 90 kB with a warm cache, :func:`file_sha256`). Without it (a run
+    stored by an earlier version), the ``run_id`` in its Parquet metadata must be this run's,
     from the footer only: 0.02 s for the 1764 files of the paper sweep when the footer holds
     the run's id in the encoding pyarrow writes (:func:`footer_names`), else
     ``pq.read_schema`` decides (0.2 ms a file).
@@ -83,10 +90,29 @@ def trajectory_problem(path: Path, run_id: str, names: set[str] | None = None) -
         path: The file (:func:`trajectory_path`).
         run_id: A stored run that did not fail.
         names: The folder's listing (:func:`folder_listing`), when the caller has it.
+        sha256: The digest stored with the run (hex), or None.
     """
     missing = f"trajectory file missing ({path})"
     if names is not None and path.name not in names:
         return missing
+    if sha256 is not None:
+        try:
+            found = file_sha256(path)
+        except FileNotFoundError:
+            return missing
+        except OSError as exc:
+            return f"trajectory file unreadable ({path}: {exc.strerror or exc})"
+        if found == sha256:
+            return None
+        return _identity_problem(path, run_id, missing) or (
+            f"trajectory file damaged ({path}: its content is not the one stored, "
+            f"SHA-256 {found[:12]}... instead of {sha256[:12]}...)"
+        )
+    return _identity_problem(path, run_id, missing)
+
+
+def _identity_problem(path: Path, run_id: str, missing: str) -> str | None:
+    """Whether the Parquet metadata of ``path`` names another run (or none), or None."""
     if footer_names(path, run_id):
         return None
     try:
@@ -101,8 +127,15 @@ def trajectory_problem(path: Path, run_id: str, names: set[str] | None = None) -
     return None
 
 
-def write_trajectory(folder: Path, record: RunRecord) -> None:
-    """Write ``record``'s trajectory to its file in ``folder`` (temporary name, fsync, rename).
+def file_sha256(path: Path) -> str:
+    """The SHA-256 (hex) of the bytes of ``path``."""
+    with path.open("rb") as handle:
+        return hashlib.file_digest(handle, "sha256").hexdigest()
+
+
+def write_trajectory(folder: Path, record: RunRecord) -> str:
+    """Write ``record``'s trajectory to its file in ``folder`` (temporary name, fsync, rename);
+    the SHA-256 of the file written (hex), to store with the run.
 
     Raises:
         StoreError: The trajectory's width is not its columns', or the file cannot be written.
@@ -131,7 +164,10 @@ def write_trajectory(folder: Path, record: RunRecord) -> None:
         {name: pa.array(trajectory[:, i].astype(np.float32)) for i, name in enumerate(columns)}
     ).replace_schema_metadata(metadata)
 
+    digest = ""
+
     def write(temporary: Path) -> None:
+        nonlocal digest
         pq.write_table(
             table,
             temporary,
@@ -140,8 +176,10 @@ def write_trajectory(folder: Path, record: RunRecord) -> None:
             use_dictionary=False,
             use_byte_stream_split=True,
         )
+        digest = file_sha256(temporary)
 
     write_atomically(trajectory_path(folder, record.run_id), write, what="the trajectory")
+    return digest
 
 
 def read_trajectory(path: Path, run_id: str) -> pd.DataFrame:
@@ -197,6 +235,7 @@ def _varint(n: int) -> bytes:
 
 __all__ = [
     "TRAJECTORY_DIR_KEY",
+    "file_sha256",
     "folder_listing",
     "read_trajectory",
     "remove_stale_temporaries",
