@@ -122,10 +122,11 @@ FAMILY_GRID_DB = $(FAMILY_OUT)/grid.sqlite
 FAMILY_GRID_TABLE = $(FAMILY_OUT)/grid_top5.csv
 FAMILY_REPORT = reports/family
 FAMILY_CHECKS = OMP_NUM_THREADS=1 $(BIN)/python tools/family_checks.py
-# train --db refuses a database without grid runs ("no gain range"), so the search-built
-# table is trained without it (gain range: the paper grid's [1, 100], the family's box) and its
-# leave-one-scenario-out runs through tools/family_checks.py loso (the same function).
-FAMILY_TRAIN = $(CBF) train --top-ranks $(FAMILY_TOP_RANKS) --dataset $(FAMILY_TABLE)
+# train --db of the search-built table records the family's scenario (its first point) in the
+# model; the database has no grid runs, so the gains are clipped to the paper grid's [1, 100],
+# the family's box. Its leave-one-scenario-out runs through tools/family_checks.py loso (the
+# same function, with a regret against the grid's best where there is one).
+FAMILY_TRAIN = $(CBF) train --top-ranks $(FAMILY_TOP_RANKS) --dataset $(FAMILY_TABLE) --db $(FAMILY_DB)
 
 family: $(STAMP)
 	@mkdir -p $(FAMILY_OUT)

@@ -492,6 +492,12 @@ def _print_training(training: Training, out: Path, what: str, json_out: bool) ->
         )
     elif meta.scenario_hash:
         console.print(f"the model is valid for scenario {meta.scenario_hash} only")
+    elif meta.scenario_features:
+        console.print(
+            "[yellow]no --db or --scenario: the model records no scenario of its family, so "
+            "predict --scenario FILE runs FILE's fields (the defaults where FILE gives none) "
+            "unchecked against the family's; give --db, the database the family was built in[/]"
+        )
     else:
         console.print(
             "[yellow]no --db or --scenario: the model records no scenario, and predict "

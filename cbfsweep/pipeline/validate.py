@@ -28,7 +28,7 @@ import pandas as pd
 
 from ..core.config import RunSpec, Scenario, load_scenario, scenario_hash
 from ..core.simulate import Metrics
-from ..exceptions import CbfsweepError, ConfigError, ModelError
+from ..exceptions import CbfsweepError, ConfigError, ModelError, StoreError
 from ..results.score import (
     HELD_OUT_SWEEP_PREFIX,
     RADIUS_TOLERANCE,
@@ -652,6 +652,28 @@ def family_scenario(store: Store, table: pd.DataFrame) -> Scenario:
     return reference
 
 
+def _training_gain_range(store: Store, family: bool) -> tuple[float, float]:
+    """The gains a model trained from ``store`` clips its predictions to: those of its grid
+    runs; for a family table from a database without grid runs (a family built by search,
+    ``build-dataset``), the paper grid's range, the box the builtin family's searches explore.
+
+    Raises:
+        StoreError: A single-scenario table and a database without grid runs.
+    """
+    try:
+        return grid_gain_range(store)
+    except StoreError:
+        if not family:
+            raise
+        logger.info(
+            "%s has no grid runs (a family built by search): gains clipped to the paper "
+            "grid's range [%g, %g]",
+            store.path,
+            *PAPER_GAIN_RANGE,
+        )
+        return PAPER_GAIN_RANGE
+
+
 def train_in_database(
     dataset_path: Path,
     kind: str,
@@ -668,7 +690,9 @@ def train_in_database(
 ) -> Training:
     """Fit a model on a training table, cross-validate it and (``simulate_cv``) simulate the folds.
 
-    ``db``: the sweep the table came from: the gains' clipping range and the scenario; with
+    ``db``: the sweep the table came from: the gains' clipping range and the scenario (a
+    family table's database may hold no grid runs, a family built by search: the paper grid's
+    range, :func:`_training_gain_range`); with
     ``simulate_cv`` it is opened for writing and the fold runs are stored in it under the
     held-out sweep ``validate:<kind>:cv``. A family table (feature columns besides r_o) is fitted
     on every feature; it records the scenario of its first point (from ``db``); leave-one-radius-out
@@ -707,7 +731,7 @@ def train_in_database(
     store = Store.open(db, read_only=not (simulate_cv or loso)) if db is not None else None
     try:
         if store is not None:
-            gain_range = grid_gain_range(store)
+            gain_range = _training_gain_range(store, family)
             if family and scenario_hash_option is None and scenario_file is None:
                 scenario = family_scenario(store, table)
                 key = scenario_hash(scenario)
