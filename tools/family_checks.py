@@ -15,7 +15,7 @@ an ordinary run of a results database, found again on a rerun):
 ``loso --dataset TABLE --db DB --model mlp|gp|interp --out JSON``
     Leave-one-scenario-out (``cbfsweep.pipeline.validate.leave_one_scenario_out``, what
     ``cbfsweep train --loso`` runs) in a database that holds no grid run: a search-built
-    family, where ``train --db`` refuses ("no grid runs, so no gain range"). The gain range is
+    family (``train --db`` of it clips to the same range). The gain range is
     the paper grid's [1, 100], the family's search box; the held-out runs are stored in ``DB``
     (rerun: nothing simulated). Writes ``{"loso_folds": [...]}`` as ``train --json`` does.
 ``grid-partial --build-json B --train-json T --db DB --grid-db GRID --out JSON``
