@@ -295,3 +295,108 @@ def test_a_training_table_with_absurd_values_names_the_row(
     code, _, err = run_main(["train", "--dataset", str(table), "--out", str(out)])
     assert_one_error_line(code, err, str(table), needle)
     assert not out.exists()
+
+
+# --- bounds and small things ------------------------------------------------------------------
+
+MODEL = Path(__file__).parent / "data" / "old_model_mlp.skops"
+
+
+@pytest.mark.parametrize(
+    ("args", "needles"),
+    [
+        (["predict", "--model", str(MODEL), "--r-o", "0.2", "--refine", "1001"], ("1000",)),
+        (
+            [
+                "search",
+                "--db",
+                "x.sqlite",
+                "--oracle",
+                "--r-o",
+                "0.2",
+                "--strategy",
+                "random",
+                "--budget",
+                "5001",
+            ],
+            ("--oracle --budget is at most 5000", "got 5001"),
+        ),
+        (["compare-search", "--budget", "5001"], ("--budget", "5000")),
+        (
+            ["validate", "--db", "x.sqlite", "--model", str(MODEL), "--radii", "0.1,,0.2"],
+            ("radius 2 of", "is empty"),
+        ),
+        (
+            ["validate", "--db", "x.sqlite", "--model", str(MODEL), "--radii", "0.1,"],
+            ("radius 2 of", "is empty"),
+        ),
+        (
+            ["validate", "--db", "x.sqlite", "--model", str(MODEL), "--radii", "0.1,0.2,0.10"],
+            ("radius 0.1 m is given twice",),
+        ),
+        (
+            [
+                "validate",
+                "--db",
+                "x.sqlite",
+                "--model",
+                str(MODEL),
+                "--radii",
+                ",".join(["0.1"] * 1001),
+            ],
+            ("1001 radii given, at most 1000",),
+        ),
+        (
+            ["report", "--db", "x.sqlite", "--out", "r", "--predicted-radii", "0.1,0.1"],
+            ("radius 0.1 m is given twice",),
+        ),
+    ],
+)
+def test_bounds_and_lists_are_one_line_with_the_limit(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, args: list[str], needles: tuple[str, ...]
+):
+    monkeypatch.chdir(tmp_path)
+    code, _, err = run_main(args)
+    assert_one_error_line(code, err, *needles)
+    assert list(tmp_path.iterdir()) == []  # nothing created
+
+
+def test_a_family_of_too_many_points_is_refused_before_it_is_built(tmp_path: Path):
+    grid = tmp_path / "huge.toml"
+    grid.write_text(
+        "[grid]\nr_o = [0.2]\nk1 = [10]\nk2 = [10]\n[grid.scenario]\n"
+        "obstacle_phase = {linspace = [0.3, 0.7, 1000]}\nt_move = {linspace = [7, 10, 1000]}\n"
+    )
+    db = tmp_path / "huge.sqlite"
+    code, _, err = run_main(["run", "--grid", str(grid), "--db", str(db)])
+    assert_one_error_line(code, err, "1000000 scenario points; the limit is 10000")
+    assert not db.exists()
+
+
+def test_a_body_without_a_radius_is_refused(tmp_path: Path):
+    scenario = tmp_path / "body.toml"
+    scenario.write_text("[scenario]\n[[scenario.bodies]]\nframe = 'wrist_2_link'\n")
+    code, _, err = run_main(["simulate", "--scenario", str(scenario)])
+    assert_one_error_line(code, err, str(scenario), "bodies[0] (frame wrist_2_link) needs a radius")
+
+
+def test_a_fifo_as_the_urdf_is_not_a_regular_file(tmp_path: Path):
+    import os
+
+    fifo = tmp_path / "arm.urdf"
+    os.mkfifo(fifo)
+    scenario = tmp_path / "fifo.toml"
+    scenario.write_text(f"[scenario]\nurdf = '{fifo}'\n")
+    code, _, err = run_main(["simulate", "--scenario", str(scenario)])
+    assert_one_error_line(code, err, f"urdf: {fifo} is not a regular file")
+
+
+def test_locking_every_joint_warns_once(tmp_path: Path, caplog: pytest.LogCaptureFixture):
+    robot = _pendulum(tmp_path, locked_joints=("j1",))
+    with caplog.at_level("WARNING", logger="cbfsweep"):
+        result = Simulator(robot).run(RunSpec(0.2, 10.0, 10.0))
+    warnings = [r for r in caplog.records if "holds every joint" in r.getMessage()]
+    assert len(warnings) == 1 and "the filter can never act" in warnings[0].getMessage()
+    # and indeed: the filter never acts, the pendulum goes through the obstacle
+    assert result.metrics.qp_active_fraction == 0.0 or result.metrics.collided
+    assert result.metrics.collided

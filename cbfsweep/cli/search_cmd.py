@@ -128,6 +128,9 @@ SearchAllRadiiOption = Annotated[
 SearchStrategyOption = Annotated[
     str, typer.Option("--strategy", help="greedy (Algorithm 1), random, tpe or cmaes.")
 ]
+#: Largest --budget of an oracle search (search --oracle, compare-search): its cost grows
+#: with the square of the budget (about 13 s for random at 4000 proposals on one radius).
+MAX_ORACLE_BUDGET = 5_000
 SearchBudgetOption = Annotated[
     int | None,
     typer.Option(
@@ -157,7 +160,9 @@ CompareSeedsOption = Annotated[
 ]
 CompareBudgetOption = Annotated[
     int,
-    typer.Option("--budget", max=MAX_COUNT, help="Simulations allowed to random, tpe and cmaes."),
+    typer.Option(
+        "--budget", max=MAX_ORACLE_BUDGET, help="Simulations allowed to random, tpe and cmaes."
+    ),
 ]
 CompareStrategiesOption = Annotated[
     str, typer.Option("--strategies", help="Comma-separated strategies to compare.")
@@ -312,6 +317,11 @@ def search(
                 raise ConfigError(f"--top-k must be a positive integer, got {top_k}")
             out = out or Path("data") / f"search_{strategy}_top{top_k}.csv"
             check_output_path(out, (".csv", ".parquet"), option="--out")
+        if oracle_mode and budget is not None and budget > MAX_ORACLE_BUDGET:
+            raise ConfigError(
+                f"--oracle --budget is at most {MAX_ORACLE_BUDGET} (an oracle search's cost "
+                f"grows with the square of its budget), got {budget}"
+            )
         if oracle_mode:
             opened, oracle = _open_oracle(db, scenario, scenario_key, solver)
             opened.close()  # the oracle holds the grid in memory
@@ -553,11 +563,14 @@ def _print_tuning(tuning: Tuning, json_out: bool) -> None:
 
 #: Where ``predict --refine`` stores its runs when ``--db`` is not given.
 REFINE_DB = Path("results/refine.sqlite")
+#: Largest ``predict --refine``: each of its simulations is a whole run (0.2-0.3 s for the
+#: paper's 12 s motion, docs/performance.md), so 1000 is minutes; docs/search.md uses 8.
+MAX_REFINE = 1_000
 RefineOption = Annotated[
     int | None,
     typer.Option(
         "--refine",
-        max=MAX_COUNT,
+        max=MAX_REFINE,
         help="Then a local search from the prediction: at most N simulations (stored in --db).",
     ),
 ]

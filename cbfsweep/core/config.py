@@ -455,6 +455,10 @@ def _extension_value(source: str, name: str, value: Any) -> Any:
             if isinstance(value, str):
                 return value
             tables = _tables(source, name, value, ("frame", "offset", "radius"))
+            for i, table in enumerate(tables):
+                if "radius" not in table:
+                    frame = f" (frame {table['frame']})" if "frame" in table else ""
+                    raise ConfigError(f"bodies[{i}]{frame} needs a radius [m]")
             return tuple(BodySpec(**t) for t in tables)
         if name == "obstacles":
             keys = ("radius", "centre", "phase", "offset", "velocity")

@@ -114,6 +114,8 @@ class Robot:
         else:
             path = ur10_urdf_path()
         if not path.is_file():
+            if path.exists():  # a folder, a FIFO, a device: never read
+                raise ConfigError(f"urdf: {path} is not a regular file")
             raise ConfigError(f"urdf: no such file {path}")
         with _native_stderr_captured() as native:
             try:
@@ -158,6 +160,15 @@ class Robot:
             effort=np.array(self.model.effortLimit, dtype=float),
         )
         logger.debug("loaded %s (nq=%d), frame %s", path, self.model.nq, scenario.frame)
+        if scenario.locked_joints is not None and set(self.joint_names) <= set(
+            scenario.locked_joints
+        ):
+            logger.warning(
+                "locked_joints holds every joint of %s (%d): the filter can never act "
+                "(τ_qp = 0 at every step), so every run is the nominal run",
+                path.name,
+                self.nv,
+            )
 
     @property
     def joint_names(self) -> list[str]:

@@ -43,6 +43,9 @@ _GRID_KEYS = ("name", "r_o", "k1", "k2", "p1", "p2", "paired", "scenario")
 MAX_AXIS_VALUES = 10_000
 #: Most runs one grid may have (the paper's has 1764).
 MAX_GRID_RUNS = 1_000_000
+#: Most scenario points one family may have (the default family has 9): every point is
+#: validated as a Scenario before any run, about 0.4 ms each (10 000: 4 s).
+MAX_SCENARIO_POINTS = 10_000
 #: Default ratio between neighbouring gains of a validation's local grid (``validate``).
 LOCAL_FACTOR = 1.5
 
@@ -129,6 +132,11 @@ class Grid:
         object.__setattr__(self, "scenario_axes", tuple(self.scenario_axes))
         object.__setattr__(self, "scenario_zip", tuple(tuple(g) for g in self.scenario_zip))
         points = axes_point_count(self.scenario_axes, self.scenario_zip)
+        if points > MAX_SCENARIO_POINTS:
+            raise ConfigError(
+                f"grid {self.name}: {points} scenario points; the limit is "
+                f"{MAX_SCENARIO_POINTS} (grids.MAX_SCENARIO_POINTS)"
+            )
         if len(self) * points > MAX_GRID_RUNS:
             raise ConfigError(
                 f"grid {self.name}: {len(self) * points} runs; the limit is {MAX_GRID_RUNS} "
@@ -364,6 +372,7 @@ __all__ = [
     "BUILTIN",
     "MAX_AXIS_VALUES",
     "MAX_GRID_RUNS",
+    "MAX_SCENARIO_POINTS",
     "PAPER_GAINS",
     "PAPER_RADII",
     "Grid",

@@ -937,33 +937,45 @@ def cv_summary(folds: pd.DataFrame) -> dict[str, float]:
     return out
 
 
+#: Most radii one list may hold (each held-out radius of ``validate`` costs a local grid of
+#: runs; the paper has 9 radii).
+MAX_RADII = 1_000
+
+
 def parse_radii(text: str | Sequence[float]) -> tuple[float, ...]:
-    """Radii from ``"0.12,0.35"`` or a sequence; every one positive and finite [m].
+    """Radii from ``"0.12,0.35"`` or a sequence; every one positive and finite [m], distinct,
+    at most :data:`MAX_RADII`.
 
     Raises:
-        ConfigError: Empty, non-numeric, non-finite or non-positive entries.
+        ConfigError: No radius, an empty entry (``"0.1,,0.2"``), non-numeric, non-finite or
+            non-positive entries, a radius given twice, or more than :data:`MAX_RADII`.
     """
     items: list[Any] = (
-        [part.strip() for part in text.split(",") if part.strip()]
-        if isinstance(text, str)
-        else list(text)
+        [part.strip() for part in text.split(",")] if isinstance(text, str) else list(text)
     )
-    if not items:
+    if not items or items == [""]:
         raise ConfigError("give at least one radius, e.g. --radii 0.12,0.35")
-    radii = []
-    for item in items:
+    if len(items) > MAX_RADII:
+        raise ConfigError(f"{len(items)} radii given, at most {MAX_RADII}")
+    radii: list[float] = []
+    for index, item in enumerate(items, 1):
+        if item == "":
+            raise ConfigError(f"radius {index} of {text!r} is empty")
         try:
             value = float(item)
         except (TypeError, ValueError):
             raise ConfigError(f"radius {item!r} is not a number") from None
         if not math.isfinite(value) or value <= 0:
             raise ConfigError(f"radii [m] must be positive and finite, got {item!r}")
+        if value in radii:
+            raise ConfigError(f"radius {value:g} m is given twice in {text!r}")
         radii.append(value)
     return tuple(radii)
 
 
 __all__ = [
     "FEATURES",
+    "MAX_RADII",
     "MODEL_KINDS",
     "MODEL_SUFFIX",
     "PAPER_GAIN_RANGE",
