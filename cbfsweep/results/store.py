@@ -69,6 +69,7 @@ from .database import (
 from .features import feature_frame, with_features
 from .files import EXPORT_FORMATS, fsync_dir, remove_quietly, write_frame
 from .json_files import check_shape, parse_json
+from .older_schema import show_current_schema
 from .records import METRIC_COLUMNS, RUN_COLUMNS, STATUSES, RunRecord, python_row, typed_frame
 from .trajectories import (
     TRAJECTORY_DIR_KEY,
@@ -237,6 +238,11 @@ class Store:
                 connection.close()
                 connection = connect_immutable(path)
             meta = check_database(connection, path)
+            if str(meta.get("schema_version")) != expected_schema_version():
+                # Read as it is: the current tables' columns over the older file, in memory.
+                connection.execute("PRAGMA query_only = OFF")
+                show_current_schema(connection)
+                connection.execute("PRAGMA query_only = ON")
             store = cls(path, connection, meta=meta, read_only=True)
         except BaseException:
             connection.close()
