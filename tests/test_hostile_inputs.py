@@ -400,3 +400,28 @@ def test_locking_every_joint_warns_once(tmp_path: Path, caplog: pytest.LogCaptur
     # and indeed: the filter never acts, the pendulum goes through the obstacle
     assert result.metrics.qp_active_fraction == 0.0 or result.metrics.collided
     assert result.metrics.collided
+
+
+def test_a_warning_of_every_run_is_shown_once_with_a_count(tmp_path: Path):
+    grid = tmp_path / "four.toml"
+    grid.write_text(
+        "[grid]\nr_o = [0.1, 0.2]\nk1 = [10]\nk2 = [10, 30]\n[scenario]\nt_move = 0.2\nt_end = 0.3\n"
+    )
+    db = tmp_path / "four.sqlite"
+    code, _, err = run_main(["run", "--grid", str(grid), "--db", str(db)])
+    assert code == 0, err
+    trajectories = sorted((tmp_path / "four.sqlite-trajectories").rglob("*.parquet"))
+    assert len(trajectories) == 4
+    for path in trajectories:
+        path.unlink()
+    code, _, err = run_main(["run", "--grid", str(grid), "--db", str(db)])
+    assert code == 0, err
+    lines = err.splitlines()
+    again = [line for line in lines if "trajectory file missing" in line]
+    assert len(again) == 1, err
+    summary = [line for line in lines if "more warning(s) like" in line]
+    assert (
+        len(summary) == 1
+        and "3 more warning(s) like 'run %s: %s; it is simulated again'" in (summary[0])
+    )
+    assert lines.index(summary[0]) == len(lines) - 1  # at the end of the command

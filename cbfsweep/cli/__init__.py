@@ -22,7 +22,7 @@ from typing import Any
 import typer
 
 from ..exceptions import CbfsweepError
-from .common import EXIT_BAD_INPUT
+from .common import EXIT_BAD_INPUT, report_repeated_warnings
 
 #: The command modules, in the order their commands are listed in the help.
 MODULES = ("simulate_cmd", "sweep_cmd", "model_cmd", "scenarios_cmd", "search_cmd", "report_cmd")
@@ -91,16 +91,23 @@ def __getattr__(name: str) -> Any:
 
 
 def main() -> None:
-    """Console-script entry point: one line on stderr and exit code 2 for bad input."""
+    """Console-script entry point: one line on stderr and exit code 2 for bad input.
+
+    At the end, the count of each warning that repeated (shown once while the command ran).
+    """
     try:
         code = app_for(sys.argv[1:])(standalone_mode=False)
     except typer.Abort:
+        report_repeated_warnings()
         sys.stderr.write("cbfsweep: interrupted\n")
         sys.exit(130)
     except typer.TyperException as exc:
+        report_repeated_warnings()
         sys.stderr.write(f"cbfsweep: error: {exc.format_message()}\n")
         sys.exit(EXIT_BAD_INPUT if exc.exit_code == 2 else exc.exit_code)
     except CbfsweepError as exc:
+        report_repeated_warnings()
         sys.stderr.write(f"cbfsweep: error: {exc}\n")
         sys.exit(EXIT_BAD_INPUT)
+    report_repeated_warnings()
     sys.exit(code if isinstance(code, int) else 0)

@@ -206,9 +206,25 @@ VerboseOption = Annotated[bool, typer.Option("--verbose", "-v", help="Debug logg
 
 
 class _LogHandler(RichHandler):
-    """Rich log records on a terminal; on a pipe or a file, one plain line per record."""
+    """Rich log records on a terminal; on a pipe or a file, one plain line per record.
+
+    With ``collapse``, a warning given again from the same call (the same logger and message
+    template, e.g. ``"run %s: %s; it is simulated again"`` for many runs) is shown the first
+    time only; :func:`report_repeated_warnings` then says how many more there were.
+    """
+
+    def __init__(self, *args: Any, collapse: bool = True, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.collapse = collapse
+        self.repeats: dict[tuple[str, str], int] = {}
 
     def emit(self, record: logging.LogRecord) -> None:
+        if self.collapse and record.levelno == logging.WARNING:
+            key = (record.name, str(record.msg))
+            if key in self.repeats:
+                self.repeats[key] += 1
+                return
+            self.repeats[key] = 0
         if self.console.is_terminal:
             super().emit(record)
             return
@@ -218,15 +234,51 @@ class _LogHandler(RichHandler):
         except Exception:
             self.handleError(record)
 
+    def report_repeats(self) -> None:
+        """One warning per collapsed message: ``N more warnings like '<template>'``."""
+        repeats, self.repeats = self.repeats, {}
+        self.collapse = False
+        for (name, template), count in repeats.items():
+            if count:
+                self.emit(
+                    logging.LogRecord(
+                        name,
+                        logging.WARNING,
+                        __file__,
+                        0,
+                        "%d more warning(s) like %r were not shown",
+                        (count, template),
+                        None,
+                    )
+                )
+
+
+#: The handler of the last :func:`configure_logging`.
+_log_handler: _LogHandler | None = None
+
+
+def report_repeated_warnings() -> None:
+    """Say how often each collapsed warning repeated (at the end of a command)."""
+    if _log_handler is not None:
+        _log_handler.report_repeats()
+
 
 def configure_logging(verbose: bool) -> None:
     """Log warnings (or debug with ``verbose``) of cbfsweep to stderr.
+
+    A warning that repeats is shown once (all of them with ``verbose``), and the count of the
+    others at the end of the command (:func:`report_repeated_warnings`, from ``main``).
 
     Python warnings (``warnings.warn`` of numpy, pandas, scikit-learn, ...) go through logging
     too, as the ``py.warnings`` logger, shown only with ``verbose``: without it, a library's
     warning would stand as an extra stderr line before the one ``cbfsweep: error:`` line.
     """
-    handler = _LogHandler(console=err_console, show_time=False, show_path=False)
+    global _log_handler
+    report_repeated_warnings()  # of a command run before in this process
+    handler = _LogHandler(
+        console=err_console, show_time=False, show_path=False, collapse=not verbose
+    )
+    _log_handler = handler
     logger = logging.getLogger("cbfsweep")
     logger.handlers.clear()
     logger.addHandler(handler)
