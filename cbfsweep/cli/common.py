@@ -274,7 +274,6 @@ def configure_logging(verbose: bool) -> None:
     warning would stand as an extra stderr line before the one ``cbfsweep: error:`` line.
     """
     global _log_handler
-    report_repeated_warnings()  # of a command run before in this process
     handler = _LogHandler(
         console=err_console, show_time=False, show_path=False, collapse=not verbose
     )
