@@ -1,6 +1,6 @@
-"""The compiled safety filter (cbfsweep.core.kernel.filter) against the Python path.
+"""The compiled safety filter (cbfsweep.core.kernel.barriers, .filter) against the Python path.
 
-The rows: :func:`~cbfsweep.core.kernel.filter.barrier_rows` runs the same operations in the
+The rows: :func:`~cbfsweep.core.kernel.barriers.barrier_rows` runs the same operations in the
 same order as ``barriers.pair_terms``, ``constraint_rows`` and ``ecbf_bounds``, so on the same
 inputs it gives the same bits; from the kernel's own kinematics against Pinocchio's it holds
 1e-12 relative. The QP: one violated row is the closed form, bit for bit against
@@ -22,6 +22,7 @@ from cbfsweep.core import barriers, cbf
 from cbfsweep.core.body_frames import body_frames
 from cbfsweep.core.cbf import QpStatus, SafetyFilter
 from cbfsweep.core.config import ObstacleSpec, RunSpec, Scenario
+from cbfsweep.core.kernel import barriers as kb
 from cbfsweep.core.kernel import chain_model, frame_set, workspace
 from cbfsweep.core.kernel import filter as kf
 from cbfsweep.core.kernel.dynamics import cholesky_inverse
@@ -329,7 +330,7 @@ def test_barrier_rows_are_the_python_rows(whole_arm: tuple[Robot, Simulator]) ->
     t0 = np.array([o.t0 for o in obstacles])
     n_bodies, nv = frames.joint.shape[0], model.nv
     r_m2 = sim.plant.pair_radii(0.25)[0]
-    work = kf.filter_work(nv, len(r_m2))
+    work = kb.row_work(nv, len(r_m2))
     centres, p_dot, p_acc = np.zeros((3, 3)), np.zeros((n_bodies, 3)), np.zeros((n_bodies, 3))
     M_inv = np.zeros((nv, nv))
     rng = np.random.default_rng(11)
@@ -342,11 +343,11 @@ def test_barrier_rows_are_the_python_rows(whole_arm: tuple[Robot, Simulator]) ->
         )
         assert state_terms(chain, frames, q, v, ws)
         cholesky_inverse(ws.L, M_inv)
-        kf.body_motions(ws.J, ws.drift, v, a_ref, p_dot, p_acc)
-        kf.obstacle_centres(start, velocities, t0, t, centres)
+        kb.body_motions(ws.J, ws.drift, v, a_ref, p_dot, p_acc)
+        kb.obstacle_centres(start, velocities, t0, t, centres)
         for j, obstacle in enumerate(obstacles):
             np.testing.assert_array_equal(centres[j], obstacle.centres(np.array([t]))[0])
-        kf.barrier_rows(
+        kb.barrier_rows(
             ws.frame_p, p_dot, p_acc, ws.J, M_inv, centres, velocities, r_m2, k1, k2, work
         )
         terms = barriers.pair_terms(ws.frame_p, p_dot, p_acc, centres, velocities)
@@ -377,15 +378,15 @@ def test_barrier_rows_from_the_kernel_equal_pinocchios(whole_arm: tuple[Robot, S
     velocities = np.array([o.velocity for o in obstacles])
     r_m2 = sim.plant.pair_radii(0.25)[0]
     nv, n_bodies = model.nv, len(ids)
-    work = kf.filter_work(nv, len(r_m2))
+    work = kb.row_work(nv, len(r_m2))
     p_dot, p_acc, M_inv = np.zeros((n_bodies, 3)), np.zeros((n_bodies, 3)), np.zeros((nv, nv))
     rng = np.random.default_rng(12)
     for _ in range(50):
         q, v, a_ref = rng.uniform(-3, 3, nv), rng.uniform(-2, 2, nv), rng.uniform(-9, 9, nv)
         assert state_terms(chain, frames, q, v, ws)
         cholesky_inverse(ws.L, M_inv)
-        kf.body_motions(ws.J, ws.drift, v, a_ref, p_dot, p_acc)
-        kf.barrier_rows(
+        kb.body_motions(ws.J, ws.drift, v, a_ref, p_dot, p_acc)
+        kb.barrier_rows(
             ws.frame_p, p_dot, p_acc, ws.J, M_inv, centres, velocities, r_m2, 50.0, 20.0, work
         )
         pin.forwardKinematics(model, data, q, v, np.zeros(nv))
