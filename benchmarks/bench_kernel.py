@@ -90,44 +90,75 @@ def compile_times() -> tuple[float, float]:
     return out[0], out[1]
 
 
-@njit(cache=False)
-def _loop(piece: int, chain: ChainModel, frames: FrameSet, Q: np.ndarray, V: np.ndarray,
-          ws: Workspace) -> float:  # fmt: skip
-    total = 0.0
+def _piece_loop(piece: Callable[..., None]) -> Callable[..., float]:
+    """A compiled loop over the states that calls ``piece(chain, frames, q, v, ws)`` once each
+    (one loop per piece, so each is optimised alone, as it is where the kernel inlines it)."""
+
+    @njit(cache=False)
+    def loop(chain: ChainModel, frames: FrameSet, Q: np.ndarray, V: np.ndarray,
+             ws: Workspace) -> float:  # fmt: skip
+        total = 0.0
+        for s in range(Q.shape[0]):
+            piece(chain, frames, Q[s], V[s], ws)
+            total += ws.M[0, 0] + ws.nle[0]
+        return total
+
+    return loop
+
+
+@njit(inline="always")
+def _poses(chain, frames, q, v, ws):  # type: ignore[no-untyped-def]
+    pose_terms(chain, q, ws)
+
+
+@njit(inline="always")
+def _positions(chain, frames, q, v, ws):  # type: ignore[no-untyped-def]
+    frame_positions(frames, ws.R, ws.p, ws.frame_p)
+
+
+@njit(inline="always")
+def _jacobian(chain, frames, q, v, ws):  # type: ignore[no-untyped-def]
     last = frames.joint.shape[0] - 1
-    for s in range(Q.shape[0]):
-        q, v = Q[s], V[s]
-        if piece == 0:
-            pose_terms(chain, q, ws)
-        elif piece == 1:
-            frame_positions(frames, ws.R, ws.p, ws.frame_p)
-        elif piece == 2:
-            frame_jacobian(chain, frames, last, ws.S, ws.frame_p, ws.J[last])
-        elif piece == 3:
-            joint_motions(chain, ws.S, v, ws.zeros, False, ws.vel, ws.acc)
-            frame_classical_acceleration(frames, last, ws.vel, ws.acc, ws.frame_p, ws.drift[last])
-        elif piece == 4:
-            crba(chain, ws, ws.M)
-        elif piece == 5:
-            joint_motions(chain, ws.S, v, ws.zeros, True, ws.vel, ws.acc)
-            rnea_forces(chain, ws, ws.zeros, ws.nle)
-        elif piece == 6:
-            cholesky(ws.M, ws.L)
-        else:
-            state_terms(chain, frames, q, v, ws)
-        total += ws.M[0, 0] + ws.nle[0]
-    return total
+    frame_jacobian(chain, frames, last, ws.S, ws.frame_p, ws.J[last])
+
+
+@njit(inline="always")
+def _drift(chain, frames, q, v, ws):  # type: ignore[no-untyped-def]
+    last = frames.joint.shape[0] - 1
+    joint_motions(chain, ws.S, v, ws.zeros, False, ws.vel, ws.acc)
+    frame_classical_acceleration(frames, last, ws.vel, ws.acc, ws.frame_p, ws.drift[last])
+
+
+@njit(inline="always")
+def _crba(chain, frames, q, v, ws):  # type: ignore[no-untyped-def]
+    crba(chain, ws, ws.M)
+
+
+@njit(inline="always")
+def _rnea(chain, frames, q, v, ws):  # type: ignore[no-untyped-def]
+    joint_motions(chain, ws.S, v, ws.zeros, True, ws.vel, ws.acc)
+    rnea_forces(chain, ws, ws.zeros, ws.nle)
+
+
+@njit(inline="always")
+def _cholesky(chain, frames, q, v, ws):  # type: ignore[no-untyped-def]
+    cholesky(ws.M, ws.L)
+
+
+@njit(inline="always")
+def _state_terms(chain, frames, q, v, ws):  # type: ignore[no-untyped-def]
+    state_terms(chain, frames, q, v, ws)
 
 
 PIECES = (
-    "joint poses, subspaces, body inertias",
-    "frame positions (all frames)",
-    "one frame Jacobian",
-    "one drift J̇v (body motions + point)",
-    "CRBA M(q)",
-    "RNEA C v + G",
-    "Cholesky of M",
-    "state_terms (everything, all frames)",
+    ("joint poses, subspaces, body inertias", _poses),
+    ("frame positions (all frames)", _positions),
+    ("one frame Jacobian", _jacobian),
+    ("one drift J̇v (body motions + point)", _drift),
+    ("CRBA M(q)", _crba),
+    ("RNEA C v + G", _rnea),
+    ("Cholesky of M", _cholesky),
+    ("state_terms (everything, all frames)", _state_terms),
 )
 
 
@@ -167,10 +198,11 @@ def main() -> None:
         print(f"(a) first state_terms call: {cold:.2f} s with an empty cache, {warm:.2f} s cached")
 
     print("(b) kernel, µs per state, from a compiled loop")
-    for piece, label in enumerate(PIECES):
+    for label, piece in PIECES:
         state_terms(chain, frames, Q[0], V[0], ws)
-        _loop(piece, chain, frames, Q[:2], V[:2], ws)
-        us = median_us(lambda p=piece: _loop(p, chain, frames, Q, V, ws), args.states)
+        loop = _piece_loop(piece)
+        loop(chain, frames, Q[:2], V[:2], ws)
+        us = median_us(lambda loop=loop: loop(chain, frames, Q, V, ws), args.states)
         print(f"    {label:<40} {us:7.3f}")
 
     def python_calls() -> None:

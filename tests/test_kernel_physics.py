@@ -23,6 +23,7 @@ import pytest
 from cbfsweep.core.body_frames import body_frames
 from cbfsweep.core.config import Scenario
 from cbfsweep.core.kernel import ChainModel, FrameSet, Workspace, chain_model, frame_set, workspace
+from cbfsweep.core.kernel.cache import STAMP, drop_stale_cache, sources_digest
 from cbfsweep.core.kernel.dynamics import (
     cholesky,
     cholesky_inverse,
@@ -331,3 +332,28 @@ def test_compiled_functions_are_short_documented_and_allocate_nothing() -> None:
             assert not (isinstance(inner, ast.BinOp) and isinstance(inner.op, ast.MatMult)), name
             if isinstance(inner, ast.Attribute) and isinstance(inner.value, ast.Name):
                 assert not (inner.value.id == "np" and inner.attr in FORBIDDEN_CALLS), name
+
+
+def test_the_cache_is_dropped_when_any_kernel_source_changes(tmp_path: Path) -> None:
+    """numba checks only a function's own file; the kernel's cache follows all its sources."""
+    package = tmp_path / "kernel"
+    cache = package / "__pycache__"
+    cache.mkdir(parents=True)
+    (package / "kinematics.py").write_text("x = 1\n")
+    (package / "terms.py").write_text("y = 2\n")
+    compiled = [
+        cache / "terms.state_terms-23.py311.nbi",
+        cache / "terms.state_terms-23.py311.1.nbc",
+    ]
+    for path in compiled:
+        path.write_bytes(b"machine code")
+    assert drop_stale_cache(package)  # no stamp yet: dropped
+    assert not any(p.exists() for p in compiled)
+    for path in compiled:
+        path.write_bytes(b"machine code")
+    assert not drop_stale_cache(package)  # same sources: kept
+    assert all(p.exists() for p in compiled)
+    (package / "kinematics.py").write_text("x = 3\n")  # a callee's file changes
+    assert drop_stale_cache(package)
+    assert not any(p.exists() for p in compiled)
+    assert (cache / STAMP).read_text() == sources_digest(package)

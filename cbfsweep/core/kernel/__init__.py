@@ -10,13 +10,20 @@
 - :mod:`.tracking`: forward dynamics and one whole computed-torque run (no filter).
 
 Pinocchio builds the model and is the reference: ``tests/test_kernel_physics.py`` holds each
-quantity to it. Functions compile on first use and are cached on disk (``cache=True``).
+quantity to it. Functions compile on first use and are cached on disk (``cache=True``);
+:mod:`.cache` drops that cache when any of the kernel's sources changed.
 """
 
 from __future__ import annotations
 
+from pathlib import Path
+
+from .cache import drop_stale_cache
 from .model import PRISMATIC, REVOLUTE, ChainModel, FrameSet, chain_model, frame_set
 from .workspace import Workspace, workspace
+
+# before any compiled function is loaded (numba reads its cache at a function's first call)
+drop_stale_cache(Path(__file__).resolve().parent)
 
 __all__ = [
     "PRISMATIC",
