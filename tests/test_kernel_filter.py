@@ -237,6 +237,30 @@ def test_a_nan_row_among_several_fails() -> None:
     assert status == QpStatus.FAILED and np.all(x == 0.0)
 
 
+def test_rank_deficient_rows_are_solved_or_proved_infeasible() -> None:
+    """Up to 30 rows spanning 3 directions on 7 free joints: an optimum meets KKT to 1e-12,
+    and every FAILED QP is infeasible by HiGHS' LP (daqp itself reports some of the feasible
+    ones of this kind as failed, so it is no reference here)."""
+    from scipy.optimize import linprog
+
+    rng = np.random.default_rng(7)
+    locked = (7, 8)
+    free = unlocked_mask(9, locked)
+    counts = dict.fromkeys(QpStatus, 0)
+    for _ in range(300):
+        m = int(rng.integers(2, 31))
+        A = rng.normal(size=(m, 3)) @ rng.normal(size=(3, 9))
+        b = rng.normal(size=m)
+        sol = kernel_solve(A, b, locked)
+        counts[QpStatus(sol[1])] += 1
+        lp = linprog(np.zeros(7), A_ub=A[:, free], b_ub=b, bounds=[(None, None)] * 7)
+        if sol[1] == QpStatus.FAILED:
+            assert lp.status == 2  # infeasible
+        else:
+            assert lp.status == 0 and kkt_residual(A, b, locked, sol) <= KKT_RTOL
+    assert counts[QpStatus.ACTIVE] > 50 and counts[QpStatus.FAILED] > 50
+
+
 def test_duplicate_rows_give_the_optimum_of_the_tighter_one() -> None:
     a = np.array([1.0, 2.0, -1.0, 0.5, 0.0, 0.0])
     A = np.array([a, a, 3.0 * a, -a + 1e-3])
