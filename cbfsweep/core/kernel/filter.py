@@ -310,6 +310,7 @@ def active_set_solve(A: Array, b: Array, unlocked: Mask, x: Array, work: FilterW
                 if w.r[k] > 0.0 and w.lam[w.active[k]] / w.r[k] < t1:
                     t1, drop = w.lam[w.active[k]] / w.r[k], k
             dependent = norm2 <= INFEASIBLE_NORM2 or zz <= DEPENDENT_RTOL**2 * norm2
+            dependent = dependent or q == nv  # nv active rows span every x (no room for more)
             if dependent and drop < 0:
                 return _failed(x, w)
             t = t1
