@@ -125,3 +125,54 @@ def test_the_checker_sees_a_violation(tmp_path: Path):
     assert "cbfsweep.cli.common" in names
     assert _layer("cbfsweep.cli.common") > _layer("cbfsweep.core.fake")
     assert SQL.search("SELECT run_id FROM runs") and not SQL.search("select the best gains from")
+
+
+def _import_graph(sources: list[Path], root: Path = PACKAGE) -> dict[str, set[str]]:
+    """Module → the cbfsweep modules it imports anywhere (function bodies included)."""
+    modules = {_module(p, root): p for p in sources}
+    return {
+        name: {n for n in _imports(path, root) if n in modules and n != name}
+        for name, path in modules.items()
+    }
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str] | None:
+    """One import cycle of ``graph`` as ``[a, b, ..., a]``, or None (depth-first search)."""
+    state: dict[str, int] = {}  # 1: on the current path, 2: finished
+    path: list[str] = []
+
+    def visit(node: str) -> list[str] | None:
+        state[node] = 1
+        path.append(node)
+        for nxt in sorted(graph[node]):
+            if state.get(nxt) == 1:
+                return [*path[path.index(nxt) :], nxt]
+            if nxt not in state and (found := visit(nxt)):
+                return found
+        path.pop()
+        state[node] = 2
+        return None
+
+    for node in sorted(graph):
+        if node not in state and (found := visit(node)):
+            return found
+    return None
+
+
+def test_no_import_cycles():
+    """No module imports itself through others, counting imports inside functions."""
+    cycle = _cycle(_import_graph(SOURCES))
+    assert cycle is None, "import cycle: " + " -> ".join(cycle or [])
+
+
+def test_the_cycle_checker_sees_a_cycle_inside_a_function(tmp_path: Path):
+    root = tmp_path / "cbfsweep"
+    (root / "core").mkdir(parents=True)
+    (root / "core" / "a.py").write_text("from .b import x\n")
+    (root / "core" / "b.py").write_text("def f():\n    from .a import y\n    return y\n")
+    sources = sorted(root.rglob("*.py"))
+    assert _cycle(_import_graph(sources, root)) == [
+        "cbfsweep.core.a",
+        "cbfsweep.core.b",
+        "cbfsweep.core.a",
+    ]

@@ -23,6 +23,7 @@ vertical axis, around the column on which the arm stands.
 from __future__ import annotations
 
 import math
+import sysconfig
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -205,10 +206,33 @@ def robot_name(urdf_path: Path) -> str | None:
     return _URDF_NAMES.get(Path(urdf_path).name)
 
 
+_UR10_RELATIVE = Path(
+    "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur10_robot.urdf"
+)
+
+
+def ur10_urdf_path() -> Path:
+    """Path of ``ur10_robot.urdf`` inside the installed ``example-robot-data`` package data."""
+    candidates = [Path(sysconfig.get_paths()["purelib"]), Path(sysconfig.get_paths()["platlib"])]
+    try:
+        import cmeel
+
+        candidates.insert(0, Path(cmeel.__file__).resolve().parent.parent)
+    except ImportError:
+        pass
+    for base in candidates:
+        path = base / _UR10_RELATIVE
+        if path.is_file():
+            return path
+    raise ConfigError(
+        "ur10_robot.urdf not found in the installed example-robot-data package "
+        f"(looked under {', '.join(str(c) for c in candidates)}); "
+        "install it with `pip install example-robot-data`"
+    )
+
+
 def builtin_urdf(robot: str) -> Path:
     """Path of the installed example-robot-data URDF of ``robot``."""
-    from .robot import ur10_urdf_path
-
     robots = ur10_urdf_path().parents[2]  # .../share/example-robot-data/robots
     return robots / _URDF_RELATIVE[_check_robot(robot)]
 
@@ -219,6 +243,4 @@ def mesh_package_dir() -> Path:
     ``pin.buildGeomFromUrdf`` resolves ``package://example-robot-data/...`` mesh names against
     it; the ``robots/`` folder or positional directories do not work.
     """
-    from .robot import ur10_urdf_path
-
     return ur10_urdf_path().parents[4]

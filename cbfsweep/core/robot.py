@@ -9,7 +9,6 @@ from __future__ import annotations
 import logging
 import os
 import sys
-import sysconfig
 import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -21,36 +20,13 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from ..exceptions import ConfigError
+from .bodies import builtin_urdf, ur10_urdf_path
 from .config import Scenario
 
 logger = logging.getLogger(__name__)
 
 Vector = npt.NDArray[np.float64]
 Matrix = npt.NDArray[np.float64]
-
-_UR10_RELATIVE = Path(
-    "cmeel.prefix/share/example-robot-data/robots/ur_description/urdf/ur10_robot.urdf"
-)
-
-
-def ur10_urdf_path() -> Path:
-    """Path of ``ur10_robot.urdf`` inside the installed ``example-robot-data`` package data."""
-    candidates = [Path(sysconfig.get_paths()["purelib"]), Path(sysconfig.get_paths()["platlib"])]
-    try:
-        import cmeel
-
-        candidates.insert(0, Path(cmeel.__file__).resolve().parent.parent)
-    except ImportError:
-        pass
-    for base in candidates:
-        path = base / _UR10_RELATIVE
-        if path.is_file():
-            return path
-    raise ConfigError(
-        "ur10_robot.urdf not found in the installed example-robot-data package "
-        f"(looked under {', '.join(str(c) for c in candidates)}); "
-        "install it with `pip install example-robot-data`"
-    )
 
 
 @contextmanager
@@ -108,8 +84,6 @@ class Robot:
         if scenario.urdf:
             path = Path(scenario.urdf)
         elif scenario.robot:
-            from .bodies import builtin_urdf
-
             path = builtin_urdf(scenario.robot)
         else:
             path = ur10_urdf_path()

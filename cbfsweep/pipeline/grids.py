@@ -21,6 +21,7 @@ import numpy as np
 
 from ..core.config import RunSpec, Scenario, read_toml
 from ..exceptions import ConfigError
+from .axis_values import MAX_AXIS_VALUES, axis_values, significant
 from .scenario_axes import (
     ScenarioAxis,
     ScenarioPoint,
@@ -39,8 +40,6 @@ PAPER_RADII: tuple[float, ...] = (0.05, 0.1, 0.15, 0.2, 0.25, 0.3, 0.4, 0.5, 0.6
 
 _GRID_KEYS = ("name", "r_o", "k1", "k2", "p1", "p2", "paired", "scenario")
 
-#: Most values one axis (r_o, k1, k2, p1, p2) of a grid may have.
-MAX_AXIS_VALUES = 10_000
 #: Most runs one grid may have (the paper's has 1764).
 MAX_GRID_RUNS = 1_000_000
 #: Most scenario points one family may have (the default family has 9): every point is
@@ -48,11 +47,6 @@ MAX_GRID_RUNS = 1_000_000
 MAX_SCENARIO_POINTS = 10_000
 #: Default ratio between neighbouring gains of a validation's local grid (``validate``).
 LOCAL_FACTOR = 1.5
-
-
-def _significant(x: float) -> float:
-    """x rounded to 12 significant digits, so range endpoints give stable run ids."""
-    return float(f"{x:.12g}")
 
 
 def _values(name: str, values: Iterable[Any], unit: str = "") -> tuple[float, ...]:
@@ -222,7 +216,7 @@ def pole_pairs(p1: Sequence[float], p2: Sequence[float]) -> tuple[list[float], l
             f"{MAX_GRID_RUNS} (grids.MAX_GRID_RUNS)"
         )
     for a, b in itertools.product(poles1, poles2):
-        pair = (_significant(a * b), _significant(a + b))
+        pair = (significant(a * b), significant(a + b))
         if pair not in seen:
             seen.add(pair)
             k1s.append(pair[0])
@@ -244,53 +238,6 @@ BUILTIN: dict[str, Grid] = {
 }
 
 
-def _axis(name: str, value: Any, source: str) -> list[float]:
-    """A list of numbers, or ``{linspace = [a, b, n]}`` / ``{logspace = [a, b, n]}``."""
-    if isinstance(value, list):
-        return list(value)
-    if isinstance(value, dict):
-        if len(value) != 1 or next(iter(value)) not in ("linspace", "logspace"):
-            raise ConfigError(
-                f"{source}: grid {name} must be a list or {{linspace = [a, b, n]}} or "
-                f"{{logspace = [a, b, n]}}, got {value!r}"
-            )
-        kind, args = next(iter(value.items()))
-        if (
-            not isinstance(args, list)
-            or len(args) != 3
-            or any(isinstance(a, bool) or not isinstance(a, (int, float)) for a in args[:2])
-            or isinstance(args[2], bool)
-            or not isinstance(args[2], int)
-            or args[2] < 1
-        ):
-            raise ConfigError(
-                f"{source}: grid {name}.{kind} must be [start, stop, n] with n a positive "
-                f"integer, got {args!r}"
-            )
-        if args[2] > MAX_AXIS_VALUES:
-            raise ConfigError(
-                f"{source}: grid {name}.{kind}: {args[2]} values; the limit is "
-                f"{MAX_AXIS_VALUES} (grids.MAX_AXIS_VALUES)"
-            )
-        try:
-            start, stop, n = float(args[0]), float(args[1]), int(args[2])
-        except OverflowError:
-            raise ConfigError(
-                f"{source}: grid {name}.{kind}: {args!r} holds a number too large"
-            ) from None
-        if kind == "logspace":
-            if not (start > 0 and stop > 0 and math.isfinite(start) and math.isfinite(stop)):
-                raise ConfigError(
-                    f"{source}: grid {name}.logspace takes the end values (like numpy.geomspace), "
-                    f"not exponents, and they must be positive: got {args!r}"
-                )
-            raw = np.geomspace(start, stop, n)
-        else:
-            raw = np.linspace(start, stop, n)
-        return [_significant(float(x)) for x in raw]
-    raise ConfigError(f"{source}: grid {name} must be a list or a range table, got {value!r}")
-
-
 def grid_from_dict(table: dict[str, Any], *, name: str, source: str = "grid") -> Grid:
     """Build a :class:`Grid` from a ``[grid]`` table (see ``docs/grids.md``)."""
     unknown = sorted(set(table) - set(_GRID_KEYS))
@@ -302,7 +249,7 @@ def grid_from_dict(table: dict[str, Any], *, name: str, source: str = "grid") ->
     if "r_o" not in table:
         raise ConfigError(f"{source}: the [grid] table needs r_o (the obstacle radii [m])")
     grid_name = table.get("name", name)
-    radii = _axis("r_o", table["r_o"], source)
+    radii = axis_values("r_o", table["r_o"], source)
     axes: tuple[ScenarioAxis, ...] = ()
     zipped: tuple[tuple[str, ...], ...] = ()
     if "scenario" in table:
@@ -316,7 +263,7 @@ def grid_from_dict(table: dict[str, Any], *, name: str, source: str = "grid") ->
             if "p1" not in table or "p2" not in table:
                 raise ConfigError("the pole form needs both p1 and p2")
             k1s, k2s = pole_pairs(
-                _axis("p1", table["p1"], source), _axis("p2", table["p2"], source)
+                axis_values("p1", table["p1"], source), axis_values("p2", table["p2"], source)
             )
             return Grid(
                 grid_name,
@@ -335,8 +282,8 @@ def grid_from_dict(table: dict[str, Any], *, name: str, source: str = "grid") ->
         return Grid(
             grid_name,
             tuple(radii),
-            tuple(_axis("k1", table["k1"], source)),
-            tuple(_axis("k2", table["k2"], source)),
+            tuple(axis_values("k1", table["k1"], source)),
+            tuple(axis_values("k2", table["k2"], source)),
             paired=paired,
             scenario_axes=axes,
             scenario_zip=zipped,

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,6 +20,7 @@ import numpy as np
 
 from ..core.config import Scenario
 from ..exceptions import ConfigError
+from .axis_values import MAX_AXIS_VALUES, axis_values
 
 #: Scalar fields of :class:`Scenario` an axis may sweep (every float field).
 SCALAR_FIELDS: tuple[str, ...] = (
@@ -170,16 +171,14 @@ def _make_axis(
     raw: Any,
     obstacle: int | None,
     source: str,
-    parse_range: Callable[[str, Any, str], list[Any]],
-    max_values: int,
 ) -> ScenarioAxis:
     axis = ScenarioAxis(field, (), obstacle)
     label = f"{source}: grid scenario {axis.key}"
     if axis.vector:
-        values: list[Any] = _vector_values(label, raw, max_values)
+        values: list[Any] = _vector_values(label, raw, MAX_AXIS_VALUES)
     else:
         try:
-            listed = parse_range(f"scenario {axis.key}", raw, source)
+            listed = axis_values(f"scenario {axis.key}", raw, source)
         except ConfigError as exc:
             if str(exc).startswith(source):
                 raise
@@ -187,8 +186,8 @@ def _make_axis(
         values = [_number(label, v) for v in listed]
     if not values:
         raise ConfigError(f"{label}: needs at least one value")
-    if len(values) > max_values:
-        raise ConfigError(f"{label}: {len(values)} values; the limit is {max_values}")
+    if len(values) > MAX_AXIS_VALUES:
+        raise ConfigError(f"{label}: {len(values)} values; the limit is {MAX_AXIS_VALUES}")
     seen: set[Any] = set()
     for v in values:
         if v in seen:
@@ -201,8 +200,6 @@ def axes_from_dict(
     table: Any, source: str = "grid"
 ) -> tuple[tuple[ScenarioAxis, ...], tuple[tuple[str, ...], ...]]:
     """The axes and zip groups of a ``[grid.scenario]`` table (see ``docs/grids.md``)."""
-    from .grids import MAX_AXIS_VALUES, _axis  # grids imports this module at load time
-
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: [grid.scenario] must be a table, got {table!r}")
     allowed = (*SCALAR_FIELDS, *VECTOR_FIELDS, "obstacles", "zip")
@@ -215,7 +212,7 @@ def axes_from_dict(
     axes: list[ScenarioAxis] = []
     for name, raw in table.items():
         if name not in ("obstacles", "zip"):
-            axes.append(_make_axis(name, raw, None, source, _axis, MAX_AXIS_VALUES))
+            axes.append(_make_axis(name, raw, None, source))
     obstacle_tables = table.get("obstacles", [])
     if not isinstance(obstacle_tables, list) or not all(
         isinstance(t, dict) for t in obstacle_tables
@@ -239,7 +236,7 @@ def axes_from_dict(
             )
         for name, raw in obstacle_table.items():
             if name != "obstacle":
-                axes.append(_make_axis(name, raw, index, source, _axis, MAX_AXIS_VALUES))
+                axes.append(_make_axis(name, raw, index, source))
     keys = [axis.key for axis in axes]
     twice = sorted({k for k in keys if keys.count(k) > 1})
     if twice:

@@ -37,7 +37,7 @@ import math
 from dataclasses import dataclass, field
 
 from ..exceptions import ConfigError
-from . import Gains, History, SearchSpace
+from .history import Gains, History, SearchSpace
 
 
 @dataclass(frozen=True)

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ..exceptions import CbfsweepError, ConfigError
-from . import Gains, History, SearchSpace, round_gain
+from .history import Gains, History, SearchSpace, round_gain
 
 SAMPLERS = ("tpe", "cmaes")
 #: CMA-ES's first spread around a warm start, in Optuna's [0, 1]-scaled (log) space: a third

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import Gains, History, SearchSpace, round_gain
+from .history import Gains, History, SearchSpace, round_gain
 
 
 @dataclass
