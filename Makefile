@@ -5,14 +5,15 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 JOBS ?= 2
 
-.PHONY: help install run smoke pipeline sweep score dataset train validate search-compare report \
-	test test-all lint bench bench-sweep bench-arm demo clean
+.PHONY: help install run smoke pipeline sweep score rescore dataset train validate search-compare report \
+	test check test-all lint bench bench-sweep bench-arm demo clean
 .PHONY: family family-grid family-report
 
 help:
 	@echo "make run    set up .venv and run the main job: paper sweep -> report"
 	@echo "make smoke  the same on the smoke grid (under a minute)"
 	@echo "make test   set up .venv and run the test suite"
+	@echo "make check  the fast loop, under a minute: the tests that need no sweep, cluster or subprocess"
 	@echo "make lint   ruff + mypy"
 	@echo "make bench  performance benchmarks (figures go to docs/performance.md by hand)"
 	@echo "make bench-sweep  sweep speed-up (jobs 1 vs 2), memory and storage per run"
@@ -60,7 +61,10 @@ run: $(STAMP)
 smoke: $(STAMP)
 	@$(MAKE) --no-print-directory pipeline GRID=smoke
 
-pipeline: sweep score dataset train validate search-compare report
+# validate stores its held-out runs after the first score; rescore scores them too, so the
+# report shows every run with its stored score. The grid's scores stay as dataset and train read
+# them: the minima are per scenario and r_o (docs/scoring.md) and VALIDATE_RADII are off the grid.
+pipeline: sweep score dataset train validate rescore search-compare report
 	@echo "report: $(REPORT)/index.html"
 
 sweep: $(STAMP)
@@ -69,6 +73,10 @@ sweep: $(STAMP)
 
 score: $(STAMP)
 	@echo "== score"
+	$(CBF) score --db $(DB)
+
+rescore: $(STAMP)
+	@echo "== score again, with the held-out runs of validate"
 	$(CBF) score --db $(DB)
 
 dataset: $(STAMP)
@@ -174,6 +182,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q
+
+# The fast loop: tests/conftest.py marks slow every test that sweeps, starts a Dask cluster or a
+# subprocess (the smoke database among them), on top of those marked by hand.
+check: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow"
 
 lint: $(STAMP)
 	$(BIN)/ruff check cbfsweep tests benchmarks tools
