@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import inspect
+import types
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -47,3 +50,69 @@ def smoke_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
         summary = run_sweep(store, load_grid("smoke"), Scenario(), jobs=2)
     assert summary.as_dict()["failed"] == 0
     return path
+
+
+#: Source text of a test, of a fixture it uses or of a helper of the tests they call that makes
+#: the test ``slow`` at collection: it sweeps a grid, starts a Dask cluster or runs a subprocess.
+#: ``make check`` runs the rest (``-m "not slow"``); ``make test`` runs everything.
+SLOW_SOURCE = (
+    "run_sweep(",
+    '"run", "--grid"',
+    "subprocess.",
+    "sys.executable",
+    "LocalCluster",
+    "dask scheduler",
+)
+#: Fixtures that sweep, by name (their source says so too; the name keeps the rule readable).
+SLOW_FIXTURES = frozenset({"smoke_db"})
+TESTS = Path(__file__).resolve().parent
+
+
+def _code_names(code: types.CodeType) -> Iterator[str]:
+    """The global names ``code`` and the functions defined inside it refer to."""
+    yield from code.co_names
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            yield from _code_names(const)
+
+
+def _is_slow_source(function: object, seen: dict[object, bool]) -> bool:
+    """Whether ``function`` (a test, fixture or helper defined under tests/) or a helper of the
+    tests it calls holds one of :data:`SLOW_SOURCE`."""
+    function = inspect.unwrap(getattr(function, "__func__", function))  # type: ignore[arg-type]
+    if function in seen:
+        return seen[function]
+    seen[function] = False
+    if not isinstance(function, types.FunctionType):
+        return False
+    try:
+        if not Path(inspect.getfile(function)).resolve().is_relative_to(TESTS):
+            return False
+        source = inspect.getsource(function)
+    except (OSError, TypeError):
+        return False
+    slow = any(text in source for text in SLOW_SOURCE) or any(
+        _is_slow_source(function.__globals__[name], seen)
+        for name in set(_code_names(function.__code__))
+        if isinstance(function.__globals__.get(name), types.FunctionType)
+    )
+    seen[function] = slow
+    return slow
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark ``slow`` every test that sweeps, starts a cluster or a subprocess, or uses a fixture
+    that does (the smoke database among them), on top of the tests marked by hand."""
+    seen: dict[object, bool] = {}
+    for item in items:
+        if not isinstance(item, pytest.Function) or item.get_closest_marker("slow"):
+            continue
+        fixtures = item._fixtureinfo.name2fixturedefs
+        slow = bool(SLOW_FIXTURES & set(item.fixturenames)) or _is_slow_source(item.obj, seen)
+        slow = slow or any(
+            _is_slow_source(definition.func, seen)
+            for name in item.fixturenames
+            for definition in fixtures.get(name, ())
+        )
+        if slow:
+            item.add_marker(pytest.mark.slow)
