@@ -176,3 +176,12 @@ def test_the_cycle_checker_sees_a_cycle_inside_a_function(tmp_path: Path):
         "cbfsweep.core.b",
         "cbfsweep.core.a",
     ]
+
+
+@pytest.mark.parametrize("path", sorted((PACKAGE / "cli").glob("*_cmd.py")), ids=lambda p: p.name)
+def test_no_command_module_imports_another(path: Path):
+    """Shared options live in cli/options.py, shared helpers in cli/common.py and the like."""
+    others = {_module(p) for p in (PACKAGE / "cli").glob("*_cmd.py") if p != path}
+    for name in _imports(path):
+        module = name if name in others else name.rsplit(".", 1)[0]
+        assert module not in others, f"{_module(path)} imports {name}: a command module"

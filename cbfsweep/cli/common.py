@@ -13,7 +13,7 @@ import tempfile
 import time
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 import typer
 from rich.console import Console, ConsoleDimensions
@@ -191,18 +191,6 @@ def check_output_path(path: Path, suffixes: Sequence[str] = (), *, option: str) 
     except OSError as exc:
         raise ConfigError(f"{label}: cannot write {where}: {exc.strerror or exc}") from None
     return path
-
-
-#: Where ``run``, ``runs`` and ``export`` keep the results when ``--db`` is not given.
-DEFAULT_DB = Path("results/paper.sqlite")
-#: ``--db`` of the commands that work on a swept database (required: no default).
-DbOption = Annotated[Path, typer.Option("--db", help="Results database (cbfsweep run).")]
-#: ``--db`` of ``run``, ``runs`` and ``export`` (their default is :data:`DEFAULT_DB`).
-SweepDbOption = Annotated[
-    Path, typer.Option("--db", help="Results database (SQLite; trajectories in DB-trajectories/).")
-]
-JsonOption = Annotated[bool, typer.Option("--json", help="Print one JSON object.")]
-VerboseOption = Annotated[bool, typer.Option("--verbose", "-v", help="Debug logging.")]
 
 
 class _LogHandler(RichHandler):

@@ -42,12 +42,10 @@ from ..results.score import (
     write_scores,
 )
 from ..results.store import Store
+from ..search.refine import check_refine_budget
 from .common import (
     MAX_COUNT,
     MAX_SEED,
-    DbOption,
-    JsonOption,
-    VerboseOption,
     check_output_path,
     cli_errors,
     configure_logging,
@@ -56,15 +54,9 @@ from .common import (
     protects_arm,
     strict_float,
 )
-from .search_cmd import (
-    REFINE_DB,
-    RefineDbOption,
-    RefineOption,
-    check_refine_budget,
-    print_refinement,
-    refine_prediction,
-)
-from .simulate_cmd import print_summary, result_payload
+from .options import REFINE_DB, DbOption, JsonOption, RefineDbOption, RefineOption, VerboseOption
+from .refinement import print_refinement, refine_prediction
+from .run_summary import print_summary, result_payload
 
 if TYPE_CHECKING:  # scikit-learn and skops take seconds to import: train/predict/validate only
     from ..pipeline.surrogate import GainPrediction

@@ -11,7 +11,13 @@ from rich.markup import escape
 from ..pipeline.surrogate import parse_radii
 from ..render.report import build_report
 from ..results.store import Store
-from .common import MAX_COUNT, DbOption, VerboseOption, cli_errors, configure_logging, console
+from .common import (
+    MAX_COUNT,
+    cli_errors,
+    configure_logging,
+    console,
+)
+from .options import DbOption, VerboseOption
 
 #: This module's commands, merged into the root ``cbfsweep`` app (no group name).
 app = typer.Typer()

@@ -14,14 +14,12 @@ from ..core.config import Scenario
 from ..pipeline.dataset import scenario_differences, stored_scenarios
 from ..results.store import Store
 from .common import (
-    DbOption,
-    JsonOption,
-    VerboseOption,
     cli_errors,
     configure_logging,
     console,
     print_json,
 )
+from .options import DbOption, JsonOption, VerboseOption
 
 #: This module's commands, merged into the root ``cbfsweep`` app (no group name).
 app = typer.Typer()

@@ -21,9 +21,7 @@ from ..results.store import Store
 from ..search import (
     DEFAULT_BUDGET,
     STRATEGIES,
-    Gains,
     History,
-    SearchSpace,
     Step,
     check_budget,
     make_strategy,
@@ -51,15 +49,11 @@ from ..search.modes import (
 )
 from ..search.modes import tune as tune_search
 from ..search.oracle import GridOracle
-from ..search.refine import Refinement, check_refine_budget
 from .common import (
     EXIT_NOT_GOOD,
     MAX_COUNT,
     MAX_SEED,
-    DbOption,
-    JsonOption,
     ProgressLines,
-    VerboseOption,
     check_output_path,
     cli_errors,
     configure_logging,
@@ -70,6 +64,7 @@ from .common import (
     strict_float,
     write_atomically,
 )
+from .options import DbOption, JsonOption, VerboseOption
 
 #: This module's commands, merged into the root ``cbfsweep`` app (no group name).
 app = typer.Typer()
@@ -559,80 +554,6 @@ def _print_tuning(tuning: Tuning, json_out: bool) -> None:
             f"| {'yes' if row['passed'] else 'no'} |"
         )
     typer.echo("\n".join(lines))
-
-
-#: Where ``predict --refine`` stores its runs when ``--db`` is not given.
-REFINE_DB = Path("results/refine.sqlite")
-#: Largest ``predict --refine``: each of its simulations is a whole run (0.2-0.3 s for the
-#: paper's 12 s motion, docs/performance.md), so 1000 is minutes; docs/search.md uses 8.
-MAX_REFINE = 1_000
-RefineOption = Annotated[
-    int | None,
-    typer.Option(
-        "--refine",
-        max=MAX_REFINE,
-        help="Then a local search from the prediction: at most N simulations (stored in --db).",
-    ),
-]
-RefineDbOption = Annotated[
-    Path,
-    typer.Option("--db", help="--refine: results database of its runs (created if missing)."),
-]
-
-
-def refine_prediction(
-    db: Path,
-    scenario: Scenario,
-    solver: str,
-    r_o: float,
-    k1: float,
-    k2: float,
-    budget: int,
-    gain_range: tuple[float, float],
-    quiet: bool,
-) -> Refinement:
-    """``predict --refine N``: the pattern search from the predicted (κ1, κ2), runs in ``db``.
-
-    Everything is checked (budget, radius, solver, robot) before the database is opened.
-    """
-    from ..search.refine import refine_in_store
-
-    check_refine_budget(budget)
-    space = SearchSpace(float(gain_range[0]), float(gain_range[1]))
-    start = Gains(k1, k2)
-    check_specs(scenario, solver, [RunSpec(r_o, start.k1, start.k2)])
-    with Store.create_or_open(db) as store:
-        if quiet:
-            return refine_in_store(store, scenario, solver, r_o, start, budget, space=space)
-        with status("refine") as line:
-
-            def update(step: Step, history: History) -> None:
-                run = step.run
-                line.update(
-                    f"refine r_o = {r_o:g} m: {history.simulations}/{budget} simulations; "
-                    f"last κ1 = {run.k1:g}, κ2 = {run.k2:g} {run.status}"
-                )
-
-            return refine_in_store(
-                store, scenario, solver, r_o, start, budget, space=space, progress=update
-            )
-
-
-def print_refinement(refinement: Refinement) -> None:
-    """The lines ``predict --refine`` prints after the prediction."""
-    payload = refinement.as_dict()
-    verdict = "a good run" if payload["good_run"] else f"NOT a good run ({payload['outcome']})"
-    console.print(
-        f"refined from κ1 = {payload['start_k1']:g}, κ2 = {payload['start_k2']:g} "
-        f"({payload['start_outcome']}, score {payload['start_score']:.4f}) to "
-        f"κ1 = {payload['k1']:g}, κ2 = {payload['k2']:g} ({verdict}, score "
-        f"{payload['score']:.4f}; scores among the refinement's own runs)"
-    )
-    console.print(
-        f"{payload['simulations']} of at most {payload['refine_budget']} simulations "
-        f"({payload['new_runs']} new); stopped: {payload['stop_reason']}; "
-        f"ctrl_effort {payload['ctrl_effort']:.1f} N·m·s, track_sep {payload['track_sep']:.4f} m·s"
-    )
 
 
 FamilyOption = Annotated[

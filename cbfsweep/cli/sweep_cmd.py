@@ -45,12 +45,9 @@ from ..pipeline.sweep import (
 )
 from ..results.store import EXPORT_FORMATS, RUN_COLUMNS, STATUSES, Store
 from .common import (
-    DEFAULT_DB,
     MAX_COUNT,
     MAX_ROW_ID,
     ProgressLines,
-    SweepDbOption,
-    VerboseOption,
     check_output_path,
     cli_errors,
     configure_logging,
@@ -60,6 +57,7 @@ from .common import (
     protects_arm,
     strict_float,
 )
+from .options import DEFAULT_DB, SweepDbOption, VerboseOption
 
 #: This module's commands, merged into the root ``cbfsweep`` app (no group name).
 app = typer.Typer()
