@@ -1,0 +1,556 @@
+"""One whole filtered run in one compiled call: the loop of :mod:`cbfsweep.core.lockstep`.
+
+Each control step k (t_k = k·dt), with the torque held over the step, is
+:func:`filtered_step`:
+
+    a_ref = f_k − (K_d v + K_p q),   τ_nom = M_c a_ref + C_c v + G_c    (:func:`controller_terms`)
+    b = ḧ_nom + κ2 ḣ + κ1 h of every body–obstacle pair                 (:func:`barrier_bounds`)
+    τ_qp = 0 if every b ≥ 0, else the filter's QP on A = 2 dᵀ J M⁻¹     (:func:`filter_torque`)
+    τ = τ_nom − τ_qp (applied),   q̈ = a_ref − M⁻¹ τ_qp  or, with a plant model of its own,
+    q̈ = M_p⁻¹ (τ − C_p v − G_p)                                         (:func:`plant_acceleration`)
+    v ← v + q̈ dt,  q ← q + v dt (semi-implicit Euler), or RK4 of the plant (:func:`rk4_step`)
+
+and the metrics of :mod:`.metrics` are accumulated (:func:`record_step`). The state is checked
+for finiteness at every logged step (k divisible by ``log_every``) as the simulator checks it:
+a run that is not finite there stops with that step as its last (RK4 runs are not checked,
+as in the simulator). Only the simulator's closed-form path exists here (the filter of
+:mod:`.filter`); effort limits or a named QP solver are refused by :func:`run_inputs`.
+
+:func:`run_inputs` builds the arrays of a run from a :class:`~cbfsweep.core.simulate.Simulator`
+and :func:`run_result` turns the outputs into the simulator's :class:`RunResult`, so the tests
+hold this run to ``Simulator.run`` (``tests/test_kernel_run.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+from numba import njit
+
+from ...exceptions import SolverError
+from ..cbf import CLOSED_FORM
+from ..config import RunSpec, run_id
+from ..metrics import Metrics, RunResult, diverged, trajectory_columns
+from . import metrics as m
+from .barriers import (
+    RowWork,
+    body_motions,
+    constraint_rows,
+    ecbf_bounds,
+    obstacle_centres,
+    pair_terms,
+    row_work,
+)
+from .dynamics import cholesky_inverse, rnea_forces
+from .filter import ACTIVE, INACTIVE, FilterWork, filter_work, solve_filter
+from .kinematics import frame_positions, joint_motions, joint_placements
+from .model import ChainModel, FrameSet, chain_model, frame_set
+from .terms import state_terms
+from .tracking import forward_dynamics
+from .workspace import Workspace, workspace
+
+if TYPE_CHECKING:
+    from ..simulate import Simulator
+
+Array = npt.NDArray[np.float64]
+
+
+class Scene(NamedTuple):
+    """What a run needs besides the models (fixed for the run).
+
+    Attributes:
+        frames: The body spheres' frames (frame 0: the end-effector sphere).
+        q0: Start configuration [rad], (nv,). feedforward: f_k = q̈_d + K_d q̇_d + K_p q_d
+            at each step [rad/s²], (steps, nv). kp, kd: PD gains [1/s², 1/s]. dt: Step [s].
+        log_every: Steps between logged samples (the finiteness checks).
+        centre, velocity: Each obstacle's centre at t0 [m] and velocity [m/s], (obstacles, 3).
+        t0: Each obstacle's reference time [s], (obstacles,).
+        r_m2: (r_i + r_j + r_pad)² [m²], (pairs,). rsum: r_i + r_j [m], (pairs,).
+        k1, k2: ECBF gains [1/s², 1/s]. unlocked: Joints the filter may move, (nv,).
+        p_d: Desired end-effector position at each step and at T_end [m], (steps + 1, 3).
+        velocity_limit, effort_limit: URDF limits [rad/s], [N·m], (nv,).
+        rk4: RK4 of the plant instead of semi-implicit Euler.
+        own_plant: The plant's acceleration from its own model (M_p⁻¹(τ − C_p v − G_p)),
+            else a_ref − M⁻¹ τ_qp (the simulator's, exact when both models are the same).
+    """
+
+    frames: FrameSet
+    q0: Array
+    feedforward: Array
+    kp: float
+    kd: float
+    dt: float
+    log_every: int
+    centre: Array
+    velocity: Array
+    t0: Array
+    r_m2: Array
+    rsum: Array
+    k1: float
+    k2: float
+    unlocked: npt.NDArray[np.bool_]
+    p_d: Array
+    velocity_limit: Array
+    effort_limit: Array
+    rk4: bool
+    own_plant: bool
+
+
+class RunOutputs(NamedTuple):
+    """What a run writes (rows past the steps simulated are left as they were).
+
+    Attributes:
+        Q, V: State at each step [rad, rad/s], (steps, nv). TAU: Applied τ [N·m], (steps, nv).
+        TAU_QP: The filter's τ_qp [N·m], (steps, nv). P: End-effector sphere centre at each
+            step and after the last [m], (steps + 1, 3). H: min over pairs of h [m²], (steps,).
+        STATUS: QpStatus at each step, int8 (steps,).
+        stats, ee_distance, clearance: The accumulators of :mod:`.metrics`.
+        q_end, v_end: The state after the last step, (nv,).
+    """
+
+    Q: Array
+    V: Array
+    TAU: Array
+    TAU_QP: Array
+    P: Array
+    H: Array
+    STATUS: npt.NDArray[np.int8]
+    stats: Array
+    ee_distance: Array
+    clearance: Array
+    q_end: Array
+    v_end: Array
+
+
+class RunWork(NamedTuple):
+    """Work arrays of a run: each model's :class:`Workspace`, the rows, the QP's, and
+    a_ref, τ_nom, G(q), τ_qp, q̈, τ (nv,), M⁻¹ (nv, nv), ṗ_i, p̈_i (bodies, 3), c_j(t)
+    (obstacles, 3), RK4's stages (10, nv)."""
+
+    ws_c: Workspace
+    ws_p: Workspace
+    rows: RowWork
+    qp: FilterWork
+    a_ref: Array
+    tau_nom: Array
+    gravity: Array
+    x: Array
+    qdd: Array
+    tau: Array
+    M_inv: Array
+    p_dot: Array
+    p_acc: Array
+    centres: Array
+    stages: Array
+
+
+@njit(cache=True, inline="always")
+def controller_terms(
+    model: ChainModel, scene: Scene, k: int, q: Array, v: Array, work: RunWork
+) -> None:
+    """a_ref = f_k − (K_d v + K_p q), the controller's :func:`~.terms.state_terms` at (q, v),
+    τ_nom = M a_ref + (C v + G) and G(q) (RNEA at v = 0, a = 0) into ``work``.
+
+    Args:
+        model: The controller's model. scene: The run. k: The step.
+        q, v: State [rad, rad/s], (nv,). work: Out: ``a_ref``, ``tau_nom``, ``gravity`` and
+            ``ws_c`` (frame positions, Jacobians, drifts, M, its Cholesky factor, C v + G).
+    """
+    ws, f = work.ws_c, scene.feedforward
+    n = q.shape[0]
+    for i in range(n):
+        work.a_ref[i] = f[k, i] - (scene.kd * v[i] + scene.kp * q[i])
+    state_terms(model, scene.frames, q, v, ws)
+    for i in range(n):
+        s = ws.nle[i]
+        for j in range(n):
+            s += ws.M[i, j] * work.a_ref[j]
+        work.tau_nom[i] = s
+    joint_motions(model, ws.S, ws.zeros, ws.zeros, True, ws.vel, ws.acc)
+    rnea_forces(model, ws, ws.zeros, work.gravity)
+
+
+@njit(cache=True, inline="always")
+def barrier_bounds(scene: Scene, t: float, v: Array, work: RunWork) -> bool:
+    """c_j(t), each sphere's ṗ_i = J_i v and p̈_i = J_i a_ref + J̇_i v, then d, h, ḣ, ḧ_nom
+    and b = ḧ_nom + κ2 ḣ + κ1 h of every pair (:mod:`.barriers`) into ``work.rows``.
+
+    Args:
+        scene: The run. t: Time [s]. v: Joint velocities [rad/s], (nv,).
+        work: ``ws_c`` and ``a_ref`` from :func:`controller_terms`; out: ``centres``,
+            ``p_dot``, ``p_acc``, ``rows``.
+
+    Returns:
+        Whether the filter wakes: some b < 0 (or NaN).
+    """
+    ws, rows = work.ws_c, work.rows
+    obstacle_centres(scene.centre, scene.velocity, scene.t0, t, work.centres)
+    body_motions(ws.J, ws.drift, v, work.a_ref, work.p_dot, work.p_acc)
+    pair_terms(
+        ws.frame_p, work.p_dot, work.p_acc, work.centres, scene.velocity, rows.d, rows.dd,
+        rows.h_dot, rows.h_ddot,
+    )  # fmt: skip
+    ecbf_bounds(rows.dd, rows.h_dot, rows.h_ddot, scene.r_m2, scene.k1, scene.k2, rows.h, rows.b)
+    for r in range(rows.b.shape[0]):  # noqa: SIM110 (no generators in numba)
+        if not rows.b[r] >= 0.0:
+            return True
+    return False
+
+
+@njit(cache=True, inline="always")
+def filter_torque(scene: Scene, work: RunWork) -> int:
+    """τ_qp of a step whose filter woke: M⁻¹ from the Cholesky factor, the rows
+    A_k = 2 d_kᵀ J_i M⁻¹, then :func:`~.filter.solve_filter` on A τ_qp ≤ b.
+
+    Args:
+        scene: The run (its ``unlocked`` joints). work: ``ws_c`` and ``rows`` of the step;
+            out: ``M_inv``, ``rows.A``, ``x`` (τ_qp [N·m], 0 unless the status is ACTIVE).
+
+    Returns:
+        The QpStatus.
+    """
+    ws, rows = work.ws_c, work.rows
+    cholesky_inverse(ws.L, work.M_inv)
+    constraint_rows(rows.d, ws.J, work.M_inv, rows.sj, rows.A)
+    status = solve_filter(rows.A, rows.b, scene.unlocked, work.x, work.qp)
+    if status != ACTIVE:
+        for j in range(work.x.shape[0]):
+            work.x[j] = 0.0
+    return status
+
+
+@njit(cache=True, inline="always")
+def plant_acceleration(
+    plant: ChainModel, scene: Scene, q: Array, v: Array, status: int, work: RunWork
+) -> None:
+    """τ = τ_nom − τ_qp into ``work.tau`` and the plant's q̈ into ``work.qdd``:
+    M_p⁻¹(τ − C_p v − G_p) with ``scene.own_plant``, else a_ref − M⁻¹ τ_qp (M⁻¹ τ_qp summed
+    from column 0 in order, as ``barriers.matvec``) when the filter acted and a_ref when not.
+
+    Args:
+        plant: The plant's model. scene: The run. q, v: State, (nv,). status: The QpStatus.
+        work: ``tau_nom``, ``x``, ``a_ref``, ``M_inv`` of the step; out: ``tau``, ``qdd``.
+    """
+    n = q.shape[0]
+    for i in range(n):
+        work.tau[i] = work.tau_nom[i] - work.x[i]
+    if scene.own_plant:
+        forward_dynamics(plant, q, v, work.tau, work.ws_p)
+        for i in range(n):
+            work.qdd[i] = work.ws_p.qdd[i]
+        return
+    for i in range(n):
+        if status == ACTIVE:
+            s = work.M_inv[i, 0] * work.x[0]
+            for j in range(1, n):
+                s = s + work.M_inv[i, j] * work.x[j]
+            work.qdd[i] = work.a_ref[i] - s
+        else:
+            work.qdd[i] = work.a_ref[i]
+
+
+@njit(cache=True, inline="always")
+def rk4_step(plant: ChainModel, q: Array, v: Array, dt: float, work: RunWork) -> None:
+    """One RK4 step of f(q, v) = M_p⁻¹(τ − C_p v − G_p), τ = ``work.tau`` held
+    (``lockstep._rk4_step``, its order of operations):
+
+        a1 = f(q, v);  (q2, v2) = (q + dt/2 v, v + dt/2 a1);  a2 = f(q2, v2);
+        (q3, v3) = (q + dt/2 v2, v + dt/2 a2);  a3 = f(q3, v3);  (q4, v4) = (q + dt v3, v + dt a3)
+        q ← q + dt/6 (v + 2 v2 + 2 v3 + v4),   v ← v + dt/6 (a1 + 2 a2 + 2 a3 + a4)
+
+    Args:
+        plant: The plant's model. q, v: State, updated in place, (nv,). dt: Step [s].
+        work: ``tau``; ``stages`` rows hold q2, v2, q3, v3, q4, v4, a1, a2, a3, a4.
+    """
+    n, st, ws = q.shape[0], work.stages, work.ws_p
+    half, sixth = 0.5 * dt, dt / 6.0
+    forward_dynamics(plant, q, v, work.tau, ws)
+    for i in range(n):
+        st[6, i] = ws.qdd[i]
+        st[0, i], st[1, i] = q[i] + half * v[i], v[i] + half * st[6, i]
+    forward_dynamics(plant, st[0], st[1], work.tau, ws)
+    for i in range(n):
+        st[7, i] = ws.qdd[i]
+        st[2, i], st[3, i] = q[i] + half * st[1, i], v[i] + half * st[7, i]
+    forward_dynamics(plant, st[2], st[3], work.tau, ws)
+    for i in range(n):
+        st[8, i] = ws.qdd[i]
+        st[4, i], st[5, i] = q[i] + dt * st[3, i], v[i] + dt * st[8, i]
+    forward_dynamics(plant, st[4], st[5], work.tau, ws)
+    for i in range(n):
+        st[9, i] = ws.qdd[i]
+        q[i] = q[i] + sixth * (v[i] + (st[1, i] + st[1, i]) + (st[3, i] + st[3, i]) + st[5, i])
+        v[i] = v[i] + sixth * (st[6, i] + (st[7, i] + st[7, i]) + (st[8, i] + st[8, i]) + st[9, i])
+
+
+@njit(cache=True, inline="always")
+def record_step(
+    k: int, q: Array, v: Array, status: int, woke: bool, scene: Scene, work: RunWork,
+    out: RunOutputs,
+) -> None:  # fmt: skip
+    """Write step k's q, v, τ, τ_qp, p_ee, min h and status into ``out`` and add it to the
+    accumulators (:func:`~.metrics.stats_update`, :func:`~.metrics.distances_update`).
+
+    Args:
+        k: The step. q, v: The state at step k, (nv,). status: QpStatus. woke: Some b < 0.
+        scene: The run. work: The step's terms. out: The run's outputs.
+    """
+    p = work.ws_c.frame_p
+    for i in range(q.shape[0]):
+        out.Q[k, i], out.V[k, i] = q[i], v[i]
+        out.TAU[k, i], out.TAU_QP[k, i] = work.tau[i], work.x[i]
+    for c in range(3):
+        out.P[k, c] = p[0, c]
+    out.STATUS[k] = status
+    out.H[k] = m.stats_update(
+        k, v, work.tau, work.gravity, p[0], scene.p_d[k], work.rows.h, status, woke,
+        scene.velocity_limit, scene.effort_limit, out.stats,
+    )  # fmt: skip
+    n_bodies = scene.frames.joint.shape[0]
+    m.distances_update(work.rows.dd, scene.rsum, n_bodies, out.ee_distance, out.clearance)
+
+
+@njit(cache=True, inline="always")
+def filtered_step(
+    controller: ChainModel, plant: ChainModel, scene: Scene, k: int, q: Array, v: Array,
+    work: RunWork, out: RunOutputs,
+) -> bool:  # fmt: skip
+    """Step k of the run (see the module docstring); q, v advance in place.
+
+    Args:
+        controller, plant: The models. scene: The run. k: The step.
+        q, v: The state at step k [rad, rad/s], (nv,). work: Work arrays. out: Outputs.
+
+    Returns:
+        False when the state at a logged step is not finite (the run stops after step k).
+    """
+    controller_terms(controller, scene, k, q, v, work)
+    woke = barrier_bounds(scene, k * scene.dt, v, work)
+    status = INACTIVE
+    if woke:
+        status = filter_torque(scene, work)
+    else:
+        for j in range(work.x.shape[0]):
+            work.x[j] = 0.0
+    plant_acceleration(plant, scene, q, v, status, work)
+    record_step(k, q, v, status, woke, scene, work, out)
+    if not scene.rk4 and k % scene.log_every == 0:
+        for i in range(q.shape[0]):
+            if not (np.isfinite(q[i]) and np.isfinite(v[i])):
+                return False
+    if scene.rk4:
+        rk4_step(plant, q, v, scene.dt, work)
+    else:
+        for i in range(q.shape[0]):
+            v[i] = v[i] + work.qdd[i] * scene.dt
+            q[i] = q[i] + v[i] * scene.dt
+    return True
+
+
+@njit(cache=True, inline="always")
+def last_sample(
+    controller: ChainModel, scene: Scene, q: Array, work: RunWork, out: RunOutputs
+) -> None:
+    """The state after the last step: p_ee into ``out.P[steps]`` and its distances to the
+    obstacles at T_end into the accumulators.
+
+    Args:
+        controller: The model of the body frames. scene: The run. q: Final q, (nv,).
+        work: Work arrays. out: Outputs.
+    """
+    steps = scene.feedforward.shape[0]
+    ws, rows = work.ws_c, work.rows
+    joint_placements(controller, q, ws.R, ws.p)
+    frame_positions(scene.frames, ws.R, ws.p, ws.frame_p)
+    for c in range(3):
+        out.P[steps, c] = ws.frame_p[0, c]
+    obstacle_centres(scene.centre, scene.velocity, scene.t0, steps * scene.dt, work.centres)
+    pair_terms(
+        ws.frame_p, work.p_dot, work.p_acc, work.centres, scene.velocity, rows.d, rows.dd,
+        rows.h_dot, rows.h_ddot,
+    )  # fmt: skip
+    n_bodies = scene.frames.joint.shape[0]
+    m.distances_update(rows.dd, scene.rsum, n_bodies, out.ee_distance, out.clearance)
+
+
+@njit(cache=True)
+def filtered_run(
+    controller: ChainModel, plant: ChainModel, scene: Scene, work: RunWork, out: RunOutputs
+) -> int:
+    """Simulate one filtered run from (q0, v = 0), every step by :func:`filtered_step`.
+
+    Args:
+        controller, plant: The controller's and the plant's models (may be the same).
+        scene: The run's constants. work: :func:`run_work`. out: :func:`run_outputs`.
+
+    Returns:
+        The steps simulated: ``steps``, or k + 1 when the state at logged step k was not
+        finite (then ``out.P[k + 1]`` and the final state are not written).
+    """
+    steps = scene.feedforward.shape[0]
+    q, v = out.q_end, out.v_end
+    for i in range(q.shape[0]):
+        q[i], v[i] = scene.q0[i], 0.0
+    m.reset_stats(out.stats, out.ee_distance, out.clearance)
+    for k in range(steps):
+        if not filtered_step(controller, plant, scene, k, q, v, work, out):
+            return k + 1
+    last_sample(controller, scene, q, work, out)
+    return steps
+
+
+def run_work(controller: ChainModel, plant: ChainModel, frames: FrameSet, pairs: int) -> RunWork:
+    """Zeroed work arrays of a run with ``pairs`` body–obstacle pairs."""
+    nv, bodies = controller.parent.shape[0], frames.joint.shape[0]
+    obstacles = pairs // bodies
+    vec = [np.zeros(nv) for _ in range(6)]
+    return RunWork(
+        workspace(controller, frames), workspace(plant, frames), row_work(nv, pairs),
+        filter_work(nv, pairs), *vec, np.zeros((nv, nv)), np.zeros((bodies, 3)),
+        np.zeros((bodies, 3)), np.zeros((obstacles, 3)), np.zeros((10, nv)),
+    )  # fmt: skip
+
+
+def run_outputs(steps: int, nv: int, obstacles: int, pairs: int) -> RunOutputs:
+    """Output arrays of a run of ``steps`` steps (NaN until written)."""
+    per_step = [np.full((steps, nv), np.nan) for _ in range(4)]
+    return RunOutputs(
+        *per_step, np.full((steps + 1, 3), np.nan), np.full(steps, np.nan),
+        np.zeros(steps, dtype=np.int8), np.zeros(m.N_STATS), np.zeros(obstacles),
+        np.zeros(pairs), np.zeros(nv), np.zeros(nv),
+    )  # fmt: skip
+
+
+class KernelRun(NamedTuple):
+    """The arguments of :func:`filtered_run` for one run of a simulator's scenario."""
+
+    controller: ChainModel
+    plant: ChainModel
+    scene: Scene
+    work: RunWork
+    out: RunOutputs
+
+
+def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
+    """The arrays of run ``spec`` of ``simulator``'s scenario (the controller's and the
+    plant's model are both the simulator's robot, as two :class:`ChainModel` values).
+
+    Raises:
+        SolverError: The simulator's filter is not the closed-form path (a named QP solver or
+            effort limits), which the kernel does not have.
+    """
+    sim_plant, sc = simulator.plant, simulator.scenario
+    if sim_plant.qp.solver != CLOSED_FORM or sim_plant.qp.effort_limit is not None:
+        raise SolverError(
+            f"the compiled run has the closed-form filter only, not {sim_plant.qp.solver!r}"
+            + (" with effort limits" if sim_plant.qp.effort_limit is not None else "")
+        )
+    controller, plant = chain_model(sim_plant.model), chain_model(sim_plant.model)
+    frames = frame_set(sim_plant.model, list(sim_plant.frame_ids))
+    obstacles = simulator.obstacles(spec.r_o)
+    r_m2, rsum = sim_plant.pair_radii(spec.r_o)
+    nv = sim_plant.nv
+    unlocked = np.ones(nv, dtype=bool)
+    unlocked[list(sim_plant.qp.locked)] = False
+    limits = simulator.robot.limits
+    scene = Scene(
+        frames, sim_plant.q0, sim_plant.feedforward, sim_plant.kp, sim_plant.kd, sim_plant.dt,
+        sim_plant.log_every, np.array([o.centre for o in obstacles], dtype=float),
+        np.array([o.velocity for o in obstacles], dtype=float),
+        np.array([o.t0 for o in obstacles], dtype=float), r_m2, rsum, float(spec.k1),
+        float(spec.k2), unlocked, simulator.desired_path,
+        np.asarray(limits.velocity, dtype=float), np.asarray(limits.effort, dtype=float),
+        sc.integrator == "rk4", False,
+    )  # fmt: skip
+    work = run_work(controller, plant, frames, len(r_m2))
+    out = run_outputs(sim_plant.steps, nv, len(obstacles), len(r_m2))
+    return KernelRun(controller, plant, scene, work, out)
+
+
+def run_result(
+    simulator: Simulator, spec: RunSpec, run: KernelRun, done: int, wall: float,
+    mesh: bool = True,
+) -> RunResult:  # fmt: skip
+    """The :class:`RunResult` of a finished :func:`filtered_run`, as ``Simulator.run`` gives it
+    (``min_clearance_mesh`` from the kernel's states by the simulator's mesh clearance when
+    ``mesh``, else NaN)."""
+    sc, out, nv = simulator.scenario, run.out, simulator.robot.nv
+    obstacles = simulator.obstacles(spec.r_o)
+    s, dt = out.stats, sc.dt
+    finite = done == len(out.H) and bool(
+        np.isfinite(out.q_end).all() & np.isfinite(out.v_end).all()
+    )
+    end_error = (
+        float(np.linalg.norm(out.P[done] - simulator.desired_path[-1])) if finite else math.inf
+    )
+    dist = out.ee_distance
+    min_clearance = min(
+        float(dist[j]) - o.radius - sc.r_ee if np.isfinite(dist[j]) else math.inf
+        for j, o in enumerate(obstacles)
+    )
+    pairs = out.clearance
+    if not np.isfinite(pairs).any():
+        arm, body, obstacle = math.nan, 0, 0
+    else:
+        k = int(np.nanargmin(pairs))
+        arm, body, obstacle = float(pairs[k]), k % len(simulator.bodies), k // len(simulator.bodies)
+    collided, reached = bool(min_clearance < 0.0), bool(end_error <= sc.reach_tol)
+    ratio = float(s[m.MAX_VELOCITY]) if s[m.MAX_VELOCITY] > -np.inf else math.nan
+    blew_up = diverged(finite, ratio)
+    metrics = Metrics(
+        min_clearance=min_clearance, collided=collided,
+        min_h=float(s[m.MIN_H]) if np.isfinite(s[m.MIN_H]) else math.nan,
+        end_error=end_error, reached=reached, finite=finite,
+        good_run=bool(not blew_up and reached and not collided),
+        ctrl_effort=float(s[m.EFFORT] * dt), ctrl_effort_dyn=float(s[m.EFFORT_DYN] * dt),
+        track_sep=float(s[m.TRACK_SEP] * dt),
+        qp_active_fraction=float(s[m.ACTIVE] / done) if done else 0.0,
+        qp_failures=int(s[m.FAILED]),
+        qp_first_failure_t=float(s[m.FIRST_FAILURE] * dt) if s[m.FAILED] else math.nan,
+        max_velocity_ratio=ratio, max_effort_ratio=float(s[m.MAX_EFFORT]), steps=done,
+        wall_time_s=wall, min_clearance_arm=arm, collided_arm=bool(arm < 0.0),
+        closest_body=simulator.bodies[body].name, closest_obstacle=obstacle,
+    )  # fmt: skip
+    t_ref = simulator.reference[0]
+    if mesh and not metrics.diverged:
+        metrics = dataclasses.replace(
+            metrics,
+            min_clearance_mesh=simulator.mesh_clearance(out.Q[:done], t_ref[:done], obstacles),
+        )
+    idx = np.arange(0, done, sc.log_every)
+    trajectory = np.column_stack([
+        t_ref[idx], out.Q[idx], out.V[idx], out.TAU[idx], out.TAU_QP[idx], out.P[idx],
+        simulator.desired_path[idx], out.H[idx],
+    ])  # fmt: skip
+    return RunResult(
+        run_id=run_id(sc, spec, simulator.solver), spec=spec, solver=simulator.solver,
+        metrics=metrics, trajectory=trajectory, columns=trajectory_columns(nv),
+    )  # fmt: skip
+
+
+def simulate_compiled(simulator: Simulator, spec: RunSpec, mesh: bool = True) -> RunResult:
+    """Run ``spec`` of ``simulator``'s scenario by :func:`filtered_run` (one compiled call)
+    and return what ``Simulator.run`` returns; ``wall_time_s`` is the compiled call's."""
+    simulator.check(spec)
+    run = run_inputs(simulator, spec)
+    started = time.perf_counter()
+    done = filtered_run(*run)
+    wall = time.perf_counter() - started
+    return run_result(simulator, spec, run, done, wall, mesh)
+
+
+__all__ = [
+    "KernelRun",
+    "RunOutputs",
+    "RunWork",
+    "Scene",
+    "filtered_run",
+    "run_inputs",
+    "run_result",
+    "simulate_compiled",
+]
