@@ -131,11 +131,8 @@ def figure_fixed_gains(store: Store, runs: pd.DataFrame, sim: Simulator, path: P
         )
     if rows[0]["status"] == "collided" and rows[1]["status"] == "good":
         caption += (
-            " In this scenario it is the small obstacle that is hit, presumably because its "
-            "barrier becomes active "
-            "later, when the arm already moves fast towards it, and the same gains that go "
-            "around the large obstacle cannot brake in time (the paper's Figure 1 shows the "
-            "opposite case)."
+            " In this scenario it is the small obstacle that is hit (the paper's Figure 1 "
+            "shows the opposite case)."
         )
     elif differ and not contrast:
         caption += " No gain pair of this grid avoids one of the two obstacles and hits the other."
