@@ -41,14 +41,30 @@ def _module(path: Path, root: Path = PACKAGE) -> str:
     return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
 
 
-def _imports(path: Path, root: Path = PACKAGE) -> list[str]:
-    """Absolute names of the cbfsweep modules ``path`` imports (relative imports resolved)."""
+def _typing_only(tree: ast.AST) -> set[int]:
+    """The ids of the nodes under ``if TYPE_CHECKING:`` (imports that never run)."""
+    skipped: set[int] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.If) and "TYPE_CHECKING" in ast.unparse(node.test):
+            skipped.update(id(inner) for stmt in node.body for inner in ast.walk(stmt))
+    return skipped
+
+
+def _imports(path: Path, root: Path = PACKAGE, *, typing: bool = True) -> list[str]:
+    """Absolute names of the cbfsweep modules ``path`` imports (relative imports resolved).
+
+    Every import counts, inside functions too; ``typing=False`` leaves out those under
+    ``if TYPE_CHECKING:``, which never run.
+    """
     tree = ast.parse(path.read_text(encoding="utf-8"))
     package = _module(path, root).split(".")
     if path.name != "__init__.py":
         package = package[:-1]
+    skipped = set() if typing else _typing_only(tree)
     out = []
     for node in ast.walk(tree):
+        if id(node) in skipped:
+            continue
         if isinstance(node, ast.ImportFrom):
             if node.level:
                 base = package[: len(package) - node.level + 1]
@@ -128,10 +144,10 @@ def test_the_checker_sees_a_violation(tmp_path: Path):
 
 
 def _import_graph(sources: list[Path], root: Path = PACKAGE) -> dict[str, set[str]]:
-    """Module → the cbfsweep modules it imports anywhere (function bodies included)."""
+    """Module → the cbfsweep modules it imports when it runs (function bodies included)."""
     modules = {_module(p, root): p for p in sources}
     return {
-        name: {n for n in _imports(path, root) if n in modules and n != name}
+        name: {n for n in _imports(path, root, typing=False) if n in modules and n != name}
         for name, path in modules.items()
     }
 
@@ -170,7 +186,10 @@ def test_the_cycle_checker_sees_a_cycle_inside_a_function(tmp_path: Path):
     (root / "core").mkdir(parents=True)
     (root / "core" / "a.py").write_text("from .b import x\n")
     (root / "core" / "b.py").write_text("def f():\n    from .a import y\n    return y\n")
+    (root / "core" / "c.py").write_text("from typing import TYPE_CHECKING\nfrom .d import x\n")
+    (root / "core" / "d.py").write_text("if TYPE_CHECKING:\n    from .c import y\n")
     sources = sorted(root.rglob("*.py"))
+    assert _import_graph(sources, root)["cbfsweep.core.d"] == set()  # typing only: never runs
     assert _cycle(_import_graph(sources, root)) == [
         "cbfsweep.core.a",
         "cbfsweep.core.b",
@@ -185,3 +204,71 @@ def test_no_command_module_imports_another(path: Path):
     for name in _imports(path):
         module = name if name in others else name.rsplit(".", 1)[0]
         assert module not in others, f"{_module(path)} imports {name}: a command module"
+
+
+#: A command-line flag inside a string: ``--db``, ``--simulate-cv``.
+FLAG = re.compile(r"(?<![\w-])(--[a-z][a-z0-9-]*)")
+
+
+def _cli_flags() -> set[str]:
+    """Every flag the CLI declares (the string constants of cli/ that are a whole flag)."""
+    flags = set()
+    for path in (PACKAGE / "cli").rglob("*.py"):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if (
+                isinstance(node, ast.Constant)
+                and isinstance(node.value, str)
+                and re.fullmatch(r"--[a-z][a-z0-9-]*", node.value)
+            ):
+                flags.add(node.value)
+    return flags
+
+
+def _strings_but_docstrings(tree: ast.AST) -> list[ast.Constant]:
+    docstrings = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Module | ast.ClassDef | ast.FunctionDef | ast.AsyncFunctionDef):
+            body = node.body
+            if body and isinstance(body[0], ast.Expr) and isinstance(body[0].value, ast.Constant):
+                docstrings.add(id(body[0].value))
+    return [
+        node
+        for node in ast.walk(tree)
+        if isinstance(node, ast.Constant)
+        and isinstance(node.value, str)
+        and id(node) not in docstrings
+    ]
+
+
+LIBRARY = sorted(
+    p for part in ("core", "results", "pipeline", "search") for p in (PACKAGE / part).rglob("*.py")
+)
+
+
+def test_the_cli_declares_the_flags_the_check_looks_for():
+    assert {"--db", "--simulate-cv", "--scenario-hash", "--scheduler", "--refine"} <= _cli_flags()
+
+
+@pytest.mark.parametrize("path", LIBRARY, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_library_code_names_fields_not_cli_flags(path: Path):
+    """Errors and log lines of the library name the field; the CLI maps it to its flag."""
+    flags = _cli_flags()
+    for node in _strings_but_docstrings(ast.parse(path.read_text(encoding="utf-8"))):
+        named = [f for f in FLAG.findall(node.value) if f in flags]
+        assert not named, f"{path}:{node.lineno}: names the CLI flag(s) {', '.join(named)}"
+
+
+def test_a_library_error_carries_its_field_and_the_cli_names_the_flag():
+    from cbfsweep.cli.common import error_line
+    from cbfsweep.exceptions import ConfigError
+    from cbfsweep.search.refine import check_refine_budget
+
+    with pytest.raises(ConfigError) as caught:
+        check_refine_budget(0)
+    exc = caught.value
+    assert (exc.field, exc.value) == ("refine", 0)
+    assert str(exc) == "refine needs a whole number of simulations ≥ 1, got 0"
+    assert error_line(exc) == "--refine needs a whole number of simulations ≥ 1, got 0"
+    assert error_line(exc.prefixed("grid g: ")) == "grid g: --refine needs a whole number of " + (
+        "simulations ≥ 1, got 0"
+    )

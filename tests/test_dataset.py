@@ -123,7 +123,7 @@ def test_several_scenarios_need_a_choice(tmp_path: Path):
     build_db(path, [FakeRun(0.1, 10, 10)], scenario=other)
     with Store.open(path) as store:
         write_scores(store)
-        with pytest.raises(ConfigError, match="--scenario-hash"):
+        with pytest.raises(ConfigError, match="choose one with scenario_hash or scenario_file"):
             top_k(store, 5)
         hashes = store.query("scenario_hashes")["scenario_hash"].tolist()
         assert len(top_k(store, 5, scenario_hash=hashes[0])) == 1

@@ -204,7 +204,7 @@ def test_a_feature_outside_its_trained_range_warns_and_still_predicts(models, ca
 def test_a_missing_feature_is_refused(models):
     with pytest.raises(ConfigError, match=r"needs the feature.* t_move"):
         models["mlp"].predict(0.25, {"obstacle_phase": 0.5})
-    with pytest.raises(ConfigError, match="give --scenario FILE"):
+    with pytest.raises(ConfigError, match="give scenario_file FILE"):
         models["mlp"].features_of(None)
     with pytest.raises(ConfigError, match="must be finite"):
         models["mlp"].predict(0.25, {"obstacle_phase": float("nan"), "t_move": 8.0})
@@ -222,7 +222,7 @@ def test_a_family_model_runs_in_scenarios_that_differ_only_in_its_features(table
 
 
 def test_leave_one_radius_out_refuses_a_family_table(table):
-    with pytest.raises(ConfigError, match="train --loso"):
+    with pytest.raises(ConfigError, match="leave scenario points out: train loso"):
         leave_one_radius_out(table)
 
 

@@ -22,7 +22,7 @@ from typing import Any
 import typer
 
 from ..exceptions import CbfsweepError
-from .common import EXIT_BAD_INPUT, report_repeated_warnings
+from .common import EXIT_BAD_INPUT, error_line, report_repeated_warnings
 
 #: The command modules, in the order their commands are listed in the help.
 MODULES = ("simulate_cmd", "sweep_cmd", "model_cmd", "scenarios_cmd", "search_cmd", "report_cmd")
@@ -107,7 +107,7 @@ def main() -> None:
         sys.exit(EXIT_BAD_INPUT if exc.exit_code == 2 else exc.exit_code)
     except CbfsweepError as exc:
         report_repeated_warnings()
-        sys.stderr.write(f"cbfsweep: error: {exc}\n")
+        sys.stderr.write(f"cbfsweep: error: {error_line(exc)}\n")
         sys.exit(EXIT_BAD_INPUT)
     report_repeated_warnings()
     sys.exit(code if isinstance(code, int) else 0)

@@ -11,7 +11,7 @@ import re
 import sys
 import tempfile
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -21,6 +21,7 @@ from rich.logging import RichHandler
 
 from ..exceptions import CbfsweepError, ConfigError
 from ..results import files
+from .options import FIELD_FLAGS
 
 if TYPE_CHECKING:
     from ..core.config import Scenario
@@ -280,14 +281,23 @@ def configure_logging(verbose: bool) -> None:
 
 
 @contextlib.contextmanager
-def cli_errors() -> Iterator[None]:
-    """Turn a :class:`CbfsweepError` into one line on stderr and exit code 2."""
+def cli_errors(flags: Mapping[str, str] | None = None) -> Iterator[None]:
+    """Turn a :class:`CbfsweepError` into one line on stderr and exit code 2.
+
+    The fields the error names are written as their flags: :data:`FIELD_FLAGS`, updated by
+    ``flags`` (a command whose option for a field has another name).
+    """
     try:
         yield
     except CbfsweepError as exc:
-        message = str(exc).replace("\n", " ")
-        sys.stderr.write(f"cbfsweep: error: {message}\n")
+        sys.stderr.write(f"cbfsweep: error: {error_line(exc, flags)}\n")
         raise typer.Exit(EXIT_BAD_INPUT) from None
+
+
+def error_line(exc: CbfsweepError, flags: Mapping[str, str] | None = None) -> str:
+    """The one line the CLI shows of ``exc``: its fields written as the CLI's flags."""
+    names = {**FIELD_FLAGS, **(flags or {})}
+    return exc.naming(names).replace("\n", " ")
 
 
 def write_atomically(path: Path, write: Callable[[Path], object], *, option: str) -> Path:

@@ -6,6 +6,7 @@ A command module takes its shared options from here and its helpers from
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated
 
@@ -40,3 +41,22 @@ RefineDbOption = Annotated[
     Path,
     typer.Option("--db", help="--refine: results database of its runs (created if missing)."),
 ]
+
+
+#: The flag of each field a library error names (:attr:`CbfsweepError.inputs`); the
+#: parameter names of the library calls, the CLI's flags.
+FIELD_FLAGS: Mapping[str, str] = {
+    "backend": "--backend",
+    "db": "--db",
+    "jobs": "--jobs",
+    "loso": "--loso",
+    "radii": "--radii",
+    "refine": "--refine",
+    "safety": "--safety",
+    "scenario_file": "--scenario",
+    "scenario_hash": "--scenario-hash",
+    "scheduler": "--scheduler",
+    "simulate_cv": "--simulate-cv",
+    "solver": "--solver",
+    "top_k": "--top-k",
+}

@@ -92,7 +92,7 @@ def report(
     or --scenario names another) and says which.
     """
     configure_logging(verbose)
-    with cli_errors():
+    with cli_errors({"radii": "--predicted-radii"}):
         radii = parse_radii(predicted_radii)
         with Store.open(db, read_only=True) as store:
             result = build_report(

@@ -635,7 +635,7 @@ def build_dataset(
                 )
             except ConfigError as exc:  # ScenarioError too: say which point
                 where = ", ".join(f"{name} = {value:g}" for name, value in point.features.items())
-                raise type(exc)(f"grid {grid.name}: scenario point ({where}): {exc}") from None
+                raise exc.prefixed(f"grid {grid.name}: scenario point ({where}): ") from None
         with Store.create_or_open(db) as store:
             if json_out:
                 built = build_family_dataset(

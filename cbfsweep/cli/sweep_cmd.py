@@ -53,6 +53,7 @@ from .common import (
     configure_logging,
     console,
     err_console,
+    error_line,
     print_json,
     protects_arm,
     strict_float,
@@ -84,7 +85,7 @@ def _scheduler_address(text: str) -> str:
     try:
         return check_scheduler_address(text)
     except ConfigError as exc:
-        raise typer.BadParameter(str(exc)) from None
+        raise typer.BadParameter(error_line(exc)) from None
 
 
 @contextmanager

@@ -163,7 +163,7 @@ def locked_indices(joint_names: list[str], locked: tuple[str, ...]) -> tuple[int
 
 
 def resolve_solver(name: str, *, effort_limits: bool) -> str:
-    """Turn a ``--solver`` value into the path that will run.
+    """Turn a solver name (``auto``, the closed form or a backend) into the path that will run.
 
     ``auto`` is the closed form when the QP has its shape (one inequality, equalities that
     only remove variables), and :data:`DEFAULT_SOLVER` otherwise (effort limits on).
@@ -174,7 +174,9 @@ def resolve_solver(name: str, *, effort_limits: bool) -> str:
         if effort_limits:
             raise SolverError(
                 "the closed form handles one inequality only; with torque_limits use a QP solver "
-                f"({', '.join(qpsolvers.available_solvers)}) or --solver auto"
+                f"({', '.join(qpsolvers.available_solvers)}) or {{solver}} auto",
+                field="solver",
+                value=name,
             )
         return name
     if name not in qpsolvers.available_solvers:

@@ -80,7 +80,7 @@ def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> 
         raise ConfigError(f"top-k must be a positive integer, got {k!r}")
     scored = store.query("score_count", {}).iloc[0]
     if int(scored["scored"]) == 0:
-        raise StoreError("the database has no scores; run `cbfsweep score --db PATH` first")
+        raise StoreError("the database has no scores; run `cbfsweep score` on it first")
     if int(scored["stale"]) > 0:
         logger.warning(
             "%d runs have no score (added after the last `cbfsweep score`); they are left out",
@@ -94,8 +94,9 @@ def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> 
     hashes = sorted(frame["scenario_hash"].unique())
     if scenario_hash is None and len(hashes) > 1:
         raise ConfigError(
-            f"the database holds {len(hashes)} scenarios; choose one with --scenario-hash or "
-            f"--scenario FILE (cbfsweep scenarios --db lists them): {', '.join(hashes)}"
+            f"the database holds {len(hashes)} scenarios; choose one with {{scenario_hash}} or "
+            f"{{scenario_file}} FILE (cbfsweep scenarios lists them): {', '.join(hashes)}",
+            inputs=("scenario_hash", "scenario_file"),
         )
     if frame.empty:
         which = f"scenario {scenario_hash}" if scenario_hash else "the database"
@@ -284,8 +285,9 @@ def database_scenario_hash(store: ResultsStore, scenario_hash: str | None = None
         return scenario_hash
     if len(hashes) > 1:
         raise ConfigError(
-            f"the database holds {len(hashes)} scenarios; choose one with --scenario-hash or "
-            f"--scenario FILE (cbfsweep scenarios --db lists them): {', '.join(hashes)}"
+            f"the database holds {len(hashes)} scenarios; choose one with {{scenario_hash}} or "
+            f"{{scenario_file}} FILE (cbfsweep scenarios lists them): {', '.join(hashes)}",
+            inputs=("scenario_hash", "scenario_file"),
         )
     return str(hashes[0])
 
@@ -313,7 +315,7 @@ def resolve_scenario_hash(
     scenario_hash: str | None = None,
     scenario_file: Path | str | None = None,
 ) -> str:
-    """The scenario a command works on: ``--scenario-hash``, ``--scenario FILE``, or the only one.
+    """The scenario a command works on: ``scenario_hash``, ``scenario_file``, or the only one.
 
     A TOML file is read as :func:`cbfsweep.core.config.load_scenario` reads it and matched to the
     database by its hash; given both, they must name the same scenario.
@@ -327,14 +329,18 @@ def resolve_scenario_hash(
         from_file = hash_of_scenario(load_scenario(scenario_file))
         if scenario_hash is not None and scenario_hash != from_file:
             raise ConfigError(
-                f"--scenario-hash {scenario_hash} and --scenario {scenario_file} (hash "
-                f"{from_file}) name different scenarios; give one of them"
+                f"{{scenario_hash}} {scenario_hash} and {{scenario_file}} {scenario_file} (hash "
+                f"{from_file}) name different scenarios; give one of them",
+                inputs=("scenario_hash", "scenario_file"),
+                value=scenario_hash,
             )
         hashes = list(store.query("scenario_hashes", {})["scenario_hash"])
         if hashes and from_file not in hashes:
             raise ConfigError(
                 f"{scenario_file}: the database has no runs of this scenario (hash {from_file}); "
-                f"it has: {', '.join(hashes)} (cbfsweep scenarios --db lists them)"
+                f"it has: {', '.join(hashes)} (cbfsweep scenarios lists them)",
+                field="scenario_file",
+                value=scenario_file,
             )
         scenario_hash = from_file
     return database_scenario_hash(store, scenario_hash)

@@ -84,7 +84,7 @@ def plan_family(
             plans.append(plan_runs(point.scenario, specs, solver, execution=execution))
         except ConfigError as exc:  # ScenarioError too: say which point
             where = ", ".join(f"{name} = {value:g}" for name, value in point.features.items())
-            raise type(exc)(f"grid {grid.name}: scenario point ({where}): {exc}") from None
+            raise exc.prefixed(f"grid {grid.name}: scenario point ({where}): ") from None
         solver = plans[0].solver  # resolved once: every point runs on the same QP path
     return FamilyPlan(grid, points, tuple(plans))
 

@@ -544,7 +544,7 @@ class GainModel:
         return GainModel(self.estimator, metadata)
 
     def features_of(
-        self, scenario: Scenario | None, source: str = "--scenario"
+        self, scenario: Scenario | None, source: str = "{scenario_file}"
     ) -> dict[str, float]:
         """The model's scenario features (every feature but r_o) read from ``scenario``.
 
@@ -558,11 +558,14 @@ class GainModel:
         if scenario is None:
             raise ConfigError(
                 f"the model learned the feature(s) {', '.join(names)} besides r_o: give "
-                f"{source} FILE, a scenario TOML whose fields give them"
+                f"{source} FILE, a scenario TOML whose fields give them",
+                inputs=("scenario_hash", "scenario_file"),
             )
         return scenario_feature_values(scenario, names)
 
-    def scenario_for(self, given: Scenario | None = None, source: str = "--scenario") -> Scenario:
+    def scenario_for(
+        self, given: Scenario | None = None, source: str = "{scenario_file}"
+    ) -> Scenario:
         """The scenario to run the model's gains in: its own, unless ``given`` (the same).
 
         A model of r_o alone (not a scenario field) is valid only for the obstacle placement,
@@ -580,8 +583,8 @@ class GainModel:
         if trained is None:
             if given is None:
                 logger.warning(
-                    "the model records no scenario (it was trained without --db or --scenario): "
-                    "assuming the default scenario"
+                    "the model records no scenario (it was trained without a database or a "
+                    "scenario file): assuming the default scenario"
                 )
                 return Scenario()
             return given
@@ -596,7 +599,8 @@ class GainModel:
             raise ConfigError(
                 f"{source} differs from the scenario the model was trained on "
                 f"({self.metadata.scenario_hash}) in fields it did not learn: {fields}; "
-                "the model is valid only for its own scenario (omit the option to use it)"
+                "the model is valid only for its own scenario (omit the option to use it)",
+                inputs=("scenario_hash", "scenario_file"),
             )
         return given
 
@@ -886,7 +890,8 @@ def leave_one_radius_out(
     if table_features(table) != FEATURES:
         raise ConfigError(
             "leave-one-radius-out takes a table of r_o alone; this one has the features "
-            f"{', '.join(table_features(table))} (leave scenario points out: train --loso)"
+            f"{', '.join(table_features(table))} (leave scenario points out: train {{loso}})",
+            inputs=("loso",),
         )
     table = validate_dataset(table)
     radii = np.unique(table["r_o"].to_numpy(float))
@@ -954,7 +959,9 @@ def parse_radii(text: str | Sequence[float]) -> tuple[float, ...]:
         [part.strip() for part in text.split(",")] if isinstance(text, str) else list(text)
     )
     if not items or items == [""]:
-        raise ConfigError("give at least one radius, e.g. --radii 0.12,0.35")
+        raise ConfigError(
+            "give at least one radius, e.g. {radii} 0.12,0.35", field="radii", value=text
+        )
     if len(items) > MAX_RADII:
         raise ConfigError(f"{len(items)} radii given, at most {MAX_RADII}")
     radii: list[float] = []

@@ -417,7 +417,7 @@ def effective_jobs(backend: str, jobs: int | None) -> int:
         raise ConfigError(f"jobs must be a positive integer or -1 (all cores), got {jobs!r}")
     cores = os.cpu_count() or 1
     if backend == "loky" and jobs > cores:
-        logger.warning("--jobs %d is more than the %d cores here: using %d", jobs, cores, cores)
+        logger.warning("jobs = %d is more than the %d cores here: using %d", jobs, cores, cores)
         return cores
     return jobs
 
@@ -729,7 +729,8 @@ def dask_client(scheduler: Any, timeout: float = DEFAULT_SCHEDULER_TIMEOUT) -> t
             return distributed.default_client(), False
         except ValueError:
             raise ConfigError(
-                "the dask backend needs --scheduler ADDRESS (e.g. tcp://host:8786)"
+                "the dask backend needs {scheduler} ADDRESS (e.g. tcp://host:8786)",
+                field="scheduler",
             ) from None
     address = check_scheduler_address(str(scheduler), in_process=True)
     timeout = check_scheduler_timeout(timeout)
@@ -807,7 +808,11 @@ def plan_runs(
     """
     n_jobs = effective_jobs(execution.backend, execution.jobs)
     if execution.scheduler is not None and execution.backend != "dask":
-        raise ConfigError("--scheduler needs --backend dask")
+        raise ConfigError(
+            "{scheduler} needs {backend} dask",
+            inputs=("scheduler", "backend"),
+            value=execution.scheduler,
+        )
     if execution.backend == "dask":
         check_scheduler_timeout(execution.scheduler_timeout)
         if isinstance(execution.scheduler, str):

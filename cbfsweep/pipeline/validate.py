@@ -386,7 +386,8 @@ def leave_one_scenario_out(
     if absent:
         raise ConfigError(
             f"the database has no runs of the table's scenario(s) {', '.join(absent)}: give the "
-            "--db the family was swept into"
+            "{db} the family was swept into",
+            inputs=("db",),
         )
     sweep = sweep or f"{held_out_sweep(kind)}:loso"
     names = features[1:]
@@ -539,7 +540,9 @@ def validation_scenario(
         and scenario_hash_option is None
         and model.metadata.scenario_features
     ):
-        return model.scenario_for(load_scenario(scenario_file), f"--scenario {scenario_file}")
+        return model.scenario_for(
+            load_scenario(scenario_file), f"{{scenario_file}} {scenario_file}"
+        )
     given: Scenario | None = None
     if (
         scenario_hash_option is not None
@@ -547,7 +550,7 @@ def validation_scenario(
         or model.metadata.trained_scenario is None
     ):
         given = store.scenario(resolve_scenario_hash(store, scenario_hash_option, scenario_file))
-    return model.scenario_for(given, "--scenario-hash/--scenario")
+    return model.scenario_for(given, "{scenario_hash}/{scenario_file}")
 
 
 def validate_in_database(
@@ -705,26 +708,44 @@ def train_in_database(
             table.
     """
     if simulate_cv and db is None:
-        raise ConfigError("--simulate-cv needs --db, the sweep the table was taken from")
+        raise ConfigError(
+            "{simulate_cv} needs {db}, the sweep the table was taken from",
+            inputs=("simulate_cv", "db"),
+            value=simulate_cv,
+        )
     if loso and db is None:
-        raise ConfigError("--loso needs --db, the database the family was swept into")
+        raise ConfigError(
+            "{loso} needs {db}, the database the family was swept into",
+            inputs=("loso", "db"),
+            value=loso,
+        )
     if scenario_hash_option is not None and db is None:
-        raise ConfigError("--scenario-hash needs --db, the database that holds the scenario")
+        raise ConfigError(
+            "{scenario_hash} needs {db}, the database that holds the scenario",
+            inputs=("scenario_hash", "db"),
+            value=scenario_hash_option,
+        )
     table = read_training_table(dataset_path)
     family = table_features(table) != FEATURES
     if loso and not family:
         raise ConfigError(
-            "--loso leaves scenario points out: it needs a family table (feature columns "
-            "besides r_o); a single-scenario table is cross-validated by radius (--simulate-cv)"
+            "{loso} leaves scenario points out: it needs a family table (feature columns "
+            "besides r_o); a single-scenario table is cross-validated by radius ({simulate_cv})",
+            inputs=("loso", "simulate_cv"),
+            value=loso,
         )
     if simulate_cv and family:
         raise ConfigError(
-            "--simulate-cv is leave-one-radius-out, for a single-scenario table; a family "
-            "table is cross-validated with --loso"
+            "{simulate_cv} is leave-one-radius-out, for a single-scenario table; a family "
+            "table is cross-validated with {loso}",
+            inputs=("simulate_cv", "loso"),
+            value=simulate_cv,
         )
     if family and "scenario_hash" not in table.columns and db is not None:
         raise ConfigError(
-            f"{dataset_path}: a family table needs its scenario_hash column to be matched to --db"
+            f"{dataset_path}: a family table needs its scenario_hash column to be matched to "
+            "{db}",
+            inputs=("db",),
         )
     gain_range = PAPER_GAIN_RANGE
     scenario: Scenario | None = None

@@ -157,7 +157,11 @@ def check_new_name(path: Path) -> None:
 def check_file(path: Path) -> None:
     """Refuse (without opening it in SQLite) anything that is not an SQLite database file."""
     if not path.exists():
-        raise StoreError(f"{path}: no such database (cbfsweep run --db {path} creates one)")
+        raise StoreError(
+            f"{path}: no such database (cbfsweep run {{db}} {path} creates one)",
+            field="db",
+            value=path,
+        )
     header = file_head(path, len(_SQLITE_HEADER), error=StoreError, missing="not a file")
     if header != _SQLITE_HEADER:
         raise StoreError(f"{path}: not an SQLite database, so not a cbfsweep results database")
@@ -263,7 +267,10 @@ def check_database(connection: sqlite3.Connection, path: Path) -> dict[str, str]
     elif version != expected:
         raise StoreError(
             f"{path}: cbfsweep database of schema version {rows.get('schema_version')}, but this "
-            f"cbfsweep reads version {expected}; use a new --db file or the cbfsweep that wrote it"
+            f"cbfsweep reads version {expected}; use a new {{db}} file or the cbfsweep that wrote "
+            "it",
+            field="db",
+            value=path,
         )
     try:
         problems = [r for (r,) in connection.execute("PRAGMA quick_check").fetchall()]
@@ -278,7 +285,7 @@ def check_database(connection: sqlite3.Connection, path: Path) -> dict[str, str]
     return rows
 
 
-DAMAGED = "the database file is damaged; restore it from a copy or sweep into a new --db file"
+DAMAGED = "the database file is damaged; restore it from a copy or sweep into a new database"
 
 
 def refusal(path: Path, exc: sqlite3.Error) -> StoreError:

@@ -88,9 +88,11 @@ def safe_mask(runs: pd.DataFrame, safety: str = "ee") -> pd.Series:
     missing = int((measured & values.isna()).sum())
     if missing:
         raise ConfigError(
-            f"--safety {safety} needs {column}, which {missing} runs lack (stored before the "
+            f"{{safety}} {safety} needs {column}, which {missing} runs lack (stored before the "
             "whole-arm metrics, or a robot without a builtin sphere model); rerun them or use "
-            "--safety ee"
+            "{safety} ee",
+            field="safety",
+            value=safety,
         )
     if safety == "arm":
         return ~values.astype("boolean").fillna(True).astype(bool)

@@ -340,7 +340,9 @@ def build_family_dataset(
     """
     check_warm_start(warm_start)
     if isinstance(top_k, bool) or not isinstance(top_k, int) or top_k < 1:
-        raise ConfigError(f"--top-k must be a positive integer, got {top_k!r}")
+        raise ConfigError(
+            f"{{top_k}} must be a positive integer, got {top_k!r}", field="top_k", value=top_k
+        )
     space = search_space_of(grid)
     add_features = getattr(store, "add_features", None)  # schema 3 (scenario families)
     answers: list[FamilyAnswer] = []

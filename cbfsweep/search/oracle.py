@@ -126,7 +126,9 @@ class GridOracle:
             elif len(values) > 1:
                 raise ConfigError(
                     f"{store.path}: the grid runs have {len(values)} values of {column} "
-                    f"({', '.join(values)}); choose one (--scenario / --solver)"
+                    f"({', '.join(values)}); choose one ({{scenario_file}} / {{solver}})",
+                    field=column,
+                    inputs=("scenario_file", "solver"),
                 )
         return cls(runs)
 

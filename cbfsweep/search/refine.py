@@ -262,9 +262,13 @@ def refine(
 
 
 def check_refine_budget(budget: int) -> int:
-    """``--refine N``: N must be a whole number ≥ 1 (raises :class:`ConfigError`)."""
+    """The refinement budget N must be a whole number ≥ 1 (raises :class:`ConfigError`)."""
     if isinstance(budget, bool) or not isinstance(budget, int) or budget < 1:
-        raise ConfigError(f"--refine needs a whole number of simulations ≥ 1, got {budget!r}")
+        raise ConfigError(
+            f"{{refine}} needs a whole number of simulations ≥ 1, got {budget!r}",
+            field="refine",
+            value=budget,
+        )
     return budget
 
 
