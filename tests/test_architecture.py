@@ -272,3 +272,29 @@ def test_a_library_error_carries_its_field_and_the_cli_names_the_flag():
     assert error_line(exc.prefixed("grid g: ")) == "grid g: --refine needs a whole number of " + (
         "simulations ≥ 1, got 0"
     )
+
+
+#: The modules that may hold SQL text: the schema's own checks and upgrades (sqlite_master,
+#: meta). Every other statement is a named query of sql/queries/.
+SQL_TEXT_MODULES = {"cbfsweep.results.database", "cbfsweep.results.older_schema"}
+
+
+@pytest.mark.parametrize("path", sorted((PACKAGE / "results").rglob("*.py")), ids=lambda p: p.name)
+def test_queries_live_in_sql_queries(path: Path):
+    if _module(path) in SQL_TEXT_MODULES:
+        return
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str):
+            assert not SQL.search(node.value), (
+                f"{path}:{node.lineno}: SQL text; put it in sql/queries/NAME.sql"
+            )
+
+
+@pytest.mark.parametrize("path", sorted((PACKAGE / "results").rglob("*.py")), ids=lambda p: p.name)
+def test_only_store_uses_its_connection(path: Path):
+    """Scores, features and the rest read and write through ``Store`` methods."""
+    if _module(path) == "cbfsweep.results.store":
+        return
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Attribute) and node.attr == "connection":
+            pytest.fail(f"{path}:{node.lineno}: uses a Store's connection; add a Store method")

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import sqlite3
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -19,7 +17,7 @@ from cbfsweep.results.score import (
     scoring_inputs,
     write_scores,
 )
-from cbfsweep.results.store import Store, transaction
+from cbfsweep.results.store import Store
 
 # r_o = 0.1: two good runs (efforts 100, 200; tsep 2, 1), one collided (cheap but worthless),
 # one failed; r_o = 0.2: one good, one stalled.
@@ -82,41 +80,17 @@ def test_rescoring_replaces_every_row(db: Path):
     assert rows.to_dict(orient="records") == [{"effort": "ctrl_effort_dyn", "n": 6}]
 
 
-class _FailingConnection:
-    """A connection whose bulk insert fails after the delete went through."""
-
-    def __init__(self, connection: sqlite3.Connection) -> None:
-        self._connection = connection
-
-    @property
-    def in_transaction(self) -> bool:
-        return self._connection.in_transaction
-
-    def execute(self, *args: Any) -> Any:
-        return self._connection.execute(*args)
-
-    def executemany(self, *args: Any) -> Any:
-        raise sqlite3.OperationalError("disk I/O error (simulated)")
-
-
-class _FailingStore:
-    def __init__(self, store: Store) -> None:
-        self._store = store
-        self.connection = _FailingConnection(store.connection)
-
-    def query(self, name: str, params: Any = None) -> pd.DataFrame:
-        return self._store.query(name, params)
-
-    def writing(self, failure: str) -> Any:
-        return transaction(self.connection, failure)  # type: ignore[arg-type]
-
-
 def test_a_failed_write_leaves_the_previous_scores(db: Path):
+    """The insert fails after the delete went through (a trigger aborts it): nothing changes."""
     with Store.open(db) as store:
         write_scores(store)
         before = _scores(store)
+        store.connection.execute(
+            "CREATE TEMP TRIGGER refuse_scores BEFORE INSERT ON main.scores "
+            "BEGIN SELECT RAISE(ABORT, 'disk I/O error (simulated)'); END"
+        )
         with pytest.raises(StoreError, match="cannot write the scores table"):
-            write_scores(_FailingStore(store), effort="ctrl_effort_dyn")  # type: ignore[arg-type]
+            write_scores(store, effort="ctrl_effort_dyn")
         assert _scores(store) == before
         assert set(store.query("SELECT DISTINCT effort FROM scores")["effort"]) == {"ctrl_effort"}
 

@@ -14,9 +14,7 @@ from __future__ import annotations
 
 import logging
 import math
-import sqlite3
-from collections.abc import Mapping
-from contextlib import AbstractContextManager
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any, Protocol
@@ -254,16 +252,14 @@ def score_frame(
 class ResultsStore(Protocol):
     """What scoring needs of a results database (``cbfsweep.results.store.Store`` provides it)."""
 
-    @property
-    def connection(self) -> sqlite3.Connection: ...
-
     def query(self, name: str, params: Mapping[str, Any] | None = None) -> pd.DataFrame: ...
 
 
 class WritableStore(ResultsStore, Protocol):
-    """What :func:`write_scores` needs: also a write transaction (``Store.writing``)."""
+    """What :func:`write_scores` needs: also the replacement of the scores
+    (``Store.replace_scores``)."""
 
-    def writing(self, failure: str) -> AbstractContextManager[None]: ...
+    def replace_scores(self, rows_of: Callable[[], Sequence[Sequence[Any]]]) -> int: ...
 
 
 class GridStore(Protocol):
@@ -272,13 +268,6 @@ class GridStore(Protocol):
     def sweeps_frame(self) -> pd.DataFrame: ...
 
     def runs_frame(self, *, sweep_id: int | None = None) -> pd.DataFrame: ...
-
-
-_DELETE_SCORES = "DELETE FROM scores"
-_INSERT_SCORE = (
-    "INSERT INTO scores (run_id, score, effort, normalise, scored_at, safety) "
-    "VALUES (?, ?, ?, ?, ?, ?)"
-)
 
 
 @dataclass(frozen=True)
@@ -372,21 +361,26 @@ def write_scores(
         ConfigError: ``effort`` or ``normalise`` is not one of the known choices.
         StoreError: The database has no runs or cannot be written.
     """
-    connection = store.connection
-    # read inside the write: an older schema is upgraded first, and a refusal rolls it back
-    with store.writing("cannot write the scores table"):
+    rows: list[tuple[Any, ...]] = []
+    good = 0
+
+    def score_rows() -> list[tuple[Any, ...]]:
+        # read inside the write: an older schema is upgraded first, and a refusal rolls it back
+        nonlocal good
         runs = scoring_inputs(store)
         if runs.empty:
             raise StoreError("the database has no runs to score; run `cbfsweep run` first")
         scores = score_frame(runs, effort=effort, normalise=normalise, safety=safety)
         scored_at = datetime.now(UTC).isoformat(timespec="seconds")
-        rows = [
+        rows.extend(
             (run_id, float(score), effort, normalise, scored_at, safety)
             for run_id, score in zip(runs["run_id"], scores, strict=True)
-        ]
-        connection.execute(_DELETE_SCORES)
-        connection.executemany(_INSERT_SCORE, rows)
-    good = int((scores > 0).sum())
+        )
+        good = int((scores > 0).sum())
+        return rows
+
+    store.replace_scores(score_rows)
+    scored_at = rows[0][4]
     logger.info(
         "scored %d runs (%d good) with %s, normalise=%s", len(rows), good, effort, normalise
     )

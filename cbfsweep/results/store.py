@@ -25,6 +25,7 @@ Invariants:
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -33,7 +34,7 @@ import re
 import sqlite3
 import tempfile
 import time
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from datetime import UTC, datetime
 from pathlib import Path
@@ -85,18 +86,27 @@ from .write_lock import WriteLock, lock_path
 
 logger = logging.getLogger(__name__)
 
-# A stored run is never changed, except a 'failed' one by a retry that did not fail, and one
-# whose trajectory file was found missing or another run's (_REPLACE_RUN) by its re-simulation.
-_INSERT_RUN = (
-    f"INSERT INTO runs ({', '.join(RUN_COLUMNS)}) "
-    f"VALUES ({', '.join(':' + c for c in RUN_COLUMNS)}) "
-    f"ON CONFLICT (run_id) DO UPDATE SET "
-    f"{', '.join(f'{c} = excluded.{c}' for c in RUN_COLUMNS if c != 'run_id')} "
-)
 
-_UPSERT_RUN = _INSERT_RUN + "WHERE runs.status = 'failed' AND excluded.status <> 'failed'"
+@functools.cache
+def _sql(name: str) -> str:
+    """The text of the named query ``sql/queries/<name>.sql`` (read once per process)."""
+    return query_sql(name)
 
-_REPLACE_RUN = _INSERT_RUN + "WHERE excluded.status <> 'failed'"
+
+@functools.cache
+def _run_sql(name: str) -> str:
+    """``upsert_run`` or ``replace_run`` with the columns of :data:`RUN_COLUMNS` filled in.
+
+    A stored run is never changed, except a 'failed' one by a retry that did not fail
+    (``upsert_run``), and one whose trajectory file was found missing or another run's by its
+    re-simulation (``replace_run``).
+    """
+    return _sql(name).format(
+        columns=", ".join(RUN_COLUMNS),
+        values=", ".join(":" + c for c in RUN_COLUMNS),
+        updates=", ".join(f"{c} = excluded.{c}" for c in RUN_COLUMNS if c != "run_id"),
+    )
+
 
 RERUN_HINT = (
     "rerun `cbfsweep run` with the same grid (or the search that made it) to re-simulate it"
@@ -161,7 +171,7 @@ class Store:
         self._lock = lock
         if meta is None:
             with sqlite_errors(f"{path}: reading meta failed"):
-                meta = dict(connection.execute("SELECT key, value FROM meta").fetchall())
+                meta = dict(connection.execute(_sql("meta")).fetchall())
         self.trajectory_dir = trajectory_folder(path, meta)
         self.schema_version = str(meta.get("schema_version"))
 
@@ -231,7 +241,7 @@ class Store:
         try:
             connection.execute("PRAGMA query_only = ON")
             try:
-                connection.execute("SELECT count(*) FROM sqlite_master").fetchone()
+                connection.execute(_sql("schema_probe")).fetchone()
             except sqlite3.Error as exc:  # a damaged file raises DatabaseError, not Operational
                 if getattr(exc, "sqlite_errorname", "") != "SQLITE_CANTOPEN":
                     raise refusal(path, exc) from None
@@ -386,7 +396,7 @@ class Store:
 
     def _stored_statuses(self, ids: Iterable[str]) -> dict[str, str]:
         """Status by run_id of the stored runs among ``ids``."""
-        sql = "SELECT run_id, status FROM runs WHERE run_id IN (SELECT value FROM json_each(?))"
+        sql = _sql("run_statuses")
         found: dict[str, str] = {}
         with sqlite_errors(f"{self.path}: reading the stored run ids failed"):
             for chunk in _chunks(list(ids)):
@@ -418,10 +428,7 @@ class Store:
         database of schema version 3 or older, read as it is)."""
         if self.schema_version != expected_schema_version():
             return {}
-        sql = (
-            "SELECT run_id, sha256 FROM trajectory_checksums "
-            "WHERE run_id IN (SELECT value FROM json_each(?))"
-        )
+        sql = _sql("trajectory_checksums")
         found: dict[str, str] = {}
         with sqlite_errors(f"{self.path}: reading the trajectory checksums failed"):
             for chunk in _chunks(list(ids)):
@@ -448,9 +455,7 @@ class Store:
     def scenario(self, scenario_hash: str) -> Scenario:
         """The scenario stored under ``scenario_hash``."""
         with sqlite_errors(f"{self.path}: reading scenario {scenario_hash} failed"):
-            row = self.connection.execute(
-                "SELECT scenario_json FROM scenarios WHERE scenario_hash = ?", (scenario_hash,)
-            ).fetchone()
+            row = self.connection.execute(_sql("scenario_json"), (scenario_hash,)).fetchone()
         if row is None:
             raise StoreError(f"{self.path}: no scenario with hash {scenario_hash!r}")
         source = f"{self.path}: scenario {scenario_hash}"
@@ -532,10 +537,7 @@ class Store:
         """Store ``scenario`` if new; its hash."""
         key = scenario_hash(scenario)
         payload = json.dumps(scenario.as_dict(), sort_keys=True)
-        self._write(
-            "INSERT OR IGNORE INTO scenarios (scenario_hash, scenario_json) VALUES (?, ?)",
-            [(key, payload)],
-        )
+        self._write(_sql("insert_scenario"), [(key, payload)])
         return key
 
     def add_features(self, scenario: Scenario, features: Mapping[str, float]) -> str:
@@ -548,10 +550,7 @@ class Store:
         key = self.add_scenario(scenario)
         if features:
             self._write(
-                "INSERT INTO scenario_features (scenario_hash, name, value, position) "
-                "VALUES (?, ?, ?, ?) ON CONFLICT (scenario_hash, name) DO UPDATE SET "
-                "value = excluded.value, position = excluded.position "
-                "WHERE value IS NOT excluded.value OR position IS NOT excluded.position",
+                _sql("upsert_scenario_feature"),
                 [(key, name, float(v), i) for i, (name, v) in enumerate(features.items())],
             )
         return key
@@ -597,12 +596,12 @@ class Store:
             "n_runs": n_runs,
             "started_at": now_utc(),
         }
-        columns = ", ".join(row)
-        self._write(
-            f"INSERT INTO sweeps ({columns}) VALUES ({', '.join(':' + c for c in row)})", [row]
+        sql = _sql("insert_sweep").format(
+            columns=", ".join(row), values=", ".join(":" + c for c in row)
         )
+        self._write(sql, [row])
         with sqlite_errors(f"{self.path}: reading the new sweep's id failed"):
-            (sweep_id,) = self.connection.execute("SELECT max(id) FROM sweeps").fetchone()
+            (sweep_id,) = self.connection.execute(_sql("last_sweep_id")).fetchone()
         return int(sweep_id)
 
     def check_trajectories_writable(self) -> None:
@@ -638,14 +637,24 @@ class Store:
 
     def finish_sweep(self, sweep_id: int) -> None:
         """Mark a sweep finished (every run of it is stored)."""
-        self._write("UPDATE sweeps SET finished_at = ? WHERE id = ?", [(now_utc(), sweep_id)])
+        self._write(_sql("finish_sweep"), [(now_utc(), sweep_id)])
 
     def link_runs(self, sweep_id: int, ids: Iterable[str]) -> None:
         """Record that the stored runs ``ids`` belong to sweep ``sweep_id`` too."""
-        self._write(
-            "INSERT OR IGNORE INTO sweep_runs (sweep_id, run_id) VALUES (?, ?)",
-            [(sweep_id, r) for r in ids],
-        )
+        self._write(_sql("link_run"), [(sweep_id, r) for r in ids])
+
+    def replace_scores(self, rows_of: Callable[[], Sequence[Sequence[Any]]]) -> int:
+        """Replace every row of ``scores`` by ``rows_of()``'s in one transaction; their number.
+
+        ``rows_of`` runs inside the transaction (it reads the runs to score: a database of an
+        older schema is upgraded first, and an error it raises leaves the file as it was). A
+        row is (run_id, score, effort, normalise, scored_at, safety).
+        """
+        with self.writing("cannot write the scores table"):
+            rows = rows_of()
+            self.connection.execute(_sql("delete_scores"))
+            self.connection.executemany(_sql("insert_score"), rows)
+        return len(rows)
 
     def write_results(self, batch: Sequence[RunRecord], sweep_id: int) -> int:
         """Store a batch of runs in one transaction; the number of rows added or replaced.
@@ -685,18 +694,12 @@ class Store:
         replaced = [row for row in rows if row["run_id"] in damaged]
         with self.writing(f"{self.path}: writing {len(batch)} runs failed"):
             before = self.connection.total_changes
-            self.connection.executemany(_UPSERT_RUN, kept)
-            self.connection.executemany(_REPLACE_RUN, replaced)
+            self.connection.executemany(_run_sql("upsert_run"), kept)
+            self.connection.executemany(_run_sql("replace_run"), replaced)
             new = self.connection.total_changes - before
-            self.connection.executemany(
-                "INSERT OR IGNORE INTO sweep_runs (sweep_id, run_id) VALUES (?, ?)",
-                [(sweep_id, r.run_id) for r in batch],
-            )
-            self.connection.executemany(  # the files as now written, rewritten ones too
-                "INSERT INTO trajectory_checksums (run_id, sha256) VALUES (?, ?) "
-                "ON CONFLICT (run_id) DO UPDATE SET sha256 = excluded.sha256",
-                checksums,
-            )
+            self.connection.executemany(_sql("link_run"), [(sweep_id, r.run_id) for r in batch])
+            # the files as now written, rewritten ones too
+            self.connection.executemany(_sql("upsert_trajectory_checksum"), checksums)
         logger.debug(
             "stored %d runs (%d new) in %.3f s", len(batch), new, time.perf_counter() - started
         )
