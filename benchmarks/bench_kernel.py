@@ -15,7 +15,12 @@ whole-arm sphere frames, as the simulator builds them):
     timed alone, results copied out as the simulator copies them);
 (d) µs per step of ``tracking_run`` (one computed-torque run of the paper's UR10 scenario,
     filter off, in one compiled call) beside the simulator's nominal run of the same scenario
-    (``lockstep.nominal_run``, which also computes every step's barrier kinematics).
+    (``lockstep.nominal_run``, which also computes every step's barrier kinematics);
+(e) µs per step of ``filtered_run`` (one whole filtered run in one compiled call,
+    ``kernel/run.py``) for the paper cell (r_o = 0.2 m, κ1 = κ2 = 10) and a whole-arm run
+    (bodies = "arm", r_o = 0.6 m, κ1 = 15, κ2 = 5), beside ``Simulator.run_batch`` of the same
+    run from step 0 and starting from the shared nominal run (as a sweep runs it).
+    ``--only-filtered`` runs (e) alone.
 
 Times are this thread's CPU time (``time.thread_time``), the median of 5 repetitions. The
 figures go to docs/performance.md by hand.
@@ -37,15 +42,17 @@ import pinocchio as pin
 from numba import njit
 
 from cbfsweep.core.body_frames import body_frames
-from cbfsweep.core.config import Scenario
+from cbfsweep.core.config import RunSpec, Scenario
 from cbfsweep.core.kernel import ChainModel, FrameSet, Workspace, chain_model, frame_set, workspace
 from cbfsweep.core.kernel.dynamics import cholesky, crba, pose_terms, rnea_forces
+from cbfsweep.core.kernel.inputs import run_inputs
 from cbfsweep.core.kernel.kinematics import (
     frame_classical_acceleration,
     frame_jacobian,
     frame_positions,
     joint_motions,
 )
+from cbfsweep.core.kernel.run import filtered_run
 from cbfsweep.core.kernel.terms import state_terms
 from cbfsweep.core.kernel.tracking import tracking_run
 from cbfsweep.core.lockstep import nominal_run
@@ -171,13 +178,39 @@ def median_us(fn: Callable[[], object], count: int, repeats: int = 5) -> float:
     return statistics.median(times)
 
 
+def filtered_runs() -> None:
+    """(e): the compiled filtered run against the simulator's, µs per simulated step."""
+    print("(e) one filtered run (12 000 steps), µs per step")
+    cases = (("paper cell, end effector", Scenario(), RunSpec(0.2, 10.0, 10.0)),
+             ("whole arm", Scenario(bodies="arm"), RunSpec(0.6, 15.0, 5.0)))  # fmt: skip
+    for label, scenario, spec in cases:
+        sim = Simulator(scenario)
+        run = run_inputs(sim, spec)
+        steps = run.out.H.shape[0]
+        filtered_run(*run)
+        compiled = median_us(lambda run=run: filtered_run(*run), steps)
+        full = median_us(
+            lambda sim=sim, spec=spec: sim.run_batch([spec], share_nominal=False), steps, 3
+        )
+        sim.nominal  # noqa: B018  (simulated once, outside the timing)
+        shared = median_us(
+            lambda sim=sim, spec=spec: sim.run_batch([spec], share_nominal=True), steps, 3
+        )
+        print(f"    {label:<26} filtered_run {compiled:7.3f}   Simulator from step 0 "
+              f"{full:7.2f}   from the nominal run {shared:7.2f}")  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--robot", default="ur10", choices=sorted(TOOLS))
     parser.add_argument("--states", type=int, default=2000)
     parser.add_argument("--bodies", default="arm", choices=("ee", "arm"), help="frames")
     parser.add_argument("--no-compile", action="store_true", help="skip (a)")
+    parser.add_argument("--only-filtered", action="store_true", help="run (e) alone")
     args = parser.parse_args()
+    if args.only_filtered:
+        filtered_runs()
+        return
 
     kwargs = {"q0": Q0[args.robot]} if args.robot in Q0 else {}
     scenario = Scenario(robot=args.robot, frame=TOOLS[args.robot], bodies=args.bodies, **kwargs)
@@ -257,6 +290,7 @@ def main() -> None:
     print(f"    {'tracking_run (compiled)':<40} {compiled:7.3f}")
     print(f"    {'nominal_run (the simulator, Pinocchio)':<40} "
           f"{median_us(lambda: nominal_run(plant), steps, repeats=3):7.3f}")  # fmt: skip
+    filtered_runs()
 
 
 if __name__ == "__main__":

@@ -22,7 +22,8 @@ import pytest
 from cbfsweep.core.config import ObstacleSpec, RunSpec, Scenario
 from cbfsweep.core.kernel import chain_model
 from cbfsweep.core.kernel.filter import ACTIVE, FAILED
-from cbfsweep.core.kernel.run import filtered_run, run_inputs, run_result, simulate_compiled
+from cbfsweep.core.kernel.inputs import run_inputs, run_result, simulate_compiled
+from cbfsweep.core.kernel.run import filtered_run
 from cbfsweep.core.metrics import RunResult
 from cbfsweep.core.simulate import Simulator
 from cbfsweep.exceptions import SolverError
@@ -142,7 +143,7 @@ def test_a_plant_of_its_own_gives_the_same_run(paper: Simulator) -> None:
         plant=chain_model(paper.robot.model), scene=run.scene._replace(own_plant=True)
     )
     done = filtered_run(*run)
-    assert_same_run(run_result(paper, spec, run, done, 0.0), paper.run(spec))
+    assert_same_run(run_result(paper, spec, run.out, done, 0.0), paper.run(spec))
 
 
 def test_other_solver_paths_are_refused() -> None:

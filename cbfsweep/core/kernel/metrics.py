@@ -14,7 +14,8 @@ minimised while the run goes (sums in step order, so within rounding of numpy's 
 
 ``ee_distance`` (obstacles,) keeps min_k |p_ee − c_j| and ``clearance`` (pairs,) keeps
 min_k |p_i − c_j| − r_i − r_j, both over the steps and the state after the last; NaN values
-are skipped as numpy's ``nanmin`` skips them.
+are skipped as numpy's ``nanmin`` skips them. ``inputs.run_result`` turns them into the
+simulator's :class:`~cbfsweep.core.metrics.Metrics`.
 """
 
 from __future__ import annotations

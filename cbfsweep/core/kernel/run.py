@@ -14,48 +14,28 @@ and the metrics of :mod:`.metrics` are accumulated (:func:`record_step`). The st
 for finiteness at every logged step (k divisible by ``log_every``) as the simulator checks it:
 a run that is not finite there stops with that step as its last (RK4 runs are not checked,
 as in the simulator). Only the simulator's closed-form path exists here (the filter of
-:mod:`.filter`); effort limits or a named QP solver are refused by :func:`run_inputs`.
-
-:func:`run_inputs` builds the arrays of a run from a :class:`~cbfsweep.core.simulate.Simulator`
-and :func:`run_result` turns the outputs into the simulator's :class:`RunResult`, so the tests
-hold this run to ``Simulator.run`` (``tests/test_kernel_run.py``).
+:mod:`.filter`); :mod:`.inputs` builds a run's arrays from a ``Simulator`` (and refuses its
+other solver paths) and ``inputs.run_result`` turns the outputs into its ``RunResult``,
+so the tests hold this run to ``Simulator.run`` (``tests/test_kernel_run.py``).
 """
 
 from __future__ import annotations
 
-import dataclasses
-import math
-import time
-from typing import TYPE_CHECKING, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from ...exceptions import SolverError
-from ..cbf import CLOSED_FORM
-from ..config import RunSpec, run_id
-from ..metrics import Metrics, RunResult, diverged, trajectory_columns
+from . import barriers as bar
 from . import metrics as m
-from .barriers import (
-    RowWork,
-    body_motions,
-    constraint_rows,
-    ecbf_bounds,
-    obstacle_centres,
-    pair_terms,
-    row_work,
-)
 from .dynamics import cholesky_inverse, rnea_forces
 from .filter import ACTIVE, INACTIVE, FilterWork, filter_work, solve_filter
 from .kinematics import frame_positions, joint_motions, joint_placements
-from .model import ChainModel, FrameSet, chain_model, frame_set
+from .model import ChainModel, FrameSet
 from .terms import state_terms
 from .tracking import forward_dynamics
 from .workspace import Workspace, workspace
-
-if TYPE_CHECKING:
-    from ..simulate import Simulator
 
 Array = npt.NDArray[np.float64]
 
@@ -134,7 +114,7 @@ class RunWork(NamedTuple):
 
     ws_c: Workspace
     ws_p: Workspace
-    rows: RowWork
+    rows: bar.RowWork
     qp: FilterWork
     a_ref: Array
     tau_nom: Array
@@ -189,13 +169,15 @@ def barrier_bounds(scene: Scene, t: float, v: Array, work: RunWork) -> bool:
         Whether the filter wakes: some b < 0 (or NaN).
     """
     ws, rows = work.ws_c, work.rows
-    obstacle_centres(scene.centre, scene.velocity, scene.t0, t, work.centres)
-    body_motions(ws.J, ws.drift, v, work.a_ref, work.p_dot, work.p_acc)
-    pair_terms(
+    bar.obstacle_centres(scene.centre, scene.velocity, scene.t0, t, work.centres)
+    bar.body_motions(ws.J, ws.drift, v, work.a_ref, work.p_dot, work.p_acc)
+    bar.pair_terms(
         ws.frame_p, work.p_dot, work.p_acc, work.centres, scene.velocity, rows.d, rows.dd,
         rows.h_dot, rows.h_ddot,
     )  # fmt: skip
-    ecbf_bounds(rows.dd, rows.h_dot, rows.h_ddot, scene.r_m2, scene.k1, scene.k2, rows.h, rows.b)
+    bar.ecbf_bounds(
+        rows.dd, rows.h_dot, rows.h_ddot, scene.r_m2, scene.k1, scene.k2, rows.h, rows.b
+    )
     for r in range(rows.b.shape[0]):  # noqa: SIM110 (no generators in numba)
         if not rows.b[r] >= 0.0:
             return True
@@ -216,7 +198,7 @@ def filter_torque(scene: Scene, work: RunWork) -> int:
     """
     ws, rows = work.ws_c, work.rows
     cholesky_inverse(ws.L, work.M_inv)
-    constraint_rows(rows.d, ws.J, work.M_inv, rows.sj, rows.A)
+    bar.constraint_rows(rows.d, ws.J, work.M_inv, rows.sj, rows.A)
     status = solve_filter(rows.A, rows.b, scene.unlocked, work.x, work.qp)
     if status != ACTIVE:
         for j in range(work.x.shape[0]):
@@ -369,8 +351,8 @@ def last_sample(
     frame_positions(scene.frames, ws.R, ws.p, ws.frame_p)
     for c in range(3):
         out.P[steps, c] = ws.frame_p[0, c]
-    obstacle_centres(scene.centre, scene.velocity, scene.t0, steps * scene.dt, work.centres)
-    pair_terms(
+    bar.obstacle_centres(scene.centre, scene.velocity, scene.t0, steps * scene.dt, work.centres)
+    bar.pair_terms(
         ws.frame_p, work.p_dot, work.p_acc, work.centres, scene.velocity, rows.d, rows.dd,
         rows.h_dot, rows.h_ddot,
     )  # fmt: skip
@@ -408,149 +390,30 @@ def run_work(controller: ChainModel, plant: ChainModel, frames: FrameSet, pairs:
     """Zeroed work arrays of a run with ``pairs`` body–obstacle pairs."""
     nv, bodies = controller.parent.shape[0], frames.joint.shape[0]
     obstacles = pairs // bodies
-    vec = [np.zeros(nv) for _ in range(6)]
+    a_ref, tau_nom, gravity, x, qdd, tau = (np.zeros(nv) for _ in range(6))
     return RunWork(
-        workspace(controller, frames), workspace(plant, frames), row_work(nv, pairs),
-        filter_work(nv, pairs), *vec, np.zeros((nv, nv)), np.zeros((bodies, 3)),
-        np.zeros((bodies, 3)), np.zeros((obstacles, 3)), np.zeros((10, nv)),
+        workspace(controller, frames), workspace(plant, frames), bar.row_work(nv, pairs),
+        filter_work(nv, pairs), a_ref, tau_nom, gravity, x, qdd, tau, np.zeros((nv, nv)),
+        np.zeros((bodies, 3)), np.zeros((bodies, 3)), np.zeros((obstacles, 3)),
+        np.zeros((10, nv)),
     )  # fmt: skip
 
 
 def run_outputs(steps: int, nv: int, obstacles: int, pairs: int) -> RunOutputs:
     """Output arrays of a run of ``steps`` steps (NaN until written)."""
-    per_step = [np.full((steps, nv), np.nan) for _ in range(4)]
+    Q, V, TAU, TAU_QP = (np.full((steps, nv), np.nan) for _ in range(4))
     return RunOutputs(
-        *per_step, np.full((steps + 1, 3), np.nan), np.full(steps, np.nan),
+        Q, V, TAU, TAU_QP, np.full((steps + 1, 3), np.nan), np.full(steps, np.nan),
         np.zeros(steps, dtype=np.int8), np.zeros(m.N_STATS), np.zeros(obstacles),
         np.zeros(pairs), np.zeros(nv), np.zeros(nv),
     )  # fmt: skip
 
 
-class KernelRun(NamedTuple):
-    """The arguments of :func:`filtered_run` for one run of a simulator's scenario."""
-
-    controller: ChainModel
-    plant: ChainModel
-    scene: Scene
-    work: RunWork
-    out: RunOutputs
-
-
-def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
-    """The arrays of run ``spec`` of ``simulator``'s scenario (the controller's and the
-    plant's model are both the simulator's robot, as two :class:`ChainModel` values).
-
-    Raises:
-        SolverError: The simulator's filter is not the closed-form path (a named QP solver or
-            effort limits), which the kernel does not have.
-    """
-    sim_plant, sc = simulator.plant, simulator.scenario
-    if sim_plant.qp.solver != CLOSED_FORM or sim_plant.qp.effort_limit is not None:
-        raise SolverError(
-            f"the compiled run has the closed-form filter only, not {sim_plant.qp.solver!r}"
-            + (" with effort limits" if sim_plant.qp.effort_limit is not None else "")
-        )
-    controller, plant = chain_model(sim_plant.model), chain_model(sim_plant.model)
-    frames = frame_set(sim_plant.model, list(sim_plant.frame_ids))
-    obstacles = simulator.obstacles(spec.r_o)
-    r_m2, rsum = sim_plant.pair_radii(spec.r_o)
-    nv = sim_plant.nv
-    unlocked = np.ones(nv, dtype=bool)
-    unlocked[list(sim_plant.qp.locked)] = False
-    limits = simulator.robot.limits
-    scene = Scene(
-        frames, sim_plant.q0, sim_plant.feedforward, sim_plant.kp, sim_plant.kd, sim_plant.dt,
-        sim_plant.log_every, np.array([o.centre for o in obstacles], dtype=float),
-        np.array([o.velocity for o in obstacles], dtype=float),
-        np.array([o.t0 for o in obstacles], dtype=float), r_m2, rsum, float(spec.k1),
-        float(spec.k2), unlocked, simulator.desired_path,
-        np.asarray(limits.velocity, dtype=float), np.asarray(limits.effort, dtype=float),
-        sc.integrator == "rk4", False,
-    )  # fmt: skip
-    work = run_work(controller, plant, frames, len(r_m2))
-    out = run_outputs(sim_plant.steps, nv, len(obstacles), len(r_m2))
-    return KernelRun(controller, plant, scene, work, out)
-
-
-def run_result(
-    simulator: Simulator, spec: RunSpec, run: KernelRun, done: int, wall: float,
-    mesh: bool = True,
-) -> RunResult:  # fmt: skip
-    """The :class:`RunResult` of a finished :func:`filtered_run`, as ``Simulator.run`` gives it
-    (``min_clearance_mesh`` from the kernel's states by the simulator's mesh clearance when
-    ``mesh``, else NaN)."""
-    sc, out, nv = simulator.scenario, run.out, simulator.robot.nv
-    obstacles = simulator.obstacles(spec.r_o)
-    s, dt = out.stats, sc.dt
-    finite = done == len(out.H) and bool(
-        np.isfinite(out.q_end).all() & np.isfinite(out.v_end).all()
-    )
-    end_error = (
-        float(np.linalg.norm(out.P[done] - simulator.desired_path[-1])) if finite else math.inf
-    )
-    dist = out.ee_distance
-    min_clearance = min(
-        float(dist[j]) - o.radius - sc.r_ee if np.isfinite(dist[j]) else math.inf
-        for j, o in enumerate(obstacles)
-    )
-    pairs = out.clearance
-    if not np.isfinite(pairs).any():
-        arm, body, obstacle = math.nan, 0, 0
-    else:
-        k = int(np.nanargmin(pairs))
-        arm, body, obstacle = float(pairs[k]), k % len(simulator.bodies), k // len(simulator.bodies)
-    collided, reached = bool(min_clearance < 0.0), bool(end_error <= sc.reach_tol)
-    ratio = float(s[m.MAX_VELOCITY]) if s[m.MAX_VELOCITY] > -np.inf else math.nan
-    blew_up = diverged(finite, ratio)
-    metrics = Metrics(
-        min_clearance=min_clearance, collided=collided,
-        min_h=float(s[m.MIN_H]) if np.isfinite(s[m.MIN_H]) else math.nan,
-        end_error=end_error, reached=reached, finite=finite,
-        good_run=bool(not blew_up and reached and not collided),
-        ctrl_effort=float(s[m.EFFORT] * dt), ctrl_effort_dyn=float(s[m.EFFORT_DYN] * dt),
-        track_sep=float(s[m.TRACK_SEP] * dt),
-        qp_active_fraction=float(s[m.ACTIVE] / done) if done else 0.0,
-        qp_failures=int(s[m.FAILED]),
-        qp_first_failure_t=float(s[m.FIRST_FAILURE] * dt) if s[m.FAILED] else math.nan,
-        max_velocity_ratio=ratio, max_effort_ratio=float(s[m.MAX_EFFORT]), steps=done,
-        wall_time_s=wall, min_clearance_arm=arm, collided_arm=bool(arm < 0.0),
-        closest_body=simulator.bodies[body].name, closest_obstacle=obstacle,
-    )  # fmt: skip
-    t_ref = simulator.reference[0]
-    if mesh and not metrics.diverged:
-        metrics = dataclasses.replace(
-            metrics,
-            min_clearance_mesh=simulator.mesh_clearance(out.Q[:done], t_ref[:done], obstacles),
-        )
-    idx = np.arange(0, done, sc.log_every)
-    trajectory = np.column_stack([
-        t_ref[idx], out.Q[idx], out.V[idx], out.TAU[idx], out.TAU_QP[idx], out.P[idx],
-        simulator.desired_path[idx], out.H[idx],
-    ])  # fmt: skip
-    return RunResult(
-        run_id=run_id(sc, spec, simulator.solver), spec=spec, solver=simulator.solver,
-        metrics=metrics, trajectory=trajectory, columns=trajectory_columns(nv),
-    )  # fmt: skip
-
-
-def simulate_compiled(simulator: Simulator, spec: RunSpec, mesh: bool = True) -> RunResult:
-    """Run ``spec`` of ``simulator``'s scenario by :func:`filtered_run` (one compiled call)
-    and return what ``Simulator.run`` returns; ``wall_time_s`` is the compiled call's."""
-    simulator.check(spec)
-    run = run_inputs(simulator, spec)
-    started = time.perf_counter()
-    done = filtered_run(*run)
-    wall = time.perf_counter() - started
-    return run_result(simulator, spec, run, done, wall, mesh)
-
-
 __all__ = [
-    "KernelRun",
     "RunOutputs",
     "RunWork",
     "Scene",
     "filtered_run",
-    "run_inputs",
-    "run_result",
-    "simulate_compiled",
+    "run_outputs",
+    "run_work",
 ]
