@@ -60,7 +60,8 @@ from .run_summary import print_summary, result_payload
 
 if TYPE_CHECKING:  # scikit-learn and skops take seconds to import: train/predict/validate only
     from ..pipeline.surrogate import GainPrediction
-    from ..pipeline.validate import Training, Validation
+    from ..pipeline.train import Training
+    from ..pipeline.validate import Validation
 
 #: This module's commands, merged into the root ``cbfsweep`` app (no group name).
 app = typer.Typer()
@@ -425,7 +426,7 @@ def train(
     configure_logging(verbose)
     with cli_errors():
         from ..pipeline.surrogate import MODEL_KINDS, MODEL_SUFFIX, TARGET_SPACES
-        from ..pipeline.validate import train_in_database
+        from ..pipeline.train import train_in_database
 
         _choice("--model", model, MODEL_KINDS)
         _choice("--target-space", target_space, TARGET_SPACES)
