@@ -43,7 +43,8 @@ def paper() -> Simulator:
 
 def assert_same_run(kernel: RunResult, reference: RunResult) -> None:
     """Every metric but the wall time to RTOL (ATOL floor), the same outcome, and the logged
-    trajectory: q to 1e-9 rad, every other column to RTOL of its column's scale."""
+    trajectory: q to 1e-9 rad, every other column to RTOL of its scale (a joint group's: all
+    its joints')."""
     got, want = kernel.metrics.as_dict(), reference.metrics.as_dict()
     assert kernel.metrics.outcome == reference.metrics.outcome
     for name, value in want.items():
@@ -61,7 +62,12 @@ def assert_same_run(kernel: RunResult, reference: RunResult) -> None:
     nv = (len(kernel.columns) - 8) // 4
     q_k, q_r = kernel.trajectory[:, 1 : 1 + nv], reference.trajectory[:, 1 : 1 + nv]
     assert np.abs(q_k - q_r).max() <= 1e-9
+    # a joint group's scale is its largest entry: daqp holds the locked wrists' τ_qp at
+    # ~1e-12 N·m where the kernel's is exactly 0 (whole arm: 1.8e-12 against 450 N·m)
     scale = np.abs(reference.trajectory).max(axis=0)
+    for g in range(4):
+        group = slice(1 + g * nv, 1 + (g + 1) * nv)
+        scale[group] = scale[group].max()
     assert (np.abs(kernel.trajectory - reference.trajectory) <= RTOL * scale + ATOL).all()
 
 
@@ -93,13 +99,19 @@ def test_a_collided_and_a_stalled_run_match_the_simulator(
 
 def test_a_whole_arm_run_matches_the_simulator() -> None:
     """bodies = "arm" (every sphere against the obstacle, multi-row QPs on the active-set
-    path), 3 s of the sweep: the arm meets the obstacle at r_o = 0.6 m."""
-    sim = Simulator(Scenario(bodies="arm", t_end=3.0, t_move=3.0))
+    path): the paper's sweep at r_o = 0.6 m, a good run, and the same sweep in 3 s, in which
+    the arm's spheres collide."""
     spec = RunSpec(0.6, 15.0, 5.0)
-    kernel = simulate_compiled(sim, spec)
-    reference = sim.run(spec)
-    assert len(sim.bodies) > 3 and reference.metrics.qp_active_fraction > 0.05
-    assert_same_run(kernel, reference)
+    for scenario, outcome in [
+        (Scenario(bodies="arm"), "good"),
+        (Scenario(bodies="arm", t_end=3.0, t_move=3.0), "collided"),
+    ]:
+        sim = Simulator(scenario)
+        kernel = simulate_compiled(sim, spec)
+        reference = sim.run(spec)
+        assert len(sim.bodies) > 3 and reference.metrics.qp_active_fraction > 0.05
+        assert kernel.metrics.outcome == outcome
+        assert_same_run(kernel, reference)
     run = run_inputs(sim, spec)
     filtered_run(*run)
     # some steps had more than one violated row (the active-set path), and none failed
