@@ -20,6 +20,7 @@ from typer.testing import CliRunner
 from cbfsweep.cli import app
 from cbfsweep.core.config import ObstacleSpec, Scenario
 from cbfsweep.exceptions import ConfigError, ModelError
+from cbfsweep.pipeline.cross_validation import leave_one_radius_out
 from cbfsweep.pipeline.surrogate import (
     FEATURES,
     MODEL_FORMAT_VERSION,
@@ -28,7 +29,6 @@ from cbfsweep.pipeline.surrogate import (
     ModelMetadata,
     feature_table,
     fit_model,
-    leave_one_radius_out,
     scenario_feature_values,
     table_features,
 )

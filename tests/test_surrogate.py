@@ -12,13 +12,12 @@ import pytest
 import skops.io as sio
 
 from cbfsweep.exceptions import ConfigError, ModelError
+from cbfsweep.pipeline.cross_validation import cv_summary, leave_one_radius_out
 from cbfsweep.pipeline.surrogate import (
     MODEL_KINDS,
     GainModel,
     ModelMetadata,
-    cv_summary,
     fit_model,
-    leave_one_radius_out,
     parse_radii,
 )
 

@@ -21,6 +21,7 @@ from ..results.score import (
     scoring_inputs,
 )
 from ..results.store import Store
+from .cross_validation import cv_summary, leave_one_radius_out
 from .dataset import (
     DATASET_COLUMNS,
     grid_gain_range,
@@ -33,10 +34,8 @@ from .surrogate import (
     FEATURES,
     PAPER_GAIN_RANGE,
     GainModel,
-    cv_summary,
     feature_table,
     fit_model,
-    leave_one_radius_out,
     table_features,
 )
 from .validate import (

@@ -263,8 +263,8 @@ def simulated_cv(
     """Close the loop on leave-one-radius-out CV: simulate each fold's prediction.
 
     Args:
-        folds: Output of :func:`cbfsweep.pipeline.surrogate.leave_one_radius_out` (r_o, k1, k2,
-        ...).
+        folds: Output of :func:`cbfsweep.pipeline.cross_validation.leave_one_radius_out`
+            (r_o, k1, k2, ...).
         runs: The swept runs of the same scenario (columns r_o, good_run, track_sep and
             ``effort``), e.g. :func:`cbfsweep.results.score.scoring_inputs` of one scenario.
         scenario: The scenario of those runs.
