@@ -53,11 +53,27 @@ def smoke_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 #: Source text of a test, of a fixture it uses or of a helper of the tests they call that makes
-#: the test ``slow`` at collection: it sweeps a grid, starts a Dask cluster or runs a subprocess.
-#: ``make check`` runs the rest (``-m "not slow"``); ``make test`` runs everything.
+#: the test ``slow`` at collection: it sweeps a grid, simulates whole runs, starts a Dask cluster
+#: or runs a subprocess. ``make check`` runs the rest (``-m "not slow"``); ``make test`` all.
 SLOW_SOURCE = (
+    # sweeps and searches that simulate
     "run_sweep(",
+    "sweep_grid(",
+    "sweep_family(",
     '"run", "--grid"',
+    '"build-dataset"',
+    "refine_in_store(",
+    '"--refine"',
+    '"--simulate"',
+    '"--simulate-cv"',
+    # whole runs: a simulator's run or batch, the simulate command
+    ".run(",
+    "run_batch(",
+    "step_batch(",
+    "simulate_one(",
+    "simulate_batch(",
+    '["simulate", ',
+    # processes and clusters
     "subprocess.",
     "sys.executable",
     "LocalCluster",
@@ -101,8 +117,9 @@ def _is_slow_source(function: object, seen: dict[object, bool]) -> bool:
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark ``slow`` every test that sweeps, starts a cluster or a subprocess, or uses a fixture
-    that does (the smoke database among them), on top of the tests marked by hand."""
+    """Mark ``slow`` every test that sweeps, simulates whole runs, starts a cluster or a
+    subprocess, or uses a fixture that does (the smoke database among them), on top of the
+    tests marked by hand."""
     seen: dict[object, bool] = {}
     for item in items:
         if not isinstance(item, pytest.Function) or item.get_closest_marker("slow"):

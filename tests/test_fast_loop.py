@@ -1,5 +1,6 @@
-"""make check's subset: conftest.py marks slow every test that sweeps, starts a cluster or a
-subprocess, directly, through a fixture (the smoke database) or through a helper of the tests."""
+"""make check's subset: conftest.py marks slow every test that sweeps, simulates whole runs,
+starts a cluster or a subprocess, directly, through a fixture (the smoke database) or through a
+helper of the tests."""
 
 from __future__ import annotations
 
@@ -58,6 +59,8 @@ def test_make_check_leaves_out_the_smoke_database_and_subprocesses_only() -> Non
     assert "test_best_table_picks_the_first_of_the_one_ranking" not in fast
     assert "test_the_report_draws_only_the_grid_runs" not in fast
     assert "test_console_script_turns_usage_errors_into_one_line" not in fast
-    # a table of five made-up runs / one simulation in the test's process
+    # simulates a whole run (the simulate command)
+    assert "test_json_reports_a_good_run_for_moderate_gains" not in fast
+    # a table of five made-up runs; the size of the render modules
     assert "test_best_table_breaks_ties_by_k1_then_k2_then_run_id" in fast
-    assert "test_json_reports_a_good_run_for_moderate_gains" in fast
+    assert any(name.startswith("test_a_render_module_is_under_400_lines") for name in fast)
