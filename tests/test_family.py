@@ -153,7 +153,9 @@ def test_rerun_of_a_finished_family_does_nothing(family_db: Path, tmp_path: Path
     assert len(_runs(db)) == 18
 
 
-def test_an_interrupted_family_resumes_without_a_duplicate(family_file: Path, tmp_path: Path):
+def test_an_interrupted_family_resumes_without_a_duplicate(
+    family_file: Path, family_db: Path, tmp_path: Path
+):
     grid, base = load_grid(str(family_file)), load_scenario(family_file)
     family = plan_family(grid, base, execution=Execution(jobs=1))
     db = tmp_path / "interrupted.sqlite"
@@ -176,7 +178,7 @@ def test_an_interrupted_family_resumes_without_a_duplicate(family_file: Path, tm
     assert len(runs) == 18 and runs["run_id"].is_unique
     assert sorted(_sweep_column(db, "id")) == [1, 2]  # the interrupted point's sweep resumed
     assert all(v is not None for v in _sweep_column(db, "finished_at"))
-    reference = _runs(family_file.with_name("family.sqlite"))
+    reference = _runs(family_db)  # the same family swept in one go, through the command line
     assert sorted(runs["run_id"]) == sorted(reference["run_id"])
 
 

@@ -405,7 +405,8 @@ def test_locking_every_joint_warns_once(tmp_path: Path, caplog: pytest.LogCaptur
 def test_a_warning_of_every_run_is_shown_once_with_a_count(tmp_path: Path):
     grid = tmp_path / "four.toml"
     grid.write_text(
-        "[grid]\nr_o = [0.1, 0.2]\nk1 = [10]\nk2 = [10, 30]\n[scenario]\nt_move = 0.2\nt_end = 0.3\n"
+        "[grid]\nr_o = [0.1, 0.2]\nk1 = [10]\nk2 = [10, 30]\n"
+        "[scenario]\nt_move = 0.2\nt_end = 0.3\n"
     )
     db = tmp_path / "four.sqlite"
     code, _, err = run_main(["run", "--grid", str(grid), "--db", str(db)])
