@@ -97,3 +97,32 @@ def test_report_reads_a_version_1_database_as_it_is(
         ).fetchone()
     connection.close()
     assert version == "1"
+
+
+def test_a_writer_reads_a_version_1_database_before_its_first_write_upgrades_it(
+    databases: tuple[Path, Path], tmp_path: Path
+) -> None:
+    """A writer's reads before its first write (train --db reads the grid's gain range first)
+    see the current columns, as a reader's do; the first write upgrades the file, and reads
+    after it see the upgraded tables."""
+    from cbfsweep.results.database import expected_schema_version
+    from cbfsweep.results.score import judged_runs
+
+    _, old_db = databases
+    db = tmp_path / "writer.sqlite"
+    shutil.copy(old_db, db)
+    with Store.open(db, read_only=True) as reader:
+        expected = judged_runs(reader)
+    with Store.open(db) as store:
+        assert store.schema_version == "1"
+        pd.testing.assert_frame_equal(judged_runs(store), expected)
+    with Store.open(db, read_only=True) as reader:
+        assert reader.schema_version == "1"  # reading in a writer did not upgrade it
+    with Store.open(db) as store:
+        judged_runs(store)
+        store.add_scenario(store.scenario(store.runs_frame()["scenario_hash"].iloc[0]))
+        assert store.schema_version == expected_schema_version()
+        pd.testing.assert_frame_equal(judged_runs(store), expected)
+    with Store.open(db, read_only=True) as reader:
+        assert reader.schema_version == expected_schema_version()
+        assert len(reader.runs_frame()) == 18

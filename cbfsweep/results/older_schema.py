@@ -1,12 +1,13 @@
 """A database of an older schema version, read as it is: the current tables' shape over it.
 
 A reader does not upgrade a database (only a writer's first write does, docs/results.md), yet
-every named query is written against ``sql/schema.sql``. So a read-only connection to an older
-database gets, for each current table that the file lacks or holds with fewer columns, a TEMP
-view of the same name: SQLite looks names up in ``temp`` before ``main``, so the queries read
-the view. A column the file lacks reads as its ``DEFAULT`` in the schema (what the upgrade
-writes into existing rows), else NULL; a table the file lacks reads as empty. The views live
-in the connection's memory only: the file is not touched.
+every named query is written against ``sql/schema.sql``. So a connection to an older database
+(a reader's, and a writer's until its first write) gets, for each current table that the file
+lacks or holds with fewer columns, a TEMP view of the same name: SQLite looks names up in
+``temp`` before ``main``, so the queries read the view. A column the file lacks reads as its
+``DEFAULT`` in the schema (what the upgrade writes into existing rows), else NULL; a table the
+file lacks reads as empty. The views live in the connection's memory only: the file is not
+touched. A writer drops them in the transaction of its upgrade (:func:`drop_views`).
 """
 
 from __future__ import annotations
@@ -64,4 +65,12 @@ def show_current_schema(connection: sqlite3.Connection) -> list[str]:
     return shown
 
 
-__all__ = ["show_current_schema"]
+def drop_views(connection: sqlite3.Connection, views: list[str]) -> None:
+    """Drop the TEMP views of :func:`show_current_schema` (a writer's, before its upgrade:
+    the migration changes the real tables, and names must reach them again). Inside a
+    transaction, a rollback restores the views."""
+    for table in views:
+        connection.execute(f"DROP VIEW temp.{_quoted(table)}")
+
+
+__all__ = ["drop_views", "show_current_schema"]

@@ -70,7 +70,7 @@ from .database import (
 from .features import feature_frame, with_features
 from .files import EXPORT_FORMATS, fsync_dir, remove_quietly, write_frame
 from .json_files import check_shape, parse_json
-from .older_schema import show_current_schema
+from .older_schema import drop_views, show_current_schema
 from .records import METRIC_COLUMNS, RUN_COLUMNS, STATUSES, RunRecord, python_row, typed_frame
 from .trajectories import (
     TRAJECTORY_DIR_KEY,
@@ -174,6 +174,9 @@ class Store:
                 meta = dict(connection.execute(_sql("meta")).fetchall())
         self.trajectory_dir = trajectory_folder(path, meta)
         self.schema_version = str(meta.get("schema_version"))
+        #: TEMP views that give an older database the current tables' columns until the
+        #: first write upgrades it (:mod:`.older_schema`).
+        self._views: list[str] = []
 
     # -- opening ---------------------------------------------------------------------------
 
@@ -217,7 +220,11 @@ class Store:
                 connection.execute("PRAGMA foreign_keys = ON")
                 connection.execute("PRAGMA journal_mode = WAL")
                 connection.execute("PRAGMA synchronous = NORMAL")
+                # Reads before the first write see the current tables' columns, as a reader's.
+                older = str(meta.get("schema_version")) != expected_schema_version()
+                views = show_current_schema(connection) if older else []
             store = cls(path, connection, meta=meta, lock=lock)
+            store._views = views
         except BaseException:
             connection.close()
             raise
@@ -520,11 +527,14 @@ class Store:
         try:
             with transaction(self.connection, failure):
                 if old != expected_schema_version():
+                    drop_views(self.connection, self._views)  # a rollback restores them
                     self.schema_version = migrate(self.connection, self.path, old)
                 yield
         except BaseException:
             self.schema_version = old  # rolled back with the write
             raise
+        if old != expected_schema_version():
+            self._views = []
 
     def _write(self, sql: str, rows: Sequence[Mapping[str, Any]] | Sequence[Sequence[Any]]) -> int:
         """Run ``sql`` for each row in one transaction; the number of rows changed."""
