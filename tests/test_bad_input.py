@@ -431,3 +431,27 @@ def test_a_full_disk_while_plotting_leaves_the_old_file_and_one_line(
     assert out == ""
     assert plot.read_bytes() == b"the old plot"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.png", "work"]
+
+
+def test_a_refusal_stays_the_last_line_after_repeated_warnings(monkeypatch: pytest.MonkeyPatch):
+    """A command that warned the same way several times and then refused: its one error line
+    is the last line on stderr (the count of the repeats is left out, not printed after it)."""
+    import logging
+    import sys
+
+    import cbfsweep.cli as cli
+    from cbfsweep.cli.common import configure_logging
+
+    def command(*, standalone_mode: bool) -> int:
+        configure_logging(False)
+        for run in range(3):
+            logging.getLogger("cbfsweep.results.store").warning("run %d has no trajectory", run)
+        sys.stderr.write("cbfsweep: error: the database is damaged\n")
+        return 2  # what typer.Exit(2) of cli_errors gives with standalone_mode=False
+
+    monkeypatch.setattr(cli, "app_for", lambda args: command)
+    code, _, err = run_main(["runs"])
+    lines = err.splitlines()
+    assert code == 2
+    assert len(lines) == 2 and "run 0 has no trajectory" in lines[0], err
+    assert lines[-1] == "cbfsweep: error: the database is damaged", err

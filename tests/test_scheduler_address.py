@@ -197,8 +197,11 @@ def test_a_refused_connection_says_so() -> None:
         address = f"tcp://127.0.0.1:{probe.getsockname()[1]}"
         with pytest.raises(ConfigError) as caught:
             bounded(lambda: dask_client(address, 1.0))
-    assert str(caught.value) == (
-        f"cannot reach the Dask scheduler {address}: no connection within 1 s (Connection refused)"
+    # The reason is that of connect's last attempt; on a loaded machine the timeout can end
+    # the attempts before one is refused, and the line then gives no reason.
+    assert str(caught.value) in (
+        f"cannot reach the Dask scheduler {address}: no connection within 1 s (Connection refused)",
+        f"cannot reach the Dask scheduler {address}: no connection within 1 s",
     )
 
 

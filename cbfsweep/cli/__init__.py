@@ -109,5 +109,7 @@ def main() -> None:
         report_repeated_warnings()
         sys.stderr.write(f"cbfsweep: error: {error_line(exc)}\n")
         sys.exit(EXIT_BAD_INPUT)
-    report_repeated_warnings()
-    sys.exit(code if isinstance(code, int) else 0)
+    code = code if isinstance(code, int) else 0
+    if code == 0:  # a refusal's one line, written by the command, stays the last line
+        report_repeated_warnings()
+    sys.exit(code)
