@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 JOBS ?= 2
 
 .PHONY: help install run smoke pipeline sweep score rescore dataset train validate search-compare report \
-	test check test-all lint bench bench-sweep bench-arm demo clean
+	test check lint bench bench-sweep bench-arm demo clean
 .PHONY: family family-grid family-report
 
 help:

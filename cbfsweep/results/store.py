@@ -293,7 +293,7 @@ class Store:
             return cls._open_for_writing(path, lock)
         except BaseException:
             if created:  # its first open failed (a full disk): no database rather than one
-                for name in (path, *(Path(f"{path}{s}") for s in RESERVED_SUFFIXES[:2])):
+                for name in (path, *(Path(f"{path}{s}") for s in ("-wal", "-shm", "-journal"))):
                     remove_quietly(name, quiet=True)
             lock.release(refused=True)
             raise
