@@ -293,6 +293,7 @@ def test_search_json_keys_are_the_documented_ones(oracle_db: Path, tmp_path: Pat
     assert set(real) == base
 
 
+@pytest.mark.slow  # a real search: it simulates its runs
 def test_search_sweep_row_holds_the_budget_not_the_run_count(tmp_path: Path) -> None:
     """docs/results.md: ``sweeps.n_runs`` of a search is its budget, 0 without one."""
     db = tmp_path / "search.sqlite"
