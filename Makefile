@@ -16,7 +16,8 @@ help:
 	@echo "make check  the fast loop, about 70 s: the tests that need no sweep, whole run, cluster or subprocess"
 	@echo "make lint   ruff + mypy"
 	@echo "make bench  performance benchmarks (figures go to docs/performance.md by hand)"
-	@echo "make bench-sweep  sweep speed-up (jobs 1 vs 2), memory and storage per run"
+	@echo "make bench-sweep  sweep speed-up (jobs 1 vs 2), memory and storage per run;"
+	@echo "                  AGAINST=WORKTREE: wall time ABBA against another checkout (BENCH_ARGS: --per-step, --scenario)"
 	@echo "make bench-arm  whole-arm and multi-obstacle steps against the paper step"
 	@echo "make family  the default scenario family: table by search, gain models, held-out checks, report"
 	@echo "make family-grid  the same family's brute-force grid (8820 runs) and the comparison with search"
@@ -198,7 +199,7 @@ bench: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_step.py $(BENCH_ARGS)
 
 bench-sweep: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_sweep.py
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_sweep.py $(if $(AGAINST),--against $(AGAINST)) $(BENCH_ARGS)
 
 bench-arm: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_arm.py

@@ -42,10 +42,10 @@ import pinocchio as pin
 from numba import njit
 
 from cbfsweep.core.body_frames import body_frames
+from cbfsweep.core.compiled import run_inputs
 from cbfsweep.core.config import RunSpec, Scenario
 from cbfsweep.core.kernel import ChainModel, FrameSet, Workspace, chain_model, frame_set, workspace
 from cbfsweep.core.kernel.dynamics import cholesky, crba, pose_terms, rnea_forces
-from cbfsweep.core.kernel.inputs import run_inputs
 from cbfsweep.core.kernel.kinematics import (
     frame_classical_acceleration,
     frame_jacobian,

@@ -13,7 +13,10 @@ to the worktree), in ABBA order on ``--grid`` (default: the paper grid, --jobs 2
 fresh database; then ``compare_sweeps.py`` on the two databases of the last pair (every metric
 to 1e-9 relative, every outcome identical). ``--per-step``: the effective cost per simulated
 step, wall × jobs / (runs × steps), of a one-radius 49-run grid with --jobs 1 (both versions
-with ``--against``).
+with ``--against``). ``--scenario FILE``: the sweeps of ``--against`` run that scenario
+(e.g. ``bodies = "arm"`` for the whole arm).
+
+``make bench-sweep AGAINST=WORKTREE [BENCH_ARGS=...]`` runs ``--against``.
 """
 
 from __future__ import annotations
@@ -127,12 +130,16 @@ def _size(path: Path) -> int:
     return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
 
 
-def sweep(grid: str, db: Path, jobs: int, worktree: Path | None = None) -> dict[str, Any]:
+def sweep(
+    grid: str, db: Path, jobs: int, worktree: Path | None = None, scenario: Path | None = None
+) -> dict[str, Any]:
     """Run ``cbfsweep run`` once and measure it (of ``worktree``'s version when given)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
     if worktree is not None:
         env["PYTHONPATH"] = str(worktree)
     command = [str(CBFSWEEP), "run", "--grid", grid, "--db", str(db), "--jobs", str(jobs), "--json"]
+    if scenario is not None:
+        command += ["--scenario", str(scenario)]
     started = time.perf_counter()
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
     with TreeMonitor(process.pid) as monitor:
@@ -188,7 +195,9 @@ def grid_49(folder: Path, r_o: float) -> str:
     return str(path)
 
 
-def against(worktree: Path, grid: str, jobs: int, per_step: bool, r_o: float) -> None:
+def against(
+    worktree: Path, grid: str, jobs: int, per_step: bool, r_o: float, scenario: Path | None
+) -> None:
     """ABBA: A = ``worktree``'s version, B = this one."""
     from cbfsweep.core.config import Scenario
 
@@ -201,7 +210,7 @@ def against(worktree: Path, grid: str, jobs: int, per_step: bool, r_o: float) ->
         dbs: dict[str, Path] = {}
         for step, side in enumerate("ABBA"):
             db = folder / f"{step}{side}.sqlite"
-            result = sweep(grid, db, jobs, worktree if side == "A" else None)
+            result = sweep(grid, db, jobs, worktree if side == "A" else None, scenario)
             wall[side].append(result["wall_s"])
             dbs[side] = db
             us = result["wall_s"] * jobs / (result["runs"] * steps) * 1e6
@@ -231,9 +240,10 @@ def main() -> None:
     parser.add_argument("--grid", default="paper", help="grid of --against")
     parser.add_argument("--jobs", type=int, default=2, help="jobs of --against")
     parser.add_argument("--per-step", action="store_true", help="µs per step, 49 runs, jobs 1")
+    parser.add_argument("--scenario", type=Path, help="scenario TOML of --against's sweeps")
     args = parser.parse_args()
     if args.against is not None:
-        against(args.against, args.grid, args.jobs, args.per_step, args.r_o)
+        against(args.against, args.grid, args.jobs, args.per_step, args.r_o, args.scenario)
         return
     if args.full is not None:
         if args.full.exists():

@@ -13,3 +13,7 @@ __version__ = "0.1.0"
 # A library logs, it does not print: without a handler the CLI installs (a worker process, a
 # script), cbfsweep's records go nowhere instead of to Python's last-resort stderr handler.
 logging.getLogger(__name__).addHandler(logging.NullHandler())
+
+#: The logger of the few notices a user should see without ``--verbose`` (at INFO: a cold
+#: compilation of the simulation kernel); the CLI shows it at INFO.
+NOTICE_LOGGER = f"{__name__}.notice"

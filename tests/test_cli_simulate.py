@@ -40,6 +40,24 @@ def test_json_reports_a_good_run_for_moderate_gains():
         assert key in payload
 
 
+def test_the_engines_agree_and_json_says_which_ran():
+    """The default run is the compiled kernel's; ``--engine reference`` runs the Pinocchio
+    loop: the same outcome and run id, every metric within rounding."""
+    runs = {}
+    for engine in ("auto", "reference"):
+        result = runner.invoke(
+            app, ["simulate", "--k1", "20", "--k2", "15", "--engine", engine, "--json"]
+        )
+        assert result.exit_code == 0, result.output
+        runs[engine] = json.loads(result.stdout)
+    kernel, reference = runs["auto"], runs["reference"]
+    assert kernel["engine"] == "kernel" and reference["engine"] == "reference"
+    assert kernel["run_id"] == reference["run_id"] and kernel["outcome"] == reference["outcome"]
+    assert kernel["qp_active_fraction"] > 0.05  # the filter acted
+    for name in ("min_clearance", "min_h", "ctrl_effort", "ctrl_effort_dyn", "track_sep"):
+        assert kernel[name] == pytest.approx(reference[name], rel=1e-9), name
+
+
 def test_json_reports_a_collision_for_weak_gains():
     result = runner.invoke(app, ["simulate", "--k1", "1", "--k2", "1", "--json"])
     assert result.exit_code == 0
@@ -70,6 +88,8 @@ def test_summary_names_the_outcome():
         (["--k2", "-3"], "k2 must be positive"),
         (["--r-o", "2.5"], "contains the start pose"),
         (["--solver", "nope"], "unknown or uninstalled QP solver"),
+        (["--engine", "fast"], "unknown engine 'fast' for --engine; use auto, kernel, reference"),
+        (["--solver", "clarabel", "--engine", "kernel"], "does not cover this scenario: solver"),
     ],
 )
 def test_bad_input_gives_one_line_and_exit_code_2(args: list[str], message: str):

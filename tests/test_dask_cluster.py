@@ -7,7 +7,7 @@ run them (docs/distributed.md); only the reruns that check a resume run the same
 process. Every moment of an interruption is an event, never a guess of
 the wall clock:
 
-- the runs go out in lockstep batches of 18 (``lockstep_chunks``: two per worker thread); the
+- the runs go out in batches of 18 (``task_chunks``: two per worker thread); the
   worker to be killed holds its first task (a ``--preload`` module wraps ``simulate_batch`` and
   ``simulate_one`` in that worker only) and says so in a file; once it holds and the driver has
   stored runs, it is killed with SIGKILL. The sweep cannot end before: the held runs are
@@ -400,7 +400,7 @@ def test_a_run_that_kills_its_worker_is_stored_failed_and_the_sweep_goes_on(
     reference: Path, tmp_path: Path
 ) -> None:
     """allowed-failures 0 (the default is 3): the first death of a worker under a task makes it
-    ``KilledWorker``. The 4 runs go out in one batch (``lockstep_chunks`` for ``--jobs 1``): the
+    ``KilledWorker``. The 4 runs go out in one batch (``task_chunks`` for ``--jobs 1``): the
     batch dies once and is sent again as single runs; the crashing run dies
     again and is stored as ``failed``; the nanny restarts the worker and the other 3 runs are
     simulated, equal to loky's; the rerun has nothing to do."""

@@ -295,7 +295,7 @@ def recorded_qps(
         return x, status
 
     monkeypatch.setattr(SafetyFilter, "solve_batch", record)
-    Simulator(scenario).run(spec)
+    Simulator(scenario, engine="reference").run(spec)
     monkeypatch.setattr(SafetyFilter, "solve_batch", solve)
     return qps
 
@@ -335,7 +335,7 @@ def test_real_paper_qps_are_the_closed_form_bit_for_bit(monkeypatch: pytest.Monk
 def whole_arm() -> tuple[Robot, Simulator]:
     scenario = Scenario(bodies="arm", obstacles=OBSTACLES)
     robot = Robot(scenario)
-    return robot, Simulator(scenario, robot=robot)
+    return robot, Simulator(scenario, robot=robot, engine="reference")
 
 
 def test_barrier_rows_are_the_python_rows(whole_arm: tuple[Robot, Simulator]) -> None:

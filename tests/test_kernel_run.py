@@ -1,6 +1,8 @@
-"""The compiled filtered run (cbfsweep.core.kernel.run) against the simulator, run by run.
+"""The compiled filtered run (cbfsweep.core.kernel.run) against the reference loop, run by run.
 
-``Simulator.run`` (Pinocchio, numpy, the closed-form filter and daqp) is the reference. The
+``Simulator(..., engine="reference").run`` (Pinocchio, numpy, the closed-form filter and daqp)
+is the reference; ``simulate_compiled`` runs the same simulator's run on the kernel, which is
+what ``Simulator.run`` does by default. The
 kernel computes M⁻¹ by Cholesky where Pinocchio has its own algorithm, τ_nom = M a_ref + C v + G
 where the simulator calls RNEA after the loop, solves multi-row QPs by its own active-set
 method where the simulator calls daqp (3.9e-12 apart, tests/test_kernel_filter.py) and sums
@@ -19,10 +21,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from cbfsweep.core.compiled import run_inputs, run_result, simulate_compiled
 from cbfsweep.core.config import ObstacleSpec, RunSpec, Scenario
 from cbfsweep.core.kernel import chain_model
 from cbfsweep.core.kernel.filter import ACTIVE, FAILED
-from cbfsweep.core.kernel.inputs import run_inputs, run_result, simulate_compiled
 from cbfsweep.core.kernel.run import filtered_run
 from cbfsweep.core.metrics import RunResult
 from cbfsweep.core.simulate import Simulator
@@ -38,7 +40,7 @@ ATOL = 1e-12
 
 @pytest.fixture(scope="module")
 def paper() -> Simulator:
-    return Simulator(Scenario())
+    return Simulator(Scenario(), engine="reference")
 
 
 def assert_same_run(kernel: RunResult, reference: RunResult) -> None:
@@ -106,7 +108,7 @@ def test_a_whole_arm_run_matches_the_simulator() -> None:
         (Scenario(bodies="arm"), "good"),
         (Scenario(bodies="arm", t_end=3.0, t_move=3.0), "collided"),
     ]:
-        sim = Simulator(scenario)
+        sim = Simulator(scenario, engine="reference")
         kernel = simulate_compiled(sim, spec)
         reference = sim.run(spec)
         assert len(sim.bodies) > 3 and reference.metrics.qp_active_fraction > 0.05
@@ -129,7 +131,7 @@ def test_a_moving_obstacle_run_matches_the_simulator() -> None:
             ObstacleSpec(radius=0.1, phase=0.8, offset=(0.0, 0.0, 0.25)),
         ),
     )
-    sim = Simulator(crossing)
+    sim = Simulator(crossing, engine="reference")
     spec = RunSpec(0.15, 10.0, 10.0)
     kernel = simulate_compiled(sim, spec)
     reference = sim.run(spec)
@@ -139,7 +141,7 @@ def test_a_moving_obstacle_run_matches_the_simulator() -> None:
 
 def test_an_rk4_run_matches_the_simulator() -> None:
     """RK4 of the plant (four forward dynamics per step, Cholesky here, ABA there)."""
-    sim = Simulator(Scenario(integrator="rk4", t_end=3.0, t_move=3.0))
+    sim = Simulator(Scenario(integrator="rk4", t_end=3.0, t_move=3.0), engine="reference")
     spec = RunSpec(0.2, 10.0, 10.0)
     reference = sim.run(spec)
     assert reference.metrics.qp_active_fraction > 0.05
@@ -160,5 +162,38 @@ def test_a_plant_of_its_own_gives_the_same_run(paper: Simulator) -> None:
 
 def test_other_solver_paths_are_refused() -> None:
     sim = Simulator(Scenario(), solver="clarabel")
-    with pytest.raises(SolverError, match="closed-form filter only"):
+    with pytest.raises(SolverError, match="does not cover this scenario: solver 'clarabel'"):
         run_inputs(sim, RunSpec(0.2, 10.0, 10.0))
+
+
+@pytest.mark.parametrize(
+    ("scenario", "solver", "engine"),
+    [
+        (Scenario(), "auto", "kernel"),
+        (Scenario(bodies="arm"), "closed-form", "kernel"),
+        (Scenario(), "clarabel", "reference"),
+        (Scenario(torque_limits=True), "auto", "reference"),
+    ],
+    ids=["paper", "whole-arm", "clarabel", "torque-limits"],
+)
+def test_the_engine_is_the_kernel_wherever_it_covers_the_scenario(
+    scenario: Scenario, solver: str, engine: str
+) -> None:
+    sim = Simulator(scenario, solver)
+    assert sim.engine == engine
+    assert (sim.kernel_models.refusal is None) == (engine == "kernel")
+    if engine == "reference":
+        with pytest.raises(SolverError, match="does not cover"):
+            _ = Simulator(scenario, solver, engine="kernel").engine
+    assert Simulator(scenario, solver, engine="reference").engine == "reference"
+
+
+def test_the_default_engine_is_the_kernel_and_agrees_with_the_reference(paper: Simulator) -> None:
+    """``Simulator.run`` on the default engine gives the kernel's run (the same bits as
+    ``simulate_compiled``) and says so; the reference loop's run agrees with it."""
+    spec = RunSpec(0.3, 20.0, 15.0)
+    default = Simulator(Scenario()).run(spec)
+    assert default.engine == "kernel" and paper.run(spec).engine == "reference"
+    compiled = simulate_compiled(paper, spec)
+    assert np.array_equal(default.trajectory, compiled.trajectory)
+    assert_same_run(default, paper.run(spec))

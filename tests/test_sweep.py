@@ -279,27 +279,18 @@ def test_jobs_1_and_2_give_identical_rows(short_serial: list[dict[str, Any]], tm
     assert [s.simulated for s in states] == list(range(19))
 
 
-def test_batches_group_the_runs_that_wake_together():
-    """wake_order sorts the runs by the step their filter first wakes (what a lockstep batch
-    shares), a permutation of them, stable among equal steps; the rows do not depend on it
-    (test_jobs_1_and_2_give_identical_rows runs in such batches)."""
-    from cbfsweep.pipeline.sweep import wake_order
+@pytest.mark.parametrize("runs, jobs", [(1, 1), (7, 1), (200, 1), (7, 2), (18, 2), (1764, 2)])
+def test_tasks_partition_the_runs_in_order(runs: int, jobs: int):
+    """task_chunks cuts the runs into tasks of at most TASK_RUNS, in the order asked for,
+    each run once; with several workers, at least two tasks per worker when there are enough."""
+    from cbfsweep.pipeline.sweep import TASK_RUNS, task_chunks
 
-    specs = [RunSpec(r_o, k1, k2) for r_o in (0.15, 0.3) for k1 in (1, 10, 100) for k2 in (1, 100)]
-    todo = [(f"id{i}", spec) for i, spec in enumerate(specs)]
-    ordered = wake_order(SHORT, "closed-form", todo)
-    assert sorted(ordered) == sorted(todo)
-    simulator = Simulator(SHORT)
-    wake = {
-        rid: simulator.nominal.wake_step(simulator.plant.pair_radii(spec.r_o)[0], spec.k1, spec.k2)
-        for rid, spec in todo
-    }
-    steps = [wake[rid] for rid, _ in ordered]
-    assert steps == sorted(steps) and len(set(steps)) > 3
-    for step in set(steps):  # stable: equal steps keep the order asked for
-        same = [rid for rid, _ in ordered if wake[rid] == step]
-        assert same == [rid for rid, _ in todo if wake[rid] == step]
-    assert wake_order(SHORT, "daqp", todo) == todo  # a named solver: no nominal run
+    todo = [(f"id{i}", RunSpec(0.2, 1.0 + i, 1.0)) for i in range(runs)]
+    chunks = task_chunks(todo, jobs)
+    assert [item for chunk in chunks for item in chunk] == todo
+    assert all(1 <= len(chunk) <= TASK_RUNS for chunk in chunks)
+    if jobs > 1 and runs >= 2 * jobs:
+        assert len(chunks) >= 2 * jobs
 
 
 def test_evaluate_reuses_stored_runs_and_returns_every_spec(tmp_path: Path, monkeypatch):

@@ -261,7 +261,7 @@ def test_clarabel_agrees_with_the_default_path_on_real_multi_row_states(monkeypa
         return solve(self, A, b, tau)
 
     monkeypatch.setattr(SafetyFilter, "solve_batch", record)
-    sim = Simulator(Scenario(bodies="arm"))
+    sim = Simulator(Scenario(bodies="arm"), engine="reference")
     sim.run(RunSpec(0.6, 15.0, 5.0))
     monkeypatch.setattr(SafetyFilter, "solve_batch", solve)
     assert len(states) > 1000

@@ -19,6 +19,7 @@ import typer
 from rich.console import Console, ConsoleDimensions
 from rich.logging import RichHandler
 
+from .. import NOTICE_LOGGER
 from ..exceptions import CbfsweepError, ConfigError
 from ..results import files
 from .options import FIELD_FLAGS
@@ -272,6 +273,7 @@ def configure_logging(verbose: bool) -> None:
     logger.addHandler(handler)
     logger.setLevel(logging.DEBUG if verbose else logging.WARNING)
     logger.propagate = False
+    logging.getLogger(NOTICE_LOGGER).setLevel(logging.DEBUG if verbose else logging.INFO)
     logging.captureWarnings(True)
     warnings_logger = logging.getLogger("py.warnings")
     warnings_logger.handlers.clear()

@@ -48,6 +48,7 @@ RefineDbOption = Annotated[
 FIELD_FLAGS: Mapping[str, str] = {
     "backend": "--backend",
     "db": "--db",
+    "engine": "--engine",
     "jobs": "--jobs",
     "loso": "--loso",
     "radii": "--radii",

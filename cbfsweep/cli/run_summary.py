@@ -12,7 +12,8 @@ from .common import console
 
 
 def result_payload(result: RunResult) -> dict[str, object]:
-    """The JSON object of a run: r_o, k1, k2, run_id, solver, outcome and every metric."""
+    """The JSON object of a run: r_o, k1, k2, run_id, solver, engine, outcome and every
+    metric."""
     spec = result.spec
     return {
         "r_o": spec.r_o,
@@ -20,6 +21,7 @@ def result_payload(result: RunResult) -> dict[str, object]:
         "k2": spec.k2,
         "run_id": result.run_id,
         "solver": result.solver,
+        "engine": result.engine,
         "outcome": result.metrics.outcome,
         **result.metrics.as_dict(),
     }

@@ -65,6 +65,13 @@ def simulate(
         Path | None,
         typer.Option("--clearance-plot", help="Write each body sphere's clearance over time."),
     ] = None,
+    engine: Annotated[
+        str,
+        typer.Option(
+            "--engine",
+            help="auto (the compiled kernel wherever it covers the scenario), kernel or reference.",
+        ),
+    ] = "auto",
     verbose: VerboseOption = False,
 ) -> None:
     """Simulate one run of the default (or given) scenario and report its metrics."""
@@ -76,7 +83,7 @@ def simulate(
         if clearance_plot is not None:
             check_output_path(clearance_plot, PLOT_SUFFIXES, option="--clearance-plot")
         spec = RunSpec(r_o=r_o, k1=k1, k2=k2)
-        simulator = Simulator(load_scenario(scenario), solver)
+        simulator = Simulator(load_scenario(scenario), solver, engine=engine)
         result = simulator.run(spec)
         if arm_plot is not None or clearance_plot is not None:
             _arm_figures(simulator, result, r_o, arm_plot, clearance_plot)

@@ -566,7 +566,10 @@ def scenario_hash(scenario: Scenario) -> str:
 #: 6: min_clearance_mesh is the minimum over every step, not over the logged samples (up to
 #: 1.7 mm lower at r_o = 0.6 m); a run whose joints pass 500 times their velocity limits is
 #: ``diverged`` even if its state stayed finite (core/metrics.py, ``diverged``).
-SIMULATION_VERSION = 6
+#: 7: the compiled kernel (core/kernel) simulates every run it covers: its own CRBA, RNEA,
+#: Cholesky and sums in a fixed order instead of Pinocchio's and numpy's (rounding level;
+#: docs/performance.md gives the full-sweep comparison).
+SIMULATION_VERSION = 7
 
 
 def run_id(scenario: Scenario, spec: RunSpec, solver: str) -> str:

@@ -153,6 +153,13 @@ class Metrics:
         return asdict(self)
 
 
+#: The engines that simulate a run: the compiled kernel (the default wherever it covers the
+#: scenario) and the Pinocchio reference loop (named QP solvers, effort limits, other joints).
+KERNEL = "kernel"
+REFERENCE = "reference"
+ENGINES = (KERNEL, REFERENCE)
+
+
 @dataclass(frozen=True)
 class RunResult:
     """A finished run: what was run, its metrics and its logged trajectory.
@@ -164,6 +171,8 @@ class RunResult:
         metrics: Scalar results.
         trajectory: Samples every ``log_dt``, shape (n_log, len(columns)).
         columns: Names of the trajectory's columns (:func:`trajectory_columns` of the robot).
+        engine: What simulated it: :data:`KERNEL` (the compiled run of
+            :mod:`cbfsweep.core.kernel`) or :data:`REFERENCE` (the Pinocchio loop).
     """
 
     run_id: str
@@ -172,6 +181,7 @@ class RunResult:
     metrics: Metrics
     trajectory: Array
     columns: tuple[str, ...] = field(default=TRAJECTORY_COLUMNS)
+    engine: str = REFERENCE
 
     def trajectory_columns(self) -> dict[str, Array]:
         """The trajectory as named columns."""
@@ -180,6 +190,9 @@ class RunResult:
 
 __all__ = [
     "DIVERGED_VELOCITY_RATIO",
+    "ENGINES",
+    "KERNEL",
+    "REFERENCE",
     "TRAJECTORY_COLUMNS",
     "TRAJECTORY_UNITS",
     "Metrics",

@@ -1,9 +1,12 @@
 """One scenario's simulator: its robot, reference, obstacles and bodies; runs and their metrics.
 
-:class:`Simulator` holds everything that does not depend on (r_o, κ1, κ2) and runs batches of
-runs through the one control loop, :func:`cbfsweep.core.lockstep.step_batch` (the step's
-formulas are there and in :mod:`cbfsweep.core.controller`, :mod:`cbfsweep.core.barriers` and
-:mod:`cbfsweep.core.cbf`), then computes each run's metrics and logged trajectory.
+:class:`Simulator` holds everything that does not depend on (r_o, κ1, κ2) and runs each run
+on one of two engines (:attr:`Simulator.engine`): the compiled kernel
+(:func:`cbfsweep.core.compiled.simulate_compiled`, one numba call per run) wherever it
+covers the scenario, else the Pinocchio loop, :func:`cbfsweep.core.lockstep.step_batch` (the
+step's formulas are there and in :mod:`cbfsweep.core.controller`,
+:mod:`cbfsweep.core.barriers` and :mod:`cbfsweep.core.cbf`), which is also the reference the
+tests hold the kernel to; then it computes each run's metrics and logged trajectory.
 """
 
 from __future__ import annotations
@@ -18,16 +21,17 @@ from functools import cached_property
 import numpy as np
 import numpy.typing as npt
 
-from ..exceptions import ScenarioError
+from ..exceptions import ConfigError, ScenarioError, SolverError
 from .barriers import MovingSphere, SphereBarriers, SphereObstacle, ecbf_constraint
 from .bodies import protected_links, robot_name
 from .body_frames import UR_WRISTS, body_frames
 from .cbf import AUTO, QpStatus, SafetyFilter, locked_indices, resolve_solver
+from .compiled import KernelModels, kernel_models, simulate_compiled
 from .config import RunSpec, Scenario, run_id
 from .controller import computed_torque, reference_acceleration
 from .lockstep import NominalRun, Plant, Trace, batch_size, nominal_run, step_batch
 from .meshes import MeshClearance
-from .metrics import Metrics, RunResult, diverged, trajectory_columns
+from .metrics import ENGINES, KERNEL, REFERENCE, Metrics, RunResult, diverged, trajectory_columns
 from .robot import Robot
 from .trajectory import control_times, desired_joint_motion
 
@@ -47,14 +51,32 @@ class Simulator:
         scenario: The experiment.
         solver: QP path: ``auto``, ``closed-form`` or a qpsolvers backend name.
         robot: A robot already built for this scenario (optional).
+        engine: ``kernel`` or ``reference`` to insist on one (:attr:`engine`); None or
+            ``auto``: the kernel wherever it covers the scenario.
+
+    Raises:
+        ConfigError: ``engine`` is not one of :data:`~cbfsweep.core.metrics.ENGINES`.
     """
 
-    def __init__(self, scenario: Scenario, solver: str = AUTO, robot: Robot | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        solver: str = AUTO,
+        robot: Robot | None = None,
+        engine: str | None = None,
+    ) -> None:
+        if engine is not None and engine not in (AUTO, *ENGINES):
+            raise ConfigError(
+                f"unknown engine {engine!r} for {{engine}}; use {AUTO}, {', '.join(ENGINES)}",
+                field="engine",
+                value=engine,
+            )
         self.scenario = scenario
         self.robot = robot if robot is not None else Robot(scenario)
         self.solver = resolve_solver(solver, effort_limits=scenario.torque_limits)
         self.locked = self._locked_joints()
         self.bodies = body_frames(self.robot, scenario)
+        self._engine_asked = engine
         self._batches = 0
 
     def _locked_joints(self) -> tuple[int, ...]:
@@ -203,6 +225,31 @@ class Simulator:
         )
 
     @cached_property
+    def kernel_models(self) -> KernelModels:
+        """The robot as the compiled kernel's models, or why the kernel does not cover the
+        scenario (:func:`~cbfsweep.core.compiled.kernel_models`)."""
+        return kernel_models(self)
+
+    @cached_property
+    def engine(self) -> str:
+        """What simulates this scenario's runs: ``kernel`` (the compiled run) wherever it covers
+        the scenario (the closed-form filter path, a chain of revolute and prismatic joints),
+        else ``reference`` (the Pinocchio loop: named QP solvers, ``torque_limits``).
+
+        Raises:
+            SolverError: ``engine="kernel"`` was asked for a scenario the kernel does not cover.
+        """
+        if self._engine_asked == REFERENCE:
+            return REFERENCE
+        refusal = self.kernel_models.refusal
+        if refusal is None:
+            return KERNEL
+        if self._engine_asked == KERNEL:
+            raise SolverError(f"the compiled kernel does not cover this scenario: {refusal}")
+        logger.info("reference engine: %s", refusal)
+        return REFERENCE
+
+    @cached_property
     def nominal(self) -> NominalRun:
         """The run with the filter off, simulated once and shared by every run of the scenario
         until its filter first acts (:mod:`cbfsweep.core.lockstep`)."""
@@ -222,8 +269,9 @@ class Simulator:
     def run_batch(
         self, specs: Sequence[RunSpec], *, share_nominal: bool | None = None
     ) -> list[RunResult]:
-        """Simulate runs of this scenario in lockstep (:func:`~cbfsweep.core.lockstep.step_batch`)
-        and compute each one's metrics; the results are in the order of ``specs``.
+        """Simulate runs of this scenario and compute each one's metrics; the results are in
+        the order of ``specs``. On the kernel (:attr:`engine`) each run is one compiled call;
+        on the reference loop, runs go in lockstep (:func:`~cbfsweep.core.lockstep.step_batch`).
 
         Args:
             specs: The runs.
@@ -231,10 +279,13 @@ class Simulator:
                 it pays, i.e. more than one run is asked for, or this simulator has simulated
                 before (a search's runs one by one). The results are identical either way.
 
-        A run's ``wall_time_s`` is its batch's wall time divided by the batch's runs.
+        A run's ``wall_time_s`` is its own compiled call's (kernel), or its batch's wall time
+        divided by the batch's runs (reference).
         """
         for spec in specs:
             self.check(spec)
+        if self.engine == KERNEL:
+            return [simulate_compiled(self, spec) for spec in specs]
         if share_nominal is None:
             share_nominal = len(specs) > 1 or self._batches > 0
         self._batches += 1

@@ -36,7 +36,9 @@ from typing import Any
 from joblib import Parallel, delayed, parallel_config
 
 from ..core.cbf import AUTO, resolve_solver
+from ..core.compiled import load_kernel
 from ..core.config import RunSpec, Scenario, run_id, scenario_hash
+from ..core.metrics import KERNEL
 from ..core.simulate import Simulator
 from ..exceptions import CbfsweepError, ConfigError
 from ..results.store import STATUSES, RunRecord, Store
@@ -242,54 +244,30 @@ def simulate_one(
     return RunRecord.from_result(result, key)
 
 
-#: Most runs of one lockstep batch task (core/lockstep.py shares the Python cost of a step among
-#: them; the simulator splits a batch further when its arrays would pass lockstep.BATCH_BYTES).
-LOCKSTEP_RUNS = 64
+#: Most runs of one task (a task's overhead, about 1 ms with loky, is shared by its runs; fewer
+#: runs per task give smoother progress and a shorter tail).
+TASK_RUNS = 64
 
 
-def lockstep_chunks(
+def task_chunks(
     todo: Sequence[tuple[str, RunSpec]], jobs: int | None
 ) -> list[list[tuple[str, RunSpec]]]:
-    """``todo`` cut into lockstep batches: at most :data:`LOCKSTEP_RUNS` runs, and with
-    several workers at least two batches per worker when there are enough runs (so that the
-    workers finish together; smaller batches cost more per run: 0.49 s at 8 runs, 0.30 s at
-    32, 0.27 s at 64 on the paper grid at r_o = 0.2 m, docs/performance.md)."""
+    """``todo`` cut into tasks: at most :data:`TASK_RUNS` runs, and with several workers at
+    least two tasks per worker when there are enough runs (so that the workers finish
+    together)."""
     workers = max(1, jobs or 1)
-    size = LOCKSTEP_RUNS if workers == 1 else -(-len(todo) // (2 * workers))
-    size = max(1, min(LOCKSTEP_RUNS, size))
+    size = TASK_RUNS if workers == 1 else -(-len(todo) // (2 * workers))
+    size = max(1, min(TASK_RUNS, size))
     return [list(todo[i : i + size]) for i in range(0, len(todo), size)]
 
 
-def wake_order(
-    scenario: Scenario, solver: str, todo: Sequence[tuple[str, RunSpec]]
-) -> list[tuple[str, RunSpec]]:
-    """``todo`` in the order of the step at which each run's filter first wakes (stable).
-
-    A lockstep batch pays the Python of a step for as long as any of its runs is running, and
-    its runs start at their wake steps (:mod:`cbfsweep.core.lockstep`); batches of runs that
-    wake together share more of their steps. The order changes no run's bits, only which runs
-    share a batch. The wake steps come from this process's simulator of the scenario (the one
-    :func:`check_specs` built) and its nominal run; a scenario whose runs do not start from the
-    nominal run keeps its order.
-    """
+def load_kernel_here(scenario: Scenario, solver: str, spec: RunSpec) -> None:
+    """In the sweep's own process, before any worker starts: compile the simulation kernel, or
+    load it from numba's cache, when the scenario runs on it (with one notice if it must
+    compile), so that the workers load it from the cache instead of each compiling it."""
     simulator = worker_simulator(scenario, solver)
-    if not simulator.shares_nominal:
-        return list(todo)
-    nominal, plant = simulator.nominal, simulator.plant
-    radii = {r_o: plant.pair_radii(r_o)[0] for r_o in {spec.r_o for _, spec in todo}}
-    wake = [nominal.wake_step(radii[spec.r_o], spec.k1, spec.k2) for _, spec in todo]
-    return [todo[i] for i in sorted(range(len(todo)), key=wake.__getitem__)]
-
-
-def _sweep_chunks(
-    scenario: Scenario, solver: str, todo: Sequence[tuple[str, RunSpec]], jobs: int | None
-) -> list[list[tuple[str, RunSpec]]]:
-    """The lockstep batches of a sweep: :func:`lockstep_chunks` of ``todo`` in
-    :func:`wake_order` when there is more than one batch (within one, the order is moot)."""
-    chunks = lockstep_chunks(todo, jobs)
-    if len(chunks) > 1:
-        chunks = lockstep_chunks(wake_order(scenario, solver, todo), jobs)
-    return chunks
+    if simulator.engine == KERNEL:
+        load_kernel(simulator, spec)
 
 
 def simulate_batch(
@@ -299,9 +277,9 @@ def simulate_batch(
     key: str,
     parent_pid: int | None = None,
 ) -> list[RunRecord]:
-    """One task: simulate runs of one scenario in lockstep (``Simulator.run_batch``, the same
-    bits as one by one). If the batch raises, each run is simulated alone, so that only the
-    runs that raise become ``failed`` records."""
+    """One task: simulate runs of one scenario (``Simulator.run_batch``, the same bits as one
+    by one). If the batch raises, each run is simulated alone, so that only the runs that
+    raise become ``failed`` records."""
     if parent_pid is not None:
         watch_parent(parent_pid)
     try:
@@ -454,8 +432,9 @@ def _execute(todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str) -> It
         return
     scenario, solver = plan.scenario, plan.solver
     jobs, backend = plan.execution.jobs, plan.execution.backend
+    load_kernel_here(scenario, solver, todo[0][1])
     if backend == "loky":
-        chunks = _sweep_chunks(scenario, solver, todo, jobs)
+        chunks = task_chunks(todo, jobs)
         if jobs == 1 or len(chunks) == 1:
             for chunk in chunks:
                 yield from simulate_batch(scenario, solver, chunk, key)
@@ -475,7 +454,7 @@ def _execute_dask(
 ) -> Iterator[RunRecord]:
     """The records of ``todo`` simulated on a Dask cluster, in completion order.
 
-    The runs go out in lockstep batches (:func:`lockstep_chunks` for the cluster's worker
+    The runs go out in batches (:func:`task_chunks` for the cluster's worker
     threads, or ``jobs`` if fewer; a batch of one run is a ``simulate_one`` task), one future
     per batch, at most ``jobs`` in flight (-1: all submitted, the scheduler queues them). A
     worker lost while it runs a task is the scheduler's to handle: the task runs again
@@ -494,7 +473,7 @@ def _execute_dask(
     threads = sum(client.nthreads().values())
     if jobs is not None and jobs >= 1:
         threads = min(threads, jobs) if threads else jobs
-    waiting = deque(_sweep_chunks(scenario, solver, todo, threads))
+    waiting = deque(task_chunks(todo, threads))
     in_flight: dict[Any, list[tuple[str, RunSpec]]] = {}
     completed = distributed.as_completed()
 
@@ -1080,7 +1059,7 @@ def run_sweep(
 
 __all__ = [
     "BACKENDS",
-    "LOCKSTEP_RUNS",
+    "TASK_RUNS",
     "ClusterError",
     "Evaluation",
     "Execution",
@@ -1092,6 +1071,7 @@ __all__ = [
     "dask_client",
     "evaluate",
     "execute",
+    "load_kernel_here",
     "plan_runs",
     "provenance",
     "run_sweep",
@@ -1099,7 +1079,7 @@ __all__ = [
     "simulate_one",
     "start_sweep",
     "sweep_grid",
-    "wake_order",
+    "task_chunks",
     "watch_parent",
     "worker_simulator",
 ]

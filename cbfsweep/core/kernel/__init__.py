@@ -9,7 +9,8 @@
 - :mod:`.terms`: one step's terms in one call;
 - :mod:`.tracking`: forward dynamics and one whole computed-torque run (no filter).
 - :mod:`.run`: one whole filtered run in one call (:mod:`.metrics`: its metrics, accumulated
-  per step; :mod:`.inputs`: its arrays from a ``Simulator``), held to ``Simulator.run``.
+  per step), held to ``Simulator.run`` through :mod:`cbfsweep.core.compiled` (a simulator's
+  run as the kernel's arrays and back).
 
 Pinocchio builds the model and is the reference: ``tests/test_kernel_physics.py`` holds each
 quantity to it. Functions compile on first use and are cached on disk (``cache=True``);

@@ -19,6 +19,8 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from .jit import JIT
+
 Array = npt.NDArray[np.float64]
 
 
@@ -57,7 +59,7 @@ def row_work(nv: int, pairs: int) -> RowWork:
     )
 
 
-@njit(cache=True)
+@njit(**JIT)
 def obstacle_centres(centre: Array, velocity: Array, t0: Array, t: float, out: Array) -> None:
     """c_j(t) = c_j + ċ_j (t − t0_j) (``MovingSphere.centres``).
 
@@ -73,7 +75,7 @@ def obstacle_centres(centre: Array, velocity: Array, t0: Array, t: float, out: A
             out[j, c] = centre[j, c] + dt * velocity[j, c]
 
 
-@njit(cache=True)
+@njit(**JIT)
 def body_motions(
     J: Array, drift: Array, v: Array, a_ref: Array, p_dot: Array, p_acc: Array
 ) -> None:
@@ -96,7 +98,7 @@ def body_motions(
             p_acc[i, c] = a + drift[i, c]
 
 
-@njit(cache=True)
+@njit(**JIT)
 def pair_terms(
     p: Array,
     p_dot: Array,
@@ -133,7 +135,7 @@ def pair_terms(
             h_ddot[k] = 2.0 * ((w0 * w0 + w1 * w1 + w2 * w2) + (d0 * a0 + d1 * a1 + d2 * a2))
 
 
-@njit(cache=True)
+@njit(**JIT)
 def ecbf_bounds(
     dd: Array, h_dot: Array, h_ddot: Array, r_m2: Array, k1: float, k2: float, h: Array, b: Array
 ) -> None:
@@ -150,7 +152,7 @@ def ecbf_bounds(
         b[k] = h_ddot[k] + k2 * h_dot[k] + k1 * h[k]
 
 
-@njit(cache=True)
+@njit(**JIT)
 def constraint_rows(d: Array, J: Array, M_inv: Array, sj: Array, A: Array) -> None:
     """A_k = 2 d_kᵀ J_i M⁻¹ of every pair k = j·n_bodies + i (``barriers.constraint_rows``,
     sums in its order: s = d + d, sj = s₀J₀ + s₁J₁ + s₂J₂, A = Σ_c sj_c M⁻¹[c, :]).
@@ -176,7 +178,7 @@ def constraint_rows(d: Array, J: Array, M_inv: Array, sj: Array, A: Array) -> No
             A[k, c] = a
 
 
-@njit(cache=True)
+@njit(**JIT)
 def barrier_rows(
     p: Array,
     p_dot: Array,

@@ -1,7 +1,7 @@
 """Compiled dynamics: body inertias, CRBA M(q), RNEA τ = M a + C v + G, and Cholesky.
 
-Like :mod:`.kinematics`: ``@njit(cache=True, inline="always")``, explicit loops, no BLAS, no
-temporary arrays.
+Like :mod:`.kinematics`: ``@njit(inline="always", **JIT)`` (:mod:`.jit`), explicit loops, no
+BLAS, no temporary arrays.
 A body's spatial inertia about the world origin O, in world axes, is given by its mass m,
 first moment h = m c (c its centre of mass) and rotational inertia I_O about O; it maps a
 motion (v_O, ω) to the momentum
@@ -17,6 +17,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from .jit import JIT
 from .kinematics import cross, joint_motions, joint_placements, mat3_vec, motion_subspaces
 from .model import ChainModel
 from .workspace import Workspace
@@ -24,7 +25,7 @@ from .workspace import Workspace
 Array = npt.NDArray[np.float64]
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def body_inertias(model: ChainModel, R: Array, p: Array, h: Array, I_O: Array) -> None:
     """Each body's inertia about O in world axes: c = pₖ + ⁰Rₖ cₖ, h = m c,
     I_O = ⁰Rₖ I_c ⁰Rₖᵀ + m (|c|² 1 − c cᵀ) (the parallel-axis theorem).
@@ -53,7 +54,7 @@ def body_inertias(model: ChainModel, R: Array, p: Array, h: Array, I_O: Array) -
                 I_O[k, i, j] = rot + m * ((cc if i == j else 0.0) - ci * cj)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def crba(model: ChainModel, ws: Workspace, M: Array) -> None:
     """Joint-space inertia by the composite-rigid-body algorithm.
 
@@ -102,7 +103,7 @@ def crba(model: ChainModel, ws: Workspace, M: Array) -> None:
                     cI[lam, i, j] += cI[k, i, j]
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def body_forces(
     model: ChainModel, h: Array, I_O: Array, vel: Array, acc: Array, force: Array
 ) -> None:
@@ -141,7 +142,7 @@ def body_forces(
         force[k, 3], force[k, 4], force[k, 5] = f3 + x0 + y0, f4 + x1 + y1, f5 + x2 + y2
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def joint_torques(model: ChainModel, S: Array, a: Array, force: Array, tau: Array) -> None:
     """The backward pass of RNEA: f_λ += fₖ from the tip down, τₖ = Sₖ · fₖ + armatureₖ q̈ₖ.
 
@@ -163,7 +164,7 @@ def joint_torques(model: ChainModel, S: Array, a: Array, force: Array, tau: Arra
                 force[lam, i] += force[k, i]
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def rnea_forces(model: ChainModel, ws: Workspace, a: Array, tau: Array) -> None:
     """RNEA's passes after the body motions: :func:`body_forces`, then :func:`joint_torques`.
 
@@ -178,7 +179,7 @@ def rnea_forces(model: ChainModel, ws: Workspace, a: Array, tau: Array) -> None:
     joint_torques(model, ws.S, a, ws.force, tau)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def pose_terms(model: ChainModel, q: Array, ws: Workspace) -> None:
     """Everything that depends on q alone: joint poses, motion subspaces, body inertias.
 
@@ -192,7 +193,7 @@ def pose_terms(model: ChainModel, q: Array, ws: Workspace) -> None:
     body_inertias(model, ws.R, ws.p, ws.h, ws.I_O)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def inverse_dynamics(
     model: ChainModel, q: Array, v: Array, a: Array, ws: Workspace, tau: Array
 ) -> None:
@@ -209,14 +210,14 @@ def inverse_dynamics(
     rnea_forces(model, ws, a, tau)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def mass_matrix(model: ChainModel, q: Array, ws: Workspace, M: Array) -> None:
     """M(q) by CRBA (Pinocchio's ``crba``, both triangles). Shapes: q (n,), M (n, n) [kg·m²]."""
     pose_terms(model, q, ws)
     crba(model, ws, M)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def cholesky(M: Array, L: Array) -> bool:
     """M = L Lᵀ, L lower triangular (its upper part is set to 0). False if M is not positive
     definite (then L is incomplete).
@@ -244,7 +245,7 @@ def cholesky(M: Array, L: Array) -> bool:
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def cholesky_solve(L: Array, b: Array, x: Array) -> None:
     """x = M⁻¹ b = L⁻ᵀ L⁻¹ b by forward then backward substitution (x may be b).
 
@@ -266,7 +267,7 @@ def cholesky_solve(L: Array, b: Array, x: Array) -> None:
         x[i] = s / L[i, i]
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def cholesky_inverse(L: Array, Minv: Array) -> None:
     """M⁻¹ from M = L Lᵀ, one column at a time (column c solves M x = e_c).
 

@@ -25,6 +25,8 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from .jit import JIT
+
 Array = npt.NDArray[np.float64]
 Index = npt.NDArray[np.int64]
 Mask = npt.NDArray[np.bool_]
@@ -86,7 +88,7 @@ def filter_work(nv: int, pairs: int) -> FilterWork:
     )
 
 
-@njit(cache=True)
+@njit(**JIT)
 def closed_form_row(A: Array, b: Array, row: int, unlocked: Mask, x: Array, lam: Array) -> bool:
     """x_f = a_f · (b / |a_f|²) for one row a = A[row] (``SafetyFilter.solve_batch``'s
     arithmetic: |a_f|² summed from 0 over the free joints in order); x is 0 elsewhere.
@@ -118,7 +120,7 @@ def closed_form_row(A: Array, b: Array, row: int, unlocked: Mask, x: Array, lam:
     return True
 
 
-@njit(cache=True)
+@njit(**JIT)
 def rows_hold(A: Array, b: Array, x: Array, slack: float) -> bool:
     """Every row a·x ≤ b + slack (a·x summed from column 0 in order, as ``barriers.matvec``)."""
     for i in range(A.shape[0]):
@@ -130,7 +132,7 @@ def rows_hold(A: Array, b: Array, x: Array, slack: float) -> bool:
     return True
 
 
-@njit(cache=True)
+@njit(**JIT)
 def orthonormalise(A: Array, unlocked: Mask, work: FilterWork) -> None:
     """Gram–Schmidt (twice, which keeps the basis orthonormal to rounding) of the free parts
     of the active rows: a_{active[k]},f = Σ_{e ≤ k} R[e, k] basis[e] for k < n_active.
@@ -163,7 +165,7 @@ def orthonormalise(A: Array, unlocked: Mask, work: FilterWork) -> None:
             basis[k, j] /= R[k, k]
 
 
-@njit(cache=True)
+@njit(**JIT)
 def project_row(A: Array, p: int, unlocked: Mask, work: FilterWork) -> float:
     """The step of Goldfarb–Idnani for row p: z = −(a_p,f − Nr), the part of −a_p,f outside
     the active rows' span, and r = (N ᵀN)⁻¹Nᵀ a_p,f (N: the active rows' free parts as
@@ -199,7 +201,7 @@ def project_row(A: Array, p: int, unlocked: Mask, work: FilterWork) -> float:
     return zz
 
 
-@njit(cache=True)
+@njit(**JIT)
 def equality_optimum(A: Array, b: Array, work: FilterWork, x: Array) -> None:
     """The least-norm x with a_k x = b_k on the active rows, and their λ:
     Rᵀ y = b_S, x = basisᵀ y, λ_S = −R⁻¹ y (so x = −A_Sᵀ λ_S); negative λ from rounding
@@ -232,7 +234,7 @@ def equality_optimum(A: Array, b: Array, work: FilterWork, x: Array) -> None:
             lam[work.active[k]] = 0.0
 
 
-@njit(cache=True)
+@njit(**JIT)
 def most_violated(A: Array, b: Array, unlocked: Mask, x: Array, work: FilterWork) -> int:
     """The row outside the active set with the largest violation (a·x − b) / |a_f|, among
     those violated by more than rounding (:data:`VIOLATION_RTOL`); −1 if none.
@@ -260,7 +262,7 @@ def most_violated(A: Array, b: Array, unlocked: Mask, x: Array, work: FilterWork
     return best
 
 
-@njit(cache=True)
+@njit(**JIT)
 def drop_active(work: FilterWork, k: int) -> None:
     """Remove the k-th active row (its λ becomes 0), keeping the others' order."""
     q = work.n_active[0]
@@ -270,7 +272,7 @@ def drop_active(work: FilterWork, k: int) -> None:
     work.n_active[0] = q - 1
 
 
-@njit(cache=True)
+@njit(**JIT)
 def active_set_solve(A: Array, b: Array, unlocked: Mask, x: Array, work: FilterWork) -> int:
     """min |x|² s.t. A x ≤ b, x = 0 on the locked joints, by the dual method of Goldfarb and
     Idnani (H = I): from x = 0, add the most violated row p; step along z
@@ -335,7 +337,7 @@ def active_set_solve(A: Array, b: Array, unlocked: Mask, x: Array, work: FilterW
     return _failed(x, w)
 
 
-@njit(cache=True)
+@njit(**JIT)
 def _failed(x: Array, work: FilterWork) -> int:
     """x = 0, λ = 0, no active row: :data:`FAILED`."""
     for j in range(x.shape[0]):
@@ -346,7 +348,7 @@ def _failed(x: Array, work: FilterWork) -> int:
     return FAILED
 
 
-@njit(cache=True)
+@njit(**JIT)
 def _final_status(A: Array, b: Array, unlocked: Mask, x: Array, work: FilterWork) -> int:
     """The status of an optimum x: :data:`FAILED` if x or a row is not finite (no row then
     excludes NaN), else :data:`ACTIVE` when some b < 0 (x ≠ 0) and :data:`INACTIVE`."""
@@ -364,7 +366,7 @@ def _final_status(A: Array, b: Array, unlocked: Mask, x: Array, work: FilterWork
     return ACTIVE if violated else INACTIVE
 
 
-@njit(cache=True)
+@njit(**JIT)
 def solve_filter(A: Array, b: Array, unlocked: Mask, x: Array, work: FilterWork) -> int:
     """τ_qp of one state and its status, by the path of ``SafetyFilter.solve_batch``.
 

@@ -1,6 +1,6 @@
 """Compiled kinematics: joint poses, motion subspaces, joint motions and frame terms.
 
-Every function is ``@njit(cache=True, inline="always")`` with explicit loops: no ``@`` (it
+Every function is ``@njit(inline="always", **JIT)`` (:mod:`.jit`) with explicit loops: no ``@`` (it
 would pull BLAS into the kernel) and no temporary arrays; each writes into arrays it is given
 (see :mod:`.workspace`). numba inlines each into its caller: a call between compiled functions
 that pass the model and workspace tuples costs more than most of these bodies (``state_terms``
@@ -18,12 +18,13 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from .jit import JIT
 from .model import REVOLUTE, ChainModel, FrameSet
 
 Array = npt.NDArray[np.float64]
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def cross(
     a0: float, a1: float, a2: float, b0: float, b1: float, b2: float
 ) -> tuple[float, float, float]:
@@ -31,7 +32,7 @@ def cross(
     return a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def mat3_vec(A: Array, x0: float, x1: float, x2: float) -> tuple[float, float, float]:
     """A x of a 3×3 array and a 3-vector given by components (no array is made)."""
     return (
@@ -41,7 +42,7 @@ def mat3_vec(A: Array, x0: float, x1: float, x2: float) -> tuple[float, float, f
     )
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def joint_placements(model: ChainModel, q: Array, R: Array, p: Array) -> None:
     """World pose of every joint frame: ⁰Mₖ = ⁰M_λ(k) · Mₖ^placement · X_J(qₖ).
 
@@ -101,7 +102,7 @@ def joint_placements(model: ChainModel, q: Array, R: Array, p: Array) -> None:
                 p[k, i] += (R[k, i, 0] * u[0] + R[k, i, 1] * u[1] + R[k, i, 2] * u[2]) * q[k]
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def motion_subspaces(model: ChainModel, R: Array, p: Array, S: Array) -> None:
     """Each joint's motion per unit velocity, world axes at O: Sₖ = (pₖ × aₖ, aₖ) or (aₖ, 0).
 
@@ -125,7 +126,7 @@ def motion_subspaces(model: ChainModel, R: Array, p: Array, S: Array) -> None:
             S[k, 3], S[k, 4], S[k, 5] = 0.0, 0.0, 0.0
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def joint_motions(
     model: ChainModel, S: Array, v: Array, a: Array, with_gravity: bool, vel: Array, acc: Array
 ) -> None:
@@ -169,7 +170,7 @@ def joint_motions(
         acc[k, 5] += e2
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def frame_positions(frames: FrameSet, R: Array, p: Array, out: Array) -> None:
     """World position of each frame: x = pⱼ + ⁰Rⱼ · x_local (x_local alone on the world).
 
@@ -188,7 +189,7 @@ def frame_positions(frames: FrameSet, R: Array, p: Array, out: Array) -> None:
                 out[i, r] = p[j, r] + R[j, r, 0] * x[0] + R[j, r, 1] * x[1] + R[j, r, 2] * x[2]
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def frame_jacobian(
     model: ChainModel, frames: FrameSet, i: int, S: Array, frame_p: Array, J: Array
 ) -> None:
@@ -222,7 +223,7 @@ def frame_jacobian(
         k = model.parent[k]
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def frame_classical_acceleration(
     frames: FrameSet, i: int, vel: Array, acc: Array, frame_p: Array, out: Array
 ) -> None:

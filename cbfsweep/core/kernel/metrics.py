@@ -14,8 +14,8 @@ minimised while the run goes (sums in step order, so within rounding of numpy's 
 
 ``ee_distance`` (obstacles,) keeps min_k |p_ee − c_j| and ``clearance`` (pairs,) keeps
 min_k |p_i − c_j| − r_i − r_j, both over the steps and the state after the last; NaN values
-are skipped as numpy's ``nanmin`` skips them. ``inputs.run_result`` turns them into the
-simulator's :class:`~cbfsweep.core.metrics.Metrics`.
+are skipped as numpy's ``nanmin`` skips them. ``cbfsweep.core.compiled.run_result`` turns
+them into the simulator's :class:`~cbfsweep.core.metrics.Metrics`.
 """
 
 from __future__ import annotations
@@ -23,6 +23,8 @@ from __future__ import annotations
 import numpy as np
 import numpy.typing as npt
 from numba import njit
+
+from .jit import JIT
 
 Array = npt.NDArray[np.float64]
 
@@ -32,7 +34,7 @@ MAX_VELOCITY, MAX_EFFORT = 9, 10
 N_STATS = 11
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def reset_stats(stats: Array, ee_distance: Array, clearance: Array) -> None:
     """Every accumulator at its start: sums 0, minima +inf, maxima −inf, steps −1.
 
@@ -50,7 +52,7 @@ def reset_stats(stats: Array, ee_distance: Array, clearance: Array) -> None:
         clearance[k] = np.inf
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def distances_update(
     dd: Array, rsum: Array, n_bodies: int, ee_distance: Array, clearance: Array
 ) -> None:
@@ -71,7 +73,7 @@ def distances_update(
             clearance[k] = gap
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def stats_update(
     k: int,
     v: Array,

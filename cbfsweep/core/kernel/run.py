@@ -14,9 +14,9 @@ and the metrics of :mod:`.metrics` are accumulated (:func:`record_step`). The st
 for finiteness at every logged step (k divisible by ``log_every``) as the simulator checks it:
 a run that is not finite there stops with that step as its last (RK4 runs are not checked,
 as in the simulator). Only the simulator's closed-form path exists here (the filter of
-:mod:`.filter`); :mod:`.inputs` builds a run's arrays from a ``Simulator`` (and refuses its
-other solver paths) and ``inputs.run_result`` turns the outputs into its ``RunResult``,
-so the tests hold this run to ``Simulator.run`` (``tests/test_kernel_run.py``).
+:mod:`.filter`); :mod:`cbfsweep.core.compiled` builds a run's arrays from a ``Simulator``
+(and refuses its other solver paths) and turns the outputs into its ``RunResult``; the tests
+hold this run to the reference loop (``tests/test_kernel_run.py``).
 """
 
 from __future__ import annotations
@@ -31,6 +31,7 @@ from . import barriers as bar
 from . import metrics as m
 from .dynamics import cholesky_inverse, rnea_forces
 from .filter import ACTIVE, INACTIVE, FilterWork, filter_work, solve_filter
+from .jit import JIT
 from .kinematics import frame_positions, joint_motions, joint_placements
 from .model import ChainModel, FrameSet
 from .terms import state_terms
@@ -129,7 +130,7 @@ class RunWork(NamedTuple):
     stages: Array
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def controller_terms(
     model: ChainModel, scene: Scene, k: int, q: Array, v: Array, work: RunWork
 ) -> None:
@@ -155,7 +156,7 @@ def controller_terms(
     rnea_forces(model, ws, ws.zeros, work.gravity)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def barrier_bounds(scene: Scene, t: float, v: Array, work: RunWork) -> bool:
     """c_j(t), each sphere's ṗ_i = J_i v and p̈_i = J_i a_ref + J̇_i v, then d, h, ḣ, ḧ_nom
     and b = ḧ_nom + κ2 ḣ + κ1 h of every pair (:mod:`.barriers`) into ``work.rows``.
@@ -184,7 +185,7 @@ def barrier_bounds(scene: Scene, t: float, v: Array, work: RunWork) -> bool:
     return False
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def filter_torque(scene: Scene, work: RunWork) -> int:
     """τ_qp of a step whose filter woke: M⁻¹ from the Cholesky factor, the rows
     A_k = 2 d_kᵀ J_i M⁻¹, then :func:`~.filter.solve_filter` on A τ_qp ≤ b.
@@ -206,7 +207,7 @@ def filter_torque(scene: Scene, work: RunWork) -> int:
     return status
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def plant_acceleration(
     plant: ChainModel, scene: Scene, q: Array, v: Array, status: int, work: RunWork
 ) -> None:
@@ -236,7 +237,7 @@ def plant_acceleration(
             work.qdd[i] = work.a_ref[i]
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def rk4_step(plant: ChainModel, q: Array, v: Array, dt: float, work: RunWork) -> None:
     """One RK4 step of f(q, v) = M_p⁻¹(τ − C_p v − G_p), τ = ``work.tau`` held
     (``lockstep._rk4_step``, its order of operations):
@@ -270,7 +271,7 @@ def rk4_step(plant: ChainModel, q: Array, v: Array, dt: float, work: RunWork) ->
         v[i] = v[i] + sixth * (st[6, i] + (st[7, i] + st[7, i]) + (st[8, i] + st[8, i]) + st[9, i])
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def record_step(
     k: int, q: Array, v: Array, status: int, woke: bool, scene: Scene, work: RunWork,
     out: RunOutputs,
@@ -297,7 +298,7 @@ def record_step(
     m.distances_update(work.rows.dd, scene.rsum, n_bodies, out.ee_distance, out.clearance)
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def filtered_step(
     controller: ChainModel, plant: ChainModel, scene: Scene, k: int, q: Array, v: Array,
     work: RunWork, out: RunOutputs,
@@ -334,7 +335,7 @@ def filtered_step(
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(inline="always", **JIT)
 def last_sample(
     controller: ChainModel, scene: Scene, q: Array, work: RunWork, out: RunOutputs
 ) -> None:
@@ -360,7 +361,7 @@ def last_sample(
     m.distances_update(rows.dd, scene.rsum, n_bodies, out.ee_distance, out.clearance)
 
 
-@njit(cache=True)
+@njit(**JIT)
 def filtered_run(
     controller: ChainModel, plant: ChainModel, scene: Scene, work: RunWork, out: RunOutputs
 ) -> int:

@@ -12,6 +12,7 @@ import numpy.typing as npt
 from numba import njit
 
 from .dynamics import cholesky, crba, pose_terms, rnea_forces
+from .jit import JIT
 from .kinematics import frame_classical_acceleration, frame_jacobian, frame_positions, joint_motions
 from .model import ChainModel, FrameSet
 from .workspace import Workspace
@@ -19,7 +20,7 @@ from .workspace import Workspace
 Array = npt.NDArray[np.float64]
 
 
-@njit(cache=True)
+@njit(**JIT)
 def state_terms(model: ChainModel, frames: FrameSet, q: Array, v: Array, ws: Workspace) -> bool:
     """Fill ``ws.frame_p``, ``ws.J``, ``ws.drift``, ``ws.M``, ``ws.L`` and ``ws.nle`` at (q, v).
 

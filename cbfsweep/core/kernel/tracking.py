@@ -18,6 +18,7 @@ import numpy.typing as npt
 from numba import njit
 
 from .dynamics import cholesky, cholesky_solve, crba, inverse_dynamics, pose_terms, rnea_forces
+from .jit import JIT
 from .kinematics import frame_positions, joint_motions, joint_placements
 from .model import ChainModel, FrameSet
 from .workspace import Workspace
@@ -25,7 +26,7 @@ from .workspace import Workspace
 Array = npt.NDArray[np.float64]
 
 
-@njit(cache=True)
+@njit(**JIT)
 def forward_dynamics(model: ChainModel, q: Array, v: Array, tau: Array, ws: Workspace) -> bool:
     """ws.qdd = M(q)⁻¹ (τ − C(q, v) v − G(q)), M by CRBA and its Cholesky factor.
 
@@ -50,7 +51,7 @@ def forward_dynamics(model: ChainModel, q: Array, v: Array, tau: Array, ws: Work
     return True
 
 
-@njit(cache=True)
+@njit(**JIT)
 def tracking_run(
     controller: ChainModel,
     plant: ChainModel,

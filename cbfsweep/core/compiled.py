@@ -1,32 +1,104 @@
-"""The arrays of one compiled filtered run (:func:`.run.filtered_run`) of a simulator's run.
+"""A simulator's run on the compiled kernel: its arrays for :func:`~.kernel.run.filtered_run`
+and its ``RunResult`` back.
 
-:func:`run_inputs` reads a :class:`~cbfsweep.core.simulate.Simulator` (its plant constants,
-obstacles, pair radii, locked joints, desired path and limits) into the run's
-:class:`~.run.Scene`, work and output arrays, with the controller's and the plant's model as
-two :class:`~.model.ChainModel` values of the simulator's robot; :func:`simulate_compiled`
-runs it and returns what ``Simulator.run`` returns: :func:`run_result` turns the accumulators
-of :mod:`.metrics` into the metrics ``Simulator._metrics`` computes from a whole trace.
+:func:`kernel_models` reads a simulator's robot into the kernel's models once (or says why
+the kernel does not cover its scenario: :class:`KernelModels` ``refusal``); :func:`run_inputs`
+reads a :class:`~cbfsweep.core.simulate.Simulator` (its plant constants, obstacles, pair radii,
+locked joints, desired path and limits) into the run's :class:`~.kernel.run.Scene`, work and
+output arrays, with the controller's and the plant's models as two
+:class:`~.kernel.model.ChainModel` values; :func:`simulate_compiled` runs it and returns what
+``Simulator.run`` returns: :func:`run_result` turns the accumulators of :mod:`.kernel.metrics`
+into the metrics ``Simulator._metrics`` computes from a whole trace.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 import time
+from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
 import numpy as np
 
-from ...exceptions import SolverError
-from ..cbf import CLOSED_FORM
-from ..config import RunSpec, run_id
-from ..metrics import Metrics, RunResult, diverged, trajectory_columns
-from . import metrics as m
-from .model import ChainModel, chain_model, frame_set
-from .run import RunOutputs, RunWork, Scene, filtered_run, run_outputs, run_work
+from .. import NOTICE_LOGGER
+from ..exceptions import ConfigError, SolverError
+from .cbf import CLOSED_FORM
+from .config import RunSpec, run_id
+from .kernel import metrics as m
+from .kernel.model import ChainModel, FrameSet, chain_model, frame_set
+from .kernel.run import RunOutputs, RunWork, Scene, filtered_run, run_outputs, run_work
+from .metrics import KERNEL, Metrics, RunResult, diverged, trajectory_columns
 
 if TYPE_CHECKING:
-    from ..simulate import Simulator
+    from .simulate import Simulator
+
+logger = logging.getLogger(__name__)
+
+#: Cold compilation of :func:`filtered_run` on this kind of machine (2 cores), for the notice.
+COMPILE_SECONDS = 60
+
+
+class KernelModels(NamedTuple):
+    """A simulator's robot as the kernel's models (both the robot's today: the plant may get a
+    model of its own), its body frames, or why the kernel does not cover the scenario.
+
+    Attributes:
+        controller, plant: The controller's and the plant's :class:`ChainModel`.
+        frames: The body spheres' frames.
+        refusal: Why the reference loop runs instead (None: the kernel covers the scenario).
+    """
+
+    controller: ChainModel | None
+    plant: ChainModel | None
+    frames: FrameSet | None
+    refusal: str | None
+
+
+def kernel_models(simulator: Simulator) -> KernelModels:
+    """The kernel's models of ``simulator``'s robot, or the reason it does not cover the
+    scenario: a named QP solver or effort limits (``torque_limits``), or a joint that is not
+    a 1-DoF revolute or prismatic joint."""
+    qp = simulator.plant.qp
+    if qp.solver != CLOSED_FORM:
+        return KernelModels(None, None, None, f"solver {qp.solver!r} runs in the reference loop")
+    if qp.effort_limit is not None:
+        return KernelModels(None, None, None, "torque_limits run in the reference loop")
+    model = simulator.plant.model
+    try:
+        controller, plant = chain_model(model), chain_model(model)
+    except ConfigError as exc:
+        return KernelModels(None, None, None, str(exc))
+    return KernelModels(controller, plant, frame_set(model, list(simulator.plant.frame_ids)), None)
+
+
+_notices = logging.getLogger(NOTICE_LOGGER)
+_loaded = False
+
+
+def is_cached() -> bool:
+    """Whether numba's cache holds :func:`filtered_run` (its index file exists; the kernel's
+    entry points share one signature for every scenario). False if that cannot be told."""
+    try:
+        return Path(filtered_run._cache._cache_file._index_path).exists()
+    except AttributeError:  # another numba's internals: no notice rather than a wrong one
+        return True
+
+
+def load_kernel(simulator: Simulator, spec: RunSpec) -> None:
+    """Once per process, before the first timed run: compile :func:`filtered_run` (with a
+    notice on :data:`NOTICE_LOGGER` when numba's cache does not hold it) or load it from the
+    cache, by simulating the first step of ``spec`` untimed, so that no run's ``wall_time_s``
+    includes either."""
+    global _loaded
+    if _loaded:
+        return
+    if not is_cached():
+        _notices.info("compiling the simulation kernel (once, about %d s)", COMPILE_SECONDS)
+    run = run_inputs(simulator, spec)
+    filtered_run(*run._replace(scene=run.scene._replace(feedforward=run.scene.feedforward[:1])))
+    _loaded = True
 
 
 class KernelRun(NamedTuple):
@@ -44,17 +116,15 @@ def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
     plant's model are both the simulator's robot, as two :class:`ChainModel` values).
 
     Raises:
-        SolverError: The simulator's filter is not the closed-form path (a named QP solver or
-            effort limits), which the kernel does not have.
+        SolverError: The kernel does not cover the scenario (:class:`KernelModels` ``refusal``:
+            a named QP solver, effort limits or another joint type).
     """
     sim_plant, sc = simulator.plant, simulator.scenario
-    if sim_plant.qp.solver != CLOSED_FORM or sim_plant.qp.effort_limit is not None:
-        raise SolverError(
-            f"the compiled run has the closed-form filter only, not {sim_plant.qp.solver!r}"
-            + (" with effort limits" if sim_plant.qp.effort_limit is not None else "")
-        )
-    controller, plant = chain_model(sim_plant.model), chain_model(sim_plant.model)
-    frames = frame_set(sim_plant.model, list(sim_plant.frame_ids))
+    models = simulator.kernel_models
+    if models.refusal is not None:
+        raise SolverError(f"the compiled kernel does not cover this scenario: {models.refusal}")
+    controller, plant, frames = models.controller, models.plant, models.frames
+    assert controller is not None and plant is not None and frames is not None
     obstacles = simulator.obstacles(spec.r_o)
     r_m2, rsum = sim_plant.pair_radii(spec.r_o)
     nv = sim_plant.nv
@@ -133,7 +203,7 @@ def run_result(
     ])  # fmt: skip
     return RunResult(
         run_id=run_id(sc, spec, simulator.solver), spec=spec, solver=simulator.solver,
-        metrics=metrics, trajectory=trajectory, columns=trajectory_columns(nv),
+        metrics=metrics, trajectory=trajectory, columns=trajectory_columns(nv), engine=KERNEL,
     )  # fmt: skip
 
 
@@ -141,6 +211,7 @@ def simulate_compiled(simulator: Simulator, spec: RunSpec, mesh: bool = True) ->
     """Run ``spec`` of ``simulator``'s scenario by :func:`filtered_run` (one compiled call)
     and return what ``Simulator.run`` returns; ``wall_time_s`` is the compiled call's."""
     simulator.check(spec)
+    load_kernel(simulator, spec)
     run = run_inputs(simulator, spec)
     started = time.perf_counter()
     done = filtered_run(*run)
@@ -148,4 +219,13 @@ def simulate_compiled(simulator: Simulator, spec: RunSpec, mesh: bool = True) ->
     return run_result(simulator, spec, run.out, done, wall, mesh)
 
 
-__all__ = ["KernelRun", "run_inputs", "run_result", "simulate_compiled"]
+__all__ = [
+    "KernelModels",
+    "KernelRun",
+    "is_cached",
+    "kernel_models",
+    "load_kernel",
+    "run_inputs",
+    "run_result",
+    "simulate_compiled",
+]
