@@ -41,8 +41,9 @@ COMPILE_SECONDS = 60
 
 
 class KernelModels(NamedTuple):
-    """A simulator's robot as the kernel's models (both the robot's today: the plant may get a
-    model of its own), its body frames, or why the kernel does not cover the scenario.
+    """A simulator's robot as the kernel's models (the plant's differs from the controller's
+    with a payload or a mass scale), its body frames, or why the kernel does not cover the
+    scenario.
 
     Attributes:
         controller, plant: The controller's and the plant's :class:`ChainModel`.
@@ -57,17 +58,19 @@ class KernelModels(NamedTuple):
 
 
 def kernel_models(simulator: Simulator) -> KernelModels:
-    """The kernel's models of ``simulator``'s robot, or the reason it does not cover the
-    scenario: a named QP solver or effort limits (``torque_limits``), or a joint that is not
-    a 1-DoF revolute or prismatic joint."""
+    """The kernel's models of ``simulator``'s robot (the plant's from ``[scenario.plant]``:
+    ``Robot.plant_model``), or the reason it does not cover the scenario: a named QP solver or
+    effort limits (``torque_limits``), or a joint that is not a 1-DoF revolute or prismatic
+    joint."""
     qp = simulator.plant.qp
     if qp.solver != CLOSED_FORM:
         return KernelModels(None, None, None, f"solver {qp.solver!r} runs in the reference loop")
     if qp.effort_limit is not None:
         return KernelModels(None, None, None, "torque_limits run in the reference loop")
-    model = simulator.plant.model
+    model, spec = simulator.plant.model, simulator.scenario.plant
     try:
-        controller, plant = chain_model(model), chain_model(model)
+        controller = chain_model(model)
+        plant = chain_model(simulator.robot.plant_model(spec) if spec.changes_inertia else model)
     except ConfigError as exc:
         return KernelModels(None, None, None, str(exc))
     return KernelModels(controller, plant, frame_set(model, list(simulator.plant.frame_ids)), None)
@@ -113,7 +116,8 @@ class KernelRun(NamedTuple):
 
 def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
     """The arrays of run ``spec`` of ``simulator``'s scenario (the controller's and the
-    plant's model are both the simulator's robot, as two :class:`ChainModel` values).
+    plant's :class:`ChainModel`; the plant's own dynamics and friction when
+    ``[scenario.plant]`` is not the model).
 
     Raises:
         SolverError: The kernel does not cover the scenario (:class:`KernelModels` ``refusal``:
@@ -138,7 +142,7 @@ def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
         np.array([o.t0 for o in obstacles], dtype=float), r_m2, rsum, float(spec.k1),
         float(spec.k2), unlocked, simulator.desired_path,
         np.asarray(limits.velocity, dtype=float), np.asarray(limits.effort, dtype=float),
-        sc.integrator == "rk4", False,
+        sc.integrator == "rk4", not sc.plant.is_model, *sc.plant.friction(nv),
     )  # fmt: skip
     work = run_work(controller, plant, frames, len(r_m2))
     out = run_outputs(sim_plant.steps, nv, len(obstacles), len(r_m2))

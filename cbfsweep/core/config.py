@@ -11,11 +11,12 @@ import hashlib
 import json
 import math
 import tomllib
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
 from ..exceptions import ConfigError
+from .plant import PlantSpec, plant_from_table
 
 INTEGRATORS = ("semi-implicit-euler", "rk4")
 
@@ -154,6 +155,7 @@ _EXTENSION_DEFAULTS: dict[str, Any] = {
     "bodies": "ee",
     "obstacles": (),
     "locked_joints": None,
+    "plant": PlantSpec(),
 }
 
 
@@ -194,6 +196,9 @@ class Scenario:
             radius is r_o). Empty: one obstacle at ``obstacle_phase`` / ``obstacle_offset``.
         locked_joints: Names of the joints held at τ_qp = 0; None: the three wrists of a UR
             arm when ``wrist_lock`` (the paper's constraint), nothing on other arms.
+        plant: How the simulated robot differs from the controller's model
+            (:class:`~cbfsweep.core.plant.PlantSpec`, ``[scenario.plant]``); default: it is
+            the model.
     """
 
     urdf: str = ""
@@ -220,6 +225,7 @@ class Scenario:
     bodies: str | tuple[BodySpec, ...] = "ee"
     obstacles: tuple[ObstacleSpec, ...] = ()
     locked_joints: tuple[str, ...] | None = None
+    plant: PlantSpec = field(default_factory=PlantSpec)
 
     def __post_init__(self) -> None:
         self._check_extensions()
@@ -304,6 +310,7 @@ class Scenario:
                     "[[scenario.obstacles]] list; with one, give obstacle 0 there"
                 )
         object.__setattr__(self, "obstacles", obstacles)
+        object.__setattr__(self, "plant", plant_from_table(self.plant))
         if self.locked_joints is not None:
             names = tuple(self.locked_joints)
             if not all(isinstance(n, str) and n for n in names):
@@ -363,13 +370,17 @@ class Scenario:
                 out[name] = [o.as_dict() for o in value]
             elif name == "locked_joints":
                 out[name] = list(value)
+            elif name == "plant":
+                out[name] = value.as_dict()
         return out
 
     def field_values(self) -> dict[str, Any]:
         """Every field in JSON form, also those :meth:`as_dict` leaves out at their default."""
         out = self.as_dict()
         for name, default in _EXTENSION_DEFAULTS.items():
-            if name not in out:
+            if name == "plant" and name not in out:
+                out[name] = {}
+            elif name not in out:
                 out[name] = list(default) if isinstance(default, tuple) else default
         return out
 
@@ -402,6 +413,12 @@ def scenario_from_dict(values: dict[str, Any], *, source: str = "scenario") -> S
     for name, value in values.items():
         if name in ("bodies", "obstacles", "locked_joints"):
             kwargs[name] = _extension_value(source, name, value)
+            continue
+        if name == "plant":
+            try:
+                kwargs[name] = plant_from_table(value)
+            except (ConfigError, TypeError) as exc:
+                raise ConfigError(f"{source}: {exc}") from None
             continue
         default = getattr(defaults, name)
         if isinstance(default, bool):

@@ -22,6 +22,7 @@ import pinocchio as pin
 from ..exceptions import ConfigError
 from .bodies import builtin_urdf, ur10_urdf_path
 from .config import Scenario
+from .plant import PlantSpec
 
 logger = logging.getLogger(__name__)
 
@@ -227,3 +228,22 @@ class Robot:
     def forward_dynamics(self, q: Vector, v: Vector, tau: Vector) -> Vector:
         """Joint acceleration a = M⁻¹(τ − C v − G) [rad/s²] by the articulated-body algorithm."""
         return np.array(pin.aba(self.model, self.data, q, v, tau))
+
+    def plant_model(self, spec: PlantSpec) -> pin.Model:
+        """The simulated robot's model (:mod:`cbfsweep.core.plant`): a copy of :attr:`model`
+        with every link's mass and rotational inertia times ``link_mass_scale``, then the
+        payload, a point mass at ``payload_com`` in the tool frame (:attr:`frame_id`), added
+        to the inertia of the joint that carries that frame."""
+        plant = pin.Model(self.model)
+        scale = spec.link_mass_scale
+        for j in range(1, plant.njoints):
+            inertia = plant.inertias[j]
+            plant.inertias[j] = pin.Inertia(
+                inertia.mass * scale, np.array(inertia.lever), np.array(inertia.inertia) * scale
+            )
+        if spec.payload_mass > 0.0:
+            frame = plant.frames[self.frame_id]
+            payload = pin.Inertia(spec.payload_mass, np.array(spec.payload_com), np.zeros((3, 3)))
+            joint = frame.parentJoint
+            plant.inertias[joint] = plant.inertias[joint] + frame.placement.act(payload)
+        return plant

@@ -238,15 +238,22 @@ class Simulator:
 
         Raises:
             SolverError: ``engine="kernel"`` was asked for a scenario the kernel does not cover.
+            ScenarioError: The scenario's plant differs from the model (``[scenario.plant]``)
+                and it cannot run on the kernel (the reference loop simulates the model only).
         """
-        if self._engine_asked == REFERENCE:
-            return REFERENCE
         refusal = self.kernel_models.refusal
-        if refusal is None:
+        if self._engine_asked != REFERENCE and refusal is None:
             return KERNEL
         if self._engine_asked == KERNEL:
             raise SolverError(f"the compiled kernel does not cover this scenario: {refusal}")
-        logger.info("reference engine: %s", refusal)
+        if not self.scenario.plant.is_model:
+            raise ScenarioError(
+                "a plant that differs from the model ([scenario.plant]) runs on the compiled "
+                "kernel only, which does not cover this scenario: "
+                + (refusal or "the reference engine was asked for")
+            )
+        if refusal is not None:
+            logger.info("reference engine: %s", refusal)
         return REFERENCE
 
     @cached_property

@@ -6,8 +6,8 @@ Each control step k (t_k = k·dt), with the torque held over the step, is
     a_ref = f_k − (K_d v + K_p q),   τ_nom = M_c a_ref + C_c v + G_c    (:func:`controller_terms`)
     b = ḧ_nom + κ2 ḣ + κ1 h of every body–obstacle pair                 (:func:`barrier_bounds`)
     τ_qp = 0 if every b ≥ 0, else the filter's QP on A = 2 dᵀ J M⁻¹     (:func:`filter_torque`)
-    τ = τ_nom − τ_qp (applied),   q̈ = a_ref − M⁻¹ τ_qp  or, with a plant model of its own,
-    q̈ = M_p⁻¹ (τ − C_p v − G_p)                                         (:func:`plant_acceleration`)
+    τ = τ_nom − τ_qp (applied),   q̈ = a_ref − M⁻¹ τ_qp  or, with a plant of its own,
+    q̈ = M_p⁻¹ (τ + τ_f − C_p v − G_p),  τ_f = −b v − c sign(v)          (:func:`plant_acceleration`)
     v ← v + q̈ dt,  q ← q + v dt (semi-implicit Euler), or RK4 of the plant (:func:`rk4_step`)
 
 and the metrics of :mod:`.metrics` are accumulated (:func:`record_step`). The state is checked
@@ -56,8 +56,10 @@ class Scene(NamedTuple):
         p_d: Desired end-effector position at each step and at T_end [m], (steps + 1, 3).
         velocity_limit, effort_limit: URDF limits [rad/s], [N·m], (nv,).
         rk4: RK4 of the plant instead of semi-implicit Euler.
-        own_plant: The plant's acceleration from its own model (M_p⁻¹(τ − C_p v − G_p)),
-            else a_ref − M⁻¹ τ_qp (the simulator's, exact when both models are the same).
+        own_plant: The plant's acceleration from its own model and friction
+            (M_p⁻¹(τ + τ_f − C_p v − G_p)), else a_ref − M⁻¹ τ_qp (exact when the plant is
+            the controller's model without friction).
+        friction_viscous, friction_coulomb: The plant's b [N·m·s/rad] and c [N·m], (nv,).
     """
 
     frames: FrameSet
@@ -80,6 +82,8 @@ class Scene(NamedTuple):
     effort_limit: Array
     rk4: bool
     own_plant: bool
+    friction_viscous: Array
+    friction_coulomb: Array
 
 
 class RunOutputs(NamedTuple):
@@ -110,8 +114,8 @@ class RunOutputs(NamedTuple):
 
 class RunWork(NamedTuple):
     """Work arrays of a run: each model's :class:`Workspace`, the rows, the QP's, and
-    a_ref, τ_nom, G(q), τ_qp, q̈, τ (nv,), M⁻¹ (nv, nv), ṗ_i, p̈_i (bodies, 3), c_j(t)
-    (obstacles, 3), RK4's stages (10, nv)."""
+    a_ref, τ_nom, G(q), τ_qp, q̈, τ, τ + τ_f (nv,), M⁻¹ (nv, nv), ṗ_i, p̈_i (bodies, 3),
+    c_j(t) (obstacles, 3), RK4's stages (10, nv)."""
 
     ws_c: Workspace
     ws_p: Workspace
@@ -128,6 +132,7 @@ class RunWork(NamedTuple):
     p_acc: Array
     centres: Array
     stages: Array
+    tau_plant: Array
 
 
 @njit(inline="always", **JIT)
@@ -208,11 +213,28 @@ def filter_torque(scene: Scene, work: RunWork) -> int:
 
 
 @njit(inline="always", **JIT)
+def plant_dynamics(
+    plant: ChainModel, scene: Scene, q: Array, v: Array, tau: Array, work: RunWork
+) -> None:
+    """The plant's q̈ = M_p⁻¹(τ + τ_f − C_p v − G_p) at (q, v) into ``work.ws_p.qdd``, with
+    its friction τ_f,i = −b_i v_i − c_i sign(v_i) (``work.tau_plant`` holds τ + τ_f).
+
+    Args:
+        plant: The plant's model. scene: The run (its friction). q, v: State, (nv,).
+        tau: The applied torque [N·m], (nv,). work: Out: ``tau_plant``, ``ws_p``.
+    """
+    b, c, out = scene.friction_viscous, scene.friction_coulomb, work.tau_plant
+    for i in range(q.shape[0]):
+        out[i] = tau[i] - b[i] * v[i] - c[i] * np.sign(v[i])
+    forward_dynamics(plant, q, v, out, work.ws_p)
+
+
+@njit(inline="always", **JIT)
 def plant_acceleration(
     plant: ChainModel, scene: Scene, q: Array, v: Array, status: int, work: RunWork
 ) -> None:
     """τ = τ_nom − τ_qp into ``work.tau`` and the plant's q̈ into ``work.qdd``:
-    M_p⁻¹(τ − C_p v − G_p) with ``scene.own_plant``, else a_ref − M⁻¹ τ_qp (M⁻¹ τ_qp summed
+    :func:`plant_dynamics` with ``scene.own_plant``, else a_ref − M⁻¹ τ_qp (M⁻¹ τ_qp summed
     from column 0 in order, as ``barriers.matvec``) when the filter acted and a_ref when not.
 
     Args:
@@ -223,7 +245,7 @@ def plant_acceleration(
     for i in range(n):
         work.tau[i] = work.tau_nom[i] - work.x[i]
     if scene.own_plant:
-        forward_dynamics(plant, q, v, work.tau, work.ws_p)
+        plant_dynamics(plant, scene, q, v, work.tau, work)
         for i in range(n):
             work.qdd[i] = work.ws_p.qdd[i]
         return
@@ -238,8 +260,8 @@ def plant_acceleration(
 
 
 @njit(inline="always", **JIT)
-def rk4_step(plant: ChainModel, q: Array, v: Array, dt: float, work: RunWork) -> None:
-    """One RK4 step of f(q, v) = M_p⁻¹(τ − C_p v − G_p), τ = ``work.tau`` held
+def rk4_step(plant: ChainModel, scene: Scene, q: Array, v: Array, dt: float, work: RunWork) -> None:
+    """One RK4 step of f(q, v) = :func:`plant_dynamics`, τ = ``work.tau`` held
     (``lockstep._rk4_step``, its order of operations):
 
         a1 = f(q, v);  (q2, v2) = (q + dt/2 v, v + dt/2 a1);  a2 = f(q2, v2);
@@ -247,24 +269,25 @@ def rk4_step(plant: ChainModel, q: Array, v: Array, dt: float, work: RunWork) ->
         q ← q + dt/6 (v + 2 v2 + 2 v3 + v4),   v ← v + dt/6 (a1 + 2 a2 + 2 a3 + a4)
 
     Args:
-        plant: The plant's model. q, v: State, updated in place, (nv,). dt: Step [s].
+        plant: The plant's model. scene: The run (its friction).
+        q, v: State, updated in place, (nv,). dt: Step [s].
         work: ``tau``; ``stages`` rows hold q2, v2, q3, v3, q4, v4, a1, a2, a3, a4.
     """
     n, st, ws = q.shape[0], work.stages, work.ws_p
     half, sixth = 0.5 * dt, dt / 6.0
-    forward_dynamics(plant, q, v, work.tau, ws)
+    plant_dynamics(plant, scene, q, v, work.tau, work)
     for i in range(n):
         st[6, i] = ws.qdd[i]
         st[0, i], st[1, i] = q[i] + half * v[i], v[i] + half * st[6, i]
-    forward_dynamics(plant, st[0], st[1], work.tau, ws)
+    plant_dynamics(plant, scene, st[0], st[1], work.tau, work)
     for i in range(n):
         st[7, i] = ws.qdd[i]
         st[2, i], st[3, i] = q[i] + half * st[1, i], v[i] + half * st[7, i]
-    forward_dynamics(plant, st[2], st[3], work.tau, ws)
+    plant_dynamics(plant, scene, st[2], st[3], work.tau, work)
     for i in range(n):
         st[8, i] = ws.qdd[i]
         st[4, i], st[5, i] = q[i] + dt * st[3, i], v[i] + dt * st[8, i]
-    forward_dynamics(plant, st[4], st[5], work.tau, ws)
+    plant_dynamics(plant, scene, st[4], st[5], work.tau, work)
     for i in range(n):
         st[9, i] = ws.qdd[i]
         q[i] = q[i] + sixth * (v[i] + (st[1, i] + st[1, i]) + (st[3, i] + st[3, i]) + st[5, i])
@@ -327,7 +350,7 @@ def filtered_step(
             if not (np.isfinite(q[i]) and np.isfinite(v[i])):
                 return False
     if scene.rk4:
-        rk4_step(plant, q, v, scene.dt, work)
+        rk4_step(plant, scene, q, v, scene.dt, work)
     else:
         for i in range(q.shape[0]):
             v[i] = v[i] + work.qdd[i] * scene.dt
@@ -396,7 +419,7 @@ def run_work(controller: ChainModel, plant: ChainModel, frames: FrameSet, pairs:
         workspace(controller, frames), workspace(plant, frames), bar.row_work(nv, pairs),
         filter_work(nv, pairs), a_ref, tau_nom, gravity, x, qdd, tau, np.zeros((nv, nv)),
         np.zeros((bodies, 3)), np.zeros((bodies, 3)), np.zeros((obstacles, 3)),
-        np.zeros((10, nv)),
+        np.zeros((10, nv)), np.zeros(nv),
     )  # fmt: skip
 
 
