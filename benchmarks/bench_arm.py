@@ -53,8 +53,8 @@ def cases() -> dict[str, Scenario]:
 
 
 def batch_us(scenario: Scenario) -> float:
-    """CPU µs per run-step of a 49-run lockstep batch (every other paper gain on both axes at
-    r_o = 0.6 m) on a fresh simulator: what a sweep pays, nominal run and meshes included."""
+    """CPU µs per run-step of 49 runs through ``run_batch`` (every other paper gain on both
+    axes at r_o = 0.6 m) on a fresh simulator: what a sweep pays, meshes included."""
     from cbfsweep.pipeline.grids import PAPER_GAINS
 
     gains = PAPER_GAINS[::2]
@@ -94,7 +94,7 @@ def qp_states(sim: Simulator) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reps", type=int, default=3)
-    parser.add_argument("--batch", action="store_true", help="49-run lockstep batches instead")
+    parser.add_argument("--batch", action="store_true", help="49 runs through run_batch instead")
     args = parser.parse_args()
     if args.batch:
         per_step = {name: batch_us(sc) for name, sc in cases().items()}

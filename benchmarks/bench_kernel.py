@@ -14,12 +14,13 @@ whole-arm sphere frames, as the simulator builds them):
 (c) µs per state of the Pinocchio calls that give the same quantities from Python (each
     timed alone, results copied out as the simulator copies them);
 (d) µs per step of ``tracking_run`` (one computed-torque run of the paper's UR10 scenario,
-    filter off, in one compiled call) beside the simulator's nominal run of the same scenario
-    (``lockstep.nominal_run``, which also computes every step's barrier kinematics);
+    filter off, in one compiled call) beside the reference loop's run of the same scenario
+    with the filter off (``reference.reference_run``, which also computes every step's
+    barrier kinematics);
 (e) µs per step of ``filtered_run`` (one whole filtered run in one compiled call,
     ``kernel/run.py``) for the paper cell (r_o = 0.2 m, κ1 = κ2 = 10) and a whole-arm run
-    (bodies = "arm", r_o = 0.6 m, κ1 = 15, κ2 = 5), beside ``Simulator.run_batch`` of the same
-    run from step 0 and starting from the shared nominal run (as a sweep runs it).
+    (bodies = "arm", r_o = 0.6 m, κ1 = 15, κ2 = 5), beside the same run in the
+    reference loop (``reference.reference_run``, without the metrics).
     ``--only-filtered`` runs (e) alone.
 
 Times are this thread's CPU time (``time.thread_time``), the median of 5 repetitions. The
@@ -55,7 +56,7 @@ from cbfsweep.core.kernel.kinematics import (
 from cbfsweep.core.kernel.run import filtered_run
 from cbfsweep.core.kernel.terms import state_terms
 from cbfsweep.core.kernel.tracking import tracking_run
-from cbfsweep.core.lockstep import nominal_run
+from cbfsweep.core.reference import reference_run
 from cbfsweep.core.robot import Robot
 from cbfsweep.core.simulate import Simulator
 
@@ -69,7 +70,6 @@ import numpy as np
 from cbfsweep.core.kernel import chain_model, frame_set, workspace
 from cbfsweep.core.kernel.terms import state_terms
 from cbfsweep.core.kernel.tracking import tracking_run
-from cbfsweep.core.lockstep import nominal_run
 from cbfsweep.core.robot import Robot
 from cbfsweep.core.simulate import Simulator
 from cbfsweep.core.config import Scenario
@@ -189,15 +189,10 @@ def filtered_runs() -> None:
         steps = run.out.H.shape[0]
         filtered_run(*run)
         compiled = median_us(lambda run=run: filtered_run(*run), steps)
-        full = median_us(
-            lambda sim=sim, spec=spec: sim.run_batch([spec], share_nominal=False), steps, 3
-        )
-        sim.nominal  # noqa: B018  (simulated once, outside the timing)
-        shared = median_us(
-            lambda sim=sim, spec=spec: sim.run_batch([spec], share_nominal=True), steps, 3
-        )
-        print(f"    {label:<26} filtered_run {compiled:7.3f}   Simulator from step 0 "
-              f"{full:7.2f}   from the nominal run {shared:7.2f}")  # fmt: skip
+        args = (sim.plant, spec.r_o, spec.k1, spec.k2)
+        reference = median_us(lambda args=args: reference_run(*args), steps, 3)
+        print(f"    {label:<26} filtered_run {compiled:7.3f}   reference_run "
+              f"{reference:7.2f}")  # fmt: skip
 
 
 def main() -> None:
@@ -288,8 +283,12 @@ def main() -> None:
     print(f"(d) one run of the paper's scenario ({steps} steps), µs per step")
     compiled = median_us(lambda: tracking_run(*run_args), steps)
     print(f"    {'tracking_run (compiled)':<40} {compiled:7.3f}")
-    print(f"    {'nominal_run (the simulator, Pinocchio)':<40} "
-          f"{median_us(lambda: nominal_run(plant), steps, repeats=3):7.3f}")  # fmt: skip
+
+    def filter_off() -> None:
+        reference_run(plant, 0.2, 1.0, 1.0, filter_on=False)
+
+    print(f"    {'reference_run, filter off (Pinocchio)':<40} "
+          f"{median_us(filter_off, steps, repeats=3):7.3f}")  # fmt: skip
     filtered_runs()
 
 

@@ -8,11 +8,11 @@ Run with ``make bench`` (or ``.venv/bin/python benchmarks/bench_step.py``). It m
     and for reference by the other installed qpsolvers backends (daqp, quadprog);
 (c) the floor: only the Pinocchio calls that one inactive step of the loop makes
     (forwardKinematics, updateFramePlacement, getFrameVelocity, getFrameClassicalAcceleration)
-    in a tight loop over the 12 000 states of a real run of (a), plus the two batched RNEAs
-    after the loop (τ and G: ``rneaInParallel``) per step;
-(d) the sweep's cost: a lockstep batch of the 49 runs of the bench grid (r_o = 0.2 m, every
-    other paper gain on both axes) from the nominal run, CPU µs per run-step, including the
-    nominal run and the mesh clearance (what a sweep pays per simulated step).
+    and the two RNEAs of a step (τ_nom: ``rnea``, G: ``computeGeneralizedGravity``) in a tight
+    loop over the 12 000 states of a real run of (a);
+(d) the sweep's cost: the 49 runs of the bench grid (r_o = 0.2 m, every other paper gain on
+    both axes) through ``run_batch``, CPU µs per run-step, including the mesh clearance (what
+    a sweep pays per simulated step).
 
 The machine is shared by several users and noisy, so
 
@@ -77,19 +77,15 @@ def pinocchio_floor(robot: Robot, states: list[tuple[Array, Array]]) -> tuple[fl
     frame_placement = pin.updateFramePlacement
     frame_velocity = pin.getFrameVelocity
     frame_acceleration = pin.getFrameClassicalAcceleration
-    Q = np.array([q for q, _ in states]).T
-    V = np.array([v for _, v in states]).T
-    zeros = np.zeros_like(Q)
-    out = np.empty_like(Q, order="F")
-    pool = pin.ModelPool(model, 1)
+    rnea, gravity = pin.rnea, pin.computeGeneralizedGravity
     wall, cpu = time.perf_counter(), time.thread_time()
     for q, v in states:
         kinematics(model, data, q, v, v)
         _p = frame_placement(model, data, frame_id).translation
         _v = frame_velocity(model, data, frame_id, world).linear
         _a = frame_acceleration(model, data, frame_id, world).linear
-    pin.rneaInParallel(1, pool, Q, V, V, out)
-    pin.rneaInParallel(1, pool, Q, zeros, zeros, out)
+        _tau = rnea(model, data, q, v, v)
+        _g = gravity(model, data, q)
     n = len(states)
     return (time.thread_time() - cpu) / n, (time.perf_counter() - wall) / n
 
@@ -103,7 +99,7 @@ def bench_specs() -> list[RunSpec]:
 
 
 def batch_time(scenario: Scenario, robot: Robot) -> float:
-    """CPU seconds per run-step of (d): a fresh simulator (so the nominal run is paid)."""
+    """CPU seconds per run-step of (d), on a fresh simulator."""
     simulator = Simulator(scenario, robot=robot)
     specs = bench_specs()
     cpu = time.thread_time()
@@ -112,7 +108,7 @@ def batch_time(scenario: Scenario, robot: Robot) -> float:
 
 
 def run_time(simulator: Simulator) -> tuple[float, float]:
-    """(CPU, wall) seconds of one run of :data:`SPEC` (alone: no nominal run)."""
+    """(CPU, wall) seconds of one run of :data:`SPEC`."""
     wall, cpu = time.perf_counter(), time.thread_time()
     run_batch = getattr(simulator, "run_batch", None)
     if run_batch is not None:
@@ -224,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
 
     print(f"\nCPU µs per control step, median (min) of {args.reps} interleaved repetitions")
     print(f"  (a) default run alone, closed form   {median_us(step)}")
-    print(f"  (d) 49-run lockstep batch, per run   {median_us(batch)}")
+    print(f"  (d) 49 runs through run_batch, per run   {median_us(batch)}")
     print(f"  (c) Pinocchio calls alone (floor)    {median_us(floor)}")
     print(f"      the rest of the loop, (a) - (c)  {median_us(overhead)}")
     for name in solvers:

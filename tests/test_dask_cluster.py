@@ -7,7 +7,7 @@ run them (docs/distributed.md); only the reruns that check a resume run the same
 process. Every moment of an interruption is an event, never a guess of
 the wall clock:
 
-- the runs go out in lockstep batches of 18 (``lockstep_chunks``: two per worker thread); the
+- the runs go out in batches of 18 (``lockstep_chunks``: two per worker thread); the
   worker to be killed holds its first task (a ``--preload`` module wraps ``simulate_batch`` and
   ``simulate_one`` in that worker only) and says so in a file; once it holds and the driver has
   stored runs, it is killed with SIGKILL. The sweep cannot end before: the held runs are
@@ -62,8 +62,8 @@ N_RUNS = 70
 VOLATILE = ["wall_time_s", "created_at", "sweep_id"]
 WAIT_S = 240.0  # bound of every wait: far above what a loaded 2-core machine needs
 
-#: ``dask worker --preload`` of the worker to be killed: it simulates HANG_AFTER tasks (lockstep
-#: batches, or single runs), then holds in the next one (bounded) and writes its runs to
+#: ``dask worker --preload`` of the worker to be killed: it simulates HANG_AFTER tasks (batches
+#: of runs, or single runs), then holds in the next one (bounded) and writes its runs to
 #: HANG_FLAG (temporary name, rename).
 HANG_PRELOAD = """
 import json, os, time
@@ -359,7 +359,7 @@ def test_a_worker_killed_mid_sweep_loses_no_run(
     assert summary["reused"] == 0
     assert_complete_and_equal(db, reference)
     held = json.loads(flag.read_text())  # the runs the victim died in ran again elsewhere
-    assert len(held) > 1  # a lockstep batch, not a single run
+    assert len(held) > 1  # a batch of runs, not a single run
     with Store.open(db) as store:
         runs = store.runs_frame()
     for r_o, k1, k2 in held:

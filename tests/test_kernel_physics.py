@@ -33,6 +33,7 @@ from cbfsweep.core.kernel.dynamics import (
 )
 from cbfsweep.core.kernel.terms import state_terms
 from cbfsweep.core.kernel.tracking import forward_dynamics, tracking_run
+from cbfsweep.core.reference import reference_run
 from cbfsweep.core.robot import Robot
 from cbfsweep.core.simulate import Simulator
 from cbfsweep.exceptions import ConfigError
@@ -268,9 +269,9 @@ def test_unknown_frames_are_refused() -> None:
 
 @pytest.mark.parametrize("robot", ["ur10", "panda"])
 def test_tracking_run_matches_the_simulator_with_the_filter_off(robot: str) -> None:
-    """The compiled computed-torque run against the simulator's nominal run (filter off).
+    """The compiled computed-torque run against the reference loop's run with the filter off.
 
-    The simulator integrates q̈ = a_ref; the kernel computes τ from the controller's model and
+    The reference loop integrates q̈ = a_ref; the kernel computes τ from the controller's model and
     q̈ = M⁻¹(τ − C v − G) from the plant's (the same model here), so they differ by rounding.
     """
     if robot == "ur10":
@@ -279,9 +280,8 @@ def test_tracking_run_matches_the_simulator_with_the_filter_off(robot: str) -> N
         scenario = Scenario(
             robot="panda", frame="panda_hand", q0=ARMS["panda"][1], t_end=2.0, t_move=1.5
         )
-    simulator = Simulator(scenario)
-    plant = simulator.plant
-    trace = simulator.nominal.trace
+    plant = Simulator(scenario).plant
+    trace = reference_run(plant, 0.2, 1.0, 1.0, filter_on=False)
     chain = chain_model(plant.model)
     frames = frame_set(plant.model, [plant.frame_ids[0]])
     steps, nv = plant.steps, plant.nv
@@ -293,10 +293,9 @@ def test_tracking_run_matches_the_simulator_with_the_filter_off(robot: str) -> N
         workspace(chain, frames), workspace(chain, frames), Q, V, A_REF, TAU, P, q_end, v_end,
     )  # fmt: skip
     assert done == steps == trace.done
-    nominal = simulator.nominal
     for kernel, reference in [
-        (np.vstack([Q, q_end]), np.vstack([trace.q, nominal.q_end])),
-        (np.vstack([V, v_end]), np.vstack([trace.v, nominal.v_end])),  # v_end alone is ~1e-12
+        (np.vstack([Q, q_end]), np.vstack([trace.q, trace.q_end])),
+        (np.vstack([V, v_end]), np.vstack([trace.v, trace.v_end])),  # v_end alone is ~1e-12
         (A_REF, trace.a_ref), (TAU, trace.tau), (P, trace.p),
     ]:  # fmt: skip
         close(kernel, reference, rtol=1e-9)

@@ -2,7 +2,7 @@
 
 ``Simulator.run`` (Pinocchio, numpy, the closed-form filter and daqp) is the reference. The
 kernel computes M⁻¹ by Cholesky where Pinocchio has its own algorithm, τ_nom = M a_ref + C v + G
-where the simulator calls RNEA after the loop, solves multi-row QPs by its own active-set
+where the simulator calls RNEA, solves multi-row QPs by its own active-set
 method where the simulator calls daqp (3.9e-12 apart, tests/test_kernel_filter.py) and sums
 the metrics in step order where numpy sums pairwise: so the runs agree to rounding, not to the
 bit. Every metric is held to 1e-9 relative (with a floor of 1e-12 in its own unit for the

@@ -279,29 +279,6 @@ def test_jobs_1_and_2_give_identical_rows(short_serial: list[dict[str, Any]], tm
     assert [s.simulated for s in states] == list(range(19))
 
 
-def test_batches_group_the_runs_that_wake_together():
-    """wake_order sorts the runs by the step their filter first wakes (what a lockstep batch
-    shares), a permutation of them, stable among equal steps; the rows do not depend on it
-    (test_jobs_1_and_2_give_identical_rows runs in such batches)."""
-    from cbfsweep.pipeline.sweep import wake_order
-
-    specs = [RunSpec(r_o, k1, k2) for r_o in (0.15, 0.3) for k1 in (1, 10, 100) for k2 in (1, 100)]
-    todo = [(f"id{i}", spec) for i, spec in enumerate(specs)]
-    ordered = wake_order(SHORT, "closed-form", todo)
-    assert sorted(ordered) == sorted(todo)
-    simulator = Simulator(SHORT)
-    wake = {
-        rid: simulator.nominal.wake_step(simulator.plant.pair_radii(spec.r_o)[0], spec.k1, spec.k2)
-        for rid, spec in todo
-    }
-    steps = [wake[rid] for rid, _ in ordered]
-    assert steps == sorted(steps) and len(set(steps)) > 3
-    for step in set(steps):  # stable: equal steps keep the order asked for
-        same = [rid for rid, _ in ordered if wake[rid] == step]
-        assert same == [rid for rid, _ in todo if wake[rid] == step]
-    assert wake_order(SHORT, "daqp", todo) == todo  # a named solver: no nominal run
-
-
 def test_evaluate_reuses_stored_runs_and_returns_every_spec(tmp_path: Path, monkeypatch):
     db = tmp_path / "reuse.sqlite"
     specs = SMOKE.specs()

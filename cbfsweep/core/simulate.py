@@ -1,9 +1,10 @@
 """One scenario's simulator: its robot, reference, obstacles and bodies; runs and their metrics.
 
 :class:`Simulator` holds everything that does not depend on (r_o, κ1, κ2) and runs batches of
-runs through the one control loop, :func:`cbfsweep.core.lockstep.step_batch` (the step's
-formulas are there and in :mod:`cbfsweep.core.controller`, :mod:`cbfsweep.core.barriers` and
-:mod:`cbfsweep.core.cbf`), then computes each run's metrics and logged trajectory.
+runs them through the reference control loop, :func:`cbfsweep.core.reference.reference_run`
+(the step's formulas are there and in :mod:`cbfsweep.core.controller`,
+:mod:`cbfsweep.core.barriers` and :mod:`cbfsweep.core.cbf`), one run at a time, then computes
+each run's metrics and logged trajectory.
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import math
 import time
 from collections.abc import Sequence
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -25,9 +27,9 @@ from .body_frames import UR_WRISTS, body_frames
 from .cbf import AUTO, QpStatus, SafetyFilter, locked_indices, resolve_solver
 from .config import RunSpec, Scenario, run_id
 from .controller import computed_torque, reference_acceleration
-from .lockstep import NominalRun, Plant, Trace, batch_size, nominal_run, step_batch
 from .meshes import MeshClearance
 from .metrics import Metrics, RunResult, diverged, trajectory_columns
+from .reference import Plant, Trace, reference_run
 from .robot import Robot
 from .trajectory import control_times, desired_joint_motion
 
@@ -55,7 +57,6 @@ class Simulator:
         self.solver = resolve_solver(solver, effort_limits=scenario.torque_limits)
         self.locked = self._locked_joints()
         self.bodies = body_frames(self.robot, scenario)
-        self._batches = 0
 
     def _locked_joints(self) -> tuple[int, ...]:
         """Velocity indices held at τ_qp = 0: ``locked_joints``, else with ``wrist_lock``
@@ -181,7 +182,7 @@ class Simulator:
 
     @cached_property
     def plant(self) -> Plant:
-        """What every run of this scenario shares (:class:`~cbfsweep.core.lockstep.Plant`)."""
+        """What every run of this scenario shares (:class:`~cbfsweep.core.reference.Plant`)."""
         sc = self.scenario
         _, q_ref, v_ref, a_d = self.reference
         effort_limit = self.robot.limits.effort if sc.torque_limits else None
@@ -202,62 +203,46 @@ class Simulator:
             qp=SafetyFilter(self.robot.nv, self.locked, self.solver, effort_limit),
         )
 
-    @cached_property
-    def nominal(self) -> NominalRun:
-        """The run with the filter off, simulated once and shared by every run of the scenario
-        until its filter first acts (:mod:`cbfsweep.core.lockstep`)."""
-        return nominal_run(self.plant)
-
     @property
     def shares_nominal(self) -> bool:
-        """Whether runs start from the nominal run: only where τ_qp = 0 is exact whenever every
-        b ≥ 0 (the closed-form path; a named solver runs at every step)."""
-        return self.plant.skips_when_safe
+        """False: no run starts from another's steps (each is simulated from step 0); kept for
+        :func:`cbfsweep.pipeline.sweep.wake_order`, which then keeps the order asked for."""
+        return False
+
+    @property
+    def nominal(self) -> Any:
+        """No shared nominal run exists; kept only so that
+        :func:`cbfsweep.pipeline.sweep.wake_order`, which reads it when :attr:`shares_nominal`
+        is True, type-checks. Raises AttributeError."""
+        raise AttributeError("no shared nominal run: every run is simulated from step 0")
 
     def run(self, spec: RunSpec) -> RunResult:
-        """Simulate one run and compute its metrics (a batch of one; the same bits as in any
-        batch and with or without the nominal run)."""
+        """Simulate one run and compute its metrics."""
         return self.run_batch([spec])[0]
 
     def run_batch(
         self, specs: Sequence[RunSpec], *, share_nominal: bool | None = None
     ) -> list[RunResult]:
-        """Simulate runs of this scenario in lockstep (:func:`~cbfsweep.core.lockstep.step_batch`)
-        and compute each one's metrics; the results are in the order of ``specs``.
+        """Simulate runs of this scenario one after the other
+        (:func:`~cbfsweep.core.reference.reference_run`) and compute each one's metrics; the
+        results are in the order of ``specs``.
 
         Args:
             specs: The runs.
-            share_nominal: Start each run from the nominal run at its wake step. Default: when
-                it pays, i.e. more than one run is asked for, or this simulator has simulated
-                before (a search's runs one by one). The results are identical either way.
+            share_nominal: Accepted and ignored (every run is simulated from step 0).
 
-        A run's ``wall_time_s`` is its batch's wall time divided by the batch's runs.
+        A run's ``wall_time_s`` is the wall time of its own simulation.
         """
         for spec in specs:
             self.check(spec)
-        if share_nominal is None:
-            share_nominal = len(specs) > 1 or self._batches > 0
-        self._batches += 1
-        nominal = self.nominal if share_nominal and self.shares_nominal else None
         plant = self.plant
-        size = batch_size(plant)
         out: list[RunResult] = []
-        for first in range(0, len(specs), size):
-            chunk = list(specs[first : first + size])
+        for spec in specs:
             started = time.perf_counter()
             # a diverging run overflows before its next logged step says so: not a warning
             with np.errstate(over="ignore", invalid="ignore"):
-                traces, _ = step_batch(
-                    plant,
-                    [s.r_o for s in chunk],
-                    [s.k1 for s in chunk],
-                    [s.k2 for s in chunk],
-                    nominal,
-                )
-            wall = (time.perf_counter() - started) / len(chunk)
-            out += [
-                self._result(spec, trace, wall) for spec, trace in zip(chunk, traces, strict=True)
-            ]
+                trace = reference_run(plant, spec.r_o, spec.k1, spec.k2)
+            out.append(self._result(spec, trace, time.perf_counter() - started))
         return out
 
     def _result(self, spec: RunSpec, trace: Trace, wall: float) -> RunResult:

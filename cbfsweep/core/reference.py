@@ -1,0 +1,338 @@
+"""The reference control loop: one run, step by step, in Pinocchio and numpy.
+
+Each control step k (t_k = k·dt) of a run (r_o, κ1, κ2) is the equations of docs/scenario.md
+in order, with the torque held over the step (zero-order hold):
+
+    a_ref = q̈_d − K_d(q̇ − q̇_d) − K_p(q − q_d) = f_k − (K_d q̇ + K_p q)          (controller)
+    p_i, ṗ_i = J_i q̇, p̈_i,nom = J_i a_ref + J̇_i q̇ of each body sphere   (forwardKinematics)
+    τ_nom = M a_ref + C q̇ + G = RNEA(q, q̇, a_ref),   G(q) = RNEA(q, 0, 0)   (computed torque)
+    h, ḣ, b = ḧ_nom + κ2 ḣ + κ1 h of every body–obstacle pair   (barriers.pair_terms, ecbf_bounds)
+    τ_qp = 0 without a QP if every b ≥ 0 (closed-form path), else the QP with the rows
+           A_k = 2 d_kᵀ J_i M⁻¹ (barriers.constraint_rows, cbf.SafetyFilter.solve_batch)
+    τ = τ_nom − τ_qp
+    q̈ = M⁻¹(τ − C q̇ − G) = a_ref − M⁻¹ τ_qp,   q̇ ← q̇ + q̈ dt,   q ← q + q̇ dt  (semi-implicit Euler)
+
+Computed torque cancels the dynamics, so the plant's M⁻¹(τ − C q̇ − G) is a_ref − M⁻¹ τ_qp
+exactly: J_i and M⁻¹ are computed only at a step that calls the QP (every step with a named
+solver). With ``integrator = "rk4"`` the plant is RK4 of q̈ = ABA(q, q̇, τ) (:func:`rk4_step`)
+instead. The state of every logged step (k divisible by ``log_every``) is checked on the
+Euler path: a run that is not finite there stops, with k + 1 steps done. This loop is the
+reference the compiled kernel (:mod:`cbfsweep.core.kernel.run`) is held to, and the engine
+for what the kernel does not cover (a named QP solver, effort limits in the QP).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+import numpy.typing as npt
+import pinocchio as pin
+
+from .barriers import MovingSphere, constraint_rows, ecbf_bounds, matvec, pair_terms
+from .cbf import CLOSED_FORM, QpStatus, SafetyFilter
+
+Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Plant:
+    """Everything a run needs that does not depend on (r_o, κ1, κ2).
+
+    Attributes:
+        model: The robot (with the body frames added).
+        frame_ids: Each body sphere's frame; body 0 is the end-effector sphere.
+        body_radii: r_i [m]. r_pad: Padding [m].
+        obstacles: The obstacles (obstacle 0's radius is replaced by each run's r_o).
+        q0: Start configuration [rad], (nv,). feedforward: f_k = q̈_d + K_d q̇_d + K_p q_d
+            [rad/s²], (steps, nv).
+        kp, kd: PD gains [1/s², 1/s]. dt: Step [s]. log_every: Steps between logged samples.
+        rk4: RK4 plant (ABA at each stage) instead of semi-implicit Euler.
+        qp: The safety filter (its solver path and effort limits).
+    """
+
+    model: pin.Model
+    frame_ids: tuple[int, ...]
+    body_radii: tuple[float, ...]
+    obstacles: tuple[MovingSphere, ...]
+    r_pad: float
+    q0: Array
+    feedforward: Array
+    kp: float
+    kd: float
+    dt: float
+    log_every: int
+    rk4: bool
+    qp: SafetyFilter
+
+    @property
+    def steps(self) -> int:
+        return len(self.feedforward)
+
+    @property
+    def nv(self) -> int:
+        return int(self.model.nv)
+
+    @property
+    def n_pairs(self) -> int:
+        return len(self.frame_ids) * len(self.obstacles)
+
+    @property
+    def skips_when_safe(self) -> bool:
+        """τ_qp = 0 is the exact optimum when every b ≥ 0 (the closed-form path): no QP then."""
+        return self.qp.solver == CLOSED_FORM
+
+    def centres(self, t: Array) -> Array:
+        """Each obstacle's centre at each time of ``t`` [s], shape (len(t), obstacles, 3) [m]."""
+        return np.stack([o.centres(np.asarray(t, dtype=float)) for o in self.obstacles], axis=1)
+
+    @property
+    def velocities(self) -> Array:
+        """Each obstacle's constant velocity [m/s], shape (obstacles, 3)."""
+        return np.array([o.velocity for o in self.obstacles], dtype=float)
+
+    def pair_radii(self, r_o: float) -> tuple[Array, Array]:
+        """(r_i + r_j + r_pad)² [m²] and r_i + r_j [m] of every pair (pair k = j·bodies + i),
+        shape (pairs,) each, with obstacle 0 of radius r_o [m]."""
+        radii = [r_o, *(o.radius for o in self.obstacles[1:])]
+        pairs = [(i, j) for j in range(len(radii)) for i in range(len(self.body_radii))]
+        r_m = np.array([(self.body_radii[i] + radii[j]) + self.r_pad for i, j in pairs])
+        return r_m * r_m, np.array([self.body_radii[i] + radii[j] for i, j in pairs])
+
+
+@dataclass
+class Trace:
+    """What one run logged at every step (the metrics and the trajectory read it).
+
+    Attributes:
+        q, v, a_ref: State [rad, rad/s] and reference acceleration [rad/s²] at each step,
+            (done, nv).
+        tau_qp: The filter's torque [N·m], (done, nv). tau: Applied torque τ_nom − τ_qp [N·m],
+            (done, nv). gravity: G(q) [N·m], (done, nv).
+        p: End-effector sphere centre [m] at each step and after the last, (done + 1, 3); the
+            last row is NaN when the run is not finite.
+        h_min: min over pairs of h [m²], (done,). status: :class:`QpStatus` of each step.
+        clearance: min over the steps (and the state after the last, when finite) of each
+            pair's sphere clearance |d| − r_i − r_j [m], (pairs,).
+        done: Steps simulated (less than ``steps`` when the state stopped being finite).
+        finite: The state stayed finite.
+        q_end, v_end: The state after the last step done, (nv,).
+    """
+
+    q: Array
+    v: Array
+    a_ref: Array
+    tau_qp: Array
+    tau: Array
+    gravity: Array
+    p: Array
+    h_min: Array
+    status: npt.NDArray[np.int8]
+    clearance: Array
+    done: int
+    finite: bool
+    q_end: Array
+    v_end: Array
+
+
+class StateTerms(NamedTuple):
+    """Pinocchio's terms of one state (q, q̇) with the reference acceleration a_ref.
+
+    Attributes:
+        p, p_dot, p_acc: Each body sphere's centre [m], velocity J_i q̇ [m/s] and nominal
+            acceleration J_i a_ref + J̇_i q̇ [m/s²], world-aligned, (bodies, 3).
+        tau_nom: M(q) a_ref + C(q, q̇) q̇ + G(q) [N·m], (nv,). gravity: G(q) [N·m], (nv,).
+    """
+
+    p: Array
+    p_dot: Array
+    p_acc: Array
+    tau_nom: Array
+    gravity: Array
+
+
+def state_terms(
+    model: pin.Model, data: pin.Data, frame_ids: tuple[int, ...], q: Array, v: Array, a: Array
+) -> StateTerms:
+    """The body spheres' kinematics and the computed torque at (q [rad], q̇ [rad/s]), each
+    (nv,), with a = a_ref [rad/s²]: one ``forwardKinematics(q, q̇, a)`` and three frame calls
+    per body (a frame's classical acceleration is J a + J̇ q̇), then RNEA at (q, q̇, a), which
+    is M a + C q̇ + G, and at (q, 0, 0), which is G."""
+    world = pin.LOCAL_WORLD_ALIGNED
+    pin.forwardKinematics(model, data, q, v, a)
+    p = np.array([pin.updateFramePlacement(model, data, f).translation for f in frame_ids])
+    p_dot = np.array([pin.getFrameVelocity(model, data, f, world).linear for f in frame_ids])
+    p_acc = np.array(
+        [pin.getFrameClassicalAcceleration(model, data, f, world).linear for f in frame_ids]
+    )
+    tau_nom = pin.rnea(model, data, q, v, a)
+    gravity = pin.computeGeneralizedGravity(model, data, q)
+    return StateTerms(p, p_dot, p_acc, tau_nom, gravity)
+
+
+def filter_torque(
+    plant: Plant, data: pin.Data, q: Array, d: Array, b: Array, tau_nom: Array
+) -> tuple[Array, QpStatus, Array]:
+    """τ_qp [N·m], (nv,), the step's status and M⁻¹ [1/(kg·m²)], (nv, nv), at q [rad].
+
+    Each body sphere's translational Jacobian J_i (world-aligned, (3, nv)) and M⁻¹ from
+    Pinocchio give the rows A_k = 2 d_kᵀ J_i M⁻¹ of every pair
+    (:func:`~cbfsweep.core.barriers.constraint_rows`), and the filter solves
+    min |τ_qp|² s.t. A τ_qp ≤ b (:meth:`~cbfsweep.core.cbf.SafetyFilter.solve_batch`, a batch
+    of one). τ_qp is the solution only when the filter acted (status ACTIVE), else 0.
+
+    Args:
+        d: p_i − c_j of every pair [m], (pairs, 3). b: The bounds [m²/s²], (pairs,).
+        tau_nom: τ_nom [N·m], (nv,) (the effort limits' bounds).
+    """
+    model, nv = plant.model, plant.nv
+    pin.computeJointJacobians(model, data, q)
+    world = pin.LOCAL_WORLD_ALIGNED
+    J = np.array(
+        [pin.getFrameJacobian(model, data, f, world)[:3] for f in plant.frame_ids]
+    )  # (bodies, 3, nv)
+    M_inv = pin.computeMinverse(model, data, q)
+    J_pairs = np.tile(J, (len(plant.obstacles), 1, 1))  # pair k = j·bodies + i
+    A = constraint_rows(d[None], J_pairs[None], M_inv[None])
+    x, status = plant.qp.solve_batch(A, b[None], tau_nom[None])
+    acted = QpStatus(int(status[0]))
+    tau_qp = x[0] if acted == QpStatus.ACTIVE else np.zeros(nv)
+    return tau_qp, acted, M_inv
+
+
+def rk4_step(
+    model: pin.Model, data: pin.Data, q: Array, v: Array, tau: Array, dt: float
+) -> tuple[Array, Array]:
+    """One RK4 step [s] of q̈ = ABA(q, q̇, τ) with τ [N·m] held; q, v, tau (nv,).
+
+    a1 = ABA(q, v),                  (q2, v2) = (q + dt/2 v,  v + dt/2 a1)
+    a2 = ABA(q2, v2),                (q3, v3) = (q + dt/2 v2, v + dt/2 a2)
+    a3 = ABA(q3, v3),                (q4, v4) = (q + dt v3,   v + dt a3)
+    a4 = ABA(q4, v4)
+    q ← q + dt/6 (v + 2 v2 + 2 v3 + v4),   v ← v + dt/6 (a1 + 2 a2 + 2 a3 + a4)
+    """
+    aba = pin.aba
+    half, sixth = 0.5 * dt, dt / 6.0
+    a1 = aba(model, data, q, v, tau)
+    q2, v2 = q + half * v, v + half * a1
+    a2 = aba(model, data, q2, v2, tau)
+    q3, v3 = q + half * v2, v + half * a2
+    a3 = aba(model, data, q3, v3, tau)
+    q4, v4 = q + dt * v3, v + dt * a3
+    a4 = aba(model, data, q4, v4, tau)
+    q_next = q + sixth * (v + (v2 + v2) + (v3 + v3) + v4)
+    v_next = v + sixth * (a1 + (a2 + a2) + (a3 + a3) + a4)
+    return q_next, v_next
+
+
+class _Log:
+    """The arrays a run writes at each step, allocated for every step of the plant.
+
+    Attributes: as :class:`Trace` (q, v, a_ref, tau_qp, tau, gravity (steps, nv); p
+    (steps + 1, 3); h_min, status (steps,); clearance (pairs,), a running minimum).
+    """
+
+    def __init__(self, steps: int, nv: int, n_pairs: int) -> None:
+        self.q, self.v, self.a_ref, self.tau, self.gravity = (
+            np.empty((steps, nv)) for _ in range(5)
+        )
+        self.tau_qp = np.zeros((steps, nv))
+        self.p = np.empty((steps + 1, 3))
+        self.h_min = np.empty(steps)
+        self.status = np.zeros(steps, dtype=np.int8)
+        self.clearance = np.full(n_pairs, np.inf)
+
+    def clear(self, gap: Array) -> None:
+        """Lower each pair's clearance to ``gap`` [m], (pairs,), ignoring NaN."""
+        np.fmin(self.clearance, gap, out=self.clearance)
+
+    def trace(self, done: int, finite: bool, q_end: Array, v_end: Array) -> Trace:
+        """The first ``done`` steps as a :class:`Trace`."""
+        return Trace(
+            q=self.q[:done],
+            v=self.v[:done],
+            a_ref=self.a_ref[:done],
+            tau_qp=self.tau_qp[:done],
+            tau=self.tau[:done],
+            gravity=self.gravity[:done],
+            p=self.p[: done + 1],
+            h_min=self.h_min[:done],
+            status=self.status[:done],
+            clearance=self.clearance,
+            done=done,
+            finite=finite,
+            q_end=q_end,
+            v_end=v_end,
+        )
+
+
+def reference_run(
+    plant: Plant, r_o: float, k1: float, k2: float, *, filter_on: bool = True
+) -> Trace:
+    """Simulate one run from q0 at rest: every step of the module docstring, in order.
+
+    Args:
+        plant: The scenario's constants.
+        r_o: Obstacle 0's radius [m]. k1: κ1, the gain on h [1/s²]. k2: κ2, on ḣ [1/s].
+        filter_on: False: the nominal run (τ_qp = 0 at every step, no QP).
+
+    Returns:
+        The run's :class:`Trace`: every step's values, ``done`` < ``steps`` when a logged
+        state was not finite (Euler path).
+    """
+    model, nv, steps, dt = plant.model, plant.nv, plant.steps, plant.dt
+    data = model.createData()
+    r_m2, r_sum = plant.pair_radii(r_o)
+    centres = plant.centres(np.arange(steps + 1, dtype=float) * dt)
+    log = _Log(steps, nv, plant.n_pairs)
+    q, v = plant.q0.copy(), np.zeros(nv)
+    for k in range(steps):
+        a_ref = plant.feedforward[k] - (plant.kd * v + plant.kp * q)
+        s = state_terms(model, data, plant.frame_ids, q, v, a_ref)
+        tau_nom = s.tau_nom
+        terms = pair_terms(s.p, s.p_dot, s.p_acc, centres[k], plant.velocities)
+        h = terms.dd - r_m2
+        b = ecbf_bounds(terms, h, k1, k2)
+        tau_qp, qdd = np.zeros(nv), a_ref
+        if filter_on and not (plant.skips_when_safe and b.min() >= 0.0):
+            tau_qp, status, M_inv = filter_torque(plant, data, q, terms.d, b, tau_nom)
+            log.status[k] = status
+            if status == QpStatus.ACTIVE:
+                qdd = a_ref - matvec(M_inv[None], tau_qp[None])[0]
+        log.q[k], log.v[k], log.a_ref[k], log.p[k], log.h_min[k] = q, v, a_ref, s.p[0], h.min()
+        log.tau_qp[k], log.tau[k], log.gravity[k] = tau_qp, tau_nom - tau_qp, s.gravity
+        log.clear(np.sqrt(terms.dd) - r_sum)
+        if not plant.rk4 and k % plant.log_every == 0 and not _finite(q, v):
+            log.p[k + 1] = np.nan
+            return log.trace(k + 1, False, q, v)
+        if plant.rk4:
+            q, v = rk4_step(model, data, q, v, tau_nom - tau_qp, dt)
+        else:
+            v = v + qdd * dt
+            q = q + v * dt
+    return _finish(plant, data, log, centres[steps], r_sum, q, v)
+
+
+def _finish(
+    plant: Plant, data: pin.Data, log: _Log, centres: Array, r_sum: Array, q: Array, v: Array
+) -> Trace:
+    """The trace of a run that did every step: the end-effector sphere after the last step and
+    the clearances there, if that state (q [rad], v [rad/s], (nv,)) is finite; centres: the
+    obstacles' centres then [m], (obstacles, 3); r_sum: r_i + r_j of each pair [m]."""
+    steps = plant.steps
+    finite = _finite(q, v)
+    if finite:
+        pin.framesForwardKinematics(plant.model, data, q)
+        last = np.array([data.oMf[f].translation for f in plant.frame_ids])
+        log.p[steps] = last[0]
+        d = last[None, :, :] - centres[:, None, :]
+        log.clear(np.sqrt((d * d).sum(axis=2)).reshape(-1) - r_sum)
+    else:
+        log.p[steps] = np.nan
+    return log.trace(steps, finite, q, v)
+
+
+def _finite(q: Array, v: Array) -> bool:
+    """Every entry of the state (q [rad], v [rad/s], (nv,)) is finite."""
+    return bool(np.isfinite(q).all() and np.isfinite(v).all())
