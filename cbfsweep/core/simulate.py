@@ -1,12 +1,12 @@
 """One scenario's simulator: its robot, reference, obstacles and bodies; runs and their metrics.
 
-:class:`Simulator` holds everything that does not depend on (r_o, κ1, κ2) and runs each run
-on one of two engines (:attr:`Simulator.engine`): the compiled kernel
-(:func:`cbfsweep.core.compiled.simulate_compiled`, one numba call per run) wherever it
-covers the scenario, else the Pinocchio loop, :func:`cbfsweep.core.lockstep.step_batch` (the
-step's formulas are there and in :mod:`cbfsweep.core.controller`,
-:mod:`cbfsweep.core.barriers` and :mod:`cbfsweep.core.cbf`), which is also the reference the
-tests hold the kernel to; then it computes each run's metrics and logged trajectory.
+The step's formulas are in :mod:`cbfsweep.core.controller`, :mod:`cbfsweep.core.barriers`
+and :mod:`cbfsweep.core.cbf`. :class:`Simulator` holds everything that does not depend on
+(r_o, κ1, κ2) and simulates each run on one of two engines (:attr:`Simulator.engine`): the
+compiled kernel (:func:`cbfsweep.core.compiled.simulate_compiled`, one numba call per run)
+wherever it covers the scenario, else the Pinocchio loop,
+:func:`cbfsweep.core.reference.reference_run`, which is also the reference the tests hold the
+kernel to; then it computes each run's metrics and logged trajectory.
 """
 
 from __future__ import annotations
@@ -29,9 +29,9 @@ from .cbf import AUTO, QpStatus, SafetyFilter, locked_indices, resolve_solver
 from .compiled import KernelModels, kernel_models, simulate_compiled
 from .config import RunSpec, Scenario, run_id
 from .controller import computed_torque, reference_acceleration
-from .lockstep import NominalRun, Plant, Trace, batch_size, nominal_run, step_batch
 from .meshes import MeshClearance
 from .metrics import ENGINES, KERNEL, REFERENCE, Metrics, RunResult, diverged, trajectory_columns
+from .reference import Plant, Trace, reference_run
 from .robot import Robot
 from .trajectory import control_times, desired_joint_motion
 
@@ -77,7 +77,6 @@ class Simulator:
         self.locked = self._locked_joints()
         self.bodies = body_frames(self.robot, scenario)
         self._engine_asked = engine
-        self._batches = 0
 
     def _locked_joints(self) -> tuple[int, ...]:
         """Velocity indices held at τ_qp = 0: ``locked_joints``, else with ``wrist_lock``
@@ -203,7 +202,7 @@ class Simulator:
 
     @cached_property
     def plant(self) -> Plant:
-        """What every run of this scenario shares (:class:`~cbfsweep.core.lockstep.Plant`)."""
+        """What every run of this scenario shares (:class:`~cbfsweep.core.reference.Plant`)."""
         sc = self.scenario
         _, q_ref, v_ref, a_d = self.reference
         effort_limit = self.robot.limits.effort if sc.torque_limits else None
@@ -256,21 +255,8 @@ class Simulator:
             logger.info("reference engine: %s", refusal)
         return REFERENCE
 
-    @cached_property
-    def nominal(self) -> NominalRun:
-        """The run with the filter off, simulated once and shared by every run of the scenario
-        until its filter first acts (:mod:`cbfsweep.core.lockstep`)."""
-        return nominal_run(self.plant)
-
-    @property
-    def shares_nominal(self) -> bool:
-        """Whether runs start from the nominal run: only where τ_qp = 0 is exact whenever every
-        b ≥ 0 (the closed-form path; a named solver runs at every step)."""
-        return self.plant.skips_when_safe
-
     def run(self, spec: RunSpec) -> RunResult:
-        """Simulate one run and compute its metrics (a batch of one; the same bits as in any
-        batch and with or without the nominal run)."""
+        """Simulate one run and compute its metrics."""
         return self.run_batch([spec])[0]
 
     def run_batch(
@@ -278,44 +264,27 @@ class Simulator:
     ) -> list[RunResult]:
         """Simulate runs of this scenario and compute each one's metrics; the results are in
         the order of ``specs``. On the kernel (:attr:`engine`) each run is one compiled call;
-        on the reference loop, runs go in lockstep (:func:`~cbfsweep.core.lockstep.step_batch`).
+        on the reference engine, :func:`~cbfsweep.core.reference.reference_run`, one run after
+        the other.
 
         Args:
             specs: The runs.
-            share_nominal: Start each run from the nominal run at its wake step. Default: when
-                it pays, i.e. more than one run is asked for, or this simulator has simulated
-                before (a search's runs one by one). The results are identical either way.
+            share_nominal: Accepted and ignored (every run is simulated from step 0).
 
-        A run's ``wall_time_s`` is its own compiled call's (kernel), or its batch's wall time
-        divided by the batch's runs (reference).
+        A run's ``wall_time_s`` is the wall time of its own simulation.
         """
         for spec in specs:
             self.check(spec)
         if self.engine == KERNEL:
             return [simulate_compiled(self, spec) for spec in specs]
-        if share_nominal is None:
-            share_nominal = len(specs) > 1 or self._batches > 0
-        self._batches += 1
-        nominal = self.nominal if share_nominal and self.shares_nominal else None
         plant = self.plant
-        size = batch_size(plant)
         out: list[RunResult] = []
-        for first in range(0, len(specs), size):
-            chunk = list(specs[first : first + size])
+        for spec in specs:
             started = time.perf_counter()
             # a diverging run overflows before its next logged step says so: not a warning
             with np.errstate(over="ignore", invalid="ignore"):
-                traces, _ = step_batch(
-                    plant,
-                    [s.r_o for s in chunk],
-                    [s.k1 for s in chunk],
-                    [s.k2 for s in chunk],
-                    nominal,
-                )
-            wall = (time.perf_counter() - started) / len(chunk)
-            out += [
-                self._result(spec, trace, wall) for spec, trace in zip(chunk, traces, strict=True)
-            ]
+                trace = reference_run(plant, spec.r_o, spec.k1, spec.k2)
+            out.append(self._result(spec, trace, time.perf_counter() - started))
         return out
 
     def _result(self, spec: RunSpec, trace: Trace, wall: float) -> RunResult:

@@ -26,7 +26,7 @@ import numpy as np
 
 from ..exceptions import ConfigError
 from .config import Scenario
-from .plant import PLANT_KEYS, PlantSpec
+from .plant import PLANT_KEYS, PlantSpec, plant_from_table
 
 #: The plant fields an ``[uncertainty]`` table may name (the scalar ones).
 UNCERTAIN_KEYS = tuple(k for k in PLANT_KEYS if k != "payload_com")
@@ -85,7 +85,11 @@ def distribution(key: str, value: Any) -> Distribution:
         if unknown or missing:
             raise ConfigError(
                 f"uncertainty {key} must be {{mean, std, low, high}}; "
-                + (f"unknown: {', '.join(unknown)}" if unknown else f"missing: {', '.join(missing)}")
+                + (
+                    f"unknown: {', '.join(unknown)}"
+                    if unknown
+                    else f"missing: {', '.join(missing)}"
+                )
             )
         low, high = _finite(key, "low", value["low"]), _finite(key, "high", value["high"])
         mean, std = _finite(key, "mean", value["mean"]), _finite(key, "std", value["std"])
@@ -99,7 +103,7 @@ def distribution(key: str, value: Any) -> Distribution:
         raise ConfigError(f"uncertainty {key}: low ({low}) must be <= high ({high})")
     try:  # the interval's ends must be plants
         for x in (low, high):
-            PlantSpec(**{key: x})
+            plant_from_table({key: x})
     except ConfigError as exc:
         raise ConfigError(f"uncertainty {key}: [{low}, {high}]: {exc}") from None
     return Distribution(low, high, mean, std)
@@ -160,4 +164,10 @@ def uncertainty_from_table(table: Any, *, source: str = "uncertainty") -> Uncert
     return Uncertainty(fields)
 
 
-__all__ = ["UNCERTAIN_KEYS", "Distribution", "Uncertainty", "distribution", "uncertainty_from_table"]
+__all__ = [
+    "UNCERTAIN_KEYS",
+    "Distribution",
+    "Uncertainty",
+    "distribution",
+    "uncertainty_from_table",
+]

@@ -1,4 +1,4 @@
-"""One whole filtered run in one compiled call: the loop of :mod:`cbfsweep.core.lockstep`.
+"""One whole filtered run in one compiled call: the loop of :mod:`cbfsweep.core.reference`.
 
 Each control step k (t_k = k·dt), with the torque held over the step, is
 :func:`filtered_step`:
@@ -262,7 +262,7 @@ def plant_acceleration(
 @njit(inline="always", **JIT)
 def rk4_step(plant: ChainModel, scene: Scene, q: Array, v: Array, dt: float, work: RunWork) -> None:
     """One RK4 step of f(q, v) = :func:`plant_dynamics`, τ = ``work.tau`` held
-    (``lockstep._rk4_step``, its order of operations):
+    (``reference.rk4_step``, its order of operations):
 
         a1 = f(q, v);  (q2, v2) = (q + dt/2 v, v + dt/2 a1);  a2 = f(q2, v2);
         (q3, v3) = (q + dt/2 v2, v + dt/2 a2);  a3 = f(q3, v3);  (q4, v4) = (q + dt v3, v + dt a3)

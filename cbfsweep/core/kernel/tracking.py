@@ -8,7 +8,7 @@ The controller computes τ from its model, the plant moves by its own model:
     v ← v + q̈ dt,   q ← q + v dt                         (semi-implicit Euler).
 
 With the same model on both sides q̈ = a_ref up to rounding, which is what the simulator's
-loop (:mod:`cbfsweep.core.lockstep`) integrates when the filter is off.
+loop (:mod:`cbfsweep.core.reference`) integrates when the filter is off.
 """
 
 from __future__ import annotations
