@@ -19,9 +19,7 @@ from cbfsweep.core.bodies import (
     robot_name,
 )
 from cbfsweep.core.meshes import (
-    NUMPY_MARGIN,
     MeshClearance,
-    _ChainPoses,
     geometry_triangles,
     link_geometries,
     load_collision,
@@ -205,6 +203,11 @@ def test_branch_and_bound_equals_brute_force(ur10: tuple[Arm, MeshClearance]) ->
     expected = exact_distance(arm, qs[brute.sample], centres[brute.sample, brute.obstacle],
                               radii[brute.obstacle])  # fmt: skip
     assert bounded.distance == pytest.approx(expected, abs=1e-9)
+    # The compiled path: the same triple, the value to rounding (point-triangle, not coal).
+    path = clearance.min_clearance_path(qs, centres, radii)
+    assert path[1:4] == brute[1:4]
+    assert path.distance == pytest.approx(brute.distance, abs=1e-12)
+    assert path.evaluated < 200
     # The bound is a lower bound at every (sample, obstacle) pair.
     bounds = clearance.sphere_bounds(qs, centres, radii)
     for s in range(0, 300, 37):
@@ -212,81 +215,6 @@ def test_branch_and_bound_equals_brute_force(ur10: tuple[Arm, MeshClearance]) ->
             one = clearance.min_clearance(qs[s : s + 1], centres[s : s + 1, j : j + 1],
                                           radii[j : j + 1], exhaustive=True)  # fmt: skip
             assert bounds[s, j] <= one.distance + 1e-12
-
-
-@pytest.mark.parametrize("name", ROBOTS)
-def test_numpy_chain_poses_equal_pinocchio(name: str) -> None:
-    """The numpy poses that rank the branch and bound are Pinocchio's, to far below the
-    1e-9 m margin they get (the Panda's chain has prismatic and unaligned finger joints)."""
-    model = pin.buildModelFromUrdf(str(builtin_urdf(name)))
-    joints = list(range(1, model.njoints))
-    chain = _ChainPoses.build(model, joints)
-    assert chain is not None
-    rng = np.random.default_rng(7)
-    low = np.where(np.isfinite(model.lowerPositionLimit), model.lowerPositionLimit, -3.0)
-    high = np.where(np.isfinite(model.upperPositionLimit), model.upperPositionLimit, 3.0)
-    qs = rng.uniform(low, high, size=(50, model.nq))
-    rotations, translations = chain.poses(qs)
-    data = model.createData()
-    for s, q in enumerate(qs):
-        pin.forwardKinematics(model, data, q)
-        for k, joint in enumerate(joints):
-            assert np.abs(rotations[s, k] - data.oMi[joint].rotation).max() < 1e-12
-            assert np.abs(translations[s, k] - data.oMi[joint].translation).max() < 1e-12
-    assert NUMPY_MARGIN >= 1e3 * 1e-12
-
-
-def test_numpy_bounds_leave_the_distance_unchanged(ur10: tuple[Arm, MeshClearance]) -> None:
-    """Pinocchio's poses for every bound (the chain off) give the same bits as numpy's."""
-    _, clearance = ur10
-    qs = joint_line(200)
-    rng = np.random.default_rng(3)
-    centres = rng.uniform([-0.6, -0.6, 0.0], [0.6, 0.6, 1.0], size=(200, 2, 3))
-    radii = np.array([0.15, 0.3])
-    with_numpy = clearance.min_clearance(qs, centres, radii)
-    chain, clearance._chain = clearance._chain, None
-    try:
-        with_pinocchio = clearance.min_clearance(qs, centres, radii)
-    finally:
-        clearance._chain = chain
-    assert chain is not None
-    assert with_numpy[:4] == with_pinocchio[:4]
-
-
-def test_numpy_soup_distance_is_the_point_triangle_minimum(
-    ur10: tuple[Arm, MeshClearance],
-) -> None:
-    """The numpy distances that choose coal's triples skip only triangles that cannot be the
-    nearest: they equal the brute force over every triangle of the joint."""
-    _, clearance = ur10
-    rng = np.random.default_rng(11)
-    for joint, triangles in enumerate(clearance._joint_triangles):
-        points = rng.uniform(-0.8, 0.8, size=(300, 3))
-        points[:20] = triangles[rng.integers(len(triangles), size=20)].mean(axis=1)  # on it
-        got = clearance._soup_distance(joint, points)
-        assert np.abs(got - point_triangle_distance(points, triangles)).max() < 1e-12
-
-
-def test_both_ways_of_ranking_coal_give_the_same_distance(
-    ur10: tuple[Arm, MeshClearance], monkeypatch: pytest.MonkeyPatch
-) -> None:
-    """Numpy distances (few kept triples) and sphere bounds (past NUMPY_TRIPLES) only choose
-    where coal runs: the same distance, bit for bit, as the brute force."""
-    import cbfsweep.core.meshes as meshes
-
-    _, clearance = ur10
-    qs = joint_line(120)
-    rng = np.random.default_rng(5)
-    for _ in range(3):
-        centres = rng.uniform([-0.7, -0.7, 0.0], [0.7, 0.7, 1.1], size=(1, 2, 3)).repeat(120, 0)
-        radii = rng.uniform(0.05, 0.3, size=2)
-        brute = clearance.min_clearance(qs, centres, radii, exhaustive=True)
-        ranked = clearance.min_clearance(qs, centres, radii)
-        monkeypatch.setattr(meshes, "NUMPY_TRIPLES", 0)
-        bounded = clearance.min_clearance(qs, centres, radii)
-        monkeypatch.undo()
-        assert ranked.distance == bounded.distance == brute.distance
-        assert ranked.evaluated <= bounded.evaluated
 
 
 def test_an_obstacle_in_the_forearm_gives_a_negative_distance(
@@ -338,10 +266,11 @@ def test_any_urdf_falls_back_to_one_ball_per_geometry(
     qs = joint_line(200)
     centres = np.broadcast_to(np.array([0.5, 0.6, 0.4]), (200, 1, 3))
     radii = np.array([0.15])
-    assert (
-        other.min_clearance(qs, centres, radii)[:4]
-        == clearance.min_clearance(qs, centres, radii)[:4]
-    )
+    expected = clearance.min_clearance(qs, centres, radii)
+    assert other.min_clearance(qs, centres, radii)[:4] == expected[:4]
+    path = other.min_clearance_path(qs, centres, radii)
+    assert path[1:4] == expected[1:4]
+    assert path.distance == pytest.approx(expected.distance, abs=1e-12)
 
 
 def test_point_triangle_distance_matches_dense_sampling() -> None:
@@ -402,8 +331,9 @@ def test_an_edited_urdf_of_a_builtin_name_does_not_use_the_builtin_spheres(
     qs = joint_line(50)
     centres = np.broadcast_to(np.array([0.9, 0.5, 0.9]), (50, 1, 3))
     radii = np.array([0.1])
-    assert (
-        bigger.min_clearance(qs, centres, radii)[:4]
-        == bigger.min_clearance(qs, centres, radii, exhaustive=True)[:4]
-    )
+    brute = bigger.min_clearance(qs, centres, radii, exhaustive=True)
+    assert bigger.min_clearance(qs, centres, radii)[:4] == brute[:4]
+    path = bigger.min_clearance_path(qs, centres, radii)
+    assert path[1:4] == brute[1:4]
+    assert path.distance == pytest.approx(brute.distance, abs=1e-12)
     assert len(bigger._ball_radius) == 6  # one ball per geometry, not the 24 builtin spheres

@@ -2,7 +2,7 @@
 
 The logged trajectory is a sample (``log_dt``); the mesh clearance is measured at each of the
 run's states (``MeshClearance.min_clearance_path``), exactly, so it does not depend on
-``log_dt``. The motion bounds that make that cheap are checked as inequalities on real poses.
+``log_dt``. (The compiled branch and bound that makes that cheap: tests/test_kernel_mesh.py.)
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ import pytest
 
 from cbfsweep.core.bodies import PROTECTED_LINKS, builtin_urdf
 from cbfsweep.core.config import RunSpec, Scenario
-from cbfsweep.core.meshes import MeshClearance, _ChainPoses
+from cbfsweep.core.meshes import MeshClearance
 from cbfsweep.core.simulate import Simulator
 
 
@@ -46,8 +46,9 @@ def test_the_mesh_clearance_does_not_depend_on_log_dt(robot) -> None:
 
 @pytest.mark.slow
 def test_path_clearance_equals_the_brute_force_over_every_sample(ur10: MeshClearance) -> None:
-    """Windows, motion bounds and sphere bounds only choose where coal runs: the minimum over
-    every sample of a dense path (a fixed and a moving obstacle) equals coal at every sample."""
+    """Heads, motion bounds and sphere bounds only choose where the distance is computed: the
+    minimum over every sample of a dense path (a fixed and a moving obstacle) is coal's at
+    every sample, for any head stride."""
     qs = dense_line(300)
     rng = np.random.default_rng(17)
     for _ in range(2):
@@ -56,19 +57,17 @@ def test_path_clearance_equals_the_brute_force_over_every_sample(ur10: MeshClear
         centres = np.stack([np.broadcast_to(fixed, (300, 3)), moving], axis=1)
         radii = rng.uniform(0.1, 0.4, size=2)
         brute = ur10.min_clearance(qs, centres, radii, exhaustive=True)
-        for stride in (1, 7, 10, 50):
+        for stride in (1, 7, 32, 50, 1000):
             path = ur10.min_clearance_path(qs, centres, radii, stride=stride)
-            assert path.distance == brute.distance, stride
+            assert path.distance == pytest.approx(brute.distance, abs=1e-12), stride
+            assert path[1:4] == brute[1:4], stride
             assert path.evaluated < brute.evaluated
-        every = ur10.min_clearance(qs, centres, radii)
-        assert every.distance == brute.distance
-        # A tolerance may stop early, never by more than it.
-        loose = ur10.min_clearance_path(qs, centres, radii, tolerance=5e-3)
-        assert brute.distance <= loose.distance <= brute.distance + 5e-3 + 1e-9
+        assert ur10.min_clearance(qs, centres, radii)[:4] == brute[:4]
 
 
 def test_heads_alone_miss_the_minimum_of_a_dense_path(ur10: MeshClearance) -> None:
-    """The case the windows exist for: samples every 50th state see less than every state."""
+    """The case the motion bounds exist for: samples every 50th state see less than every
+    state, and a head stride of 50 still gives the minimum over every state."""
     qs = dense_line(300)
     fixed = np.array([0.45, 0.35, 0.55])
     centres = np.broadcast_to(fixed, (300, 1, 3))
@@ -76,32 +75,6 @@ def test_heads_alone_miss_the_minimum_of_a_dense_path(ur10: MeshClearance) -> No
     brute = ur10.min_clearance(qs, centres, radii, exhaustive=True)
     heads = ur10.min_clearance(qs[::50], centres[::50], radii)
     assert heads.distance > brute.distance
-    assert ur10.min_clearance_path(qs, centres, radii, stride=50).distance == brute.distance
-
-
-@pytest.mark.parametrize("name", ["ur10", "panda"])
-def test_motion_bounds_hold_on_real_poses(name: str) -> None:
-    """Between any two configurations, every corner of every protected triangle moves at most
-    Σ_i |Δq_i| L[J, i] (the Panda has prismatic fingers after revolute joints)."""
-    urdf = builtin_urdf(name)
-    model = pin.buildModelFromUrdf(str(urdf))
-    clearance = MeshClearance(model, urdf, PROTECTED_LINKS[name])
-    chain = _ChainPoses.build(model, clearance._joints)
-    assert chain is not None
-    rng = np.random.default_rng(23)
-    low = np.where(np.isfinite(model.lowerPositionLimit), model.lowerPositionLimit, -3.0)
-    high = np.where(np.isfinite(model.upperPositionLimit), model.upperPositionLimit, 3.0)
-    qs = rng.uniform(low, high, size=(40, model.nq))
-    lipschitz = chain.motion_bounds(qs, clearance._joint_reach)
-    rotations, translations = chain.poses(qs)
-    tightest = 0.0
-    for a, b in zip(range(0, 40, 2), range(1, 40, 2), strict=True):
-        allowed = np.abs(qs[a] - qs[b]) @ lipschitz.T  # (J,)
-        for joint, triangles in enumerate(clearance._joint_triangles):
-            corners = triangles.reshape(-1, 3)
-            at_a = corners @ rotations[a, joint].T + translations[a, joint]
-            at_b = corners @ rotations[b, joint].T + translations[b, joint]
-            moved = np.linalg.norm(at_a - at_b, axis=1).max()
-            assert moved <= allowed[joint] + 1e-12
-            tightest = max(tightest, moved / allowed[joint])
-    assert tightest > 0.3  # a bound, and not a vacuous one
+    path = ur10.min_clearance_path(qs, centres, radii, stride=50)
+    assert path.distance == pytest.approx(brute.distance, abs=1e-12)
+    assert path.sample == brute.sample

@@ -1,9 +1,10 @@
-"""The URDF collision meshes of an arm, and their true clearance to sphere obstacles (coal).
+"""The URDF collision meshes of an arm, and their true clearance to sphere obstacles.
 
-This is the ground truth that the sphere models of :mod:`cbfsweep.core.bodies` approximate. It is
-far too slow for the control loop (one coal distance from a UR10 link mesh to a sphere costs
-25–140 µs here, the nearer the dearer), but cheap enough to check every state of a run by
-branch and bound (docs/scenario.md, section "Whole-arm sphere models").
+This is the ground truth that the sphere models of :mod:`cbfsweep.core.bodies` approximate,
+over every state of a run: :meth:`MeshClearance.min_clearance_path` runs a compiled branch and
+bound (:mod:`cbfsweep.core.kernel.mesh`; docs/scenario.md, section "True mesh clearance"),
+:meth:`MeshClearance.min_clearance` the same minimum by coal (``coal.distance``, 25–140 µs per
+UR10 link mesh and sphere), its reference.
 
 Signed distance. A link's collision geometry counts as the soup of its surface triangles, not
 as a solid: the value of a link-sphere pair is ``min over triangles T of dist(c, T) − r``, with
@@ -14,17 +15,16 @@ penetration depth). A sphere wholly inside a link's closed surface, touching no 
 would count as clear; an obstacle cannot get there without crossing the surface first, and
 a run's states are one step apart.
 
-coal (``coal.distance``) gives that value exactly when it is positive. When a mesh and the
-sphere overlap, coal returns the penetration of the first overlapping triangle its traversal
-meets, which is not the deepest (measured: −0.049 m where the deepest triangle gives −0.082
-m); so a negative coal value is replaced by the point-triangle minimum computed here over
-the geometry's triangles (:func:`point_triangle_distance`).
+coal gives that value when it is positive (to 1e-15 m of the point-triangle minimum). When a
+mesh and the sphere overlap, coal returns the penetration of the first overlapping triangle
+its traversal meets, which is not the deepest (measured: −0.049 m where the deepest triangle
+gives −0.082 m); so a negative coal value is replaced by the point-triangle minimum computed
+here over the geometry's triangles (:func:`point_triangle_distance`).
 """
 
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Sequence
 from pathlib import Path
 from typing import NamedTuple
@@ -36,6 +36,8 @@ import pinocchio as pin
 
 from ..exceptions import ConfigError
 from .bodies import builtin_bodies, builtin_urdf, mesh_package_dir, protected_links, robot_name
+from .kernel.mesh import HEAD_STRIDE, MeshSoups, mesh_work, path_minimum
+from .kernel.model import ChainModel, chain_model
 
 logger = logging.getLogger(__name__)
 
@@ -233,7 +235,8 @@ class MeshDistance(NamedTuple):
         sample: Index of the sample that attains it.
         link: The link that attains it.
         obstacle: Index of the obstacle that attains it.
-        evaluated: Geometry-obstacle distances computed (coal calls); the brute force makes
+        evaluated: Geometry-obstacle distances computed (coal calls, or point-triangle
+            minima of a joint's geometries, counted per geometry); the brute force makes
             n · m · (number of geometries).
     """
 
@@ -244,151 +247,70 @@ class MeshDistance(NamedTuple):
     evaluated: int
 
 
-#: The margin [m] by which :meth:`MeshClearance.min_clearance` trusts a value computed in
-#: numpy rather than by coal on Pinocchio's poses: the numpy poses of :class:`_ChainPoses`
-#: agree with Pinocchio's, and the numpy point-triangle distances with coal's mesh-sphere
-#: distances, to ~1e-15 m (tests/test_bodies.py checks 1e-12), so a numpy value lowered by
-#: 1e-9 m is a true lower bound of coal's.
-NUMPY_MARGIN = 1e-9
-
-#: Most (sample, obstacle, joint) triples whose numpy distances rank the coal calls of
-#: :meth:`MeshClearance.min_clearance`. Past it (a link whose distance barely changes over
-#: the run, so that every sample stays within its sphere bound's slack) numpy costs more per
-#: triple than coal (about 0.23 against 0.19 ms for a UR10 link), and coal runs on each in the
-#: order of its bound.
-NUMPY_TRIPLES = 256
+#: Most triangles of a leaf of :class:`~.kernel.mesh.MeshSoups` (neighbours along the widest
+#: axis of their centroids). The 12000 states of a UR10 stall that stays near the obstacle
+#: cost 14 ms with 32, 16 ms with 16, and 65 ms with a ball around each triangle instead of
+#: the boxes and no leaves.
+LEAF_TRIANGLES = 32
 
 
-#: Kept triples past which :meth:`MeshClearance.min_clearance` first raises their bounds by
-#: the motion between samples (:meth:`MeshClearance._prune_by_motion`), the distances it
-#: computes per round, and its most rounds (past them the kept triples go on as they are).
-MOTION_TRIPLES = 16
-MOTION_PICKS = 32
-MOTION_ROUNDS = 64
+def _leaves(centroids: Array, members: npt.NDArray[np.intp]) -> list[npt.NDArray[np.intp]]:
+    """``members`` (indices into ``centroids`` (T, 3)) cut at the median of the widest axis of
+    their centroids until each piece has at most :data:`LEAF_TRIANGLES`."""
+    if len(members) <= LEAF_TRIANGLES:
+        return [members]
+    points = centroids[members]
+    axis = int(np.argmax(points.max(axis=0) - points.min(axis=0)))
+    ordered = members[np.argsort(points[:, axis], kind="stable")]
+    half = len(ordered) // 2
+    return _leaves(centroids, ordered[:half]) + _leaves(centroids, ordered[half:])
 
-#: Samples per window of :meth:`MeshClearance.min_clearance_path`: only its cost depends on it.
-PATH_STRIDE = 10
 
+def mesh_soups(
+    njoints: int,
+    joint_triangles: dict[int, tuple[Array, npt.NDArray[np.intp]]],
+    balls: Sequence[tuple[int, Array, float]],
+) -> MeshSoups:
+    """The arrays of the compiled mesh clearance (:class:`~.kernel.mesh.MeshSoups`).
 
-class _ChainPoses:
-    """World poses of some joints over many configurations at once, in numpy.
-
-    Each joint's pose is its parent's, times its placement in the parent, times its motion:
-    a rotation about a constant axis (revolute) or a shift along one (prismatic). That covers
-    every joint with one configuration variable and a constant motion axis (Pinocchio's RX,
-    RY, RZ, PX, PY, PZ and their unaligned forms); :meth:`build` gives None for a chain with
-    any other joint, and the caller keeps Pinocchio. These poses rank and prune the branch
-    and bound of :meth:`MeshClearance.min_clearance` only (lowered by :data:`NUMPY_MARGIN`);
-    coal always gets Pinocchio's poses, so the distance is the same to the bit.
+    Args:
+        njoints: Kernel joints nq (Pinocchio's ``njoints − 1``).
+        joint_triangles: Per kernel joint with geometry: its triangles in its frame [m],
+            (T_k, 3, 3), and the geometry index of each, (T_k,).
+        balls: (kernel joint, centre in its frame [m], radius [m]) of each cover ball.
     """
-
-    def __init__(
-        self,
-        chain: list[tuple[int, int, Array, Array, Array, bool]],
-        outputs: list[int],
-    ) -> None:
-        # chain: (joint, parent's slot or -1, placement rotation, placement translation,
-        # axis, revolute) in kinematic order; outputs: the slot of each requested joint.
-        self._chain = chain
-        self._outputs = outputs
-
-    @classmethod
-    def build(cls, model: pin.Model, joints: Sequence[int]) -> _ChainPoses | None:
-        """The chain from the root to ``joints``, or None if a joint on it is not covered."""
-        needed: set[int] = set()
-        for joint in joints:
-            while joint > 0:
-                needed.add(joint)
-                joint = int(model.parents[joint])
-        order = sorted(needed)  # a parent's index is below its children's in Pinocchio
-        slot = {joint: k for k, joint in enumerate(order)}
-        chain = []
-        for joint in order:
-            jmodel = model.joints[joint]
-            if jmodel.nq != 1 or jmodel.nv != 1:
-                return None
-            jdata = jmodel.createData()
-            jmodel.calc(jdata, pin.neutral(model))
-            subspace = np.array(jdata.S).reshape(6)
-            linear, angular = subspace[:3], subspace[3:]
-            at_zero = np.array(jdata.M.homogeneous)
-            if not np.allclose(at_zero, np.eye(4), atol=1e-12):
-                return None
-            if np.allclose(linear, 0.0, atol=1e-12) and np.isclose(np.linalg.norm(angular), 1.0):
-                axis, revolute = angular, True
-            elif np.allclose(angular, 0.0, atol=1e-12) and np.isclose(np.linalg.norm(linear), 1.0):
-                axis, revolute = linear, False
-            else:
-                return None
-            placement = model.jointPlacements[joint]
-            parent = int(model.parents[joint])
-            chain.append(
-                (
-                    int(jmodel.idx_q),
-                    slot.get(parent, -1),
-                    np.array(placement.rotation),
-                    np.array(placement.translation),
-                    np.array(axis, dtype=float),
-                    revolute,
-                )
-            )
-        return cls(chain, [slot[j] for j in joints])
-
-    def motion_bounds(self, qs: Array, reach: Sequence[float]) -> Array:
-        """How far a point of each requested joint's link can move per unit of each
-        configuration variable, shape (J, nq) [m/rad or m/m], over the segments between any
-        two of the configurations ``qs`` (n, nq).
-
-        A point x of joint J's link, at most ``reach[J]`` from J's origin, moves under joint
-        i of J's chain at |q̇_i| |x − o_i| (revolute; o_i on its axis) or |q̇_i| (prismatic).
-        |x − o_i| is at most the sum over the joints k after i up to J of |placement_k| (plus
-        |q_k| for a prismatic k, whose largest value over ``qs`` bounds it on the segments)
-        plus ``reach[J]``. So between configurations a and b the point moves at most
-        Σ_i |a_i − b_i| L[J, i].
-        """
-        nq = qs.shape[1]
-        shift = np.abs(qs).max(axis=0)
-        out = np.zeros((len(self._outputs), nq))
-        for row, slot in enumerate(self._outputs):
-            lever = float(reach[row])
-            while slot >= 0:  # from the joint up to the root
-                idx_q, parent, _, p0, _, revolute = self._chain[slot]
-                out[row, idx_q] = lever if revolute else 1.0
-                lever += float(np.linalg.norm(p0)) + (0.0 if revolute else float(shift[idx_q]))
-                slot = parent
-        return out * (1 + 1e-9)
-
-    def poses(self, qs: Array) -> tuple[Array, Array]:
-        """Rotations (n, J, 3, 3) and translations (n, J, 3) of the requested joints."""
-        n = len(qs)
-        rotations: list[Array] = []
-        translations: list[Array] = []
-        for idx_q, parent, R0, p0, axis, revolute in self._chain:
-            value = qs[:, idx_q]
-            if revolute:  # Rodrigues: R = I cos θ + sin θ [u]× + (1 − cos θ) u uᵀ
-                cos, sin = np.cos(value), np.sin(value)
-                ux, uy, uz = axis
-                cross = np.array([[0.0, -uz, uy], [uz, 0.0, -ux], [-uy, ux, 0.0]])
-                motion = (
-                    cos[:, None, None] * np.eye(3)
-                    + sin[:, None, None] * cross
-                    + (1.0 - cos)[:, None, None] * np.outer(axis, axis)
-                )
-                local_R, local_p = R0 @ motion, np.broadcast_to(p0, (n, 3))
-            else:
-                local_R = np.broadcast_to(R0, (n, 3, 3))
-                local_p = p0 + value[:, None] * (R0 @ axis)
-            if parent < 0:
-                rotations.append(np.asarray(local_R))
-                translations.append(np.asarray(local_p))
-            else:
-                R_parent, p_parent = rotations[parent], translations[parent]
-                rotations.append(R_parent @ local_R)
-                translations.append(np.einsum("nij,nj->ni", R_parent, local_p) + p_parent)
-        return (
-            np.stack([rotations[k] for k in self._outputs], axis=1),
-            np.stack([translations[k] for k in self._outputs], axis=1),
-        )
+    margin = 1e-12  # boxes a hair larger than the corners' extremes: conservative rounding
+    joint_leaves = np.zeros(njoints + 1, dtype=np.int64)
+    leaf_start, triangles, geometry = [0], [], []
+    for k in range(njoints):
+        pieces: list[npt.NDArray[np.intp]] = []
+        if k in joint_triangles:
+            soup, owner = joint_triangles[k]
+            pieces = _leaves(soup.mean(axis=1), np.arange(len(soup)))
+            triangles += [soup[piece] for piece in pieces]
+            geometry += [owner[piece] for piece in pieces]
+            leaf_start += list(leaf_start[-1] + np.cumsum([len(p) for p in pieces]))
+        joint_leaves[k + 1] = joint_leaves[k] + len(pieces)
+    flat = np.ascontiguousarray(np.concatenate(triangles), dtype=float)
+    corners = [t.reshape(-1, 3) for t in triangles]
+    owners = np.concatenate(geometry).astype(np.int64)
+    geometries = np.zeros(njoints, dtype=np.int64)
+    for k, (_, owner) in joint_triangles.items():
+        geometries[k] = len(np.unique(owner))
+    return MeshSoups(
+        ball_joint=np.array([b[0] for b in balls], dtype=np.int64),
+        ball_offset=np.array([b[1] for b in balls], dtype=float).reshape(-1, 3),
+        ball_radius=np.array([b[2] for b in balls], dtype=float),
+        joint_leaves=joint_leaves,
+        leaf_start=np.array(leaf_start, dtype=np.int64),
+        leaf_low=np.array([c.min(axis=0) for c in corners]) - margin,
+        leaf_high=np.array([c.max(axis=0) for c in corners]) + margin,
+        triangles=flat,
+        low=flat.min(axis=1) - margin,
+        high=flat.max(axis=1) + margin,
+        geometry=owners,
+        geometries=geometries,
+    )
 
 
 class MeshClearance:
@@ -400,7 +322,7 @@ class MeshClearance:
         links: Frame names of the links whose collision geometries count; each must have one.
         package_dirs: As for :func:`load_collision`.
 
-    The exact bound that makes :meth:`min_clearance` fast needs balls that cover the meshes:
+    The exact bounds that make both methods fast need balls that cover the meshes:
     the builtin sphere model when ``urdf_path`` is one of its robots' installed URDF (same
     name and content) and ``links`` are among its protected links (the cover is proven by
     tests/test_bodies.py), otherwise one ball per geometry around all its vertices (it holds
@@ -457,31 +379,32 @@ class MeshClearance:
         self._ball_radius = np.array([r for _, _, r in balls], dtype=float)
         self._request = coal.DistanceRequest()
         self._result = coal.DistanceResult()
-        self._chain = _ChainPoses.build(model, self._joints)
-        # Each joint's triangles in the joint's frame, with a ball around each triangle.
-        self._joint_triangles: list[Array] = []
-        self._joint_reach: list[float] = []  # largest |x| of a corner, joint's frame [m]
-        self._triangle_balls: list[tuple[Array, Array]] = []
-        self._triangle_planes: list[tuple[Array, Array]] = []
-        for members in self._joint_objects:
-            soup = np.concatenate(
-                [
-                    self._triangles[k] @ self._object_placements[k][0].T
-                    + self._object_placements[k][1]
-                    for k in members
-                ]
-            ) if members else np.zeros((0, 3, 3))  # fmt: skip
-            centre = soup.mean(axis=1)
-            radius = np.linalg.norm(soup - centre[:, None, :], axis=-1).max(axis=1, initial=0.0)
-            normal = np.cross(soup[:, 1] - soup[:, 0], soup[:, 2] - soup[:, 0])
-            length = np.linalg.norm(normal, axis=1)
-            normal = np.divide(normal, length[:, None], out=np.zeros_like(normal),
-                               where=length[:, None] > 0)  # fmt: skip
-            self._joint_triangles.append(soup)
-            reach = np.linalg.norm(soup.reshape(-1, 3), axis=1).max(initial=0.0)
-            self._joint_reach.append(float(reach) * (1 + 1e-9) + 1e-12)
-            self._triangle_balls.append((centre, radius * (1 + 1e-9) + 1e-12))
-            self._triangle_planes.append((normal, (normal * centre).sum(axis=1)))
+        # Each joint's triangles in the joint's frame.
+        self._joint_triangles = [
+            np.concatenate([self._triangles[k] @ self._object_placements[k][0].T
+                            + self._object_placements[k][1] for k in members])
+            for members in self._joint_objects
+        ]  # fmt: skip
+        self._compiled = self._compiled_model(balls)
+
+    def _compiled_model(
+        self, balls: list[tuple[int, Array, float]]
+    ) -> tuple[ChainModel, MeshSoups] | None:
+        """The chain and soups of :meth:`min_clearance_path`'s compiled branch and bound;
+        None for a model the kernel does not take (:func:`~.kernel.model.chain_model`)."""
+        try:
+            chain = chain_model(self.model)
+        except ConfigError as exc:
+            logger.debug("mesh clearance by coal alone: %s", exc)
+            return None
+        per_joint = {
+            joint - 1: (soup, np.concatenate([np.full(len(self._triangles[k]), k)
+                                              for k in self._joint_objects[slot]]))
+            for slot, (joint, soup) in enumerate(zip(self._joints, self._joint_triangles,
+                                                     strict=True))
+        }  # fmt: skip
+        kernel_balls = [(joint - 1, offset, radius) for joint, offset, radius in balls]
+        return chain, mesh_soups(self.model.njoints - 1, per_joint, kernel_balls)
 
     @staticmethod
     def _cover_balls(
@@ -596,250 +519,66 @@ class MeshClearance:
                 best, best_object = value, k
         return float(best), best_object
 
-    def _soup_distance(self, joint: int, points: Array) -> Array:
-        """Distance [m] from each point (k, 3), in joint ``joint``'s frame, to the nearest of
-        its geometries' triangles, in numpy. Only the triangles that may hold the nearest
-        point are measured: the nearest is no farther than the nearest centroid (a point of
-        its triangle), and a triangle is no nearer than its plane nor than the ball around it.
-        """
-        triangles = self._joint_triangles[joint]
-        centre, radius = self._triangle_balls[joint]
-        normal, offset = self._triangle_planes[joint]
-        out = np.empty(len(points))
-        step = max(1, 1_000_000 // max(1, len(triangles)))
-        for lo in range(0, len(points), step):
-            p = points[lo : lo + step]
-            gap = np.linalg.norm(p[:, None, :] - centre[None], axis=-1)  # (k, t)
-            reach = gap.min(axis=1) * (1 + 1e-12) + 1e-15
-            plane = np.abs(p @ normal.T - offset)
-            rows, cols = np.nonzero(np.maximum(gap - radius, plane) <= reach[:, None])
-            d = np.linalg.norm(p[rows] - _closest_points(p[rows], triangles[cols]), axis=-1)
-            out[lo : lo + step] = np.minimum.reduceat(d, np.searchsorted(rows, np.arange(len(p))))
-        return out
-
-    def _numpy_values(
-        self, rotations: Array, translations: Array, centres: Array, radii: Array,
-        triples: tuple[npt.NDArray[np.intp], ...],
-    ) -> Array:  # fmt: skip
-        """The signed distance of each (sample, obstacle, joint) triple, in numpy [m]."""
-        samples, obstacles, joints = triples
-        out = np.empty(len(samples))
-        for joint in np.unique(joints):
-            sel = joints == joint
-            s, j = samples[sel], obstacles[sel]
-            # R⁻¹ (c − t): each obstacle centre in the joint's frame.
-            offset = centres[s, j] - translations[s, joint]
-            local = np.einsum("kji,kj->ki", rotations[s, joint], offset)
-            out[sel] = self._soup_distance(int(joint), local) - radii[j]
-        return out
-
-    def _prune_by_motion(
-        self,
-        rotations: Array,
-        translations: Array,
-        centres: Array,
-        radii: Array,
-        bounds: Array,
-        start: tuple[float, tuple[int, ...]],
-        tolerance: float,
-    ) -> tuple[Array, float, tuple[int, ...]]:
-        """Raise the lower bounds (n, m, J) by the distances of some triples and the motion
-        between samples [m]; returns the bounds, the cut and its anchor triple.
-
-        In joint J's frame the triangles stay put and obstacle j's centre is at
-        x_s = R_sᵀ (c_s − p_s); the distance to the triangles is 1-Lipschitz in x, so the
-        numpy distance d_e of a triple bounds every sample s of the same obstacle and joint
-        by d_e − |x_s − x_e| (lowered by :data:`NUMPY_MARGIN`), and sets the cut to
-        min(d_e) + margin − ``tolerance``. Each round computes the distances of up to
-        :data:`MOTION_PICKS` triples below the cut, spread over them in sample order (and the
-        one with the lowest bound), until at most :data:`MOTION_TRIPLES` are below the cut or
-        :data:`MOTION_ROUNDS` rounds ran. This is what keeps many samples close in time cheap.
-        """
-        bounds = bounds.copy()
-        cut, anchor = start
-        known = np.zeros(bounds.shape, dtype=bool)
-        # Each obstacle's centre in each joint's frame, (n, m, J, 3).
-        offset = centres[:, :, None, :] - translations[:, None, :, :]
-        local = np.einsum("nJki,nmJk->nmJi", rotations, offset)
-        picks = tuple(np.array([i]) for i in anchor)
-        values = self._numpy_values(rotations, translations, centres, radii, picks)
-        for _ in range(MOTION_ROUNDS):
-            known[picks] = True
-            for s, j, joint, value in zip(*picks, values, strict=True):
-                gap = np.linalg.norm(local[:, j, joint] - local[s, j, joint], axis=1)
-                lower = value - NUMPY_MARGIN - gap * (1 + 1e-12)
-                bounds[:, j, joint] = np.maximum(bounds[:, j, joint], lower)
-                if value + NUMPY_MARGIN - tolerance < cut:
-                    cut, anchor = value + NUMPY_MARGIN - tolerance, (int(s), int(j), int(joint))
-            live = bounds < cut
-            if np.count_nonzero(live) <= MOTION_TRIPLES:
-                break
-            candidates = np.flatnonzero(live & ~known)
-            if not len(candidates):
-                break
-            step = -(-len(candidates) // MOTION_PICKS)
-            lowest = candidates[int(np.argmin(bounds.flat[candidates]))]
-            chosen = np.union1d(candidates[step // 2 :: step], [lowest])
-            picks = np.unravel_index(chosen, bounds.shape)
-            values = self._numpy_values(rotations, translations, centres, radii, picks)
-        return bounds, cut, anchor
-
     def min_clearance_path(
-        self,
-        qs: Array,
-        centres: Array,
-        radii: Array,
-        *,
-        stride: int = PATH_STRIDE,
-        tolerance: float = 0.0,
+        self, qs: Array, centres: Array, radii: Array, *, stride: int = HEAD_STRIDE
     ) -> MeshDistance:
-        """:meth:`min_clearance` over every sample of a path, by windows of ``stride`` samples.
+        """:meth:`min_clearance` over every sample of a path, by the compiled branch and bound
+        (:func:`~.kernel.mesh.path_minimum`): cover-ball bounds at every ``stride``-th sample,
+        motion bounds in between, exact point-triangle distances from the lowest bound up.
 
-        The first sample of each window (its head) goes to :meth:`min_clearance`. Between a
-        head e and a sample s of its window every point of joint J's link moves at most
-        Σ_i |q_i(s) − q_i(e)| L[J, i] (:meth:`_ChainPoses.motion_bounds`) and the obstacle's
-        centre |c(s) − c(e)|, and the distance by no more than their sum; so the head's
-        sphere bound minus the window's largest such motion bounds every sample of the
-        window. Only the windows whose bound is below the heads' minimum (minus
-        ``tolerance``) go to :meth:`min_clearance`, sample by sample. The result is
-        :meth:`min_clearance` of all samples: the same guarantee (exact with ``tolerance``
-        0), whatever the stride; the stride only sets the cost. Without numpy chain poses
-        (:class:`_ChainPoses`) every sample goes to :meth:`min_clearance`.
+        The value is the point-triangle minimum minus the radius (module docstring) on the
+        kernel's poses: coal's to 1e-15 m (rounding) when positive. Without a compiled chain
+        (a joint the kernel does not take) it is :meth:`min_clearance`.
 
         Args:
             qs, centres, radii: As for :meth:`min_clearance` (samples in path order: the
-                bound holds for any order, it prunes when neighbours are close).
-            stride: Samples per window, ≥ 1.
+                motion bound holds for any order, it prunes when neighbours are close).
+            stride: Samples per head, ≥ 1; only the cost depends on it.
         """
         qs, centres, radii = self._check(qs, centres, radii)
         if stride < 1:
             raise ConfigError(f"stride must be >= 1, got {stride}")
-        n = len(qs)
-        if self._chain is None or n <= stride:
-            return self.min_clearance(qs, centres, radii, tolerance=tolerance)
-        heads = np.arange(0, n, stride)
-        best = self.min_clearance(qs[heads], centres[heads], radii, tolerance=tolerance)
-        best = best._replace(sample=int(heads[best.sample]))
-        rotations, translations = self._chain.poses(qs[heads])
-        bounds = self._bounds(rotations, translations, centres[heads], radii) - NUMPY_MARGIN
-        window = np.arange(n) // stride
-        lipschitz = self._chain.motion_bounds(qs, self._joint_reach)  # (J, nq)
-        arm_move = np.abs(qs - qs[heads][window]) @ lipschitz.T  # (n, J)
-        obstacle_move = np.linalg.norm(centres - centres[heads][window], axis=2)  # (n, m)
-        window_bounds = (
-            bounds
-            - np.maximum.reduceat(arm_move, heads)[:, None, :]
-            - np.maximum.reduceat(obstacle_move, heads)[:, :, None]
-        ).min(axis=(1, 2))
-        open_windows = window_bounds < best.distance + NUMPY_MARGIN - tolerance
-        rest = np.flatnonzero(open_windows[window] & (np.arange(n) % stride != 0))
-        evaluated = best.evaluated
-        if len(rest):
-            inner = self.min_clearance(qs[rest], centres[rest], radii, tolerance=tolerance)
-            evaluated += inner.evaluated
-            if inner.distance < best.distance:
-                best = inner._replace(sample=int(rest[inner.sample]))
-        logger.debug("path mesh clearance: %d of %d windows opened", open_windows.sum(),
-                     len(heads))  # fmt: skip
-        return best._replace(evaluated=evaluated)
+        if self._compiled is None:
+            return self.min_clearance(qs, centres, radii)
+        chain, soups = self._compiled
+        work = mesh_work(len(qs), len(radii), self.model.nq, stride)
+        distance, sample, k, obstacle, evaluated = path_minimum(
+            chain, soups, np.ascontiguousarray(qs), np.ascontiguousarray(centres), radii,
+            stride, work,
+        )  # fmt: skip
+        return MeshDistance(float(distance), int(sample), self._object_links[k], int(obstacle),
+                            int(evaluated))  # fmt: skip
 
     def min_clearance(
-        self,
-        qs: Array,
-        centres: Array,
-        radii: Array,
-        *,
-        exhaustive: bool = False,
-        tolerance: float = 0.0,
+        self, qs: Array, centres: Array, radii: Array, *, exhaustive: bool = False
     ) -> MeshDistance:
-        """The minimum signed mesh-to-sphere distance over samples, links and obstacles.
+        """The minimum signed mesh-to-sphere distance over samples, links and obstacles, by
+        coal on Pinocchio's poses: the reference of :meth:`min_clearance_path`.
 
-        Branch and bound, in three stages. The sphere bounds of every (sample, obstacle,
-        joint) triple (the balls on a joint hold the geometries on it) keep the triples whose
-        bound is below the numpy distance of the triple with the lowest bound. Past
-        :data:`NUMPY_TRIPLES` kept triples (many samples near the minimum: a slow arm, or
-        samples close in time), the motion bound raises the bounds
-        (:meth:`_prune_by_motion`). The kept triples get their distance in numpy (point to
-        triangle, on the numpy poses of :class:`_ChainPoses`), and coal runs on them from the
-        nearest up, on Pinocchio's poses, until a numpy distance lowered by
-        :data:`NUMPY_MARGIN` is not below the smallest coal distance found: no later triple
+        The sphere bounds of every (sample, obstacle, joint) triple (the balls on a joint
+        hold the geometries on it) order the triples; coal runs on them from the lowest
+        bound up, until a bound is not below the smallest distance found: no later triple
         can be nearer. The distance is coal's (or, for an overlap, the point-triangle minimum
-        below), whatever the numpy values; they only choose which triples coal runs on,
-        usually one or two. If still more than :data:`NUMPY_TRIPLES` triples are kept, coal
-        runs on them in the order of their bound instead, until a bound is not below the
-        smallest distance found.
+        of the module docstring), the same bits as the brute force.
 
         Args:
             qs: Configurations, shape (n, nq) [rad].
             centres: Each obstacle's centre at each sample, shape (n, m, 3) [m].
             radii: Obstacle radii, shape (m,) [m].
-            exhaustive: Run coal at every sample, obstacle and geometry (the brute force the
-                bound is tested against).
-            tolerance: [m], ≥ 0. A triple is dropped once its bound is above the smallest
-                distance found minus ``tolerance``: the result is a distance at one of the
-                samples, and no sample's is below it by more than ``tolerance`` (plus
-                :data:`NUMPY_MARGIN`). 0: the exact minimum.
+            exhaustive: Run coal at every sample, obstacle and geometry (the brute force).
         """
         qs, centres, radii = self._check(qs, centres, radii)
-        if not (math.isfinite(tolerance) and tolerance >= 0.0):
-            raise ConfigError(f"tolerance must be finite and >= 0 [m], got {tolerance}")
-        pinocchio_poses = self._chain is None or exhaustive  # else coal's come sample by sample
-        if pinocchio_poses:
-            rotations, translations = self._joint_poses(qs)
-            bounds = self._bounds(rotations, translations, centres, radii)
-        else:  # numpy poses for the bounds; coal gets Pinocchio's, sample by sample
-            assert self._chain is not None
-            rotations, translations = self._chain.poses(qs)
-            bounds = self._bounds(rotations, translations, centres, radii) - NUMPY_MARGIN
-        if exhaustive:  # every triple, in the order of its bound
-            order = np.argsort(bounds, axis=None, kind="stable")
-            triples = np.unravel_index(order[np.isfinite(bounds.flat[order])], bounds.shape)
-            values = np.full(len(triples[0]), -np.inf)
-        else:
-            # The numpy value of the triple with the lowest bound is an upper bound of the
-            # minimum; the triples whose bound is below it get their numpy value, and coal
-            # runs on them from the lowest value up, until a value (lowered by the margin) is
-            # not below the smallest coal distance found.
-            first = np.unravel_index(int(np.argmin(bounds)), bounds.shape)
-            if not np.isfinite(bounds[first]):
-                triples = (np.zeros(0, dtype=int),) * 3
-            else:
-                ceiling = self._numpy_values(rotations, translations, centres, radii,
-                                             tuple(np.array([i]) for i in first))  # fmt: skip
-                # The anchor (the triple whose numpy value sets the cut) stays in: with a
-                # tolerance its own bound may be above the cut.
-                cut = float(ceiling[0]) + NUMPY_MARGIN - tolerance
-                anchor: tuple[int, ...] = tuple(int(i) for i in first)
-                if np.count_nonzero(bounds < cut) > MOTION_TRIPLES:
-                    bounds, cut, anchor = self._prune_by_motion(
-                        rotations, translations, centres, radii, bounds, (cut, anchor), tolerance
-                    )
-                keep = bounds < cut
-                keep[anchor] = True
-                triples = np.nonzero(keep)
-            if len(triples[0]) <= NUMPY_TRIPLES:
-                values = self._numpy_values(rotations, translations, centres, radii, triples)
-                order = np.argsort(values, kind="stable")
-            else:  # coal on each, in the order of its bound (numpy would cost more)
-                values = bounds[triples]
-                order = np.argsort(values, kind="stable")
-            triples = tuple(t[order] for t in triples)
-            values = values[order]
-        poses: dict[int, tuple[Array, Array]] = {}
+        rotations, translations = self._joint_poses(qs)
+        bounds = self._bounds(rotations, translations, centres, radii)
+        order = np.argsort(bounds, axis=None, kind="stable")
+        order = order[np.isfinite(bounds.flat[order])]
         spheres = [coal.Sphere(float(r)) for r in radii]
         best = (np.inf, -1, -1, -1)
         evaluated = 0
-        for s, j, joint, estimate in zip(*triples, values, strict=True):
-            if estimate - NUMPY_MARGIN >= best[0]:
+        for s, j, joint in zip(*np.unravel_index(order, bounds.shape), strict=True):
+            if not exhaustive and bounds[s, j, joint] >= best[0]:
                 break
-            if pinocchio_poses:
-                rotation, translation = rotations[s], translations[s]
-            else:
-                if int(s) not in poses:
-                    sample_R, sample_p = self._joint_poses(qs[s : s + 1])
-                    poses[int(s)] = (sample_R[0], sample_p[0])
-                rotation, translation = poses[int(s)]
-            value, k = self._mesh_distance(rotation, translation, centres[s, j],
+            value, k = self._mesh_distance(rotations[s], translations[s], centres[s, j],
                                            spheres[j], int(joint))  # fmt: skip
             evaluated += len(self._joint_objects[joint])
             if value < best[0]:

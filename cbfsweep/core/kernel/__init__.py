@@ -10,6 +10,8 @@
 - :mod:`.tracking`: forward dynamics and one whole computed-torque run (no filter).
 - :mod:`.run`: one whole filtered run in one call (:mod:`.metrics`: its metrics, accumulated
   per step; :mod:`.inputs`: its arrays from a ``Simulator``), held to ``Simulator.run``.
+- :mod:`.mesh`: the exact minimum over a path of the distance from the protected links'
+  collision triangles to sphere obstacles, held to coal (``meshes.MeshClearance``).
 
 Pinocchio builds the model and is the reference: ``tests/test_kernel_physics.py`` holds each
 quantity to it. Functions compile on first use and are cached on disk (``cache=True``);
