@@ -11,6 +11,8 @@
 - :mod:`.run`: one whole filtered run in one call (:mod:`.metrics`: its metrics, accumulated
   per step), held to ``Simulator.run`` through :mod:`cbfsweep.core.compiled` (a simulator's
   run as the kernel's arrays and back).
+- :mod:`.mesh`: the exact minimum over a path of the distance from the protected links'
+  collision triangles to sphere obstacles, held to coal (``meshes.MeshClearance``).
 
 Pinocchio builds the model and is the reference: ``tests/test_kernel_physics.py`` holds each
 quantity to it. Functions compile on first use and are cached on disk (``cache=True``);
