@@ -19,7 +19,7 @@ import pytest
 
 from cbfsweep.core.compiled import run_inputs
 from cbfsweep.core.config import RunSpec, Scenario, load_scenario, scenario_hash
-from cbfsweep.core.kernel.run import plant_dynamics
+from cbfsweep.core.kernel.run import COULOMB_EPSILON, plant_dynamics
 from cbfsweep.core.plant import PlantSpec
 from cbfsweep.core.robot import Robot
 from cbfsweep.core.simulate import Simulator
@@ -105,27 +105,64 @@ def test_a_mass_scale_scales_the_links_inertia_and_gravity():
 
 def test_friction_only_removes_energy():
     """The kernel's plant q̈ with friction against without: M_p (q̈_f − q̈_0) = τ_f =
-    −b v − c sign(v), so the power it adds, vᵀ τ_f, is never positive (0 at v = 0)."""
+    −b v − c tanh(v / ε), so the power it adds, vᵀ τ_f, is never positive (0 at v = 0); with
+    the step's implicit friction (h = dt), (M_p + dt D) q̈_f − M_p q̈_0 = τ_f with
+    D = diag(b + (c / ε) sech²(v / ε))."""
     b, c = (0.4, 0.4, 0.3, 0.1, 0.1, 0.1), (2.0, 2.0, 1.0, 0.5, 0.5, 0.5)
     sim = Simulator(Scenario(plant={"friction_viscous": list(b), "friction_coulomb": list(c)}))
     run = run_inputs(sim, RunSpec(0.2, 10.0, 10.0))
     assert run.scene.own_plant
     frictionless = run.scene._replace(friction_viscous=np.zeros(6), friction_coulomb=np.zeros(6))
-    model = sim.robot.model
+    model, dt = sim.robot.model, sim.scenario.dt
     rng = np.random.default_rng(5)
     for trial in range(6):
         q = rng.uniform(-2.0, 2.0, 6)
         v = np.zeros(6) if trial == 0 else rng.uniform(-2.0, 2.0, 6)
         tau = rng.uniform(-50.0, 50.0, 6)
         qdd = {}
-        for name, scene in (("f", run.scene), ("0", frictionless)):
-            plant_dynamics(run.plant, scene, q, v, tau, run.work)
+        for name, scene, h in (
+            ("f", run.scene, 0.0),
+            ("0", frictionless, 0.0),
+            ("i", run.scene, dt),
+        ):
+            plant_dynamics(
+                run.plant, q, v, tau, scene.friction_viscous, scene.friction_coulomb, h,
+                run.work.ws_p,
+            )  # fmt: skip
             qdd[name] = run.work.ws_p.qdd.copy()
         assert np.allclose(qdd["0"], pin.aba(model, model.createData(), q, v, tau), rtol=1e-11)
-        tau_f = pin.crba(model, model.createData(), q) @ (qdd["f"] - qdd["0"])
-        expected = -np.array(b) * v - np.array(c) * np.sign(v)
+        M = pin.crba(model, model.createData(), q)
+        tau_f = M @ (qdd["f"] - qdd["0"])
+        smooth = np.tanh(v / COULOMB_EPSILON)
+        expected = -np.array(b) * v - np.array(c) * smooth
         assert np.allclose(tau_f, expected, rtol=1e-9, atol=1e-9)
         assert v @ tau_f <= 1e-12 and (trial > 0 or np.all(tau_f == 0.0))
+        slope = np.array(b) + np.array(c) / COULOMB_EPSILON * (1.0 - smooth**2)
+        implicit = (M + dt * np.diag(slope)) @ qdd["i"] - M @ qdd["0"]
+        assert np.allclose(implicit, expected, rtol=1e-9, atol=1e-9)
+
+
+@pytest.mark.parametrize(
+    "plant",
+    [
+        {"friction_viscous": 5.0},
+        {"friction_coulomb": 5.0},
+        {"friction_viscous": 1.2, "friction_coulomb": 4.2},
+    ],
+    ids=["viscous", "coulomb", "both"],
+)
+def test_friction_stiffer_than_a_light_joint_stays_stable(plant: dict):
+    """The UR10's last wrist has M_66 ≈ 5.3e-4 kg·m²: b = 5 N·m·s/rad gives b dt / M_66 ≈ 9,
+    past explicit Euler's limit of 2, and 5 N·m of Coulomb friction taken explicitly flips that
+    joint's velocity by ±9 rad/s at every step. Taken at the step's end, friction keeps the
+    run finite and that joint, which the motion does not move, within 0.1 rad/s; it slows the
+    arm down: more tracking error than without it."""
+    spec = RunSpec(0.2, 15.0, 5.0)
+    run = Simulator(Scenario(plant=plant)).run(spec)
+    stiff, nominal = run.metrics, Simulator(Scenario()).run(spec).metrics
+    assert stiff.finite and not stiff.diverged and stiff.steps == nominal.steps
+    assert np.abs(run.trajectory_columns()["v_5"]).max() < 0.1
+    assert stiff.track_sep > nominal.track_sep
 
 
 def test_a_plant_at_its_defaults_is_the_model_bit_for_bit():

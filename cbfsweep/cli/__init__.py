@@ -25,7 +25,15 @@ from ..exceptions import CbfsweepError
 from .common import EXIT_BAD_INPUT, error_line, report_repeated_warnings
 
 #: The command modules, in the order their commands are listed in the help.
-MODULES = ("simulate_cmd", "sweep_cmd", "model_cmd", "scenarios_cmd", "search_cmd", "report_cmd")
+MODULES = (
+    "simulate_cmd",
+    "sweep_cmd",
+    "model_cmd",
+    "scenarios_cmd",
+    "search_cmd",
+    "falsify_cmd",
+    "report_cmd",
+)
 
 #: Each command and the module that defines it (tests/test_cli_dispatch.py holds this equal to
 #: what the modules register).
@@ -43,6 +51,7 @@ COMMAND_MODULES = {
     "search": "search_cmd",
     "compare-search": "search_cmd",
     "build-dataset": "search_cmd",
+    "falsify": "falsify_cmd",
     "report": "report_cmd",
 }
 

@@ -9,8 +9,9 @@ factor, and lose torque to joint friction:
 - ``link_mass_scale``: every link's mass and rotational inertia times this factor (the centres
   of mass stay), before the payload is added;
 - ``friction_viscous`` [N·m·s/rad] and ``friction_coulomb`` [N·m], one value for every joint or
-  one per joint: the plant's joints feel τ_f = −b q̇ − c sign(q̇), so that
-  M_p q̈ = τ − C_p q̇ − G_p + τ_f (with q̇ = 0, sign 0: no stiction).
+  one per joint: the plant's joints feel τ_f = −b q̇ − c tanh(q̇ / ε), ε = 1e-3 rad/s (Coulomb
+  friction smoothed over ε), so that M_p q̈ = τ − C_p q̇ − G_p + τ_f; the kernel takes τ_f at
+  the step's end velocity (``kernel.run.plant_dynamics``).
 
 All default to none: the plant is then the model, runs take the exact computed-torque path
 (q̈ = a_ref − M⁻¹ τ_qp) and the scenario, its hash and its numbers are those without the table.

@@ -1,0 +1,183 @@
+"""A falsifier: the plant in an uncertainty box that brings one gain pair closest to collision.
+
+For fixed (r_o, κ1, κ2), :func:`falsify` searches the box [low, high] of every key of an
+``[uncertainty]`` table (:class:`~cbfsweep.core.uncertainty.Uncertainty`) for the plant
+(``[scenario.plant]``) that minimises the run's clearance: ``min_clearance`` (the end-effector
+sphere), and the body spheres' ``min_clearance_arm`` too when the scenario protects the arm.
+A run that diverges counts as :data:`DIVERGED_CLEARANCE`, below any real clearance.
+
+The search is Optuna's ask/tell with a seeded sampler (``cmaes``, ``tpe`` or ``random``), in
+``restarts`` rounds that split the budget, each a new study (seed, round): CMA-ES restarted from
+a new random start rather than one that has converged. Every simulation is an ordinary run of
+the database (its scenario is the base one with the proposed plant), linked to one ``sweeps``
+row named ``falsify``: a rerun of the same call proposes the same plants, finds their runs and
+simulates nothing. The worst case is a scenario, which ``scenario_toml`` writes as a file
+that ``cbfsweep simulate --scenario`` replays.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from ..core.cbf import AUTO, resolve_solver
+from ..core.config import RunSpec, Scenario, run_id
+from ..exceptions import ConfigError
+from ..results.store import Store
+from .optuna_search import _require
+
+logger = logging.getLogger(__name__)
+
+STRATEGIES = ("cmaes", "tpe", "random")
+#: The clearance a diverged (or failed) run counts as [m]: below any real one.
+DIVERGED_CLEARANCE = -10.0
+
+
+@dataclass(frozen=True)
+class Trial:
+    """One simulated plant: its uncertain values, its run and the clearance it gave [m]."""
+
+    values: dict[str, float]
+    run_id: str
+    status: str
+    clearance: float
+
+
+@dataclass(frozen=True)
+class FalsifyResult:
+    """What :func:`falsify` found.
+
+    Attributes:
+        worst: The trial of the lowest clearance (the first such, in trial order).
+        scenario: Its scenario (the base with the worst plant).
+        trials: Every trial, in order (a repeated plant is one run, told again).
+        simulations: Distinct runs the search used; new_runs: those simulated by this call.
+        sweep_id: The ``falsify`` sweeps row.
+    """
+
+    worst: Trial
+    scenario: Scenario
+    trials: tuple[Trial, ...]
+    simulations: int
+    new_runs: int
+    sweep_id: int
+
+    @property
+    def collided(self) -> bool:
+        return self.worst.clearance < 0.0
+
+
+def run_clearance(row: dict[str, Any], protects_arm: bool) -> float:
+    """The clearance a stored run gave [m]: ``min_clearance``, and with ``protects_arm`` the
+    lower ``min_clearance_arm``; :data:`DIVERGED_CLEARANCE` for a diverged or failed run."""
+    if row["status"] in ("diverged", "failed"):
+        return DIVERGED_CLEARANCE
+    values = [float(row["min_clearance"])]
+    if protects_arm and row.get("min_clearance_arm") is not None:
+        values.append(float(row["min_clearance_arm"]))
+    finite = [v for v in values if math.isfinite(v)]
+    return min(finite) if finite else DIVERGED_CLEARANCE
+
+
+def _sampler(strategy: str, seed: int) -> Any:
+    optuna = _require("optuna", strategy)
+    if strategy == "cmaes":
+        _require("cmaes", strategy)
+        return optuna.samplers.CmaEsSampler(seed=seed)
+    if strategy == "tpe":
+        return optuna.samplers.TPESampler(seed=seed)
+    return optuna.samplers.RandomSampler(seed=seed)
+
+
+def falsify(
+    store: Store,
+    scenario: Scenario,
+    spec: RunSpec,
+    uncertainty: Any,
+    *,
+    budget: int,
+    seed: int = 0,
+    strategy: str = "cmaes",
+    restarts: int = 2,
+    solver: str = AUTO,
+) -> FalsifyResult:
+    """Search ``uncertainty``'s box for the plant of least clearance for ``spec``.
+
+    Args:
+        store: An open results database; this process writes to it.
+        scenario: The base scenario (its plant's other fields stay).
+        spec: The radius and gains under test.
+        uncertainty: The box (:class:`~cbfsweep.core.uncertainty.Uncertainty`).
+        budget: Trials (proposals), ≥ 1; a proposal repeated is not simulated again.
+        seed: Seed of the samplers (round r: seed + r).
+        strategy: ``cmaes``, ``tpe`` or ``random`` (Optuna, the ``search`` extra).
+        restarts: Rounds the budget is split into, ≥ 1.
+        solver: As for ``cbfsweep run``.
+
+    Raises:
+        ConfigError: A bad budget, strategy or restarts, or a plant of the box that is no
+            valid scenario (before anything is simulated).
+    """
+    from ..pipeline.sweep import evaluate, start_sweep
+
+    if strategy not in STRATEGIES:
+        raise ConfigError(f"unknown strategy {strategy!r}; available: {', '.join(STRATEGIES)}")
+    if budget < 1 or restarts < 1:
+        raise ConfigError(f"budget and restarts must be >= 1, got {budget} and {restarts}")
+    optuna = _require("optuna", strategy)
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    box = {k: d for k, d in uncertainty.fields if d.high > d.low}
+    fixed = {k: d.low for k, d in uncertainty.fields if d.high <= d.low}
+    distributions = {
+        k: optuna.distributions.FloatDistribution(d.low, d.high) for k, d in box.items()
+    }
+    for end in ("low", "high"):  # a box whose plants are no valid scenario is refused here
+        uncertainty.scenario(scenario, {k: getattr(d, end) for k, d in uncertainty.fields})
+    resolved = resolve_solver(solver, effort_limits=scenario.torque_limits)
+    settings = {
+        "falsify": strategy, "r_o": spec.r_o, "k1": spec.k1, "k2": spec.k2, "budget": budget,
+        "seed": seed, "restarts": restarts, "uncertainty": uncertainty.as_dict(),
+    }  # fmt: skip
+    sweep_id = start_sweep(
+        store, name="falsify", grid_json=json.dumps(settings, sort_keys=True), scenario=scenario,
+        solver=resolved, n_runs=budget,
+    )  # fmt: skip
+    protects_arm = scenario.bodies != "ee"
+    trials: list[Trial] = []
+    seen: set[str] = set()
+    new_runs = 0
+    rounds = [budget // restarts + (1 if r < budget % restarts else 0) for r in range(restarts)]
+    for r, size in enumerate(rounds):
+        study = optuna.create_study(direction="minimize", sampler=_sampler(strategy, seed + r))
+        for _ in range(size):
+            trial = study.ask(distributions)
+            values = {**fixed, **{k: float(v) for k, v in trial.params.items()}}
+            values = {k: values[k] for k in uncertainty.keys}
+            case = uncertainty.scenario(scenario, values)
+            stored_before = store.existing_run_ids([run_id(case, spec, resolved)])
+            row = evaluate(store, case, [spec], resolved, sweep_id=sweep_id)[0]
+            new_runs += 0 if stored_before else 1
+            clearance = run_clearance(row, protects_arm)
+            study.tell(trial, clearance)
+            seen.add(str(row["run_id"]))
+            trials.append(Trial(values, str(row["run_id"]), str(row["status"]), clearance))
+            logger.info("falsify %d/%d: %s -> %.4f m", len(trials), budget, values, clearance)
+    store.finish_sweep(sweep_id)
+    worst = min(trials, key=lambda t: t.clearance)
+    return FalsifyResult(
+        worst, uncertainty.scenario(scenario, worst.values), tuple(trials), len(seen), new_runs,
+        sweep_id,
+    )  # fmt: skip
+
+
+__all__ = [
+    "DIVERGED_CLEARANCE",
+    "STRATEGIES",
+    "FalsifyResult",
+    "Trial",
+    "falsify",
+    "run_clearance",
+]

@@ -1,0 +1,146 @@
+"""The uncertainty table, its samples, and the falsifier (``cbfsweep falsify``).
+
+The falsifier must find the collision an unknown payload causes (it is there: 0.5 kg make the
+paper's (15, 5) at r_o = 0.2 m collide, tests/test_plant.py), reproduce its proposals from
+its seed, resume from the database without simulating, and write a worst case that
+``cbfsweep simulate --scenario`` replays bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+from cbfsweep.cli import app
+from cbfsweep.core.config import RunSpec, Scenario, load_scenario
+from cbfsweep.core.uncertainty import Distribution, uncertainty_from_table
+from cbfsweep.exceptions import ConfigError
+from cbfsweep.results.store import Store
+from cbfsweep.search.falsify import falsify
+
+runner = CliRunner()
+
+#: The paper's motion in 6 s: the obstacle at mid-path, each run a quarter of a paper run.
+SHORT = Scenario(t_move=5.0, t_end=6.0)
+
+
+def test_the_table_reads_ranges_and_truncated_normals():
+    box = uncertainty_from_table(
+        {
+            "link_mass_scale": [0.9, 1.1],
+            "payload_mass": {"mean": 1, "std": 0.5, "low": 0, "high": 3},
+        }
+    )
+    assert box.keys == ("payload_mass", "link_mass_scale")  # the order of PLANT_KEYS
+    assert box.as_dict()["link_mass_scale"] == [0.9, 1.1]
+    draws = [box.sample(7, i) for i in range(400)]
+    masses = np.array([d["payload_mass"] for d in draws])
+    scales = np.array([d["link_mass_scale"] for d in draws])
+    assert masses.min() >= 0.0 and masses.max() <= 3.0 and abs(masses.mean() - 1.0) < 0.1
+    assert scales.min() >= 0.9 and scales.max() <= 1.1 and abs(scales.mean() - 1.0) < 0.01
+    # common random numbers: sample i of a seed is the same plant, drawn alone or with others
+    assert box.sample(7, 123) == draws[123] and box.sample(8, 123) != draws[123]
+    case = box.scenario(SHORT, draws[0])
+    assert case.plant.payload_mass == draws[0]["payload_mass"] and case.t_end == SHORT.t_end
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({}, "must be a table with at least one key"),
+        ({"payload": [0, 1]}, "unknown uncertainty key(s) payload; available: payload_mass"),
+        ({"payload_mass": [1.0]}, "must be [low, high]"),
+        ({"payload_mass": [2.0, 1.0]}, "low (2.0) must be <= high (1.0)"),
+        ({"payload_mass": [-1.0, 1.0]}, "payload_mass must be finite and >= 0"),
+        ({"link_mass_scale": [0.0, 1.0]}, "link_mass_scale must be > 0"),
+        ({"payload_mass": {"mean": 1.0, "low": 0, "high": 2}}, "missing: std"),
+        ({"payload_mass": {"mean": 1, "std": 0, "low": 0, "high": 2}}, "std must be > 0"),
+        ({"payload_mass": [0.0, math.inf]}, "high must be finite"),
+    ],
+)
+def test_bad_tables_are_refused_in_one_line(table: dict, message: str):
+    with pytest.raises(ConfigError, match=re.escape(message)):
+        uncertainty_from_table(table)
+
+
+def test_a_truncated_normal_stays_in_its_interval():
+    rng = np.random.default_rng(0)
+    far = Distribution(0.0, 1.0, mean=50.0, std=0.1)  # its mass is far outside: the bound
+    assert far.draw(rng) == 1.0
+    draws = [Distribution(0.0, 1.0, mean=0.5, std=2.0).draw(rng) for _ in range(200)]
+    assert min(draws) >= 0.0 and max(draws) <= 1.0
+
+
+BOX = uncertainty_from_table({"payload_mass": [0.0, 3.0], "link_mass_scale": [0.9, 1.1]})
+
+
+@pytest.mark.slow
+def test_the_falsifier_finds_the_payload_collision_and_resumes(tmp_path: Path):
+    """(15, 5) at r_o = 0.2 m clears the obstacle on the model and collides with an unknown
+    payload: the falsifier finds a colliding plant; a second call with the same seed proposes
+    the same plants and simulates nothing; another seed proposes others."""
+    spec = RunSpec(0.2, 15.0, 5.0)
+    db = tmp_path / "f.sqlite"
+    with Store.create_or_open(db) as store:
+        first = falsify(store, SHORT, spec, BOX, budget=12, seed=3, strategy="tpe")
+        again = falsify(store, SHORT, spec, BOX, budget=12, seed=3, strategy="tpe")
+        other = falsify(store, SHORT, spec, BOX, budget=4, seed=4, strategy="tpe")
+        nominal = store.runs_by_id([first.trials[0].run_id])
+    assert first.collided and first.worst.clearance < 0.0
+    assert first.simulations == first.new_runs == 12 and len(first.trials) == 12
+    assert [t.values for t in again.trials] == [t.values for t in first.trials]
+    assert again.new_runs == 0 and again.worst == first.worst
+    assert other.trials[0].values != first.trials[0].values
+    assert nominal and first.scenario.plant.payload_mass == first.worst.values["payload_mass"]
+    # the worst plant carries a real payload: the model itself keeps (15, 5) clear
+    assert first.worst.values["payload_mass"] > 0.3
+
+
+@pytest.mark.slow
+def test_falsify_writes_a_worst_case_that_simulate_replays(tmp_path: Path):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text("[scenario]\nt_move = 5.0\nt_end = 6.0\n")
+    box = tmp_path / "box.toml"
+    box.write_text("[uncertainty]\npayload_mass = [0.0, 3.0]\nlink_mass_scale = [0.9, 1.1]\n")
+    out = tmp_path / "worst.toml"
+    args = ["--r-o", "0.2", "--k1", "15", "--k2", "5", "--scenario", str(scenario)]
+    result = runner.invoke(
+        app,
+        ["falsify", *args, "--uncertainty", str(box), "--db", str(tmp_path / "f.sqlite"),
+         "--budget", "6", "--strategy", "random", "--out", str(out), "--json"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.stdout)
+    assert payload["simulations"] == 6 and payload["scenario_file"] == str(out)
+    assert set(payload["plant"]) == {"payload_mass", "link_mass_scale"}
+    worst = load_scenario(out)
+    assert worst.plant.payload_mass == payload["uncertain"]["payload_mass"]
+    replay = runner.invoke(
+        app,
+        ["simulate", "--r-o", "0.2", "--k1", "15", "--k2", "5", "--scenario", str(out), "--json"],
+    )
+    assert replay.exit_code == 0, replay.output
+    run = json.loads(replay.stdout)
+    assert run["run_id"] == payload["run_id"]
+    assert run["min_clearance"] == payload["worst_min_clearance"]  # bit for bit
+
+
+def test_falsify_refuses_bad_input_before_writing(tmp_path: Path):
+    box = tmp_path / "box.toml"
+    box.write_text("[uncertainty]\npayload = [0.0, 3.0]\n")
+    db = tmp_path / "f.sqlite"
+    result = runner.invoke(
+        app,
+        ["falsify", "--r-o", "0.2", "--k1", "15", "--k2", "5", "--uncertainty", str(box),
+         "--db", str(db), "--budget", "3"],
+    )  # fmt: skip
+    assert result.exit_code == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "unknown uncertainty key(s) payload" in lines[0]
+    assert not db.exists()
