@@ -69,12 +69,32 @@ def test_bad_tables_are_refused_in_one_line(table: dict, message: str):
         uncertainty_from_table(table)
 
 
-def test_a_truncated_normal_stays_in_its_interval():
-    rng = np.random.default_rng(0)
+def test_a_truncated_normal_is_its_inverse_cdf_and_stays_in_its_interval():
+    from statistics import NormalDist
+
     far = Distribution(0.0, 1.0, mean=50.0, std=0.1)  # its mass is far outside: the bound
-    assert far.draw(rng) == 1.0
-    draws = [Distribution(0.0, 1.0, mean=0.5, std=2.0).draw(rng) for _ in range(200)]
-    assert min(draws) >= 0.0 and max(draws) <= 1.0
+    assert far.value(0.5) == 1.0
+    tail = Distribution(0.0, 1.0, mean=-0.5, std=0.1)  # in the tail, not clipped to one value
+    values = [tail.value(u) for u in np.linspace(0.0, 0.999, 50)]
+    assert values == sorted(values) and values[0] < 1e-9 and values[-1] > 0.05
+    wide = Distribution(0.0, 1.0, mean=0.5, std=2.0)
+    assert all(0.0 <= wide.value(u) <= 1.0 for u in np.linspace(0, 0.999, 200))
+    # the median of a normal truncated symmetrically is its mean
+    assert Distribution(-1.0, 3.0, mean=1.0, std=0.7).value(0.5) == pytest.approx(1.0, abs=1e-12)
+    normal = NormalDist(1.0, 0.7)
+    u = (normal.cdf(1.2) - normal.cdf(-1.0)) / (normal.cdf(3.0) - normal.cdf(-1.0))
+    assert Distribution(-1.0, 3.0, mean=1.0, std=0.7).value(u) == pytest.approx(1.2, abs=1e-9)
+
+
+def test_a_key_keeps_its_samples_when_another_key_changes():
+    one = uncertainty_from_table({"payload_mass": [0.0, 3.0], "link_mass_scale": [0.9, 1.1]})
+    other = uncertainty_from_table({"payload_mass": [0.0, 1.0], "link_mass_scale": [0.9, 1.1]})
+    alone = uncertainty_from_table({"link_mass_scale": [0.9, 1.1]})
+    for i in range(50):
+        scale = one.sample(3, i)["link_mass_scale"]
+        assert (
+            other.sample(3, i)["link_mass_scale"] == scale == alone.sample(3, i)["link_mass_scale"]
+        )
 
 
 BOX = uncertainty_from_table({"payload_mass": [0.0, 3.0], "link_mass_scale": [0.9, 1.1]})
@@ -92,7 +112,7 @@ def test_the_falsifier_finds_the_payload_collision_and_resumes(tmp_path: Path):
         again = falsify(store, SHORT, spec, BOX, budget=12, seed=3, strategy="tpe")
         other = falsify(store, SHORT, spec, BOX, budget=4, seed=4, strategy="tpe")
         nominal = store.runs_by_id([first.trials[0].run_id])
-    assert first.collided and first.worst.clearance < 0.0
+    assert first.collided and first.worst.collided and first.worst.clearance < 0.0
     assert first.simulations == first.new_runs == 12 and len(first.trials) == 12
     assert [t.values for t in again.trials] == [t.values for t in first.trials]
     assert again.new_runs == 0 and again.worst == first.worst

@@ -19,7 +19,7 @@ import pytest
 
 from cbfsweep.core.compiled import run_inputs
 from cbfsweep.core.config import RunSpec, Scenario, load_scenario, scenario_hash
-from cbfsweep.core.kernel.run import COULOMB_EPSILON, plant_dynamics
+from cbfsweep.core.kernel.plant import COULOMB_EPSILON, plant_dynamics
 from cbfsweep.core.plant import PlantSpec
 from cbfsweep.core.robot import Robot
 from cbfsweep.core.simulate import Simulator
@@ -103,11 +103,23 @@ def test_a_mass_scale_scales_the_links_inertia_and_gravity():
     assert np.allclose(nle_p, 1.1 * nle, rtol=1e-13, atol=1e-12)
 
 
+def _plant_qdd(run, scene, q, v, tau, h):  # the kernel's plant q̈ at (q, v)
+    work = run.work
+    plant_dynamics(
+        run.plant, q, v, tau, scene.friction_viscous, scene.friction_coulomb, h, work.ws_p,
+        work.friction_matrix, work.friction_r, work.friction_step,
+    )  # fmt: skip
+    return work.ws_p.qdd.copy()
+
+
+def _friction(b, c, w):
+    return np.asarray(b) * w + np.asarray(c) * np.tanh(w / COULOMB_EPSILON)
+
+
 def test_friction_only_removes_energy():
     """The kernel's plant q̈ with friction against without: M_p (q̈_f − q̈_0) = τ_f =
     −b v − c tanh(v / ε), so the power it adds, vᵀ τ_f, is never positive (0 at v = 0); with
-    the step's implicit friction (h = dt), (M_p + dt D) q̈_f − M_p q̈_0 = τ_f with
-    D = diag(b + (c / ε) sech²(v / ε))."""
+    the friction at the step's end (h = dt), M_p q̈ + f(v + dt q̈) = τ − C_p v − G_p."""
     b, c = (0.4, 0.4, 0.3, 0.1, 0.1, 0.1), (2.0, 2.0, 1.0, 0.5, 0.5, 0.5)
     sim = Simulator(Scenario(plant={"friction_viscous": list(b), "friction_coulomb": list(c)}))
     run = run_inputs(sim, RunSpec(0.2, 10.0, 10.0))
@@ -119,27 +131,33 @@ def test_friction_only_removes_energy():
         q = rng.uniform(-2.0, 2.0, 6)
         v = np.zeros(6) if trial == 0 else rng.uniform(-2.0, 2.0, 6)
         tau = rng.uniform(-50.0, 50.0, 6)
-        qdd = {}
-        for name, scene, h in (
-            ("f", run.scene, 0.0),
-            ("0", frictionless, 0.0),
-            ("i", run.scene, dt),
-        ):
-            plant_dynamics(
-                run.plant, q, v, tau, scene.friction_viscous, scene.friction_coulomb, h,
-                run.work.ws_p,
-            )  # fmt: skip
-            qdd[name] = run.work.ws_p.qdd.copy()
-        assert np.allclose(qdd["0"], pin.aba(model, model.createData(), q, v, tau), rtol=1e-11)
+        free = _plant_qdd(run, frictionless, q, v, tau, 0.0)
+        assert np.allclose(free, pin.aba(model, model.createData(), q, v, tau), rtol=1e-11)
         M = pin.crba(model, model.createData(), q)
-        tau_f = M @ (qdd["f"] - qdd["0"])
-        smooth = np.tanh(v / COULOMB_EPSILON)
-        expected = -np.array(b) * v - np.array(c) * smooth
-        assert np.allclose(tau_f, expected, rtol=1e-9, atol=1e-9)
+        tau_f = M @ (_plant_qdd(run, run.scene, q, v, tau, 0.0) - free)
+        assert np.allclose(tau_f, -_friction(b, c, v), rtol=1e-9, atol=1e-9)
         assert v @ tau_f <= 1e-12 and (trial > 0 or np.all(tau_f == 0.0))
-        slope = np.array(b) + np.array(c) / COULOMB_EPSILON * (1.0 - smooth**2)
-        implicit = (M + dt * np.diag(slope)) @ qdd["i"] - M @ qdd["0"]
-        assert np.allclose(implicit, expected, rtol=1e-9, atol=1e-9)
+        implicit = _plant_qdd(run, run.scene, q, v, tau, dt)
+        residual = M @ (implicit - free) + _friction(b, c, v + dt * implicit)
+        assert np.abs(residual).max() < 1e-9 * (1.0 + np.abs(tau).max())
+
+
+def test_coulomb_friction_stops_a_light_joint_and_holds_it():
+    """The UR10's last wrist (M_66 ≈ 5.3e-4 kg·m²) turning at 0.5 rad/s with 1 N·m of Coulomb
+    friction and no torque beyond C v + G: it decelerates at about c / M_66 ≈ 1900 rad/s²,
+    stops within 0.3 ms and stays stopped (|v| within a few ε), where friction taken at the
+    step's start would flip its velocity between −1.4 and 0.5 rad/s at every step."""
+    sim = Simulator(Scenario(plant={"friction_coulomb": [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]}))
+    run = run_inputs(sim, RunSpec(0.2, 10.0, 10.0))
+    model, dt = sim.robot.model, sim.scenario.dt
+    q, v = np.array(sim.scenario.q0, dtype=float), np.array([0.0, 0, 0, 0, 0, 0.5])
+    speeds = []
+    for _ in range(20):
+        tau = pin.nonLinearEffects(model, model.createData(), q, v)  # C v + G cancelled
+        v = v + dt * _plant_qdd(run, run.scene, q, v, tau, dt)
+        speeds.append(v[5])
+    assert abs(speeds[0]) < 5 * COULOMB_EPSILON  # stopped within the first step
+    assert max(abs(x) for x in speeds) < 5 * COULOMB_EPSILON
 
 
 @pytest.mark.parametrize(
@@ -217,7 +235,23 @@ def test_an_unknown_payload_run_matches_an_independent_pinocchio_loop():
 
 def test_a_plant_of_its_own_is_refused_on_the_reference_engine():
     scenario = Scenario(plant={"payload_mass": 1.0})
-    with pytest.raises(ScenarioError, match=r"runs on the compiled kernel only"):
-        _ = Simulator(scenario, engine="reference").engine
+    with pytest.raises(ScenarioError, match=r"simulates the controller's own model only"):
+        Simulator(scenario, engine="reference")
     with pytest.raises(ScenarioError, match="solver 'clarabel' runs in the reference loop"):
-        _ = Simulator(scenario, solver="clarabel").engine
+        Simulator(scenario, solver="clarabel")
+    with pytest.raises(ConfigError, match="has 2 values; give one, or one per joint"):
+        Simulator(Scenario(plant={"friction_viscous": [0.1, 0.2]}))
+
+
+def test_a_bad_plant_is_refused_before_the_database_is_written(tmp_path: Path):
+    from cbfsweep.pipeline.sweep import evaluate
+    from cbfsweep.results.store import Store
+
+    with Store.create_or_open(tmp_path / "p.sqlite") as store:
+        for scenario, solver, error in [
+            (Scenario(plant={"friction_viscous": [0.1, 0.2]}), "auto", ConfigError),
+            (Scenario(plant={"payload_mass": 1.0}), "daqp", ScenarioError),
+        ]:
+            with pytest.raises(error):
+                evaluate(store, scenario, [RunSpec(0.2, 10.0, 10.0)], solver)
+        assert store.sweeps_frame().empty

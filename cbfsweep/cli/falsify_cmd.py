@@ -3,6 +3,7 @@ collision (:mod:`cbfsweep.search.falsify`)."""
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -12,6 +13,7 @@ from ..core.cbf import AUTO
 from ..core.config import RunSpec, load_scenario, read_toml
 from ..core.scenario_file import scenario_toml
 from ..core.uncertainty import uncertainty_from_table
+from ..exceptions import ConfigError
 from ..results.store import Store
 from ..search.falsify import STRATEGIES, falsify
 from .common import (
@@ -67,6 +69,10 @@ def falsify_command(
     with cli_errors():
         if out is not None:
             check_output_path(out, (".toml",), option="--out")
+        if strategy not in STRATEGIES:
+            raise ConfigError(
+                f"unknown strategy {strategy!r} for --strategy; available: {', '.join(STRATEGIES)}"
+            )
         spec = RunSpec(r_o, k1, k2)
         base = load_scenario(scenario)
         box = uncertainty_from_table(
@@ -78,9 +84,12 @@ def falsify_command(
                 restarts=restarts, solver=solver,
             )  # fmt: skip
         if out is not None:
+            worst = result.worst
             comment = (
-                f"cbfsweep falsify: the worst case found for r_o = {r_o:g}, k1 = {k1:g}, "
-                f"k2 = {k2:g}\nclearance {result.worst.clearance:.6g} m (run {result.worst.run_id})"
+                f"cbfsweep falsify: the worst case found for r_o = {r_o!r}, k1 = {k1!r}, "
+                f"k2 = {k2!r}: {worst.status}, clearance {worst.clearance:.6g} m (run "
+                f"{worst.run_id})\nreplay: cbfsweep simulate --r-o {r_o!r} --k1 {k1!r} --k2 {k2!r} "
+                f"--scenario {out}"
             )
             text = scenario_toml(result.scenario, comment)
             write_atomically(out, lambda path: path.write_text(text), option="--out")
@@ -96,8 +105,9 @@ def falsify_command(
         print_json(payload)
         return
     verdict = "collides" if result.collided else "stays clear"
+    clearance = f"clearance {worst.clearance:.4f} m" if math.isfinite(worst.clearance) else ""
     console.print(
-        f"worst case: clearance {worst.clearance:.4f} m ({verdict}, {worst.status}) after "
+        f"worst case: {worst.status} ({verdict}{', ' + clearance if clearance else ''}) after "
         f"{result.simulations} simulations ({result.new_runs} new); plant {worst.values}"
     )
     if out is not None:

@@ -90,17 +90,23 @@ def is_cached() -> bool:
 
 
 def load_kernel(simulator: Simulator, spec: RunSpec) -> None:
-    """Once per process, before the first timed run: compile :func:`filtered_run` (with a
-    notice on :data:`NOTICE_LOGGER` when numba's cache does not hold it) or load it from the
-    cache, by simulating the first step of ``spec`` untimed, so that no run's ``wall_time_s``
-    includes either."""
+    """Once per process, before the first timed run: compile :func:`filtered_run` and the mesh
+    clearance's branch and bound (with a notice on :data:`NOTICE_LOGGER` when numba's cache
+    does not hold the run) or load them from the cache, by simulating the first step of
+    ``spec`` untimed, so that no run's ``wall_time_s`` includes either."""
     global _loaded
     if _loaded:
         return
     if not is_cached():
         _notices.info("compiling the simulation kernel (once, about %d s)", COMPILE_SECONDS)
     run = run_inputs(simulator, spec)
-    filtered_run(*run._replace(scene=run.scene._replace(feedforward=run.scene.feedforward[:1])))
+    done = filtered_run(
+        *run._replace(scene=run.scene._replace(feedforward=run.scene.feedforward[:1]))
+    )
+    # the mesh clearance's compiled branch and bound too (a robot with builtin meshes)
+    simulator.mesh_clearance(
+        run.out.Q[:done], simulator.reference[0][:done], simulator.obstacles(spec.r_o)
+    )
     _loaded = True
 
 
@@ -135,15 +141,31 @@ def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
     unlocked = np.ones(nv, dtype=bool)
     unlocked[list(sim_plant.qp.locked)] = False
     limits = simulator.robot.limits
+    friction_viscous, friction_coulomb = sc.plant.friction(nv)
     scene = Scene(
-        frames, sim_plant.q0, sim_plant.feedforward, sim_plant.kp, sim_plant.kd, sim_plant.dt,
-        sim_plant.log_every, np.array([o.centre for o in obstacles], dtype=float),
-        np.array([o.velocity for o in obstacles], dtype=float),
-        np.array([o.t0 for o in obstacles], dtype=float), r_m2, rsum, float(spec.k1),
-        float(spec.k2), unlocked, simulator.desired_path,
-        np.asarray(limits.velocity, dtype=float), np.asarray(limits.effort, dtype=float),
-        sc.integrator == "rk4", not sc.plant.is_model, *sc.plant.friction(nv),
-    )  # fmt: skip
+        frames=frames,
+        q0=sim_plant.q0,
+        feedforward=sim_plant.feedforward,
+        kp=sim_plant.kp,
+        kd=sim_plant.kd,
+        dt=sim_plant.dt,
+        log_every=sim_plant.log_every,
+        centre=np.array([o.centre for o in obstacles], dtype=float),
+        velocity=np.array([o.velocity for o in obstacles], dtype=float),
+        t0=np.array([o.t0 for o in obstacles], dtype=float),
+        r_m2=r_m2,
+        rsum=rsum,
+        k1=float(spec.k1),
+        k2=float(spec.k2),
+        unlocked=unlocked,
+        p_d=simulator.desired_path,
+        velocity_limit=np.asarray(limits.velocity, dtype=float),
+        effort_limit=np.asarray(limits.effort, dtype=float),
+        rk4=sc.integrator == "rk4",
+        own_plant=not sc.plant.is_model,
+        friction_viscous=friction_viscous,
+        friction_coulomb=friction_coulomb,
+    )
     work = run_work(controller, plant, frames, len(r_m2))
     out = run_outputs(sim_plant.steps, nv, len(obstacles), len(r_m2))
     return KernelRun(controller, plant, scene, work, out)

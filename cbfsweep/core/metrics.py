@@ -103,8 +103,9 @@ class Metrics:
         closest_body: The body sphere of min_clearance_arm (its frame, and offset if any).
         closest_obstacle: The obstacle of min_clearance_arm (0 is the swept one).
         min_clearance_mesh: min over every step's state of the signed distance from the URDF
-            collision meshes of the protected links to every obstacle [m] (coal; negative: a
-            mesh enters an obstacle); NaN where not computed (a robot without a builtin model).
+            collision meshes of the protected links to every obstacle [m] (the compiled
+            point-triangle minimum of :mod:`cbfsweep.core.kernel.mesh`; negative: a mesh
+            enters an obstacle); NaN where not computed (a robot without a builtin model).
     """
 
     min_clearance: float

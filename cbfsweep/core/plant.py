@@ -87,7 +87,12 @@ class PlantSpec:
             raise ConfigError(f"plant link_mass_scale must be > 0, got {self.link_mass_scale!r}")
         object.__setattr__(self, "link_mass_scale", scale)
         for name, unit in (("friction_viscous", "N·m·s/rad"), ("friction_coulomb", "N·m")):
-            object.__setattr__(self, name, _per_joint(name, getattr(self, name), unit))
+            values = _per_joint(name, getattr(self, name), unit)
+            if len(set(values)) == 1:  # the same for every joint: one value (one hash)
+                values = values[:1]
+            object.__setattr__(self, name, values)
+        if mass == 0.0:  # no payload: its position means nothing (and leaves the hash alone)
+            object.__setattr__(self, "payload_com", (0.0, 0.0, 0.0))
 
     @property
     def is_model(self) -> bool:

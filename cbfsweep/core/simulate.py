@@ -55,7 +55,10 @@ class Simulator:
             ``auto``: the kernel wherever it covers the scenario.
 
     Raises:
-        ConfigError: ``engine`` is not one of :data:`~cbfsweep.core.metrics.ENGINES`.
+        ConfigError: ``engine`` is not one of :data:`~cbfsweep.core.metrics.ENGINES`, or the
+            plant's friction lists have neither one value nor one per joint.
+        ScenarioError: The plant differs from the model and the scenario cannot run on the
+            kernel (:attr:`engine`).
     """
 
     def __init__(
@@ -77,6 +80,9 @@ class Simulator:
         self.locked = self._locked_joints()
         self.bodies = body_frames(self.robot, scenario)
         self._engine_asked = engine
+        if not scenario.plant.is_model:  # refused when built, before any run or write
+            scenario.plant.friction(self.robot.nv)
+            _ = self.engine
 
     def _locked_joints(self) -> tuple[int, ...]:
         """Velocity indices held at τ_qp = 0: ``locked_joints``, else with ``wrist_lock``
@@ -247,10 +253,11 @@ class Simulator:
             raise SolverError(f"the compiled kernel does not cover this scenario: {refusal}")
         if not self.scenario.plant.is_model:
             raise ScenarioError(
-                "a plant that differs from the model ([scenario.plant]) runs on the compiled "
-                "kernel only, which does not cover this scenario: "
-                + (refusal or "the reference engine was asked for")
-            )
+                "the reference engine simulates the controller's own model only, not a "
+                "[scenario.plant]; "
+                + (f"the kernel does not cover this scenario: {refusal}" if refusal else
+                   "leave the engine to the default (the compiled kernel)")
+            )  # fmt: skip
         if refusal is not None:
             logger.info("reference engine: %s", refusal)
         return REFERENCE
@@ -398,7 +405,11 @@ class Simulator:
 
 
 def simulate(
-    scenario: Scenario, spec: RunSpec, solver: str = AUTO, robot: Robot | None = None
+    scenario: Scenario,
+    spec: RunSpec,
+    solver: str = AUTO,
+    robot: Robot | None = None,
+    engine: str | None = None,
 ) -> RunResult:
     """Convenience: build a :class:`Simulator` and run ``spec`` once."""
-    return Simulator(scenario, solver, robot).run(spec)
+    return Simulator(scenario, solver, robot, engine).run(spec)

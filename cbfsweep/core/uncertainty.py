@@ -9,9 +9,11 @@ and says where its true value may lie:
 A key set so replaces the plant's value; the other fields stay at the scenario's. The box
 [low, high] of every key is what the falsifier searches (:mod:`cbfsweep.search.falsify`).
 
-A sample is drawn from ``numpy.random.default_rng([seed, index])``, the keys in the order of
-:data:`~cbfsweep.core.plant.PLANT_KEYS`: sample ``index`` of ``seed`` is the same plant
-whatever else is drawn, so every gain pair meets the same plants (common random numbers).
+Sample ``index`` of ``seed`` takes one uniform number per key from
+``numpy.random.default_rng([seed, index, k])`` (k: the key's place in :data:`UNCERTAIN_KEYS`)
+and maps it through the key's quantile function (:meth:`Distribution.value`): the same plant
+whatever else is drawn or however the other keys' ranges change, so every gain pair meets the
+same plants (common random numbers).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from statistics import NormalDist
 from typing import Any
 
 import numpy as np
@@ -46,16 +49,19 @@ class Distribution:
     mean: float | None = None
     std: float | None = None
 
-    def draw(self, rng: np.random.Generator) -> float:
-        """One value: uniform, or the truncated normal by rejection (at most 1000 tries,
-        then the nearest bound)."""
+    def value(self, u: float) -> float:
+        """The value at quantile ``u`` ∈ [0, 1): low + u (high − low), or the truncated
+        normal's inverse CDF, Φ⁻¹(Φ(low) + u (Φ(high) − Φ(low)))."""
         if self.mean is None or self.std is None:
-            return float(rng.uniform(self.low, self.high)) if self.high > self.low else self.low
-        for _ in range(1000):
-            x = float(rng.normal(self.mean, self.std))
-            if self.low <= x <= self.high:
-                return x
-        return min(max(self.mean, self.low), self.high)
+            return self.low + u * (self.high - self.low)
+        normal = NormalDist(self.mean, self.std)
+        lo, hi = normal.cdf(self.low), normal.cdf(self.high)
+        if not hi > lo:  # the interval lies too far out in a tail: the end nearer the mass
+            return self.high if self.mean > self.high else self.low
+        p = lo + u * (hi - lo)
+        if not 0.0 < p < 1.0:
+            return self.low if p <= 0.0 else self.high
+        return min(max(normal.inv_cdf(p), self.low), self.high)
 
     def as_dict(self) -> Any:
         if self.mean is None:
@@ -136,8 +142,11 @@ class Uncertainty:
 
     def sample(self, seed: int, index: int) -> dict[str, float]:
         """Sample ``index`` of ``seed``: one value per key (see the module docstring)."""
-        rng = np.random.default_rng([seed, index])
-        return {key: dist.draw(rng) for key, dist in self.fields}
+        out = {}
+        for key, dist in self.fields:
+            stream = np.random.default_rng([seed, index, UNCERTAIN_KEYS.index(key)])
+            out[key] = dist.value(float(stream.random()))
+        return out
 
     def as_dict(self) -> dict[str, Any]:
         return {key: dist.as_dict() for key, dist in self.fields}

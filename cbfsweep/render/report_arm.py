@@ -2,7 +2,7 @@
 
 The paper's filter watches one sphere at the end effector. For each radius the section counts
 the good runs whose protected links' URDF collision meshes still enter an obstacle
-(``min_clearance_mesh`` < 0, measured with coal over every step) and whose body spheres
+(``min_clearance_mesh`` < 0, measured on the meshes over every step) and whose body spheres
 touch one (``collided_arm``), and draws the good run that comes closest: the arm's builtin
 sphere model at its closest approach, and the clearance of each sphere over time.
 """
@@ -47,7 +47,7 @@ def add_whole_arm(report: Report, store: Store, runs: pd.DataFrame, sim: Simulat
     measured = bool(mesh.notna().any())
     caption = (
         "Good runs whose protected links' URDF collision meshes enter an obstacle "
-        "(min_clearance_mesh < 0, coal over every step), and whose body spheres collide "
+        "(min_clearance_mesh < 0, over every step), and whose body spheres collide "
         f"(collided_arm; bodies = {sim.scenario.bodies!r})."
     )
     if not measured:

@@ -4,15 +4,17 @@ For fixed (r_o, κ1, κ2), :func:`falsify` searches the box [low, high] of every
 ``[uncertainty]`` table (:class:`~cbfsweep.core.uncertainty.Uncertainty`) for the plant
 (``[scenario.plant]``) that minimises the run's clearance: ``min_clearance`` (the end-effector
 sphere), and the body spheres' ``min_clearance_arm`` too when the scenario protects the arm.
-A run that diverges counts as :data:`DIVERGED_CLEARANCE`, below any real clearance.
+A run that diverges counts as :data:`DIVERGED_CLEARANCE` for the search, below any real
+clearance; its reported clearance is NaN, and it collides only if its metrics say so.
 
 The search is Optuna's ask/tell with a seeded sampler (``cmaes``, ``tpe`` or ``random``), in
-``restarts`` rounds that split the budget, each a new study (seed, round): CMA-ES restarted from
-a new random start rather than one that has converged. Every simulation is an ordinary run of
-the database (its scenario is the base one with the proposed plant), linked to one ``sweeps``
-row named ``falsify``: a rerun of the same call proposes the same plants, finds their runs and
-simulates nothing. The worst case is a scenario, which ``scenario_toml`` writes as a file
-that ``cbfsweep simulate --scenario`` replays.
+``restarts`` rounds that split the budget, each a new study seeded from (seed, round): CMA-ES
+restarted from a new random start rather than one that has converged. Every simulation is
+an ordinary run of the database (its scenario is the base one with the proposed plant),
+linked to one ``sweeps`` row named ``search:falsify`` (a search's, so no score, ranking or
+training table counts its runs as grid runs): a rerun of the same call proposes the same
+plants, finds their runs and simulates nothing. The worst case is a scenario, which
+``scenario_toml`` writes as a file that ``cbfsweep simulate --scenario`` replays.
 """
 
 from __future__ import annotations
@@ -23,9 +25,13 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from ..core.cbf import AUTO, resolve_solver
 from ..core.config import RunSpec, Scenario, run_id
-from ..exceptions import ConfigError
+from ..core.uncertainty import Uncertainty
+from ..exceptions import CbfsweepError, ConfigError
+from ..results.score import SEARCH_SWEEP_PREFIX
 from ..results.store import Store
 from .optuna_search import _require
 
@@ -38,12 +44,22 @@ DIVERGED_CLEARANCE = -10.0
 
 @dataclass(frozen=True)
 class Trial:
-    """One simulated plant: its uncertain values, its run and the clearance it gave [m]."""
+    """One simulated plant.
+
+    Attributes:
+        values: Its values of the box's keys. run_id, status: Its run and outcome.
+        clearance: The run's clearance [m] (:func:`run_clearance`; NaN if it diverged).
+        collided: Whether the run collided (``collided``, or ``collided_arm`` when the
+            scenario protects the arm).
+        objective: What the search minimised: ``clearance``, or :data:`DIVERGED_CLEARANCE`.
+    """
 
     values: dict[str, float]
     run_id: str
     status: str
     clearance: float
+    collided: bool
+    objective: float
 
 
 @dataclass(frozen=True)
@@ -67,22 +83,34 @@ class FalsifyResult:
 
     @property
     def collided(self) -> bool:
-        return self.worst.clearance < 0.0
+        return self.worst.collided
 
 
 def run_clearance(row: dict[str, Any], protects_arm: bool) -> float:
     """The clearance a stored run gave [m]: ``min_clearance``, and with ``protects_arm`` the
-    lower ``min_clearance_arm``; :data:`DIVERGED_CLEARANCE` for a diverged or failed run."""
-    if row["status"] in ("diverged", "failed"):
-        return DIVERGED_CLEARANCE
+    lower ``min_clearance_arm``; NaN for a diverged run."""
+    if row["status"] == "diverged":
+        return math.nan
     values = [float(row["min_clearance"])]
     if protects_arm and row.get("min_clearance_arm") is not None:
         values.append(float(row["min_clearance_arm"]))
     finite = [v for v in values if math.isfinite(v)]
-    return min(finite) if finite else DIVERGED_CLEARANCE
+    return min(finite) if finite else math.nan
 
 
-def _sampler(strategy: str, seed: int) -> Any:
+def _trial(values: dict[str, float], row: dict[str, Any], protects_arm: bool) -> Trial:
+    if row["status"] == "failed":
+        raise CbfsweepError(f"falsify: the run of plant {values} failed: {row.get('error')}")
+    clearance = run_clearance(row, protects_arm)
+    collided = bool(row["collided"]) or (protects_arm and bool(row.get("collided_arm")))
+    objective = clearance if math.isfinite(clearance) else DIVERGED_CLEARANCE
+    return Trial(values, str(row["run_id"]), str(row["status"]), clearance, collided, objective)
+
+
+def _sampler(strategy: str, seed: int, round_: int) -> Any:
+    """The sampler of round ``round_`` of a call with ``seed`` (a seed of its own for each
+    (seed, round), so that rounds of two calls do not share one)."""
+    seed = int(np.random.SeedSequence([seed, round_]).generate_state(1)[0])
     optuna = _require("optuna", strategy)
     if strategy == "cmaes":
         _require("cmaes", strategy)
@@ -96,7 +124,7 @@ def falsify(
     store: Store,
     scenario: Scenario,
     spec: RunSpec,
-    uncertainty: Any,
+    uncertainty: Uncertainty,
     *,
     budget: int,
     seed: int = 0,
@@ -118,10 +146,12 @@ def falsify(
         solver: As for ``cbfsweep run``.
 
     Raises:
-        ConfigError: A bad budget, strategy or restarts, or a plant of the box that is no
-            valid scenario (before anything is simulated).
+        ConfigError: A bad budget, strategy or restarts, a plant of the box that is no valid
+            scenario, or a radius whose obstacle contains the start pose (before anything is
+            written).
+        CbfsweepError: A run failed (an error in the simulation, not a collision).
     """
-    from ..pipeline.sweep import evaluate, start_sweep
+    from ..pipeline.sweep import evaluate, plan_runs, start_sweep
 
     if strategy not in STRATEGIES:
         raise ConfigError(f"unknown strategy {strategy!r}; available: {', '.join(STRATEGIES)}")
@@ -134,16 +164,19 @@ def falsify(
     distributions = {
         k: optuna.distributions.FloatDistribution(d.low, d.high) for k, d in box.items()
     }
-    for end in ("low", "high"):  # a box whose plants are no valid scenario is refused here
-        uncertainty.scenario(scenario, {k: getattr(d, end) for k, d in uncertainty.fields})
+    for end in ("low", "high"):  # refused before anything is written
+        case = uncertainty.scenario(scenario, {k: getattr(d, end) for k, d in uncertainty.fields})
+        plan_runs(case, [spec], solver)
     resolved = resolve_solver(solver, effort_limits=scenario.torque_limits)
     settings = {
         "falsify": strategy, "r_o": spec.r_o, "k1": spec.k1, "k2": spec.k2, "budget": budget,
         "seed": seed, "restarts": restarts, "uncertainty": uncertainty.as_dict(),
+        "scenario": scenario.as_dict(),
     }  # fmt: skip
     sweep_id = start_sweep(
-        store, name="falsify", grid_json=json.dumps(settings, sort_keys=True), scenario=scenario,
-        solver=resolved, n_runs=budget,
+        store, name=f"{SEARCH_SWEEP_PREFIX}falsify",
+        grid_json=json.dumps(settings, sort_keys=True), scenario=scenario, solver=resolved,
+        n_runs=budget,
     )  # fmt: skip
     protects_arm = scenario.bodies != "ee"
     trials: list[Trial] = []
@@ -151,7 +184,7 @@ def falsify(
     new_runs = 0
     rounds = [budget // restarts + (1 if r < budget % restarts else 0) for r in range(restarts)]
     for r, size in enumerate(rounds):
-        study = optuna.create_study(direction="minimize", sampler=_sampler(strategy, seed + r))
+        study = optuna.create_study(direction="minimize", sampler=_sampler(strategy, seed, r))
         for _ in range(size):
             trial = study.ask(distributions)
             values = {**fixed, **{k: float(v) for k, v in trial.params.items()}}
@@ -160,13 +193,13 @@ def falsify(
             stored_before = store.existing_run_ids([run_id(case, spec, resolved)])
             row = evaluate(store, case, [spec], resolved, sweep_id=sweep_id)[0]
             new_runs += 0 if stored_before else 1
-            clearance = run_clearance(row, protects_arm)
-            study.tell(trial, clearance)
-            seen.add(str(row["run_id"]))
-            trials.append(Trial(values, str(row["run_id"]), str(row["status"]), clearance))
-            logger.info("falsify %d/%d: %s -> %.4f m", len(trials), budget, values, clearance)
+            found = _trial(values, row, protects_arm)
+            study.tell(trial, found.objective)
+            seen.add(found.run_id)
+            trials.append(found)
+            logger.info("falsify %d/%d: %s -> %s", len(trials), budget, values, found.status)
     store.finish_sweep(sweep_id)
-    worst = min(trials, key=lambda t: t.clearance)
+    worst = min(trials, key=lambda t: t.objective)
     return FalsifyResult(
         worst, uncertainty.scenario(scenario, worst.values), tuple(trials), len(seen), new_runs,
         sweep_id,

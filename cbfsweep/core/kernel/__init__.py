@@ -11,6 +11,7 @@
 - :mod:`.run`: one whole filtered run in one call (:mod:`.metrics`: its metrics, accumulated
   per step), held to ``Simulator.run`` through :mod:`cbfsweep.core.compiled` (a simulator's
   run as the kernel's arrays and back).
+- :mod:`.plant`: the plant's q̈ with its own model and joint friction (implicit in the step);
 - :mod:`.mesh`: the exact minimum over a path of the distance from the protected links'
   collision triangles to sphere obstacles, held to coal (``meshes.MeshClearance``).
 

@@ -7,7 +7,7 @@ Each control step k (t_k = k·dt), with the torque held over the step, is
     b = ḧ_nom + κ2 ḣ + κ1 h of every body–obstacle pair                 (:func:`barrier_bounds`)
     τ_qp = 0 if every b ≥ 0, else the filter's QP on A = 2 dᵀ J M⁻¹     (:func:`filter_torque`)
     τ = τ_nom − τ_qp (applied),   q̈ = a_ref − M⁻¹ τ_qp  or, with a plant of its own,
-    (M_p + dt D) q̈ = τ − C_p v − G_p − b v − c tanh(v / ε)              (:func:`plant_dynamics`)
+    M_p q̈ + f(v + dt q̈) = τ − C_p v − G_p,  f = b v + c tanh(v / ε)    (:func:`plant_dynamics`)
     v ← v + q̈ dt,  q ← q + v dt (semi-implicit Euler), or RK4 of the plant (:func:`rk4_step`)
 
 and the metrics of :mod:`.metrics` are accumulated (:func:`record_step`). The state is checked
@@ -29,11 +29,12 @@ from numba import njit
 
 from . import barriers as bar
 from . import metrics as m
-from .dynamics import cholesky, cholesky_inverse, cholesky_solve, crba, pose_terms, rnea_forces
+from .dynamics import cholesky_inverse, rnea_forces
 from .filter import ACTIVE, INACTIVE, FilterWork, filter_work, solve_filter
 from .jit import JIT
 from .kinematics import frame_positions, joint_motions, joint_placements
 from .model import ChainModel, FrameSet
+from .plant import plant_dynamics
 from .terms import state_terms
 from .workspace import Workspace, workspace
 
@@ -113,8 +114,9 @@ class RunOutputs(NamedTuple):
 
 class RunWork(NamedTuple):
     """Work arrays of a run: each model's :class:`Workspace`, the rows, the QP's, and
-    a_ref, τ_nom, G(q), τ_qp, q̈, τ, τ + τ_f (nv,), M⁻¹ (nv, nv), ṗ_i, p̈_i (bodies, 3),
-    c_j(t) (obstacles, 3), RK4's stages (10, nv)."""
+    a_ref, τ_nom, G(q), τ_qp, q̈, τ (nv,), M⁻¹ (nv, nv), ṗ_i, p̈_i (bodies, 3), c_j(t)
+    (obstacles, 3), RK4's stages (10, nv), and the plant's friction solve: its matrix
+    (nv, nv), residual and step (nv,)."""
 
     ws_c: Workspace
     ws_p: Workspace
@@ -131,7 +133,9 @@ class RunWork(NamedTuple):
     p_acc: Array
     centres: Array
     stages: Array
-    tau_plant: Array
+    friction_matrix: Array
+    friction_r: Array
+    friction_step: Array
 
 
 @njit(inline="always", **JIT)
@@ -211,49 +215,6 @@ def filter_torque(scene: Scene, work: RunWork) -> int:
     return status
 
 
-#: The velocity scale of the plant's Coulomb friction, c tanh(v / ε) [rad/s].
-COULOMB_EPSILON = 1e-3
-
-
-@njit(**JIT)
-def plant_dynamics(
-    plant: ChainModel, q: Array, v: Array, tau: Array, b: Array, c: Array, h: float, ws: Workspace
-) -> None:
-    """The plant's q̈ at (q, v) into ``ws.qdd``: the solution a of
-
-        (M_p + h D) a = τ − C_p v − G_p − f(v),   f_i(v) = b_i v_i + c_i tanh(v_i / ε),
-
-    with D = diag(f'(v)) = diag(b_i + (c_i / ε) sech²(v_i / ε)): the friction, viscous (b)
-    and Coulomb (c, smoothed over ε = :data:`COULOMB_EPSILON`), taken at the step's end
-    velocity v + h a to first order. With h = dt (semi-implicit Euler) friction much stiffer
-    than a light joint's M_ii / dt stays stable and stops a joint instead of flipping its
-    sign at every step; h = 0 (RK4's stages) is the plain M_p a = τ − f(v) − C_p v − G_p. A
-    plant whose M_p + h D is not positive definite gets a NaN q̈ (the run stops at its next
-    finiteness check). Not inlined: Euler and RK4's four stages call it, and five inlined
-    copies of CRBA and RNEA made the run's compilation several times longer.
-
-    Args:
-        plant: The plant's model. q, v: State, (nv,). tau: The applied torque [N·m], (nv,).
-        b, c: Viscous [N·m·s/rad] and Coulomb [N·m] friction, (nv,). h: [s], ≥ 0.
-        ws: The plant's work arrays; out: ``qdd`` [rad/s²].
-    """
-    pose_terms(plant, q, ws)
-    crba(plant, ws, ws.M)
-    joint_motions(plant, ws.S, v, ws.zeros, True, ws.vel, ws.acc)
-    rnea_forces(plant, ws, ws.zeros, ws.nle)
-    n = q.shape[0]
-    for i in range(n):
-        smooth = np.tanh(v[i] / COULOMB_EPSILON)
-        slope = b[i] + c[i] / COULOMB_EPSILON * (1.0 - smooth * smooth)
-        ws.M[i, i] += h * slope
-        ws.tau[i] = tau[i] - ws.nle[i] - b[i] * v[i] - c[i] * smooth
-    if not cholesky(ws.M, ws.L):
-        for i in range(n):
-            ws.qdd[i] = np.nan
-        return
-    cholesky_solve(ws.L, ws.tau, ws.qdd)
-
-
 @njit(inline="always", **JIT)
 def plant_acceleration(
     plant: ChainModel, scene: Scene, q: Array, v: Array, status: int, work: RunWork
@@ -272,7 +233,7 @@ def plant_acceleration(
     if scene.own_plant:
         plant_dynamics(
             plant, q, v, work.tau, scene.friction_viscous, scene.friction_coulomb, scene.dt,
-            work.ws_p,
+            work.ws_p, work.friction_matrix, work.friction_r, work.friction_step,
         )  # fmt: skip
         for i in range(n):
             work.qdd[i] = work.ws_p.qdd[i]
@@ -303,20 +264,21 @@ def rk4_step(plant: ChainModel, scene: Scene, q: Array, v: Array, dt: float, wor
     """
     n, st, ws = q.shape[0], work.stages, work.ws_p
     b, c = scene.friction_viscous, scene.friction_coulomb
+    J, r, step = work.friction_matrix, work.friction_r, work.friction_step
     half, sixth = 0.5 * dt, dt / 6.0
-    plant_dynamics(plant, q, v, work.tau, b, c, 0.0, ws)
+    plant_dynamics(plant, q, v, work.tau, b, c, 0.0, ws, J, r, step)
     for i in range(n):
         st[6, i] = ws.qdd[i]
         st[0, i], st[1, i] = q[i] + half * v[i], v[i] + half * st[6, i]
-    plant_dynamics(plant, st[0], st[1], work.tau, b, c, 0.0, ws)
+    plant_dynamics(plant, st[0], st[1], work.tau, b, c, 0.0, ws, J, r, step)
     for i in range(n):
         st[7, i] = ws.qdd[i]
         st[2, i], st[3, i] = q[i] + half * st[1, i], v[i] + half * st[7, i]
-    plant_dynamics(plant, st[2], st[3], work.tau, b, c, 0.0, ws)
+    plant_dynamics(plant, st[2], st[3], work.tau, b, c, 0.0, ws, J, r, step)
     for i in range(n):
         st[8, i] = ws.qdd[i]
         st[4, i], st[5, i] = q[i] + dt * st[3, i], v[i] + dt * st[8, i]
-    plant_dynamics(plant, st[4], st[5], work.tau, b, c, 0.0, ws)
+    plant_dynamics(plant, st[4], st[5], work.tau, b, c, 0.0, ws, J, r, step)
     for i in range(n):
         st[9, i] = ws.qdd[i]
         q[i] = q[i] + sixth * (v[i] + (st[1, i] + st[1, i]) + (st[3, i] + st[3, i]) + st[5, i])
@@ -448,7 +410,7 @@ def run_work(controller: ChainModel, plant: ChainModel, frames: FrameSet, pairs:
         workspace(controller, frames), workspace(plant, frames), bar.row_work(nv, pairs),
         filter_work(nv, pairs), a_ref, tau_nom, gravity, x, qdd, tau, np.zeros((nv, nv)),
         np.zeros((bodies, 3)), np.zeros((bodies, 3)), np.zeros((obstacles, 3)),
-        np.zeros((10, nv)), np.zeros(nv),
+        np.zeros((10, nv)), np.zeros((nv, nv)), np.zeros(nv), np.zeros(nv),
     )  # fmt: skip
 
 
@@ -463,12 +425,10 @@ def run_outputs(steps: int, nv: int, obstacles: int, pairs: int) -> RunOutputs:
 
 
 __all__ = [
-    "COULOMB_EPSILON",
     "RunOutputs",
     "RunWork",
     "Scene",
     "filtered_run",
-    "plant_dynamics",
     "run_outputs",
     "run_work",
 ]
