@@ -140,7 +140,7 @@ def falsify(
         spec: The radius and gains under test.
         uncertainty: The box (:class:`~cbfsweep.core.uncertainty.Uncertainty`).
         budget: Trials (proposals), ≥ 1; a proposal repeated is not simulated again.
-        seed: Seed of the samplers (round r: seed + r).
+        seed: Seed of the samplers (round r's from ``SeedSequence([seed, r])``).
         strategy: ``cmaes``, ``tpe`` or ``random`` (Optuna, the ``search`` extra).
         restarts: Rounds the budget is split into, ≥ 1.
         solver: As for ``cbfsweep run``.
