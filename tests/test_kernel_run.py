@@ -15,18 +15,17 @@ metrics that are rounding themselves, like the end error of 1.7e-13 m), every lo
 from __future__ import annotations
 
 import json
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from same_run import RTOL, assert_same_run
 
 from cbfsweep.core.compiled import run_inputs, run_result, simulate_compiled
 from cbfsweep.core.config import ObstacleSpec, RunSpec, Scenario
 from cbfsweep.core.kernel import chain_model
 from cbfsweep.core.kernel.filter import ACTIVE, FAILED
 from cbfsweep.core.kernel.run import filtered_run
-from cbfsweep.core.metrics import RunResult
 from cbfsweep.core.simulate import Simulator
 from cbfsweep.exceptions import SolverError
 
@@ -34,43 +33,11 @@ from cbfsweep.exceptions import SolverError
 pytestmark = pytest.mark.slow
 
 PAPER_CELLS = json.loads(Path("/work/shared/paper_cells.json").read_text())["runs"]
-RTOL = 1e-9
-ATOL = 1e-12
 
 
 @pytest.fixture(scope="module")
 def paper() -> Simulator:
     return Simulator(Scenario(), engine="reference")
-
-
-def assert_same_run(kernel: RunResult, reference: RunResult) -> None:
-    """Every metric but the wall time to RTOL (ATOL floor), the same outcome, and the logged
-    trajectory: q to 1e-9 rad, every other column to RTOL of its scale (a joint group's: all
-    its joints')."""
-    got, want = kernel.metrics.as_dict(), reference.metrics.as_dict()
-    assert kernel.metrics.outcome == reference.metrics.outcome
-    for name, value in want.items():
-        if name == "wall_time_s":
-            continue
-        if isinstance(value, float):
-            if math.isnan(value):
-                assert math.isnan(got[name]), name
-            else:
-                assert got[name] == pytest.approx(value, rel=RTOL, abs=ATOL), name
-        else:
-            assert got[name] == value, name
-    assert kernel.columns == reference.columns
-    assert kernel.trajectory.shape == reference.trajectory.shape
-    nv = (len(kernel.columns) - 8) // 4
-    q_k, q_r = kernel.trajectory[:, 1 : 1 + nv], reference.trajectory[:, 1 : 1 + nv]
-    assert np.abs(q_k - q_r).max() <= 1e-9
-    # a joint group's scale is its largest entry: daqp holds the locked wrists' τ_qp at
-    # ~1e-12 N·m where the kernel's is exactly 0 (whole arm: 1.8e-12 against 450 N·m)
-    scale = np.abs(reference.trajectory).max(axis=0)
-    for g in range(4):
-        group = slice(1 + g * nv, 1 + (g + 1) * nv)
-        scale[group] = scale[group].max()
-    assert (np.abs(kernel.trajectory - reference.trajectory) <= RTOL * scale + ATOL).all()
 
 
 @pytest.mark.parametrize("cell", PAPER_CELLS, ids=lambda c: f"{c['r_o']}-{c['k1']}-{c['k2']}")

@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
+from same_run import assert_same_run
 
 from cbfsweep.core.compiled import run_inputs
 from cbfsweep.core.config import RunSpec, Scenario, load_scenario, scenario_hash
@@ -23,7 +24,7 @@ from cbfsweep.core.kernel.plant import COULOMB_EPSILON, plant_dynamics
 from cbfsweep.core.plant import PlantSpec
 from cbfsweep.core.robot import Robot
 from cbfsweep.core.simulate import Simulator
-from cbfsweep.exceptions import ConfigError, ScenarioError
+from cbfsweep.exceptions import ConfigError
 
 PAYLOAD = PlantSpec(payload_mass=2.0, payload_com=(0.01, -0.02, 0.05))
 
@@ -233,14 +234,33 @@ def test_an_unknown_payload_run_matches_an_independent_pinocchio_loop():
     assert np.abs(kernel_p - logged).max() < 1e-8
 
 
-def test_a_plant_of_its_own_is_refused_on_the_reference_engine():
-    scenario = Scenario(plant={"payload_mass": 1.0})
-    with pytest.raises(ScenarioError, match=r"simulates the controller's own model only"):
-        Simulator(scenario, engine="reference")
-    with pytest.raises(ScenarioError, match="solver 'clarabel' runs in the reference loop"):
-        Simulator(scenario, solver="clarabel")
-    with pytest.raises(ConfigError, match="has 2 values; give one, or one per joint"):
-        Simulator(Scenario(plant={"friction_viscous": [0.1, 0.2]}))
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "scenario",
+    [
+        Scenario(t_move=5.0, t_end=6.0, plant={"payload_mass": 1.5, "friction_viscous": 0.8,
+                                               "friction_coulomb": [0.5, 0.5, 0.3, 0.2, 0.2, 0.2]}),
+        Scenario(t_move=3.0, t_end=3.0, integrator="rk4",
+                 plant={"payload_mass": 1.0, "link_mass_scale": 1.05, "friction_viscous": 0.05}),
+    ],
+    ids=["euler-payload-friction", "rk4-payload"],
+)  # fmt: skip
+def test_the_kernel_plant_agrees_with_the_reference_loop(scenario: Scenario):
+    """The same plant on both engines: the kernel (CRBA, Cholesky, its Newton solve) against
+    the reference loop (Pinocchio's crba, nonLinearEffects and aba, numpy's solve): the same
+    outcome, every metric within 1e-9 relative."""
+    spec = RunSpec(0.2, 15.0, 5.0)
+    kernel = Simulator(scenario).run(spec)
+    reference = Simulator(scenario, engine="reference").run(spec)
+    assert kernel.engine == "kernel" and reference.engine == "reference"
+    assert kernel.metrics.qp_active_fraction > 0.02  # the filter acted
+    assert_same_run(kernel, reference)
+
+
+def test_a_plant_runs_with_a_named_solver_on_the_reference_loop():
+    scenario = Scenario(t_move=2.0, t_end=2.0, plant={"payload_mass": 1.0})
+    sim = Simulator(scenario, solver="daqp")
+    assert sim.engine == "reference" and sim.plant.true_plant is not None
 
 
 def test_a_bad_plant_is_refused_before_the_database_is_written(tmp_path: Path):
@@ -248,10 +268,8 @@ def test_a_bad_plant_is_refused_before_the_database_is_written(tmp_path: Path):
     from cbfsweep.results.store import Store
 
     with Store.create_or_open(tmp_path / "p.sqlite") as store:
-        for scenario, solver, error in [
-            (Scenario(plant={"friction_viscous": [0.1, 0.2]}), "auto", ConfigError),
-            (Scenario(plant={"payload_mass": 1.0}), "daqp", ScenarioError),
-        ]:
-            with pytest.raises(error):
-                evaluate(store, scenario, [RunSpec(0.2, 10.0, 10.0)], solver)
+        for solver in ("auto", "daqp"):
+            with pytest.raises(ConfigError, match="has 2 values; give one, or one per joint"):
+                evaluate(store, Scenario(plant={"friction_viscous": [0.1, 0.2]}),
+                         [RunSpec(0.2, 10.0, 10.0)], solver)  # fmt: skip
         assert store.sweeps_frame().empty

@@ -15,10 +15,14 @@ in order, with the torque held over the step (zero-order hold):
 Computed torque cancels the dynamics, so the plant's M⁻¹(τ − C q̇ − G) is a_ref − M⁻¹ τ_qp
 exactly: J_i and M⁻¹ are computed only at a step that calls the QP (every step with a named
 solver). With ``integrator = "rk4"`` the plant is RK4 of q̈ = ABA(q, q̇, τ) (:func:`rk4_step`)
-instead. The state of every logged step (k divisible by ``log_every``) is checked on the
-Euler path: a run that is not finite there stops, with k + 1 steps done. This loop is the
-reference the compiled kernel (:mod:`cbfsweep.core.kernel.run`) is held to, and the engine
-for what the kernel does not cover (a named QP solver, effort limits in the QP).
+instead. A plant that is not the model (``[scenario.plant]``, :class:`TruePlant`) has its own
+dynamics and friction f(q̇) = b q̇ + c tanh(q̇ / ε): semi-implicit Euler solves
+M_p q̈ + f(q̇ + dt q̈) = τ − C_p q̇ − G_p (:func:`true_acceleration`), RK4 takes ABA of the
+plant's model with τ − f at each stage. The state of every logged step (k divisible by
+``log_every``) is checked on the Euler path: a run that is not finite there stops, with
+k + 1 steps done. This loop is the reference the compiled kernel
+(:mod:`cbfsweep.core.kernel.run`) is held to, and the engine for what the kernel does not
+cover (a named QP solver, effort limits in the QP).
 """
 
 from __future__ import annotations
@@ -32,8 +36,29 @@ import pinocchio as pin
 
 from .barriers import MovingSphere, constraint_rows, ecbf_bounds, matvec, pair_terms
 from .cbf import CLOSED_FORM, QpStatus, SafetyFilter
+from .kernel.plant import COULOMB_EPSILON, NEWTON_ITERATIONS, NEWTON_TOLERANCE
 
 Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TruePlant:
+    """The simulated robot where it is not the controller's model (``[scenario.plant]``).
+
+    Attributes:
+        model: Its Pinocchio model (``Robot.plant_model``: a payload, scaled link masses).
+        friction_viscous, friction_coulomb: b [N·m·s/rad] and c [N·m] per joint, (nv,).
+    """
+
+    model: pin.Model
+    friction_viscous: Array
+    friction_coulomb: Array
+
+    def friction(self, v: Array) -> tuple[Array, Array]:
+        """f(v) = b v + c tanh(v / ε) [N·m] and its slope f′(v) [N·m·s/rad], each (nv,)."""
+        smooth = np.tanh(v / COULOMB_EPSILON)
+        b, c = self.friction_viscous, self.friction_coulomb
+        return b * v + c * smooth, b + c / COULOMB_EPSILON * (1.0 - smooth * smooth)
 
 
 @dataclass(frozen=True)
@@ -50,6 +75,7 @@ class Plant:
         kp, kd: PD gains [1/s², 1/s]. dt: Step [s]. log_every: Steps between logged samples.
         rk4: RK4 plant (ABA at each stage) instead of semi-implicit Euler.
         qp: The safety filter (its solver path and effort limits).
+        true_plant: The simulated robot where it is not the model; None: it is the model.
     """
 
     model: pin.Model
@@ -65,6 +91,7 @@ class Plant:
     log_every: int
     rk4: bool
     qp: SafetyFilter
+    true_plant: TruePlant | None = None
 
     @property
     def steps(self) -> int:
@@ -202,9 +229,11 @@ def filter_torque(
 
 
 def rk4_step(
-    model: pin.Model, data: pin.Data, q: Array, v: Array, tau: Array, dt: float
-) -> tuple[Array, Array]:
-    """One RK4 step [s] of q̈ = ABA(q, q̇, τ) with τ [N·m] held; q, v, tau (nv,).
+    model: pin.Model, data: pin.Data, q: Array, v: Array, tau: Array, dt: float,
+    true_plant: TruePlant | None = None,
+) -> tuple[Array, Array]:  # fmt: skip
+    """One RK4 step [s] of q̈ = ABA(q, q̇, τ) with τ [N·m] held; q, v, tau (nv,). With a
+    ``true_plant``, ABA of its model with τ − f(q̇) at each stage (``model``, ``data``: its).
 
     a1 = ABA(q, v),                  (q2, v2) = (q + dt/2 v,  v + dt/2 a1)
     a2 = ABA(q2, v2),                (q3, v3) = (q + dt/2 v2, v + dt/2 a2)
@@ -212,18 +241,64 @@ def rk4_step(
     a4 = ABA(q4, v4)
     q ← q + dt/6 (v + 2 v2 + 2 v3 + v4),   v ← v + dt/6 (a1 + 2 a2 + 2 a3 + a4)
     """
-    aba = pin.aba
+
+    def aba(q: Array, v: Array) -> Array:
+        if true_plant is None:
+            return np.asarray(pin.aba(model, data, q, v, tau))
+        return np.asarray(pin.aba(model, data, q, v, tau - true_plant.friction(v)[0]))
+
     half, sixth = 0.5 * dt, dt / 6.0
-    a1 = aba(model, data, q, v, tau)
+    a1 = aba(q, v)
     q2, v2 = q + half * v, v + half * a1
-    a2 = aba(model, data, q2, v2, tau)
+    a2 = aba(q2, v2)
     q3, v3 = q + half * v2, v + half * a2
-    a3 = aba(model, data, q3, v3, tau)
+    a3 = aba(q3, v3)
     q4, v4 = q + dt * v3, v + dt * a3
-    a4 = aba(model, data, q4, v4, tau)
+    a4 = aba(q4, v4)
     q_next = q + sixth * (v + (v2 + v2) + (v3 + v3) + v4)
     v_next = v + sixth * (a1 + (a2 + a2) + (a3 + a3) + a4)
     return q_next, v_next
+
+
+def true_acceleration(
+    true_plant: TruePlant, data: pin.Data, q: Array, v: Array, tau: Array, dt: float
+) -> Array:
+    """The simulated robot's q̈ [rad/s²], (nv,), with its friction at the step's end velocity:
+    the a of M_p a + f(v + dt a) = τ − C_p v − G_p, by Newton's method from the solution
+    linearised at v (exact at once without Coulomb friction), with a halving line search.
+
+    Args:
+        true_plant: The plant. data: Its model's data. q, v: State, (nv,).
+        tau: Applied torque [N·m], (nv,). dt: Step [s].
+    """
+    model = true_plant.model
+    M = np.asarray(pin.crba(model, data, q))
+    M = np.triu(M) + np.triu(M, 1).T
+    rhs = np.asarray(pin.nonLinearEffects(model, data, q, v))
+    rhs = tau - rhs
+    f, slope = true_plant.friction(v)
+    a = np.linalg.solve(M + dt * np.diag(slope), rhs - f)
+
+    def residual(a: Array) -> Array:
+        return M @ a + true_plant.friction(v + dt * a)[0] - rhs
+
+    r = residual(a)
+    scale = 1.0 + np.abs(rhs).max()
+    for _ in range(NEWTON_ITERATIONS):
+        norm = np.abs(r).max()
+        if not norm > NEWTON_TOLERANCE * scale:
+            break
+        step = np.linalg.solve(M + dt * np.diag(true_plant.friction(v + dt * a)[1]), r)
+        t = 1.0
+        while t > 1e-9:
+            trial = residual(a - t * step)
+            if np.abs(trial).max() < norm:
+                a, r = a - t * step, trial
+                break
+            t *= 0.5
+        else:
+            break
+    return np.asarray(a)
 
 
 class _Log:
@@ -287,6 +362,8 @@ def reference_run(
     centres = plant.centres(np.arange(steps + 1, dtype=float) * dt)
     log = _Log(steps, nv, plant.n_pairs)
     q, v = plant.q0.copy(), np.zeros(nv)
+    true_plant = plant.true_plant
+    true_data = true_plant.model.createData() if true_plant is not None else None
     for k in range(steps):
         a_ref = plant.feedforward[k] - (plant.kd * v + plant.kp * q)
         s = state_terms(model, data, plant.frame_ids, q, v, a_ref)
@@ -306,6 +383,11 @@ def reference_run(
         if not plant.rk4 and k % plant.log_every == 0 and not _finite(q, v):
             log.p[k + 1] = np.nan
             return log.trace(k + 1, False, q, v)
+        if true_plant is not None and true_data is not None:
+            if plant.rk4:
+                q, v = rk4_step(true_plant.model, true_data, q, v, tau_nom - tau_qp, dt, true_plant)
+                continue
+            qdd = true_acceleration(true_plant, true_data, q, v, tau_nom - tau_qp, dt)
         if plant.rk4:
             q, v = rk4_step(model, data, q, v, tau_nom - tau_qp, dt)
         else:

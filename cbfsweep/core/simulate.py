@@ -31,7 +31,7 @@ from .config import RunSpec, Scenario, run_id
 from .controller import computed_torque, reference_acceleration
 from .meshes import MeshClearance
 from .metrics import ENGINES, KERNEL, REFERENCE, Metrics, RunResult, diverged, trajectory_columns
-from .reference import Plant, Trace, reference_run
+from .reference import Plant, Trace, TruePlant, reference_run
 from .robot import Robot
 from .trajectory import control_times, desired_joint_motion
 
@@ -57,8 +57,6 @@ class Simulator:
     Raises:
         ConfigError: ``engine`` is not one of :data:`~cbfsweep.core.metrics.ENGINES`, or the
             plant's friction lists have neither one value nor one per joint.
-        ScenarioError: The plant differs from the model and the scenario cannot run on the
-            kernel (:attr:`engine`).
     """
 
     def __init__(
@@ -82,7 +80,6 @@ class Simulator:
         self._engine_asked = engine
         if not scenario.plant.is_model:  # refused when built, before any run or write
             scenario.plant.friction(self.robot.nv)
-            _ = self.engine
 
     def _locked_joints(self) -> tuple[int, ...]:
         """Velocity indices held at τ_qp = 0: ``locked_joints``, else with ``wrist_lock``
@@ -227,7 +224,10 @@ class Simulator:
             log_every=sc.log_every,
             rk4=sc.integrator == "rk4",
             qp=SafetyFilter(self.robot.nv, self.locked, self.solver, effort_limit),
-        )
+            true_plant=None if sc.plant.is_model else TruePlant(
+                self.robot.plant_model(sc.plant), *sc.plant.friction(self.robot.nv)
+            ),
+        )  # fmt: skip
 
     @cached_property
     def kernel_models(self) -> KernelModels:
@@ -243,21 +243,12 @@ class Simulator:
 
         Raises:
             SolverError: ``engine="kernel"`` was asked for a scenario the kernel does not cover.
-            ScenarioError: The scenario's plant differs from the model (``[scenario.plant]``)
-                and it cannot run on the kernel (the reference loop simulates the model only).
         """
         refusal = self.kernel_models.refusal
         if self._engine_asked != REFERENCE and refusal is None:
             return KERNEL
         if self._engine_asked == KERNEL:
             raise SolverError(f"the compiled kernel does not cover this scenario: {refusal}")
-        if not self.scenario.plant.is_model:
-            raise ScenarioError(
-                "the reference engine simulates the controller's own model only, not a "
-                "[scenario.plant]; "
-                + (f"the kernel does not cover this scenario: {refusal}" if refusal else
-                   "leave the engine to the default (the compiled kernel)")
-            )  # fmt: skip
         if refusal is not None:
             logger.info("reference engine: %s", refusal)
         return REFERENCE
