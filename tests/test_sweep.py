@@ -502,3 +502,31 @@ def test_a_plan_is_immutable_and_carries_the_resolved_settings():
     assert len(plan.run_ids) == 3 and len(plan.unique) == 2
     with pytest.raises(dataclasses.FrozenInstanceError):
         plan.solver = "x"  # type: ignore[misc]
+
+
+def test_a_finished_task_is_stored_while_the_next_one_is_still_running(tmp_path: Path, monkeypatch):
+    """The runs of a task of several runs are committed when the task ends, not only when the
+    next record arrives: a task that runs long (or that a lost worker holds) must not keep
+    the runs before it out of the database. The second task here looks at the database from
+    another connection before it ends."""
+    from cbfsweep.pipeline import sweep as sweep_module
+    from cbfsweep.results.records import RunRecord
+
+    db = tmp_path / "tasks.sqlite"
+    specs = [RunSpec(0.2, 1.0 + i, 1.0) for i in range(3)]
+    seen: list[int] = []
+
+    def tasks(todo, plan, key):
+        first = [RunRecord.failed(rid, key, plan.solver, spec, "x") for rid, spec in todo[:2]]
+        yield first
+        reader = sqlite3.connect(f"file:{db}?mode=ro", uri=True)  # another connection
+        try:  # the first task's runs are committed already
+            seen.append(int(reader.execute("SELECT count(*) FROM runs").fetchone()[0]))
+        finally:
+            reader.close()
+        yield [RunRecord.failed(rid, key, plan.solver, spec, "x") for rid, spec in todo[2:]]
+
+    monkeypatch.setattr(sweep_module, "_execute", tasks)
+    with Store.create_or_open(db) as store:
+        rows = evaluate(store, SHORT, specs, commit_every=3600.0)
+    assert seen == [2] and len(rows) == 3

@@ -404,7 +404,10 @@ class _BatchWriter:
     """Collects records and stores them, one transaction per batch.
 
     A batch is flushed when it holds ``batch_max`` records or its oldest record waited
-    ``commit_every`` seconds, and on :meth:`flush` (end of the call or an interruption).
+    ``commit_every`` seconds, at the end of a task of more than one run (:meth:`task_done`:
+    the next task may take long, or never end, as one a lost worker holds), and on
+    :meth:`flush` (end of the call or an interruption). Tasks of one run are committed by
+    the first two rules only, so that a sweep of single runs does not commit every run.
     """
 
     def __init__(self, store: Store, sweep_id: int, commit_every: float, batch_max: int) -> None:
@@ -420,14 +423,22 @@ class _BatchWriter:
         if len(self.batch) >= self.batch_max or time.monotonic() - self.oldest >= self.commit_every:
             self.flush()
 
+    def task_done(self, runs: int) -> None:
+        """A task of ``runs`` runs has had all its records added: flush if it had more than
+        one run, or if a flush is due."""
+        if runs > 1 or (self.batch and time.monotonic() - self.oldest >= self.commit_every):
+            self.flush()
+
     def flush(self) -> None:
         if self.batch:
             batch, self.batch = self.batch, []
             self.store.write_results(batch, self.sweep_id)
 
 
-def _execute(todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str) -> Iterator[RunRecord]:
-    """The records of ``todo``, in completion order."""
+def _execute(
+    todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str
+) -> Iterator[list[RunRecord]]:
+    """The records of ``todo``, one list per finished task, in completion order."""
     if not todo:
         return
     scenario, solver = plan.scenario, plan.solver
@@ -437,22 +448,23 @@ def _execute(todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str) -> It
         chunks = task_chunks(todo, jobs)
         if jobs == 1 or len(chunks) == 1:
             for chunk in chunks:
-                yield from simulate_batch(scenario, solver, chunk, key)
+                yield simulate_batch(scenario, solver, chunk, key)
             return
         parent = os.getpid()
         tasks = (delayed(simulate_batch)(scenario, solver, chunk, key, parent) for chunk in chunks)
         with parallel_config(backend="loky", inner_max_num_threads=1):
             parallel = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
             for records in parallel(tasks):
-                yield from records
+                yield list(records)
         return
     yield from _execute_dask(todo, plan, key)
 
 
 def _execute_dask(
     todo: Sequence[tuple[str, RunSpec]], plan: RunPlan, key: str
-) -> Iterator[RunRecord]:
-    """The records of ``todo`` simulated on a Dask cluster, in completion order.
+) -> Iterator[list[RunRecord]]:
+    """The records of ``todo`` simulated on a Dask cluster, one list per finished task, in
+    completion order.
 
     The runs go out in batches (:func:`task_chunks` for the cluster's worker
     threads, or ``jobs`` if fewer; a batch of one run is a ``simulate_one`` task), one future
@@ -510,7 +522,8 @@ def _execute_dask(
                 )
                 waiting.extendleft([item] for item in reversed(chunk))
             submit_next()
-            yield from records or ()
+            if records:
+                yield records
     finally:
         if in_flight:
             client.cancel(list(in_flight), force=True)
@@ -908,20 +921,22 @@ def execute(
     writer = _BatchWriter(store, sweep_id, commit_every, batch_max)
     simulated = 0
     try:
-        for record in _execute(todo, plan, key):
-            if record.status in ("failed", "diverged"):
-                logger.warning(
-                    "run r_o=%g k1=%g k2=%g %s: %s",
-                    record.spec.r_o,
-                    record.spec.k1,
-                    record.spec.k2,
-                    record.status,
-                    record.error,
-                )
-            writer.add(record)
-            simulated += 1
-            counts[record.status] += 1
-            report(simulated)
+        for task in _execute(todo, plan, key):
+            for record in task:
+                if record.status in ("failed", "diverged"):
+                    logger.warning(
+                        "run r_o=%g k1=%g k2=%g %s: %s",
+                        record.spec.r_o,
+                        record.spec.k1,
+                        record.spec.k2,
+                        record.status,
+                        record.error,
+                    )
+                writer.add(record)
+                simulated += 1
+                counts[record.status] += 1
+                report(simulated)
+            writer.task_done(len(task))
     finally:
         writer.flush()
     if isinstance(sweep, NewSweep):
