@@ -232,6 +232,15 @@ def against(
         )
 
 
+def warm_kernel() -> None:
+    """Compile (or load) this version's simulation kernel once, untimed: the first run on a
+    machine compiles it (about a minute), which no timed sweep may include."""
+    subprocess.run(
+        [str(CBFSWEEP), "simulate", "--json"], check=True, stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL, env={**os.environ, "OMP_NUM_THREADS": "1"},
+    )  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--full", type=Path, help="run the whole paper grid into this database")
@@ -242,6 +251,7 @@ def main() -> None:
     parser.add_argument("--per-step", action="store_true", help="µs per step, 49 runs, jobs 1")
     parser.add_argument("--scenario", type=Path, help="scenario TOML of --against's sweeps")
     args = parser.parse_args()
+    warm_kernel()
     if args.against is not None:
         against(args.against, args.grid, args.jobs, args.per_step, args.r_o, args.scenario)
         return
