@@ -163,4 +163,14 @@ def test_falsify_refuses_bad_input_before_writing(tmp_path: Path):
     assert result.exit_code == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and "unknown uncertainty key(s) payload" in lines[0]
+    box.write_text("[uncertainty]\npayload_mass = [0.0, 3.0]\n")
+    result = runner.invoke(
+        app,
+        ["falsify", "--r-o", "0.2", "--k1", "15", "--k2", "5", "--uncertainty", str(box),
+         "--db", str(db), "--strategy", "grid"],
+    )  # fmt: skip
+    assert result.exit_code == 2
+    assert result.stderr.strip() == (
+        "cbfsweep: error: unknown --strategy 'grid'; available: cmaes, tpe, random"
+    )
     assert not db.exists()

@@ -13,9 +13,8 @@ from ..core.cbf import AUTO
 from ..core.config import RunSpec, load_scenario, read_toml
 from ..core.scenario_file import scenario_toml
 from ..core.uncertainty import uncertainty_from_table
-from ..exceptions import ConfigError
 from ..results.store import Store
-from ..search.falsify import STRATEGIES, falsify
+from ..search.falsify import STRATEGIES, check_strategy, falsify
 from .common import (
     MAX_COUNT,
     MAX_SEED,
@@ -69,10 +68,7 @@ def falsify_command(
     with cli_errors():
         if out is not None:
             check_output_path(out, (".toml",), option="--out")
-        if strategy not in STRATEGIES:
-            raise ConfigError(
-                f"unknown strategy {strategy!r} for --strategy; available: {', '.join(STRATEGIES)}"
-            )
+        check_strategy(strategy)  # before the database is opened
         spec = RunSpec(r_o, k1, k2)
         base = load_scenario(scenario)
         box = uncertainty_from_table(

@@ -59,5 +59,6 @@ FIELD_FLAGS: Mapping[str, str] = {
     "scheduler": "--scheduler",
     "simulate_cv": "--simulate-cv",
     "solver": "--solver",
+    "strategy": "--strategy",
     "top_k": "--top-k",
 }

@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from ..core.cbf import AUTO, resolve_solver
-from ..core.config import RunSpec, Scenario, run_id
+from ..core.config import RunSpec, Scenario
 from ..core.uncertainty import Uncertainty
 from ..exceptions import CbfsweepError, ConfigError
 from ..results.score import SEARCH_SWEEP_PREFIX
@@ -107,6 +107,17 @@ def _trial(values: dict[str, float], row: dict[str, Any], protects_arm: bool) ->
     return Trial(values, str(row["run_id"]), str(row["status"]), clearance, collided, objective)
 
 
+def check_strategy(strategy: str) -> str:
+    """``strategy`` if it is one of :data:`STRATEGIES`; else a :class:`ConfigError` naming them."""
+    if strategy not in STRATEGIES:
+        raise ConfigError(
+            f"unknown {{strategy}} {strategy!r}; available: {', '.join(STRATEGIES)}",
+            field="strategy",
+            value=strategy,
+        )
+    return strategy
+
+
 def _sampler(strategy: str, seed: int, round_: int) -> Any:
     """The sampler of round ``round_`` of a call with ``seed`` (a seed of its own for each
     (seed, round), so that rounds of two calls do not share one)."""
@@ -151,10 +162,9 @@ def falsify(
             written).
         CbfsweepError: A run failed (an error in the simulation, not a collision).
     """
-    from ..pipeline.sweep import evaluate, plan_runs, start_sweep
+    from ..pipeline.sweep import execute, plan_runs, start_sweep
 
-    if strategy not in STRATEGIES:
-        raise ConfigError(f"unknown strategy {strategy!r}; available: {', '.join(STRATEGIES)}")
+    check_strategy(strategy)
     if budget < 1 or restarts < 1:
         raise ConfigError(f"budget and restarts must be >= 1, got {budget} and {restarts}")
     optuna = _require("optuna", strategy)
@@ -190,10 +200,9 @@ def falsify(
             values = {**fixed, **{k: float(v) for k, v in trial.params.items()}}
             values = {k: values[k] for k in uncertainty.keys}
             case = uncertainty.scenario(scenario, values)
-            stored_before = store.existing_run_ids([run_id(case, spec, resolved)])
-            row = evaluate(store, case, [spec], resolved, sweep_id=sweep_id)[0]
-            new_runs += 0 if stored_before else 1
-            found = _trial(values, row, protects_arm)
+            done = execute(store, plan_runs(case, [spec], resolved), sweep=sweep_id)
+            new_runs += done.simulated
+            found = _trial(values, done.rows[0], protects_arm)
             study.tell(trial, found.objective)
             seen.add(found.run_id)
             trials.append(found)
@@ -211,6 +220,7 @@ __all__ = [
     "STRATEGIES",
     "FalsifyResult",
     "Trial",
+    "check_strategy",
     "falsify",
     "run_clearance",
 ]
