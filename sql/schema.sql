@@ -1,6 +1,5 @@
--- cbfsweep results database, schema version 4 (versions 1 to 3 are upgraded by
--- sql/migrations/1_to_2.sql, 2_to_3.sql and 3_to_4.sql at a writer's first write, and read as
--- they are).
+-- cbfsweep results database, schema version 5 (versions 1 to 4 are upgraded by
+-- sql/migrations/1_to_2.sql, ..., 4_to_5.sql at a writer's first write, and read as they are).
 -- The single source of truth for the tables: cbfsweep.store applies this file to a new
 -- database and checks `meta` when it opens one. Columns and units: docs/results.md.
 -- A change to any table is a new schema_version.
@@ -10,7 +9,7 @@ CREATE TABLE meta (
     value TEXT NOT NULL
 );
 INSERT INTO meta (key, value) VALUES ('application_id', 'cbfsweep');
-INSERT INTO meta (key, value) VALUES ('schema_version', '4');
+INSERT INTO meta (key, value) VALUES ('schema_version', '5');
 -- The folder of the Parquet trajectories beside the database ({name} = the database's file
 -- name, so x.sqlite and x.db never share one). A database without this row (made before it
 -- existed) uses the database's name with the suffix .parquet; the row adds no table, so the
@@ -100,7 +99,9 @@ CREATE TABLE scores (
     normalise TEXT NOT NULL,
     scored_at TEXT NOT NULL,
     -- schema version 2: which collision makes a run not good (score --safety ee|arm|mesh)
-    safety    TEXT NOT NULL DEFAULT 'ee' CHECK (safety IN ('ee', 'arm', 'mesh'))
+    safety    TEXT NOT NULL DEFAULT 'ee' CHECK (safety IN ('ee', 'arm', 'mesh')),
+    -- schema version 5: the clearance a good run needs [m] (score --margin; 0: none)
+    margin    REAL NOT NULL DEFAULT 0
 );
 
 -- schema version 3: the feature values of a scenario that is a point of a scenario family
@@ -122,4 +123,45 @@ CREATE TABLE scenario_features (
 CREATE TABLE trajectory_checksums (
     run_id TEXT PRIMARY KEY REFERENCES runs (run_id),
     sha256 TEXT NOT NULL CHECK (length(sha256) = 64)
+) WITHOUT ROWID;
+
+-- schema version 5: the sampled plants of a sampled sweep (`cbfsweep run --samples N --seed S`,
+-- docs/scenario.md "Uncertainty"): one row per scenario whose [scenario.plant] is sample
+-- `sample` of `seed` drawn around the scenario `nominal_hash` from the [uncertainty] table
+-- `uncertainty_json`. Its runs are the samples of the gain pairs of the nominal scenario.
+CREATE TABLE plant_samples (
+    scenario_hash    TEXT PRIMARY KEY REFERENCES scenarios (scenario_hash),
+    nominal_hash     TEXT NOT NULL REFERENCES scenarios (scenario_hash),
+    seed             INTEGER NOT NULL CHECK (seed >= 0),
+    sample           INTEGER NOT NULL CHECK (sample >= 0),
+    uncertainty_json TEXT NOT NULL
+) WITHOUT ROWID;
+CREATE INDEX plant_samples_by_nominal ON plant_samples (nominal_hash);
+
+-- schema version 5: the robust score of a gain pair (`cbfsweep score --robust`,
+-- docs/scoring.md): one row per (nominal scenario, r_o, k1, k2) with its samples' summary.
+-- Written again as a whole by every `score --robust`.
+CREATE TABLE robust_scores (
+    scenario_hash   TEXT NOT NULL REFERENCES scenarios (scenario_hash),
+    r_o             REAL NOT NULL,
+    k1              REAL NOT NULL,
+    k2              REAL NOT NULL,
+    nominal_run_id  TEXT REFERENCES runs (run_id),
+    samples         INTEGER NOT NULL CHECK (samples >= 0),
+    safe_fraction   REAL NOT NULL,
+    good_fraction   REAL NOT NULL,
+    worst_clearance REAL,
+    cvar_clearance  REAL,
+    mean_effort     REAL,
+    mean_track_sep  REAL,
+    robust_safe     INTEGER NOT NULL CHECK (robust_safe IN (0, 1)),
+    robust_good     INTEGER NOT NULL CHECK (robust_good IN (0, 1)),
+    score           REAL NOT NULL,
+    alpha           REAL NOT NULL,
+    margin          REAL NOT NULL,
+    cvar_level      REAL NOT NULL,
+    effort          TEXT NOT NULL,
+    safety          TEXT NOT NULL CHECK (safety IN ('ee', 'arm', 'mesh')),
+    scored_at       TEXT NOT NULL,
+    PRIMARY KEY (scenario_hash, r_o, k1, k2)
 ) WITHOUT ROWID;

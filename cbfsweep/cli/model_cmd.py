@@ -29,6 +29,7 @@ from ..pipeline.dataset import (
     write_dataset,
 )
 from ..pipeline.grids import LOCAL_FACTOR
+from ..results.robust import RobustSettings, write_robust_scores
 from ..results.score import (
     EFFORTS,
     NORMALISATIONS,
@@ -56,6 +57,7 @@ from .common import (
 )
 from .options import REFINE_DB, DbOption, JsonOption, RefineDbOption, RefineOption, VerboseOption
 from .refinement import print_refinement, refine_prediction
+from .robust_view import best_pairs, print_robust
 from .run_summary import print_summary, result_payload
 
 if TYPE_CHECKING:  # scikit-learn and skops take seconds to import: train/predict/validate only
@@ -137,6 +139,32 @@ def score(
             "arm (any body sphere) or mesh (the URDF collision meshes).",
         ),
     ] = "ee",
+    margin: Annotated[
+        float,
+        typer.Option(
+            "--margin",
+            parser=strict_float,
+            metavar="METRES",
+            help="A good run needs at least this clearance [m] (default 0).",
+        ),
+    ] = 0.0,
+    robust: Annotated[
+        bool,
+        typer.Option(
+            "--robust",
+            help="Also score each gain pair over its sampled plants (run --samples; "
+            "docs/scoring.md).",
+        ),
+    ] = False,
+    alpha: Annotated[
+        float,
+        typer.Option(
+            "--alpha",
+            parser=strict_float,
+            metavar="FRACTION",
+            help="With --robust: the fraction of samples that may be unsafe (default 0).",
+        ),
+    ] = 0.0,
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
@@ -146,11 +174,21 @@ def score(
         _choice("--effort", effort, EFFORTS)
         _choice("--normalise", normalise, NORMALISATIONS)
         _choice("--safety", safety, SAFETIES)
+        if alpha and not robust:
+            raise ConfigError("--alpha needs --robust (it judges the sampled plants)")
+        settings = RobustSettings(alpha, margin, effort=effort, safety=safety)
         with Store.open(db) as store:
-            summary = write_scores(store, effort, normalise, safety)
-            counts = outcome_counts(store)
+            summary = write_scores(store, effort, normalise, safety, margin)
             best = _with_clearances(store, ranked_runs(store, rank_max=1))
+            if robust:
+                robust_summary, table = write_robust_scores(store, settings)
+                print_robust(robust_summary, best_pairs(table, best), json_out)
+                return
+            sampled = set(store.sample_frame()["scenario_hash"])
+            counts = outcome_counts(store)
+            counts = counts[~counts["scenario_hash"].isin(sampled)]
             judged = judged_runs(store)
+            judged = judged[~judged["scenario_hash"].isin(sampled)]
             keys = judged["scenario_hash"].unique()
             arm = {key for key in keys if protects_arm(store.scenario(key))}
             agreement = ranking_agreement(scoring_inputs(store)) if compare else None
@@ -273,6 +311,7 @@ def _print_scores(
             "normalise": summary.normalise,
             "scored_at": summary.scored_at,
             "safety": summary.safety,
+            "margin": summary.margin,
             "radii": _records(table),
         }
         if agreement is not None:
@@ -282,7 +321,7 @@ def _print_scores(
     console.print(
         f"scored {_count(summary.runs, 'run')} ({summary.good} good) with {effort}, "
         f"minima per {'scenario and r_o' if normalise == 'scenario' else 'database'}, "
-        f"safety {summary.safety}"
+        f"safety {summary.safety}" + (f", margin {summary.margin:g} m" if summary.margin else "")
     )
     _print_grid_radii(grid_counts, best, arm)
     if not other_counts.empty:

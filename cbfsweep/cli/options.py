@@ -46,14 +46,17 @@ RefineDbOption = Annotated[
 #: The flag of each field a library error names (:attr:`CbfsweepError.inputs`); the
 #: parameter names of the library calls, the CLI's flags.
 FIELD_FLAGS: Mapping[str, str] = {
+    "alpha": "--alpha",
     "backend": "--backend",
     "db": "--db",
     "engine": "--engine",
     "jobs": "--jobs",
     "loso": "--loso",
+    "margin": "--margin",
     "radii": "--radii",
     "refine": "--refine",
     "safety": "--safety",
+    "samples": "--samples",
     "scenario_file": "--scenario",
     "scenario_hash": "--scenario-hash",
     "scheduler": "--scheduler",
@@ -61,4 +64,5 @@ FIELD_FLAGS: Mapping[str, str] = {
     "solver": "--solver",
     "strategy": "--strategy",
     "top_k": "--top-k",
+    "uncertainty": "--uncertainty",
 }

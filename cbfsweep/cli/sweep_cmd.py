@@ -28,9 +28,11 @@ from rich.table import Table
 
 from ..core.cbf import AUTO
 from ..core.config import Scenario, load_scenario, read_toml, scenario_hash
+from ..core.uncertainty import uncertainty_from_table
 from ..exceptions import ConfigError
 from ..pipeline.family import FamilyPlan, plan_family, sweep_family
 from ..pipeline.grids import BUILTIN, Grid, load_grid
+from ..pipeline.samples import MAX_SAMPLES, MAX_SEED, Samples, plan_samples
 from ..pipeline.sweep import (
     BACKENDS,
     DEFAULT_SCHEDULER_TIMEOUT,
@@ -78,6 +80,29 @@ def _grid_and_scenario(grid_arg: str, scenario_file: Path | None) -> tuple[Grid,
     if in_grid_file:
         return grid, load_scenario(grid_arg)
     return grid, load_scenario(scenario_file)
+
+
+def _samples(
+    grid_arg: str, n: int | None, seed: int | None, uncertainty_file: Path | None
+) -> Samples | None:
+    """``--samples N --seed S [--uncertainty FILE]``: the samples to draw, or None."""
+    if n is None:
+        if seed is not None or uncertainty_file is not None:
+            given = "--seed" if seed is not None else "--uncertainty"
+            raise ConfigError(f"{given} needs --samples N (the number of sampled plants)")
+        return None
+    if uncertainty_file is not None:
+        source, table = str(uncertainty_file), read_toml(uncertainty_file).get("uncertainty")
+    elif grid_arg not in BUILTIN:
+        source, table = grid_arg, read_toml(grid_arg).get("uncertainty")
+    else:
+        source, table = grid_arg, None
+    if table is None:
+        raise ConfigError(
+            f"--samples needs an [uncertainty] table: {source} has none; give one with "
+            "--uncertainty FILE (docs/uncertainty/ur10.toml is an example)"
+        )
+    return Samples(uncertainty_from_table(table, source=source), n, 0 if seed is None else seed)
 
 
 def _scheduler_address(text: str) -> str:
@@ -246,6 +271,27 @@ def run_command(
     retry_failed: Annotated[
         bool, typer.Option("--retry-failed", help="Simulate stored runs of status failed again.")
     ] = False,
+    samples: Annotated[
+        int | None,
+        typer.Option(
+            "--samples",
+            min=1,
+            max=MAX_SAMPLES,
+            help="Also run every gain pair on N sampled plants, the same N for every pair "
+            "(docs/scenario.md, Uncertainty).",
+        ),
+    ] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option("--seed", min=0, max=MAX_SEED, help="Seed of the sampled plants (default 0)."),
+    ] = None,
+    uncertainty: Annotated[
+        Path | None,
+        typer.Option(
+            "--uncertainty",
+            help="TOML file with an [uncertainty] table (default: the grid file's).",
+        ),
+    ] = None,
     json_out: Annotated[
         bool, typer.Option("--json", help="Print one JSON object (progress goes to stderr).")
     ] = False,
@@ -264,6 +310,11 @@ def run_command(
         timeout = DEFAULT_SCHEDULER_TIMEOUT if scheduler_timeout is None else scheduler_timeout
         execution = Execution(jobs, backend, scheduler, timeout)
         the_grid, the_scenario = _grid_and_scenario(grid, scenario)
+        sampling = _samples(grid, samples, seed, uncertainty)
+        if sampling is not None:
+            family = plan_samples(the_grid, the_scenario, sampling, solver, execution=execution)
+            _run_family(family, db, backend, scheduler, timeout, retry_failed, json_out)
+            return
         if the_grid.scenario_axes:
             family = plan_family(the_grid, the_scenario, solver, execution=execution)
             _run_family(family, db, backend, scheduler, timeout, retry_failed, json_out)
@@ -331,11 +382,22 @@ def _run_family(
         "scenario_hash": done.scenario_hashes[0],
         **done.as_dict(),
     }
+    tags = [tag for tag in family.samples if tag is not None]
+    if tags:
+        payload["samples"] = len({tag.index for tag in tags})
+        payload["seed"] = tags[0].seed
     if json_out:
         print_json(payload)
         return
     summary = done.summary
     points = f"{len(done.sweep_ids)} scenario points"
+    if tags:
+        nominal = len(done.sweep_ids) - len(tags)
+        points = (
+            f"{nominal} nominal {'plant' if nominal == 1 else 'plants'} and "
+            f"{payload['samples']} sampled {'plant' if payload['samples'] == 1 else 'plants'} "
+            f"of seed {payload['seed']}"
+        )
     counts = ", ".join(f"{status} {summary.counts.get(status, 0)}" for status in STATUSES)
     if summary.nothing_to_do:
         console.print(

@@ -19,6 +19,7 @@ from typing import Any
 from ..core.cbf import AUTO
 from ..core.config import Scenario, scenario_hash
 from ..exceptions import ConfigError
+from ..results.score import SAMPLE_SWEEP_PREFIX
 from ..results.store import Store
 from .grids import Grid, ScenarioPoint, scenario_points
 from .sweep import (
@@ -36,6 +37,24 @@ logger = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
+class SampleTag:
+    """What ``plant_samples`` records of a sampled plant's scenario
+    (:mod:`cbfsweep.pipeline.samples`).
+
+    Attributes:
+        nominal_hash: The scenario it was drawn around.
+        seed: The seed of the draw.
+        index: The sample's index.
+        uncertainty_json: The ``[uncertainty]`` table it was drawn from (JSON).
+    """
+
+    nominal_hash: str
+    seed: int
+    index: int
+    uncertainty_json: str
+
+
+@dataclass(frozen=True)
 class FamilyPlan:
     """Every point of a family checked and identified: what :func:`plan_family` returns.
 
@@ -43,11 +62,14 @@ class FamilyPlan:
         grid: The grid (its ``scenario_axes`` give the points).
         points: The scenario points, in :func:`~cbfsweep.pipeline.grids.scenario_points` order.
         plans: The :class:`RunPlan` of each point (the grid's runs in its scenario).
+        samples: Empty, or per point its :class:`SampleTag` (None: a grid point, swept under
+            the grid's name; a tag: a sampled plant, swept as ``sample:<grid>``).
     """
 
     grid: Grid
     points: tuple[ScenarioPoint, ...]
     plans: tuple[RunPlan, ...]
+    samples: tuple[SampleTag | None, ...] = ()
 
     @property
     def total(self) -> int:
@@ -171,12 +193,23 @@ def sweep_family(
     reused = simulated = 0
     nothing_to_do = True
     for index, (point, plan) in enumerate(zip(family.points, family.plans, strict=True)):
-        hashes.append(store.add_features(point.scenario, point.features))
-        logger.info("point %d of %d: %s", index + 1, len(family.points), point.features)
+        tag = family.samples[index] if family.samples else None
+        name = family.grid.name
+        if tag is None:
+            hashes.append(store.add_features(point.scenario, point.features))
+            logger.info("point %d of %d: %s", index + 1, len(family.points), point.features)
+        else:
+            hashes.append(
+                store.add_sample(
+                    point.scenario, tag.nominal_hash, tag.seed, tag.index, tag.uncertainty_json
+                )
+            )
+            name = SAMPLE_SWEEP_PREFIX + name
+            logger.info("point %d of %d: sample %d", index + 1, len(family.points), tag.index)
         result = execute(
             store,
             plan,
-            sweep=NewSweep(family.grid.name, grid_json, reuse_finished=True),
+            sweep=NewSweep(name, grid_json, reuse_finished=True),
             progress=view,
             commit_every=commit_every,
             retry_failed=retry_failed,
@@ -210,6 +243,7 @@ def family_hashes(family: FamilyPlan) -> list[str]:
 __all__ = [
     "FamilyPlan",
     "FamilySummary",
+    "SampleTag",
     "family_hashes",
     "plan_family",
     "sweep_family",

@@ -169,7 +169,7 @@ def check_file(path: Path) -> None:
 
 #: Older schema versions this cbfsweep upgrades (``sql/migrations/<v>_to_<v+1>.sql``) when it
 #: opens them for writing, and reads as they are.
-MIGRATIONS = ("1", "2", "3")
+MIGRATIONS = ("1", "2", "3", "4")
 
 _CREATES = re.compile(r"^\s*CREATE\s+(?:TABLE|INDEX)\s+(\w+)", re.IGNORECASE | re.MULTILINE)
 

@@ -32,6 +32,10 @@ SEARCH_SWEEP_PREFIX = "search:"
 #: A sweep whose grid name starts with this holds held-out validation runs
 #: (``validate:<model>``); they never enter a training table.
 HELD_OUT_SWEEP_PREFIX = "validate:"
+#: A sweep whose grid name starts with this holds the runs of sampled plants
+#: (``sample:<grid>``, ``cbfsweep run --samples``); they are samples of the robust score
+#: (:mod:`cbfsweep.results.robust`), never grid runs of a training table.
+SAMPLE_SWEEP_PREFIX = "sample:"
 
 #: Obstacle radii closer than this [m] are the same radius (runs query, oracle, validation).
 RADIUS_TOLERANCE = 1e-9
@@ -97,6 +101,32 @@ def safe_mask(runs: pd.DataFrame, safety: str = "ee") -> pd.Series:
     return pd.to_numeric(values, errors="coerce").fillna(-1.0) >= 0.0
 
 
+def clearance(runs: pd.DataFrame, safety: str = "ee") -> pd.Series:
+    """Each run's minimum clearance [m] under ``safety``: the end-effector sphere's
+    (``min_clearance``), the least of it and every body sphere's (``arm``), or the meshes'
+    (``mesh``); NaN where a run has no such metric (a failed run)."""
+    check_safety(safety)
+    ee = pd.to_numeric(runs["min_clearance"], errors="coerce").astype(float)
+    if safety == "ee":
+        return ee
+    if safety == "arm":
+        arm = runs["min_clearance_arm"] if "min_clearance_arm" in runs.columns else ee
+        return pd.Series(np.fmin(ee, pd.to_numeric(arm, errors="coerce")), index=runs.index)
+    mesh = runs["min_clearance_mesh"] if "min_clearance_mesh" in runs.columns else np.nan
+    return pd.to_numeric(pd.Series(mesh, index=runs.index), errors="coerce").astype(float)
+
+
+def check_margin(margin: float) -> float:
+    """``margin`` [m] if it is a finite number >= 0; else a :class:`ConfigError`."""
+    if isinstance(margin, bool) or not isinstance(margin, int | float):
+        raise ConfigError(f"{{margin}} must be a number [m], got {margin!r}", field="margin")
+    if not (math.isfinite(margin) and margin >= 0.0):
+        raise ConfigError(
+            f"{{margin}} must be finite and >= 0 [m], got {margin!r}", field="margin", value=margin
+        )
+    return float(margin)
+
+
 def good_mask(runs: pd.DataFrame) -> pd.Series:
     """Which stored runs are good runs: status ``good`` and ``good_run`` true (NULL: false).
 
@@ -111,13 +141,15 @@ def good_mask(runs: pd.DataFrame) -> pd.Series:
 def is_grid_sweep(grid_name: str) -> bool:
     """Whether a sweep named ``grid_name`` is a grid sweep (``cbfsweep run``).
 
-    Sweeps a search recorded (:data:`SEARCH_SWEEP_PREFIX`) and held-out validation sweeps
-    (:data:`HELD_OUT_SWEEP_PREFIX`) are not. A *grid run* is a run that at least one grid
+    Sweeps a search recorded (:data:`SEARCH_SWEEP_PREFIX`), held-out validation sweeps
+    (:data:`HELD_OUT_SWEEP_PREFIX`) and the sweeps of sampled plants
+    (:data:`SAMPLE_SWEEP_PREFIX`) are not. A *grid run* is a run that at least one grid
     sweep holds (``sweep_runs``); the ``grid_run`` column of ``sql/queries/ranked_runs.sql``
     is the SQL twin of :func:`grid_run_ids`.
     """
     name = str(grid_name)
-    return not (name.startswith(SEARCH_SWEEP_PREFIX) or name.startswith(HELD_OUT_SWEEP_PREFIX))
+    prefixes = (SEARCH_SWEEP_PREFIX, HELD_OUT_SWEEP_PREFIX, SAMPLE_SWEEP_PREFIX)
+    return not name.startswith(prefixes)
 
 
 def grid_run_ids(store: GridStore) -> frozenset[str]:
@@ -214,10 +246,12 @@ def score_frame(
     effort: str = "ctrl_effort",
     normalise: str = "scenario",
     safety: str = "ee",
+    margin: float = 0.0,
 ) -> pd.Series:
     """Score every row of a runs table (columns: good_run, track_sep, ``effort``, r_o, ...).
 
-    A run counts as good when ``good_run`` and it passes :func:`safe_mask` of ``safety``.
+    A run counts as good when ``good_run``, it passes :func:`safe_mask` of ``safety`` and,
+    with ``margin`` > 0, its :func:`clearance` under ``safety`` is at least ``margin`` [m].
     Returns a float Series aligned with ``runs.index``.
     """
     check_effort(effort)
@@ -231,6 +265,8 @@ def score_frame(
     good = runs["good_run"].fillna(False).astype(bool)
     if safety != "ee":
         good = good & safe_mask(runs, safety)
+    if check_margin(margin) > 0.0:
+        good = good & (clearance(runs, safety) >= margin).fillna(False).astype(bool)
     if normalise == "global":
         groups = [runs.index]
     else:
@@ -281,6 +317,7 @@ class ScoreSummary:
         normalise: Scope of the minima, ``scenario`` or ``global``.
         scored_at: UTC time stamp written with every row (ISO 8601).
         safety: Which collision makes a run not good (:data:`SAFETIES`).
+        margin: The clearance a good run needs [m] (0: none).
     """
 
     runs: int
@@ -289,6 +326,7 @@ class ScoreSummary:
     normalise: str
     scored_at: str
     safety: str = "ee"
+    margin: float = 0.0
 
 
 def judged_runs(
@@ -323,6 +361,7 @@ def judged_runs(
             "rank_max": rank_max,
             "search_prefix": SEARCH_SWEEP_PREFIX,
             "held_out_prefix": HELD_OUT_SWEEP_PREFIX,
+            "sample_prefix": SAMPLE_SWEEP_PREFIX,
         },
     )
     for column in ("good_run", "grid_run"):
@@ -354,6 +393,7 @@ def write_scores(
     effort: str = "ctrl_effort",
     normalise: str = "scenario",
     safety: str = "ee",
+    margin: float = 0.0,
 ) -> ScoreSummary:
     """Score every run of ``store`` and replace the contents of ``scores`` in one transaction.
 
@@ -370,10 +410,10 @@ def write_scores(
         runs = scoring_inputs(store)
         if runs.empty:
             raise StoreError("the database has no runs to score; run `cbfsweep run` first")
-        scores = score_frame(runs, effort=effort, normalise=normalise, safety=safety)
+        scores = score_frame(runs, effort=effort, normalise=normalise, safety=safety, margin=margin)
         scored_at = datetime.now(UTC).isoformat(timespec="seconds")
         rows.extend(
-            (run_id, float(score), effort, normalise, scored_at, safety)
+            (run_id, float(score), effort, normalise, scored_at, safety, float(margin))
             for run_id, score in zip(runs["run_id"], scores, strict=True)
         )
         good = int((scores > 0).sum())
@@ -384,7 +424,7 @@ def write_scores(
     logger.info(
         "scored %d runs (%d good) with %s, normalise=%s", len(rows), good, effort, normalise
     )
-    return ScoreSummary(len(rows), good, effort, normalise, scored_at, safety)
+    return ScoreSummary(len(rows), good, effort, normalise, scored_at, safety, float(margin))
 
 
 def outcome_counts(store: ResultsStore) -> pd.DataFrame:

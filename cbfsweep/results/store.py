@@ -565,6 +565,33 @@ class Store:
             )
         return key
 
+    def add_sample(
+        self, scenario: Scenario, nominal_hash: str, seed: int, index: int, uncertainty_json: str
+    ) -> str:
+        """Store ``scenario`` if new as sample ``index`` of ``seed`` drawn around the scenario
+        ``nominal_hash`` (``plant_samples``); its hash. Storing it again changes nothing."""
+        key = self.add_scenario(scenario)
+        self._write(
+            _sql("insert_plant_sample"),
+            [(key, nominal_hash, int(seed), int(index), uncertainty_json)],
+        )
+        return key
+
+    def sample_frame(self) -> pd.DataFrame:
+        """Every sampled plant's scenario: ``scenario_hash``, ``nominal_hash``, ``seed``,
+        ``sample`` and ``plant`` (the sampled ``[scenario.plant]`` values, a dict); no rows
+        when the database holds no sampled sweep."""
+        frame = self.query("plant_samples", {})
+        plants = [json.loads(text).get("plant", {}) for text in frame.get("scenario_json", [])]
+        return frame.drop(columns=["scenario_json", "uncertainty_json"]).assign(plant=plants)
+
+    def replace_robust_scores(self, rows: Sequence[Mapping[str, Any]]) -> int:
+        """Replace every row of ``robust_scores`` by ``rows`` in one transaction; their number."""
+        with self.writing("cannot write the robust_scores table"):
+            self.connection.execute(_sql("delete_robust_scores"))
+            self.connection.executemany(_sql("insert_robust_score"), rows)
+        return len(rows)
+
     def begin_sweep(
         self,
         *,
@@ -658,7 +685,7 @@ class Store:
 
         ``rows_of`` runs inside the transaction (it reads the runs to score: a database of an
         older schema is upgraded first, and an error it raises leaves the file as it was). A
-        row is (run_id, score, effort, normalise, scored_at, safety).
+        row is (run_id, score, effort, normalise, scored_at, safety, margin).
         """
         with self.writing("cannot write the scores table"):
             rows = rows_of()

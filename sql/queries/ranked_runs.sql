@@ -3,8 +3,9 @@
 -- tests/test_ranking.py holds the twins equal on a real database. Every query of a training
 -- table, a ranking, the score inputs or the gain range is this one (docs/scoring.md).
 --   good_run  status 'good' and good_run true (a failed run's NULL is false)
---   grid_run  linked (sweep_runs) to a sweep whose grid_name starts with neither
---             :search_prefix nor :held_out_prefix (score.SEARCH_SWEEP_PREFIX, HELD_OUT_...)
+--   grid_run  linked (sweep_runs) to a sweep whose grid_name starts with none of
+--             :search_prefix, :held_out_prefix, :sample_prefix (score.SEARCH_SWEEP_PREFIX,
+--             HELD_OUT_..., SAMPLE_...)
 --   rank      among the good grid-eligible runs with a score > 0 of each (scenario, r_o):
 --             score descending, then κ1, κ2, run_id ascending; 1 = best, NULL = not ranked
 -- :scenario_hash  one scenario (NULL: every scenario)
@@ -27,7 +28,10 @@ WITH judged AS (
             WHERE l.run_id = r.run_id
               AND substr(w.grid_name, 1, length(:search_prefix)) <> :search_prefix
               AND substr(w.grid_name, 1, length(:held_out_prefix)) <> :held_out_prefix
+              AND substr(w.grid_name, 1, length(:sample_prefix)) <> :sample_prefix
         ) AS grid_run,
+        r.min_clearance,
+        r.min_clearance_arm,
         r.ctrl_effort,
         r.ctrl_effort_dyn,
         r.track_sep,
@@ -36,7 +40,8 @@ WITH judged AS (
         s.score,
         s.effort,
         s.normalise,
-        s.safety
+        s.safety,
+        s.margin
     FROM runs AS r
     LEFT JOIN scores AS s ON s.run_id = r.run_id
     WHERE (:scenario_hash IS NULL OR r.scenario_hash = :scenario_hash)
@@ -71,9 +76,12 @@ SELECT
     track_sep,
     collided_arm,
     min_clearance_mesh,
+    min_clearance,
+    min_clearance_arm,
     effort,
     normalise,
-    safety
+    safety,
+    margin
 FROM ranked
 WHERE (NOT :ranked_only OR rank IS NOT NULL)
   AND (:rank_max IS NULL OR rank <= :rank_max)
