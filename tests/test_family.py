@@ -298,7 +298,7 @@ def test_a_version_2_database_is_read_as_it_is_and_upgraded_for_writing(
         ).fetchone()
         tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master")}
     connection.close()
-    assert version == expected_schema_version() == "4" and "scenario_features" in tables
+    assert version == expected_schema_version() == "5" and "scenario_features" in tables
 
 
 def test_an_impossible_point_is_named_and_refused_before_the_database_exists(tmp_path: Path):

@@ -108,7 +108,15 @@ def test_runs_table_has_a_column_for_every_metric(store: Store):
     assert tuple(columns) == RUN_COLUMNS
     assert set(METRIC_COLUMNS) == {f.name for f in dataclasses.fields(Metrics)}
     scores = {r[1]: r for r in store.connection.execute("PRAGMA table_info(scores)")}
-    assert list(scores) == ["run_id", "score", "effort", "normalise", "scored_at", "safety"]
+    assert list(scores) == [
+        "run_id",
+        "score",
+        "effort",
+        "normalise",
+        "scored_at",
+        "safety",
+        "margin",
+    ]
     assert scores["run_id"][5] == 1  # primary key
 
 

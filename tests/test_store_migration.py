@@ -62,7 +62,7 @@ def test_version_1_is_upgraded_by_the_first_write(tmp_path: Path):
         ).fetchone()
         columns = [row[1] for row in connection.execute("PRAGMA table_info(runs)")]
     connection.close()
-    assert version == expected_schema_version() == "4"
+    assert version == expected_schema_version() == "5"
     assert columns == list(RUN_COLUMNS) and set(ARM_METRIC_COLUMNS) <= set(columns)
 
 

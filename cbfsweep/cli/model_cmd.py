@@ -25,6 +25,7 @@ from ..pipeline.dataset import (
     FORMATS,
     feature_columns,
     resolve_scenario_hash,
+    robust_top_k,
     top_k,
     write_dataset,
 )
@@ -351,6 +352,13 @@ def dataset(
     ] = 5,
     scenario_hash: ScenarioHashOption = None,
     scenario_file: ScenarioFileOption = None,
+    robust: Annotated[
+        bool,
+        typer.Option(
+            "--robust",
+            help="Rank the gain pairs by their robust score (score --robust) instead.",
+        ),
+    ] = False,
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
@@ -365,7 +373,7 @@ def dataset(
         with Store.open(db, read_only=True) as store:
             if scenario_hash is not None or scenario_file is not None:
                 scenario_hash = resolve_scenario_hash(store, scenario_hash, scenario_file)
-            table = top_k(store, k, scenario_hash)
+            table = (robust_top_k if robust else top_k)(store, k, scenario_hash)
         write_dataset(table, out)
     features = list(feature_columns(table))  # a family table (docs/scoring.md)
     per_radius = table.groupby("r_o").size()
@@ -378,6 +386,7 @@ def dataset(
         "rows": len(table),
         "radii": len(per_radius),
         "top_k": k,
+        "score": "robust" if robust else "paper",
         "short_radii": short,
         "table": _records(table),
     }
@@ -390,7 +399,8 @@ def dataset(
     family = f"{_count(points, 'scenario point')}, " if features else ""
     console.print(
         f"wrote {_count(len(table), 'row')} ({family}"
-        f"{_count(len(per_radius), 'radius', 'radii')}, top {k}) to {out}"
+        f"{_count(len(per_radius), 'radius', 'radii')}, top {k}"
+        f"{' by the robust score' if robust else ''}) to {out}"
     )
     if short:
         console.print(

@@ -469,9 +469,20 @@ def runs_command(
     with cli_errors(), Store.open(db, read_only=True) as store:
         frame = store.runs_frame(r_o=r_o, status=status, sweep_id=sweep)
         arm = {key for key in frame["scenario_hash"].unique() if protects_arm(store.scenario(key))}
+        samples = store.sample_frame().set_index("scenario_hash")
     if json_out:
-        print_json({"db": str(db), "count": len(frame), "runs": _json_rows(frame)})
+        rows = _json_rows(frame)
+        if not samples.empty:  # a sampled sweep's runs: which sample, and its plant
+            index = {str(k): int(v) for k, v in samples["sample"].items()}
+            plant = {str(k): v for k, v in samples["plant"].items()}
+            for item in rows:
+                item["sample"] = index.get(item["scenario_hash"])
+                item["plant"] = plant.get(item["scenario_hash"])
+        print_json({"db": str(db), "count": len(frame), "runs": rows})
         return
+    if not samples.empty:
+        sample = samples["sample"].reindex(frame["scenario_hash"].astype(str).to_numpy())
+        frame = frame.assign(sample=sample.to_numpy())
     table = Table(show_header=True, header_style="bold")
     columns = [
         ("run_id", "run_id", "", "{}"),
@@ -494,7 +505,8 @@ def runs_command(
         if name in frame and frame[name].notna().any():
             columns.insert(at, (name, name, "m", "{:.4f}"))
             at += 1
-    features = [c for c in frame.columns if c not in RUN_COLUMNS]  # a family's (docs/grids.md)
+    # a family's features (docs/grids.md), and a sampled sweep's sample index
+    features = [c for c in frame.columns if c not in RUN_COLUMNS]
     columns[2:2] = [(name, name, "", "{:g}") for name in features]
     for _, title, unit, _fmt in columns:
         table.add_column(escape(f"{title} [{unit}]" if unit else title), justify="right")

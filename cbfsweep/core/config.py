@@ -524,10 +524,11 @@ def load_scenario(path: Path | str | None) -> Scenario:
     if path is None:
         return Scenario()
     document = read_toml(path)
-    unknown = sorted(set(document) - {"scenario", "grid"})
+    unknown = sorted(set(document) - {"scenario", "grid", "uncertainty"})
     if unknown:
         raise ConfigError(
-            f"{path}: unknown table(s) {', '.join(unknown)}; expected [scenario] (and [grid])"
+            f"{path}: unknown table(s) {', '.join(unknown)}; expected [scenario] "
+            "(and [grid], [uncertainty])"
         )
     table = document.get("scenario", {})
     if not isinstance(table, dict):

@@ -28,6 +28,7 @@ from ..core.config import scenario_hash as hash_of_scenario
 from ..exceptions import ConfigError, StoreError
 from ..results.features import feature_frame
 from ..results.files import write_atomically
+from ..results.robust import stored_robust_scores
 from ..results.score import ResultsStore, grid_gain_range, ranked_runs
 
 if TYPE_CHECKING:
@@ -102,6 +103,41 @@ def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> 
         which = f"scenario {scenario_hash}" if scenario_hash else "the database"
         raise StoreError(f"{which} has no good scored run to put in the training table")
     table = frame.loc[:, list(DATASET_COLUMNS)].reset_index(drop=True)
+    table["rank"] = table["rank"].astype(int)
+    return table
+
+
+def robust_top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> pd.DataFrame:
+    """The robust training table: per r_o the ``k`` best robust-good gain pairs by their
+    stored robust score (``cbfsweep score --robust``, docs/scoring.md); the columns and order
+    of :func:`top_k`.
+
+    Raises:
+        ConfigError: ``k`` < 1, or robust scores of several scenarios and none chosen.
+        StoreError: No robust scores, or no robust-good pair of the chosen scenario.
+    """
+    if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+        raise ConfigError(f"top-k must be a positive integer, got {k!r}")
+    frame = stored_robust_scores(store, scenario_hash)
+    if frame.empty:
+        which = f"scenario {scenario_hash}" if scenario_hash else "the database"
+        raise StoreError(
+            f"{which} has no robust scores; run `cbfsweep run --samples N` and "
+            "`cbfsweep score --robust` first"
+        )
+    hashes = sorted(frame["scenario_hash"].unique())
+    if scenario_hash is None and len(hashes) > 1:
+        raise ConfigError(
+            f"the database holds robust scores of {len(hashes)} scenarios; choose one with "
+            f"{{scenario_hash}} or {{scenario_file}} FILE: {', '.join(hashes)}",
+            inputs=("scenario_hash", "scenario_file"),
+        )
+    ranked = frame[frame["rank"].notna() & (frame["rank"] <= k)]
+    if ranked.empty:
+        which = f"scenario {scenario_hash}" if scenario_hash else "the database"
+        raise StoreError(f"{which} has no robust-good gain pair to put in the training table")
+    table = ranked.loc[:, list(DATASET_COLUMNS)].sort_values(["r_o", "rank"])
+    table = table.reset_index(drop=True)
     table["rank"] = table["rank"].astype(int)
     return table
 
@@ -358,6 +394,7 @@ __all__ = [
     "is_family_table",
     "read_dataset",
     "resolve_scenario_hash",
+    "robust_top_k",
     "scenario_differences",
     "stored_scenarios",
     "top_k",
