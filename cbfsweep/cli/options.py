@@ -55,6 +55,7 @@ FIELD_FLAGS: Mapping[str, str] = {
     "margin": "--margin",
     "radii": "--radii",
     "refine": "--refine",
+    "robust": "--robust",
     "safety": "--safety",
     "samples": "--samples",
     "scenario_file": "--scenario",

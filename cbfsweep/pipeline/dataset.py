@@ -122,8 +122,9 @@ def robust_top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = No
     if frame.empty:
         which = f"scenario {scenario_hash}" if scenario_hash else "the database"
         raise StoreError(
-            f"{which} has no robust scores; run `cbfsweep run --samples N` and "
-            "`cbfsweep score --robust` first"
+            f"{which} has no robust scores; sweep sampled plants ({{samples}} N) and score "
+            "them ({robust}) first",
+            inputs=("samples", "robust"),
         )
     hashes = sorted(frame["scenario_hash"].unique())
     if scenario_hash is None and len(hashes) > 1:

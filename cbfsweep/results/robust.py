@@ -203,7 +203,8 @@ def robust_table(store: SampleStore, settings: RobustSettings = RobustSettings()
     samples = store.query("sample_runs", {"nominal_hash": None})
     if samples.empty:
         raise StoreError(
-            "the database has no runs of sampled plants; run `cbfsweep run --samples N` first"
+            "the database has no runs of sampled plants; sweep them first ({samples} N)",
+            inputs=("samples",),
         )
     pairs = _pair_rows(samples, settings)
     nominal = _nominal_good(store, sorted(pairs["scenario_hash"].unique()), settings)
