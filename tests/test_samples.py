@@ -162,6 +162,28 @@ def test_score_robust_judges_the_samples_and_dataset_ranks_by_it(tmp_path: Path)
     assert len(nominal) <= 4
 
 
+def test_the_report_sets_the_nominal_best_against_the_robust_best(tmp_path: Path):
+    _, db = _sampled_db(tmp_path)
+    assert runner.invoke(app, ["score", "--db", str(db)]).exit_code == 0
+    before = runner.invoke(app, ["report", "--db", str(db), "--out", str(tmp_path / "a")])
+    assert before.exit_code == 0, before.output
+    text = (tmp_path / "a" / "report.md").read_text()
+    assert "no robust scores: `cbfsweep score --robust`" in text and "## Robustness" not in text
+    assert runner.invoke(app, ["score", "--db", str(db), "--robust"]).exit_code == 0
+    after = runner.invoke(app, ["report", "--db", str(db), "--out", str(tmp_path / "b")])
+    assert after.exit_code == 0, after.output
+    text = (tmp_path / "b" / "report.md").read_text()
+    section = text.split("## Robustness: nominal-best against robust-best gains")[1]
+    row = next(line for line in section.splitlines() if line.startswith("| 0.2 |"))
+    with Store.open(db, read_only=True) as store:
+        robust = robust_top_k(store, 1)  # (70, 15) keeps 3 cm over these 3 plants
+        nominal = top_k(store, 1)
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    assert cells[1] == f"({nominal['k1'][0]:g}, {nominal['k2'][0]:g})"
+    assert cells[5] == f"({robust['k1'][0]:g}, {robust['k2'][0]:g})"
+    assert (tmp_path / "b" / "robust_clearance.png").stat().st_size > 10_000
+
+
 class _Frames:
     """A store whose queries answer from frames (the robust score's inputs)."""
 

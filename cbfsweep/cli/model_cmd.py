@@ -30,7 +30,7 @@ from ..pipeline.dataset import (
     write_dataset,
 )
 from ..pipeline.grids import LOCAL_FACTOR
-from ..results.robust import RobustSettings, write_robust_scores
+from ..results.robust import RobustSettings, best_pairs, write_robust_scores
 from ..results.score import (
     EFFORTS,
     NORMALISATIONS,
@@ -58,7 +58,7 @@ from .common import (
 )
 from .options import REFINE_DB, DbOption, JsonOption, RefineDbOption, RefineOption, VerboseOption
 from .refinement import print_refinement, refine_prediction
-from .robust_view import best_pairs, print_robust
+from .robust_view import print_robust
 from .run_summary import print_summary, result_payload
 
 if TYPE_CHECKING:  # scikit-learn and skops take seconds to import: train/predict/validate only

@@ -14,35 +14,6 @@ from ..results.robust import RobustSummary
 from .common import console, print_json
 
 
-def best_pairs(table: pd.DataFrame, nominal_best: pd.DataFrame) -> pd.DataFrame:
-    """Per (scenario, r_o): the robust-best pair's summary and the nominal-best pair's.
-
-    Args:
-        table: The robust table (:func:`~cbfsweep.results.robust.robust_table`).
-        nominal_best: The rank-1 nominal runs (``scenario_hash``, ``r_o``, ``k1``, ``k2``).
-
-    Returns:
-        One row per (scenario_hash, r_o) with ``robust_*`` and ``nominal_*`` columns (κ1, κ2,
-        score, safe fraction, worst and CVaR clearance, mean effort); NaN where there is none.
-    """
-    keys = ["scenario_hash", "r_o"]
-    shown = ["k1", "k2", "score", "safe_fraction", "worst_clearance", "cvar_clearance",
-             "mean_effort"]  # fmt: skip
-    good = table[table["robust_good"] & (table["score"] > 0)]
-    robust = good.sort_values(["score", "k1", "k2"], ascending=[False, True, True])
-    robust = robust.groupby(keys, sort=True).head(1)[[*keys, *shown]]
-    robust = robust.rename(columns={c: f"robust_{c}" for c in shown})
-    nominal = nominal_best[[*keys, "k1", "k2"]].merge(
-        table.drop(columns=["score"]), on=[*keys, "k1", "k2"], how="left"
-    )
-    nominal = nominal.rename(columns={c: f"nominal_{c}" for c in shown if c != "score"})
-    radii = table[keys].drop_duplicates()
-    out = radii.merge(robust, on=keys, how="left").merge(
-        nominal[[*keys, *(f"nominal_{c}" for c in shown if c != "score")]], on=keys, how="left"
-    )
-    return out.sort_values(keys).reset_index(drop=True)
-
-
 def _cell(value: Any, fmt: str) -> str:
     if value is None or (isinstance(value, float) and math.isnan(value)):
         return "—"
@@ -111,4 +82,4 @@ def print_robust(summary: RobustSummary, best: pd.DataFrame, json_out: bool) -> 
     console.print(table)
 
 
-__all__ = ["best_pairs", "print_robust"]
+__all__ = ["print_robust"]

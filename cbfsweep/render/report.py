@@ -39,6 +39,7 @@ from .report_figures import (
     predicted_runs,
 )
 from .report_inputs import ReportInputs, read_inputs
+from .report_robust import add_robustness
 from .report_source import choose_scenario, scenario_note, score_source, scored_runs
 from .report_tables import (
     best_table,
@@ -164,6 +165,7 @@ def _write_report(
     report.tables.append((f"Training table (top {top_k} per r_o)", training_caption, training))
     say("whole-arm safety")
     add_whole_arm(report, store, runs, sim)
+    add_robustness(report, store, key)
     _add_inputs(report, inputs)
     report.tables.append(("Provenance", "Sweeps stored in the database.", provenance_table(store)))
     write_pages(report, store.path)
