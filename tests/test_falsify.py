@@ -174,3 +174,34 @@ def test_falsify_refuses_bad_input_before_writing(tmp_path: Path):
         "cbfsweep: error: unknown --strategy 'grid'; available: cmaes, tpe, random"
     )
     assert not db.exists()
+
+
+def test_falsify_takes_the_gains_a_model_predicts(tmp_path: Path):
+    table = tmp_path / "table.csv"
+    table.write_text("r_o,k1,k2,score,rank\n0.1,10,5,1.0,1\n0.2,20,7,1.0,1\n0.3,40,9,1.0,1\n")
+    model = tmp_path / "gains.skops"
+    trained = runner.invoke(
+        app, ["train", "--dataset", str(table), "--model", "interp", "--out", str(model)]
+    )
+    assert trained.exit_code == 0, trained.output
+    predicted = json.loads(
+        runner.invoke(app, ["predict", "--model", str(model), "--r-o", "0.15", "--json"]).stdout
+    )
+    box = tmp_path / "box.toml"
+    box.write_text("[uncertainty]\npayload_mass = [0.0, 1.0]\n")
+    db = tmp_path / "f.sqlite"
+    common = ["falsify", "--r-o", "0.15", "--uncertainty", str(box), "--db", str(db)]
+    result = runner.invoke(
+        app, [*common, "--model", str(model), "--budget", "2", "--strategy", "random", "--json"]
+    )
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.stdout)
+    assert (payload["k1"], payload["k2"]) == (predicted["k1"], predicted["k2"])
+    assert (payload["k1"], payload["k2"]) == pytest.approx((15.0, 6.0), rel=1e-12)
+    assert payload["simulations"] == 2 and payload["model"] == str(model)
+    for extra, message in [
+        (["--model", str(model), "--k1", "3"], "give it, or --k1 and --k2, not both"),
+        (["--k1", "3"], "falsify needs --k1 and --k2, or --model"),
+    ]:
+        refused = runner.invoke(app, [*common, *extra])
+        assert refused.exit_code == 2 and message in refused.stderr, refused.output

@@ -10,9 +10,10 @@ from typing import Annotated
 import typer
 
 from ..core.cbf import AUTO
-from ..core.config import RunSpec, load_scenario, read_toml
+from ..core.config import RunSpec, Scenario, load_scenario, read_toml
 from ..core.scenario_file import scenario_toml
 from ..core.uncertainty import uncertainty_from_table
+from ..exceptions import ConfigError
 from ..results.store import Store
 from ..search.falsify import STRATEGIES, check_strategy, falsify
 from .common import (
@@ -33,15 +34,51 @@ from .options import DbOption, JsonOption, VerboseOption
 app = typer.Typer()
 
 
+def _gains(
+    r_o: float,
+    k1: float | None,
+    k2: float | None,
+    model: Path | None,
+    base: Scenario,
+    scenario: Path | None,
+) -> tuple[float, float, Scenario]:
+    """(κ1, κ2) and the scenario: given, or what ``--model`` predicts at ``r_o`` (in the
+    model's own scenario, or the family point ``--scenario`` gives)."""
+    if model is None:
+        if k1 is None or k2 is None:
+            raise ConfigError("falsify needs --k1 and --k2, or --model")
+        return k1, k2, base
+    if k1 is not None or k2 is not None:
+        raise ConfigError("--model predicts the gains: give it, or --k1 and --k2, not both")
+    from ..pipeline.surrogate import GainModel  # scikit-learn: only with --model
+
+    gain_model = GainModel.load(model)
+    given = base if scenario is not None else None
+    features = gain_model.features_of(given)
+    the_scenario = gain_model.scenario_for(given, f"--scenario {scenario}")
+    prediction = gain_model.predict(r_o, features)
+    return prediction.k1, prediction.k2, the_scenario
+
+
 @app.command("falsify")
 def falsify_command(
     r_o: Annotated[float, typer.Option("--r-o", parser=strict_float, help="Obstacle radius [m].")],
-    k1: Annotated[float, typer.Option("--k1", parser=strict_float, help="ECBF gain κ1 [1/s²].")],
-    k2: Annotated[float, typer.Option("--k2", parser=strict_float, help="ECBF gain κ2 [1/s].")],
     uncertainty: Annotated[
         Path, typer.Option("--uncertainty", help="TOML file with an [uncertainty] table.")
     ],
     db: DbOption,
+    k1: Annotated[
+        float | None,
+        typer.Option("--k1", parser=strict_float, help="ECBF gain κ1 [1/s²] (or --model)."),
+    ] = None,
+    k2: Annotated[
+        float | None,
+        typer.Option("--k2", parser=strict_float, help="ECBF gain κ2 [1/s] (or --model)."),
+    ] = None,
+    model: Annotated[
+        Path | None,
+        typer.Option("--model", help="Falsify the gains this model (cbfsweep train) predicts."),
+    ] = None,
     budget: Annotated[
         int, typer.Option("--budget", min=1, max=MAX_COUNT, help="Simulations, >= 1.")
     ] = 100,
@@ -63,14 +100,16 @@ def falsify_command(
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
-    """Search an uncertainty box for the plant of least clearance for one gain pair."""
+    """Search an uncertainty box for the plant of least clearance for one gain pair (given,
+    or predicted by --model at --r-o)."""
     configure_logging(verbose)
     with cli_errors():
         if out is not None:
             check_output_path(out, (".toml",), option="--out")
         check_strategy(strategy)  # before the database is opened
-        spec = RunSpec(r_o, k1, k2)
         base = load_scenario(scenario)
+        k1, k2, base = _gains(r_o, k1, k2, model, base, scenario)
+        spec = RunSpec(r_o, k1, k2)
         box = uncertainty_from_table(
             read_toml(uncertainty).get("uncertainty"), source=str(uncertainty)
         )
@@ -91,7 +130,8 @@ def falsify_command(
             write_atomically(out, lambda path: path.write_text(text), option="--out")
     worst = result.worst
     payload = {
-        "r_o": r_o, "k1": k1, "k2": k2, "worst_min_clearance": worst.clearance,
+        "r_o": r_o, "k1": k1, "k2": k2, "model": str(model) if model else None,
+        "worst_min_clearance": worst.clearance,
         "collided": result.collided, "status": worst.status, "run_id": worst.run_id,
         "simulations": result.simulations, "new_runs": result.new_runs,
         "plant": result.scenario.plant.as_dict(), "uncertain": worst.values,
