@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed
 JOBS ?= 2
 
 .PHONY: help install run smoke pipeline sweep score rescore dataset train validate search-compare report \
-	test check lint bench bench-sweep bench-arm demo clean
+	test check lint bench bench-sweep bench-robust bench-arm demo clean
 .PHONY: family family-grid family-report
 
 help:
@@ -18,6 +18,7 @@ help:
 	@echo "make bench  performance benchmarks (figures go to docs/performance.md by hand)"
 	@echo "make bench-sweep  sweep speed-up (jobs 1 vs 2), memory and storage per run;"
 	@echo "                  AGAINST=WORKTREE: wall time ABBA against another checkout (BENCH_ARGS: --per-step, --scenario)"
+	@echo "make bench-robust  a sampled sweep (SAMPLES=16 plants) against the nominal sweep of GRID"
 	@echo "make bench-arm  whole-arm and multi-obstacle steps against the paper step"
 	@echo "make family  the default scenario family: table by search, gain models, held-out checks, report"
 	@echo "make family-grid  the same family's brute-force grid (8820 runs) and the comparison with search"
@@ -200,6 +201,10 @@ bench: $(STAMP)
 
 bench-sweep: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_sweep.py $(if $(AGAINST),--against $(AGAINST)) $(BENCH_ARGS)
+
+SAMPLES ?= 16
+bench-robust: $(STAMP)
+	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_sweep.py --samples $(SAMPLES) --grid $(GRID) --jobs $(JOBS) $(BENCH_ARGS)
 
 bench-arm: $(STAMP)
 	OMP_NUM_THREADS=1 $(BIN)/python benchmarks/bench_arm.py

@@ -16,7 +16,13 @@ step, wall × jobs / (runs × steps), of a one-radius 49-run grid with --jobs 1 
 with ``--against``). ``--scenario FILE``: the sweeps of ``--against`` run that scenario
 (e.g. ``bodies = "arm"`` for the whole arm).
 
-``make bench-sweep AGAINST=WORKTREE [BENCH_ARGS=...]`` runs ``--against``.
+``--samples N``: the cost of a sampled sweep (``run --samples N``, the plants of
+``--uncertainty``, default ``docs/uncertainty/ur10.toml``) against the nominal sweep of the same
+``--grid`` (default the paper grid, ``--jobs``), side by side in ABBA order, each into a fresh
+database: wall times and their ratio, which the N + 1 plants' runs set against one plant's.
+
+``make bench-sweep AGAINST=WORKTREE [BENCH_ARGS=...]`` runs ``--against``;
+``make bench-robust [GRID=...] [SAMPLES=16]`` runs ``--samples``.
 """
 
 from __future__ import annotations
@@ -131,7 +137,12 @@ def _size(path: Path) -> int:
 
 
 def sweep(
-    grid: str, db: Path, jobs: int, worktree: Path | None = None, scenario: Path | None = None
+    grid: str,
+    db: Path,
+    jobs: int,
+    worktree: Path | None = None,
+    scenario: Path | None = None,
+    extra: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """Run ``cbfsweep run`` once and measure it (of ``worktree``'s version when given)."""
     env = {**os.environ, "OMP_NUM_THREADS": "1"}
@@ -140,6 +151,7 @@ def sweep(
     command = [str(CBFSWEEP), "run", "--grid", grid, "--db", str(db), "--jobs", str(jobs), "--json"]
     if scenario is not None:
         command += ["--scenario", str(scenario)]
+    command += list(extra)
     started = time.perf_counter()
     process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env)
     with TreeMonitor(process.pid) as monitor:
@@ -232,6 +244,32 @@ def against(
         )
 
 
+def sampled(grid: str, jobs: int, samples: int, uncertainty: Path) -> None:
+    """ABBA: A = the nominal sweep of ``grid``, B = the same grid with ``samples`` plants."""
+    extra = ("--samples", str(samples), "--seed", "0", "--uncertainty", str(uncertainty))
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        wall: dict[str, list[float]] = {"A": [], "B": []}
+        runs: dict[str, int] = {}
+        for step, side in enumerate("ABBA"):
+            db = folder / f"{step}{side}.sqlite"
+            result = sweep(grid, db, jobs, extra=extra if side == "B" else ())
+            wall[side].append(result["wall_s"])
+            runs[side] = result["runs"]
+            print(
+                f"{step} {side}: {result['runs']} runs in {result['wall_s']:.1f} s "
+                f"({result['runs_per_s']:.2f} runs/s), load {os.getloadavg()[0]:.2f}",
+                flush=True,
+            )
+        a, b = sum(wall["A"]) / 2, sum(wall["B"]) / 2
+        per_run = (b / runs["B"]) / (a / runs["A"])
+        print(
+            f"grid {grid}, jobs {jobs}: nominal {a:.1f} s ({runs['A']} runs), {samples} samples "
+            f"{b:.1f} s ({runs['B']} runs); B/A = {b / a:.2f}x (goal <= 20x for 16 samples); "
+            f"per run {per_run:.2f}x"
+        )
+
+
 def warm_kernel() -> None:
     """Compile (or load) this version's simulation kernel once, untimed: the first run on a
     machine compiles it (about a minute), which no timed sweep may include."""
@@ -250,8 +288,18 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2, help="jobs of --against")
     parser.add_argument("--per-step", action="store_true", help="µs per step, 49 runs, jobs 1")
     parser.add_argument("--scenario", type=Path, help="scenario TOML of --against's sweeps")
+    parser.add_argument("--samples", type=int, help="a sampled sweep of --grid against nominal")
+    parser.add_argument(
+        "--uncertainty",
+        type=Path,
+        default=ROOT / "docs" / "uncertainty" / "ur10.toml",
+        help="[uncertainty] of --samples",
+    )
     args = parser.parse_args()
     warm_kernel()
+    if args.samples is not None:
+        sampled(args.grid, args.jobs, args.samples, args.uncertainty)
+        return
     if args.against is not None:
         against(args.against, args.grid, args.jobs, args.per_step, args.r_o, args.scenario)
         return
