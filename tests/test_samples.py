@@ -117,12 +117,22 @@ def test_a_sampled_sweep_stores_each_sample_as_a_run_and_resumes(tmp_path: Path)
         ["run", "--grid", str(grid), "--db", str(db), "--samples", "4", "--seed", "1", "--json"],
     )
     assert json.loads(more.stdout)["simulated"] == 4  # only sample 3's runs are new
+    out = tmp_path / "runs.parquet"
+    assert runner.invoke(app, ["export", "--db", str(db), "--out", str(out)]).exit_code == 0
+    exported = pd.read_parquet(out)
+    assert exported["sample"].isna().sum() == 4 and set(exported["sample"].dropna()) == {0, 1, 2, 3}
+    first = exported[exported["sample"] == 0]["plant"].unique()
+    assert len(first) == 1 and json.loads(first[0]) == by_sample_plant(by_sample, 0)
     with Store.open(db, read_only=True) as store:
         assert len(store.runs_frame()) == 20
         # the nominal training table does not see the sampled plants
         assert store.query("scenario_hashes", {})["scenario_hash"].tolist() == [
             runs[0]["scenario_hash"] if runs[0]["sample"] is None else nominal[0]["scenario_hash"]
         ]
+
+
+def by_sample_plant(by_sample: dict[int, set[str]], index: int) -> dict[str, float]:
+    return json.loads(next(iter(by_sample[index])))
 
 
 def test_score_robust_judges_the_samples_and_dataset_ranks_by_it(tmp_path: Path):

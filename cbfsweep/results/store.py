@@ -481,9 +481,22 @@ class Store:
         status: str | None = None,
         sweep_id: int | None = None,
     ) -> int:
-        """Write the runs (as :meth:`runs_frame`) to ``out`` (.parquet or .csv); the count."""
+        """Write the runs (as :meth:`runs_frame`) to ``out`` (.parquet or .csv); the count.
+
+        In a database with a sampled sweep, two more columns: ``sample`` (the run's sample
+        index, NA for a nominal run) and ``plant`` (its sampled ``[scenario.plant]`` as JSON).
+        """
         self._refuse_own_file(out)
         frame = self.runs_frame(r_o=r_o, status=status, sweep_id=sweep_id)
+        samples = self.sample_frame()
+        if not samples.empty:  # a sampled sweep's runs: which sample, and its plant (JSON)
+            by_hash = samples.set_index("scenario_hash")
+            keys = frame["scenario_hash"].astype(str).to_numpy()
+            plant = by_hash["plant"].map(lambda p: json.dumps(p, sort_keys=True))
+            frame = frame.assign(
+                sample=pd.array(by_hash["sample"].reindex(keys).to_numpy(), dtype="Int64"),
+                plant=plant.reindex(keys).to_numpy(),
+            )
         write_frame(frame, out)
         return len(frame)
 
