@@ -190,7 +190,10 @@ def _nominal_good(store: SampleStore, hashes: list[str], settings: RobustSetting
         )
     if not parts:
         return pd.DataFrame(columns=["scenario_hash", "r_o", "k1", "k2", "run_id", "nominal_good"])
-    return pd.concat(parts, ignore_index=True)
+    frame = pd.concat(parts, ignore_index=True)
+    # the same gains run with two solvers: the good one if any (the ranking's order after)
+    frame = frame.sort_values(["nominal_good", "run_id"], ascending=[False, True])
+    return frame.drop_duplicates(["scenario_hash", "r_o", "k1", "k2"]).reset_index(drop=True)
 
 
 def robust_table(store: SampleStore, settings: RobustSettings = RobustSettings()) -> pd.DataFrame:
