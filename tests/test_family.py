@@ -276,6 +276,9 @@ def _version_2_copy(source: Path, target: Path) -> None:
     with sqlite3.connect(target) as connection:
         connection.execute("DROP TABLE scenario_features")
         connection.execute("DROP TABLE trajectory_checksums")
+        connection.execute("DROP TABLE plant_samples")
+        connection.execute("DROP TABLE robust_scores")
+        connection.execute("ALTER TABLE scores DROP COLUMN margin")
         connection.execute("UPDATE meta SET value = '2' WHERE key = 'schema_version'")
     connection.close()
 

@@ -290,3 +290,32 @@ def test_sampling_options_are_checked_before_anything_is_written(tmp_path: Path)
         assert not db.exists()
     alpha = runner.invoke(app, ["score", "--db", str(db), "--alpha", "0.1"])
     assert alpha.exit_code == 2 and "--alpha needs --robust" in alpha.output
+
+
+def test_a_version_4_database_is_read_as_it_is_and_upgraded_by_its_first_write(tmp_path: Path):
+    import sqlite3
+
+    _, db = _sampled_db(tmp_path)
+    assert runner.invoke(app, ["score", "--db", str(db)]).exit_code == 0
+    with sqlite3.connect(db) as connection:  # as schema version 4 left it
+        for statement in (
+            "DROP TABLE plant_samples",
+            "DROP TABLE robust_scores",
+            "ALTER TABLE scores DROP COLUMN margin",
+            "UPDATE meta SET value = '4' WHERE key = 'schema_version'",
+        ):
+            connection.execute(statement)
+    connection.close()
+    before = db.read_bytes()
+    with Store.open(db, read_only=True) as store:
+        assert store.sample_frame().empty and len(store.runs_frame()) == 16
+        assert len(store.query("scenario_hashes", {})) == 4  # no samples: four scenarios
+    assert db.read_bytes() == before
+    result = runner.invoke(app, ["score", "--db", str(db), "--margin", "0.01", "--json"])
+    assert result.exit_code == 0, result.output
+    with sqlite3.connect(db) as connection:
+        version = connection.execute("SELECT value FROM meta WHERE key = 'schema_version'")
+        assert version.fetchone()[0] == "5"
+        margins = {m for (m,) in connection.execute("SELECT margin FROM scores")}
+    connection.close()
+    assert margins == {0.01}
