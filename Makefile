@@ -27,7 +27,7 @@ $(STAMP): pyproject.toml
 		{ echo "cbfsweep needs Python 3.11 or newer as $(PYTHON) (tomllib); try PYTHON=python3.11" >&2; exit 1; }
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
 	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e ".[dev,dask,search]"
+	$(BIN)/python -m pip install --quiet -e ".[dev,dask,search,export]"
 	touch $(STAMP)
 
 install: $(STAMP)
