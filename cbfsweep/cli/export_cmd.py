@@ -57,7 +57,7 @@ def export_model(
     """Write a gain model as JSON (its exact numbers) or ONNX, with its valid ranges.
 
     Both give the gains clipped to the model's gain range and flag every feature outside its
-    trained range, as predict does. interp models export to JSON only.
+    trained range, as predict does.
     """
     configure_logging(verbose)
     with cli_errors():

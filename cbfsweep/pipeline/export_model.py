@@ -22,11 +22,12 @@ the model file's metadata, the scenario of the training runs included.
 
 The ONNX graph (:func:`model_onnx`) is scikit-learn's pipeline (scaler and model) converted
 by skl2onnx, followed by the target scaler's inverse, the clip and the range check written as
-ONNX nodes (skl2onnx does not convert ``TransformedTargetRegressor``). Input ``features``
-(n, d); outputs ``gains`` (n, 2) clipped, ``raw_gains`` (n, 2), ``clipped`` (n, 2) bool and
-``out_of_range`` (n, d) bool. The baseline ``interp`` is not a scikit-learn estimator that
-skl2onnx converts, and a ``gp`` in float32 loses four digits in k(z) · α (the weights α are
-large and of both signs): both are refused.
+ONNX nodes (skl2onnx does not convert ``TransformedTargetRegressor``). The baseline
+``interp`` is not an estimator skl2onnx knows: its graph is written here
+(:func:`_interp_nodes`). Input ``features`` (n, d); outputs ``gains`` (n, 2) clipped,
+``raw_gains`` (n, 2), ``clipped`` (n, 2) bool and ``out_of_range`` (n, d) bool. A ``gp`` in
+float32 loses four digits in k(z) · α (the weights α are large and of both signs), so it is
+refused.
 """
 
 from __future__ import annotations
@@ -202,16 +203,11 @@ def check_onnx_export(model: GainModel, dtype: str) -> None:
 
     Raises:
         ConfigError: ``dtype`` is not one of :data:`ONNX_DTYPES`.
-        ModelError: An ``interp`` model, or a ``gp`` in float32 (module docstring).
+        ModelError: A ``gp`` in float32 (module docstring).
     """
     if dtype not in ONNX_DTYPES:
         raise ConfigError(
             f"the ONNX element type must be one of {', '.join(ONNX_DTYPES)}, got {dtype!r}"
-        )
-    if model.kind == "interp":
-        raise ModelError(
-            "an interp model (the baseline) is not a scikit-learn estimator that skl2onnx "
-            "converts, so it has no ONNX export; export it as json"
         )
     if model.kind == "gp" and dtype == "float32":
         raise ModelError(
@@ -256,6 +252,106 @@ def _tail_nodes(model: GainModel, predicted: str, dtype: str) -> tuple[list[Any]
     return nodes, [numpy_helper.from_array(v, name) for name, v in constants.items()]
 
 
+def _pipeline_graph(model: GainModel, dtype: str) -> Any:
+    """The ONNX model of the scaler and the model, output (n·2,) or (n, 2) in the scaled
+    target: skl2onnx's conversion for ``mlp`` and ``gp``, :func:`_interp_graph` for ``interp``.
+
+    Raises:
+        ModelError: skl2onnx cannot convert it.
+    """
+    from skl2onnx import to_onnx
+    from skl2onnx.common.data_types import DoubleTensorType, FloatTensorType
+
+    if model.kind == "interp":
+        return _interp_graph(model, dtype)
+    tensor_type = DoubleTensorType if dtype == "float64" else FloatTensorType
+    try:
+        return to_onnx(
+            model.estimator.regressor_,
+            initial_types=[(ONNX_INPUT, tensor_type([None, len(model.features)]))],
+            target_opset={"": ONNX_OPSET, "ai.onnx.ml": 3},
+        )
+    except Exception as exc:  # skl2onnx raises many types for what it does not convert
+        raise ModelError(f"skl2onnx cannot convert the {model.kind} model: {exc}") from None
+
+
+def _interp_nodes(inner: Any, np_type: Any) -> tuple[list[Any], dict[str, Any]]:
+    """(nodes, constants) of the baseline from the standardised ``cbf_z`` (n, d) to ``cbf_y``.
+
+    One feature: u(z) = y_0 + Σ_i s_i (min(max(z, x_i), x_{i+1}) − x_i) with the slopes
+    s_i = (y_{i+1} − y_i) / (x_{i+1} − x_i), which is ``np.interp`` (constant outside the
+    knots) to rounding. Several: the gains of the knot nearest in |z − P_k|² (the first of
+    equals, as ``np.argmin``).
+    """
+    from onnx import helper
+
+    y = np.asarray(inner.y_, dtype=float)
+    if inner.n_features_in_ > 1:
+        constants = {
+            "cbf_knots": inner.points_[None, :, :].astype(np_type),
+            "cbf_knot_gains": y.astype(np_type),
+            "cbf_one": np.array([1], dtype=np.int64),
+            "cbf_axis": np.array([2], dtype=np.int64),
+        }
+        nodes = [
+            helper.make_node("Unsqueeze", ["cbf_z", "cbf_one"], ["cbf_z3"]),
+            helper.make_node("Sub", ["cbf_z3", "cbf_knots"], ["cbf_diff"]),
+            helper.make_node("Mul", ["cbf_diff", "cbf_diff"], ["cbf_sq"]),
+            helper.make_node("ReduceSum", ["cbf_sq", "cbf_axis"], ["cbf_d2"], keepdims=0),
+            helper.make_node("ArgMin", ["cbf_d2"], ["cbf_nearest"], axis=1, keepdims=0),
+            helper.make_node("Gather", ["cbf_knot_gains", "cbf_nearest"], ["cbf_y"], axis=0),
+        ]
+        return nodes, constants
+    x = np.asarray(inner.x_, dtype=float)
+    if len(x) == 1:  # one knot: its gains everywhere
+        constants = {"cbf_zero": np.zeros((1, 2)), "cbf_y0": y[0]}
+        nodes = [
+            helper.make_node("Mul", ["cbf_z", "cbf_zero"], ["cbf_z0"]),
+            helper.make_node("Add", ["cbf_z0", "cbf_y0"], ["cbf_y"]),
+        ]
+        return nodes, {k: v.astype(np_type) for k, v in constants.items()}
+    slopes = (y[1:] - y[:-1]) / (x[1:] - x[:-1])[:, None]
+    constants = {"cbf_x_left": x[:-1], "cbf_x_right": x[1:], "cbf_slopes": slopes, "cbf_y0": y[0]}
+    nodes = [
+        helper.make_node("Min", ["cbf_z", "cbf_x_right"], ["cbf_below_right"]),
+        helper.make_node("Max", ["cbf_below_right", "cbf_x_left"], ["cbf_in_segment"]),
+        helper.make_node("Sub", ["cbf_in_segment", "cbf_x_left"], ["cbf_run"]),
+        helper.make_node("MatMul", ["cbf_run", "cbf_slopes"], ["cbf_rise"]),
+        helper.make_node("Add", ["cbf_rise", "cbf_y0"], ["cbf_y"]),
+    ]
+    return nodes, {k: v.astype(np_type) for k, v in constants.items()}
+
+
+def _interp_graph(model: GainModel, dtype: str) -> Any:
+    """The ONNX model of the baseline: the input scaler, then :func:`_interp_nodes`."""
+    from onnx import TensorProto, helper, numpy_helper
+
+    scaler, inner, _ = _parts(model)
+    np_type = np.float64 if dtype == "float64" else np.float32
+    nodes, constants = _interp_nodes(inner, np_type)
+    constants |= {
+        "cbf_x_mean": np.asarray(scaler.mean_, dtype=np_type),
+        "cbf_x_scale": np.asarray(scaler.scale_, dtype=np_type),
+    }
+    nodes = [
+        helper.make_node("Sub", [ONNX_INPUT, "cbf_x_mean"], ["cbf_centred"]),
+        helper.make_node("Div", ["cbf_centred", "cbf_x_scale"], ["cbf_z"]),
+        *nodes,
+    ]
+    element = TensorProto.DOUBLE if dtype == "float64" else TensorProto.FLOAT
+    d = len(model.features)
+    graph = helper.make_graph(
+        nodes,
+        "interp",
+        [helper.make_tensor_value_info(ONNX_INPUT, element, [None, d])],
+        [helper.make_tensor_value_info("cbf_y", element, [None, 2])],
+        [numpy_helper.from_array(v, name) for name, v in constants.items()],
+    )
+    return helper.make_model(
+        graph, opset_imports=[helper.make_opsetid("", ONNX_OPSET)], producer_name="cbfsweep"
+    )
+
+
 def model_onnx(model: GainModel, dtype: str = "float64") -> bytes:
     """The model as a serialised ONNX graph (module docstring), ``dtype`` throughout.
 
@@ -265,22 +361,11 @@ def model_onnx(model: GainModel, dtype: str = "float64") -> bytes:
     check_onnx_export(model, dtype)
     import onnx
     from onnx import TensorProto, helper
-    from skl2onnx import to_onnx
-    from skl2onnx.common.data_types import DoubleTensorType, FloatTensorType
 
     d = len(model.features)
-    tensor_type = DoubleTensorType if dtype == "float64" else FloatTensorType
-    try:
-        graph_model = to_onnx(
-            model.estimator.regressor_,
-            initial_types=[(ONNX_INPUT, tensor_type([None, d]))],
-            target_opset={"": ONNX_OPSET, "ai.onnx.ml": 3},
-        )
-    except Exception as exc:  # skl2onnx raises many types for what it does not convert
-        raise ModelError(f"skl2onnx cannot convert the {model.kind} model: {exc}") from None
+    graph_model = _pipeline_graph(model, dtype)
     graph = graph_model.graph
-    predicted = graph.output[0].name
-    nodes, initialisers = _tail_nodes(model, predicted, dtype)
+    nodes, initialisers = _tail_nodes(model, graph.output[0].name, dtype)
     graph.node.extend(nodes)
     graph.initializer.extend(initialisers)
     element = TensorProto.DOUBLE if dtype == "float64" else TensorProto.FLOAT
