@@ -10,6 +10,7 @@ the trained ranges.
 from __future__ import annotations
 
 import hashlib
+import importlib.util
 import json
 import re
 import sys
@@ -24,7 +25,7 @@ from test_surrogate import _table
 
 from cbfsweep.cli import main
 from cbfsweep.core.config import Scenario, load_scenario, scenario_hash
-from cbfsweep.exceptions import ModelError
+from cbfsweep.exceptions import ConfigError, ModelError
 from cbfsweep.pipeline.export_model import model_json, model_onnx
 from cbfsweep.pipeline.gain_file import gain_file, read_gain_file
 from cbfsweep.pipeline.surrogate import MODEL_KINDS, GainModel, GainPrediction, fit_model
@@ -32,6 +33,7 @@ from cbfsweep.pipeline.surrogate import MODEL_KINDS, GainModel, GainPrediction, 
 onnxruntime = pytest.importorskip("onnxruntime")
 
 DOC = Path(__file__).resolve().parent.parent / "docs" / "export.md"
+DATA = Path(__file__).resolve().parent / "data"
 #: Relative tolerance of a float32 graph: 32 float32 ulps (2⁻²³ each).
 FLOAT32 = 32 * 2.0**-23
 #: The gain range the models clip to: narrow, so part of every grid is clipped.
@@ -203,6 +205,22 @@ def test_the_onnx_graph_matches_predict_in_float32(models, expected, key, tmp_pa
     np.testing.assert_array_equal(clipped[~near], want["clipped"][~near])
 
 
+@pytest.mark.parametrize("kind", ["mlp", "interp"])
+def test_a_version_2_model_file_exports(kind: str, tmp_path: Path):
+    """A file of r_o alone without feature ranges (cbfsweep c18b811): its trained radii give
+    the valid range, as they do for predict."""
+    model = GainModel.load(DATA / f"old_model_{kind}.skops")
+    document = json.loads(json.dumps(model_json(model)))
+    assert document["valid_ranges"] == [[0.1, 0.4]]
+    X = RADII[:, None]
+    want = _predicted(model, X)
+    got = [DOC_CODE["gains"](document, x) for x in X]
+    np.testing.assert_allclose([g[0] for g in got], want["gains"], rtol=ACROSS_CPUS, atol=0)
+    assert [bool(g[2]) for g in got] == list(want["outside"][:, 0])
+    gains, *_ = DOC_CODE["onnx_gains"](_write_onnx(model, tmp_path, "float64"), X)
+    np.testing.assert_allclose(gains, want["gains"], rtol=ACROSS_CPUS, atol=0)
+
+
 def test_a_gp_in_float32_is_refused(models):
     with pytest.raises(ModelError, match="float64"):
         model_onnx(models["gp", "linear", "family"], "float32")
@@ -305,6 +323,18 @@ def test_bad_export_model_input_is_one_line_and_writes_nothing(case, inputs, mon
     assert _snapshot(folder) == before
 
 
+def test_an_onnx_export_without_the_extra_says_what_to_install(inputs, monkeypatch, capsys):
+    real = importlib.util.find_spec
+    monkeypatch.setattr(
+        importlib.util, "find_spec", lambda name, *a: None if name == "skl2onnx" else real(name, *a)
+    )
+    before = _snapshot(inputs)
+    argv = ["export-model", "--model", str(inputs / "gains.skops"), "--format", "onnx"]
+    code, _, err = _run_main([*argv, "--out", str(inputs / "g.onnx")], monkeypatch, capsys)
+    assert code == 2 and len(err) == 1 and "pip install 'cbfsweep[export]'" in err[0], err
+    assert _snapshot(inputs) == before
+
+
 def test_export_gains_round_trips_its_values(tmp_path: Path, monkeypatch, capsys):
     toml = tmp_path / "arm.toml"
     toml.write_text('[scenario]\nrobot = "ur5"\nbodies = "arm"\nr_pad = 0.03\nr_ee = 0.07\n')
@@ -323,7 +353,7 @@ def test_export_gains_round_trips_its_values(tmp_path: Path, monkeypatch, capsys
     assert out.read_text() == read.text()
 
 
-def test_export_gains_of_the_default_scenario_is_the_paper_geometry(tmp_path: Path):
+def test_export_gains_of_the_default_scenario_is_the_file_the_docs_show(tmp_path: Path):
     gains = gain_file(20.0, 10.0, Scenario())
     path = tmp_path / "g.json"
     path.write_text(gains.text())
@@ -331,8 +361,18 @@ def test_export_gains_of_the_default_scenario_is_the_paper_geometry(tmp_path: Pa
     assert values["k1"] == 20.0 and values["k2"] == 10.0
     assert (values["r_pad"], values["r_ee"], values["frame"]) == (0.05, 0.1, "tool0")
     assert values["bodies"] == [{"frame": "tool0", "offset": [0.0, 0.0, 0.0], "radius": 0.1}]
+    assert values["locked_joints"] == ["wrist_1_joint", "wrist_2_joint", "wrist_3_joint"]
     assert values["scenario_hash"] == scenario_hash(Scenario())
     assert read_gain_file(path) == gains
+    shown = re.findall(r"^```json\n(.*?)^```", DOC.read_text(), flags=re.S | re.M)
+    assert [json.loads(block) for block in shown] == [values]
+
+
+def test_export_gains_refuses_a_scenario_its_robot_cannot_run(tmp_path: Path):
+    with pytest.raises(ConfigError, match="frame 'no_such_frame' is not in"):
+        gain_file(20.0, 10.0, Scenario(frame="no_such_frame"))
+    with pytest.raises(ConfigError, match="locked_joints: nope"):
+        gain_file(20.0, 10.0, Scenario(locked_joints=("nope",)))
 
 
 @pytest.mark.parametrize(

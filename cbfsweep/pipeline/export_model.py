@@ -32,6 +32,7 @@ refused.
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 from typing import Any
@@ -98,6 +99,7 @@ def _parts(model: GainModel) -> tuple[Any, Any, Any]:
 
 
 def _mlp_block(inner: Any) -> dict[str, Any]:
+    """The network's layers: ``weights`` (inputs × outputs each), ``biases``, tanh hidden."""
     if inner.activation != "tanh" or inner.out_activation_ != "identity":
         raise ModelError(
             f"an mlp with {inner.activation} hidden units and {inner.out_activation_} output "
@@ -132,6 +134,8 @@ def _gp_kernel(inner: Any) -> tuple[float, Any, float]:
 
 
 def _gp_block(inner: Any, d: int) -> dict[str, Any]:
+    """The GP's kernel parameters, standardised training inputs X (n, d), weights α (n, 2),
+    the target normalisation and the Cholesky factor L (n, n) of the training kernel."""
     constant, length_scale, noise = _gp_kernel(inner)
     return {
         "kernel": "constant * RBF + white",
@@ -147,6 +151,7 @@ def _gp_block(inner: Any, d: int) -> dict[str, Any]:
 
 
 def _interp_block(inner: Any) -> dict[str, Any]:
+    """The baseline's standardised ``knots`` (m, d) and their scaled ``gains`` (m, 2)."""
     knots = inner.x_.reshape(-1, 1) if inner.n_features_in_ == 1 else inner.points_
     return {"knots": _floats(knots), "gains": _floats(inner.y_)}
 
@@ -203,11 +208,18 @@ def check_onnx_export(model: GainModel, dtype: str) -> None:
 
     Raises:
         ConfigError: ``dtype`` is not one of :data:`ONNX_DTYPES`.
-        ModelError: A ``gp`` in float32 (module docstring).
+        ModelError: skl2onnx or onnx is not installed; a ``gp`` in float32 (module
+            docstring).
     """
     if dtype not in ONNX_DTYPES:
         raise ConfigError(
             f"the ONNX element type must be one of {', '.join(ONNX_DTYPES)}, got {dtype!r}"
+        )
+    missing = [name for name in ("skl2onnx", "onnx") if importlib.util.find_spec(name) is None]
+    if missing:
+        raise ModelError(
+            f"an ONNX export needs {' and '.join(missing)}, not installed: "
+            "pip install 'cbfsweep[export]'"
         )
     if model.kind == "gp" and dtype == "float32":
         raise ModelError(

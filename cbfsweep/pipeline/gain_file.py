@@ -5,8 +5,10 @@ The filter keeps every protected sphere i (centre p_i, radius r_i) out of every 
 the exponential CBF condition ḧ + κ2 ḣ + κ1 h ≥ 0 (:mod:`cbfsweep.core.barriers`). The file
 (:class:`GainFile`, JSON) holds κ1, κ2, r_pad, r_ee, the end-effector frame and the protected
 spheres (the end-effector sphere of radius r_ee at ``frame`` first, then those of
-``bodies``), the joints held at τ_qp = 0 and the hash of the scenario they come from. The
-obstacles are the controller's own (it sees them); their radii are not in the file.
+``bodies``), the robot's joints and those held at τ_qp = 0 (as the simulator holds them) and
+the hash of the scenario they come from. The scenario is checked against its robot first (the
+frames exist). The obstacles are the controller's own (it sees them); they are not in the
+file.
 """
 
 from __future__ import annotations
@@ -19,6 +21,7 @@ from typing import Any
 
 from ..core.bodies import builtin_bodies, robot_name
 from ..core.config import Scenario, scenario_hash
+from ..core.simulate import Simulator
 from ..exceptions import ConfigError
 from ..results.json_files import check_shape, read_json_file
 
@@ -41,8 +44,8 @@ GAINS_SHAPE = {
     "frame": "string",
     "bodies": [{"frame": "string", "offset": ["number"], "radius": "number"}],
     "robot": "string?",
-    "wrist_lock": "boolean",
-    "locked_joints": "any",
+    "joints": ["string"],
+    "locked_joints": ["string"],
     "torque_limits": "boolean",
     "scenario_hash": "string",
     "barrier": "string",
@@ -64,9 +67,8 @@ class GainFile:
         bodies: The protected spheres, ``{"frame", "offset" [m] (3,), "radius" [m]}`` each,
             the end-effector sphere first.
         robot: ``ur10``, ``ur5``, ``panda``, or None for a URDF of another robot.
-        wrist_lock: The scenario's ``wrist_lock``.
-        locked_joints: The joints held at τ_qp = 0 by name, or None: the three wrists of a UR
-            arm when ``wrist_lock``, none on another arm.
+        joints: The robot's joints in velocity order (the order of τ).
+        locked_joints: The joints held at τ_qp = 0 (the filter does not move them).
         torque_limits: The filter also keeps the URDF effort limits.
         scenario_hash: Hash of the scenario the gains are for.
     """
@@ -78,8 +80,8 @@ class GainFile:
     frame: str
     bodies: tuple[dict[str, Any], ...]
     robot: str | None
-    wrist_lock: bool
-    locked_joints: tuple[str, ...] | None
+    joints: tuple[str, ...]
+    locked_joints: tuple[str, ...]
     torque_limits: bool
     scenario_hash: str
 
@@ -99,8 +101,7 @@ class GainFile:
         """The file's JSON object, with its format, the barrier and the units."""
         values = asdict(self)
         values["bodies"] = [dict(body) for body in self.bodies]
-        if self.locked_joints is not None:
-            values["locked_joints"] = list(self.locked_joints)
+        values["joints"], values["locked_joints"] = list(self.joints), list(self.locked_joints)
         return {
             "format": GAINS_FORMAT,
             "format_version": GAINS_FORMAT_VERSION,
@@ -114,14 +115,9 @@ class GainFile:
         return json.dumps(self.as_dict(), indent=2, allow_nan=False) + "\n"
 
 
-def _robot(scenario: Scenario) -> str | None:
-    if scenario.robot:
-        return scenario.robot
-    return robot_name(Path(scenario.urdf)) if scenario.urdf else "ur10"
-
-
-def protected_spheres(scenario: Scenario) -> tuple[dict[str, Any], ...]:
-    """The spheres the filter of ``scenario`` protects, the end-effector sphere first.
+def protected_spheres(scenario: Scenario, robot: str | None) -> tuple[dict[str, Any], ...]:
+    """The spheres the filter of ``scenario`` protects on ``robot`` (a builtin name, or None),
+    the end-effector sphere first: ``{"frame", "offset" [m] (3,), "radius" [m]}`` each.
 
     Raises:
         ConfigError: ``bodies = "arm"`` for a robot without a builtin sphere model.
@@ -132,7 +128,7 @@ def protected_spheres(scenario: Scenario) -> tuple[dict[str, Any], ...]:
     if scenario.bodies == "ee":
         return tuple(out)
     if scenario.bodies == "arm":
-        name = _robot(scenario)
+        name = robot
         if name is None:
             raise ConfigError(
                 "bodies = 'arm' needs a robot with a builtin sphere model (ur10, ur5, panda)"
@@ -150,18 +146,23 @@ def gain_file(k1: float, k2: float, scenario: Scenario) -> GainFile:
     """The gain file of (κ1, κ2) in ``scenario``.
 
     Raises:
-        ConfigError: A gain that is not a finite number > 0; bodies it cannot resolve.
+        ConfigError: A gain that is not a finite number > 0; a scenario its robot refuses
+            (a frame it does not have, an unknown locked joint, ``bodies = "arm"`` without a
+            builtin sphere model).
     """
+    simulator = Simulator(scenario)  # builds the robot and checks the scenario against it
+    names = simulator.robot.joint_names
+    robot = scenario.robot or robot_name(simulator.robot.urdf_path)
     return GainFile(
         k1=k1,
         k2=k2,
         r_pad=float(scenario.r_pad),
         r_ee=float(scenario.r_ee),
         frame=scenario.frame,
-        bodies=protected_spheres(scenario),
-        robot=_robot(scenario),
-        wrist_lock=bool(scenario.wrist_lock),
-        locked_joints=scenario.locked_joints,
+        bodies=protected_spheres(scenario, robot),
+        robot=robot,
+        joints=tuple(names),
+        locked_joints=tuple(names[i] for i in simulator.locked),
         torque_limits=bool(scenario.torque_limits),
         scenario_hash=scenario_hash(scenario),
     )
@@ -181,7 +182,6 @@ def read_gain_file(path: Path | str) -> GainFile:
             f"{source}: not a {GAINS_FORMAT} file of version {GAINS_FORMAT_VERSION} "
             f"({values['format']!r}, version {values['format_version']!r})"
         )
-    locked = values["locked_joints"]
     return GainFile(
         k1=values["k1"],
         k2=values["k2"],
@@ -190,8 +190,8 @@ def read_gain_file(path: Path | str) -> GainFile:
         frame=values["frame"],
         bodies=tuple(values["bodies"]),
         robot=values["robot"],
-        wrist_lock=values["wrist_lock"],
-        locked_joints=None if locked is None else tuple(locked),
+        joints=tuple(values["joints"]),
+        locked_joints=tuple(values["locked_joints"]),
         torque_limits=values["torque_limits"],
         scenario_hash=values["scenario_hash"],
     )
