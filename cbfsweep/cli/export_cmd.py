@@ -6,6 +6,7 @@ export-gains → one gain pair and the filter's geometry as a small JSON file fo
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -27,14 +28,11 @@ from .options import JsonOption, VerboseOption
 #: This module's commands, merged into the root ``cbfsweep`` app (no group name).
 app = typer.Typer()
 
-#: The suffix of each export format's file.
-FORMAT_SUFFIXES = {"onnx": ".onnx", "json": ".json"}
 
-
-def _check_format(fmt: str, dtype: str | None) -> str:
+def _check_format(fmt: str, dtype: str | None, suffixes: Mapping[str, str]) -> str:
     """The ONNX element type (``float64`` by default), after refusing a bad combination."""
-    if fmt not in FORMAT_SUFFIXES:
-        raise ConfigError(f"--format must be one of {', '.join(FORMAT_SUFFIXES)}, got {fmt!r}")
+    if fmt not in suffixes:
+        raise ConfigError(f"--format must be one of {', '.join(suffixes)}, got {fmt!r}")
     if dtype is not None and fmt != "onnx":
         raise ConfigError(f"--dtype is for --format onnx only, got --format {fmt}")
     return dtype or "float64"
@@ -61,10 +59,16 @@ def export_model(
     """
     configure_logging(verbose)
     with cli_errors():
-        element = _check_format(fmt, dtype)
-        check_output_path(out, (FORMAT_SUFFIXES[fmt],), option="--out")
-        from ..pipeline.export_model import check_onnx_export, json_text, model_onnx
+        from ..pipeline.export_model import (
+            EXPORT_SUFFIXES,
+            check_onnx_export,
+            json_text,
+            model_onnx,
+        )
         from ..pipeline.surrogate import GainModel
+
+        element = _check_format(fmt, dtype, EXPORT_SUFFIXES)
+        check_output_path(out, (EXPORT_SUFFIXES[fmt],), option="--out")
 
         gain_model = GainModel.load(model_path)
         if fmt == "onnx":

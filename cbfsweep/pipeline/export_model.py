@@ -42,8 +42,8 @@ import numpy as np
 from ..exceptions import ConfigError, ModelError
 from .surrogate import GainModel
 
-#: Formats a model exports to.
-EXPORT_FORMATS = ("onnx", "json")
+#: Formats a model exports to, and the suffix of each one's file.
+EXPORT_SUFFIXES = {"onnx": ".onnx", "json": ".json"}
 #: Element types of an ONNX export's tensors.
 ONNX_DTYPES = ("float64", "float32")
 #: The JSON document's ``format`` and ``format_version``.
@@ -381,11 +381,10 @@ def model_onnx(model: GainModel, dtype: str = "float64") -> bytes:
     graph.node.extend(nodes)
     graph.initializer.extend(initialisers)
     element = TensorProto.DOUBLE if dtype == "float64" else TensorProto.FLOAT
+    types = (element, element, TensorProto.BOOL, TensorProto.BOOL)
     outputs = [
-        helper.make_tensor_value_info("gains", element, [None, 2]),
-        helper.make_tensor_value_info("raw_gains", element, [None, 2]),
-        helper.make_tensor_value_info("clipped", TensorProto.BOOL, [None, 2]),
-        helper.make_tensor_value_info("out_of_range", TensorProto.BOOL, [None, d]),
+        helper.make_tensor_value_info(name, kind, [None, width])
+        for name, kind, width in zip(ONNX_OUTPUTS, types, (2, 2, 2, d), strict=True)
     ]
     del graph.output[:]
     graph.output.extend(outputs)
@@ -401,7 +400,7 @@ def model_onnx(model: GainModel, dtype: str = "float64") -> bytes:
 
 
 __all__ = [
-    "EXPORT_FORMATS",
+    "EXPORT_SUFFIXES",
     "JSON_FORMAT",
     "JSON_FORMAT_VERSION",
     "ONNX_DTYPES",
