@@ -27,6 +27,7 @@ from .common import EXIT_BAD_INPUT, error_line, report_repeated_warnings
 #: The command modules, in the order their commands are listed in the help.
 MODULES = (
     "simulate_cmd",
+    "preview_cmd",
     "sweep_cmd",
     "model_cmd",
     "scenarios_cmd",
@@ -39,6 +40,7 @@ MODULES = (
 #: what the modules register).
 COMMAND_MODULES = {
     "simulate": "simulate_cmd",
+    "preview": "preview_cmd",
     "run": "sweep_cmd",
     "runs": "sweep_cmd",
     "export": "sweep_cmd",

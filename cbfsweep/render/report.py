@@ -39,6 +39,7 @@ from .report_figures import (
     predicted_runs,
 )
 from .report_inputs import ReportInputs, read_inputs
+from .report_preview import add_setup
 from .report_source import choose_scenario, scenario_note, score_source, scored_runs
 from .report_tables import (
     best_table,
@@ -125,6 +126,8 @@ def _write_report(
     sim = Simulator(scenario, solver)
     report = Report(out, scenario_hash=key, scenario_note=scenario_note(store, key))
     report.notes += [report.scenario_note, score_source(store).note]
+    say("setup: the nominal path and the obstacles")
+    add_setup(report, sim, runs)
 
     absent = figure_1_absent(runs)
     if absent:
