@@ -17,7 +17,7 @@ import pytest
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app, main
-from cbfsweep.core.config import ObstacleSpec, RunSpec, Scenario
+from cbfsweep.core.config import ObstacleSpec, RunSpec, Scenario, load_scenario
 from cbfsweep.core.robot import Robot
 from cbfsweep.core.simulate import Simulator
 from cbfsweep.core.trajectory import desired_joint_motion
@@ -336,3 +336,30 @@ def test_without_a_radius_a_file_s_grid_radius_nearest_0_2_m_is_shown(tmp_path: 
     plain.write_text("[scenario]\nt_end = 12.0\n")
     assert (file_radius(toml), file_radius(plain), file_radius(None)) == (0.26, 0.2, 0.2)
     assert nearest_radius([0.6, 0.05, 0.12]) == 0.12
+
+
+def test_the_example_of_cli_md_is_what_the_preview_gives():
+    """docs/cli.md shows the table of ``docs/grids/three_obstacles.toml``: its numbers."""
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    path = docs / "grids" / "three_obstacles.toml"
+    text = (docs / "cli.md").read_text().split("## `cbfsweep preview`")[1].split("\n## ")[0]
+    preview = preview_scenario(load_scenario(path), file_radius(path))
+    rows = [line for line in text.splitlines() if line.startswith("│")]
+    assert len(rows) == 1 + len(preview.obstacles)  # the paper's row, then the example's
+    (paper,) = preview_scenario(Scenario()).obstacles
+    cells = [cell.strip() for cell in rows[0].strip("│").split("│")]
+    assert cells[2:] == [
+        f"{paper.start_clearance:.4f}",
+        f"{paper.approach_distance:.4f}",
+        f"{paper.approach_time:.3f}",
+        f"{paper.approach_distance - paper.radius:.4f}",
+    ]
+    for o, row in zip(preview.obstacles, rows[1:], strict=True):
+        cells = [cell.strip() for cell in row.strip("│").split("│")]
+        assert cells[2] == f"{o.start_clearance:.4f}"
+        assert cells[3].startswith(f"{o.start_clearance_arm:.4f} ({o.start_closest_body})")
+        assert cells[4:] == [
+            f"{o.approach_distance:.4f}",
+            f"{o.approach_time:.3f}",
+            f"{o.approach_distance - o.radius:.4f}",
+        ]

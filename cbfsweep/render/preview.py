@@ -24,7 +24,8 @@ _VIEWS = (("top (x-y)", 0, 1), ("side (x-z)", 0, 2), ("front (y-z)", 1, 2))
 
 def _draw_obstacles(ax: Axes, preview: Preview, i: int, j: int) -> None:
     """Each obstacle at t = 0 (filled), its track if it moves (dashed, with its sphere at the
-    closest approach dotted), and the tool point of its closest approach (×)."""
+    closest approach dotted and at the later arm poses dashed in their colours), and the tool
+    point of its closest approach (×)."""
     for o in preview.obstacles:
         c = o.centre
         ax.add_patch(Circle((c[i], c[j]), o.radius, color="0.35", alpha=0.45, lw=0))
@@ -32,9 +33,11 @@ def _draw_obstacles(ax: Axes, preview: Preview, i: int, j: int) -> None:
         if o.moving:
             track = preview.centres[:, o.index]
             ax.plot(track[:, i], track[:, j], "--", color="0.35", lw=0.9)
-            k = int(np.argmin(np.abs(preview.t - o.approach_time)))
-            at = track[k]
+            at = track[int(np.argmin(np.abs(preview.t - o.approach_time)))]
             ax.add_patch(Circle((at[i], at[j]), o.radius, fill=False, ls=":", color="0.35"))
+            for pose, colour in zip(preview.poses[1:], POSE_COLOURS[1:], strict=False):
+                at = track[int(np.argmin(np.abs(preview.t - pose.t)))]
+                ax.add_patch(Circle((at[i], at[j]), o.radius, fill=False, ls="--", color=colour))
         p = o.approach_point
         ax.plot(p[i], p[j], "x", color="k", ms=7, mew=1.5)
 
@@ -102,9 +105,10 @@ def draw_preview(preview: Preview, title: str = "") -> Figure:
     """The setup figure of ``preview``: three projections and the distance over time.
 
     Black: the nominal tool path (start: a dot); grey discs: the obstacles at t = 0 (dashed:
-    the track of a moving one, dotted: it at its closest approach); ×: each obstacle's closest
-    approach on the path; green, purple, red: the arm's joint origins and protected spheres at
-    the start, middle and end of the motion.
+    the track of a moving one, dotted: it at its closest approach, dashed circles in the pose
+    colours: it at the middle and end poses); ×: each obstacle's closest approach on the path;
+    green, purple, red: the arm's joint origins and protected spheres at the start, middle and
+    end of the motion.
     """
     fig, grid = plt.subplots(2, 2, figsize=(11.0, 9.6), constrained_layout=True)
     axes = list(grid.flat)
