@@ -237,6 +237,7 @@ def _png_size(path: Path) -> tuple[int, int]:
     return width, height
 
 
+@pytest.mark.slow  # about 2-3 s: matplotlib's import and the figure
 def test_the_command_writes_the_figure_and_prints_the_numbers(tmp_path: Path):
     out = tmp_path / "setup.png"
     result = runner.invoke(app, ["preview", "--out", str(out), "--json"])
