@@ -122,8 +122,9 @@ class KernelRun(NamedTuple):
 
 def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
     """The arrays of run ``spec`` of ``simulator``'s scenario (the controller's and the
-    plant's :class:`ChainModel`; the plant's own dynamics and friction when
-    ``[scenario.plant]`` is not the model).
+    plant's :class:`ChainModel`; the plant's own dynamics and friction when computed torque
+    does not cancel them; the signals of ``Plant.signals``: integral term, delay, period,
+    noise, the obstacles the filter sees).
 
     Raises:
         SolverError: The kernel does not cover the scenario (:class:`KernelModels` ``refusal``:
@@ -142,6 +143,8 @@ def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
     unlocked[list(sim_plant.qp.locked)] = False
     limits = simulator.robot.limits
     friction_viscous, friction_coulomb = sc.plant.friction(nv)
+    centre = np.array([o.centre for o in obstacles], dtype=float)
+    signals, none = sim_plant.signals, np.zeros((0, nv))
     scene = Scene(
         frames=frames,
         q0=sim_plant.q0,
@@ -150,7 +153,7 @@ def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
         kd=sim_plant.kd,
         dt=sim_plant.dt,
         log_every=sim_plant.log_every,
-        centre=np.array([o.centre for o in obstacles], dtype=float),
+        centre=centre,
         velocity=np.array([o.velocity for o in obstacles], dtype=float),
         t0=np.array([o.t0 for o in obstacles], dtype=float),
         r_m2=r_m2,
@@ -162,9 +165,18 @@ def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
         velocity_limit=np.asarray(limits.velocity, dtype=float),
         effort_limit=np.asarray(limits.effort, dtype=float),
         rk4=sc.integrator == "rk4",
-        own_plant=not sc.plant.is_model,
+        own_plant=sim_plant.true_plant is not None,
         friction_viscous=friction_viscous,
         friction_coulomb=friction_coulomb,
+        ki=0.0 if signals is None else signals.ki,
+        q_d=none if signals is None else signals.q_d,
+        delay=0 if signals is None else signals.delay,
+        period=1 if signals is None else signals.period,
+        torque_noise=none if signals is None else signals.noise.torque,
+        q_noise=none if signals is None else signals.noise.q,
+        v_noise=none if signals is None else signals.noise.v,
+        seen_centre=centre if signals is None else centre + signals.centre_error,
+        apart=signals is not None and signals.apart,
     )
     work = run_work(controller, plant, frames, len(r_m2))
     out = run_outputs(sim_plant.steps, nv, len(obstacles), len(r_m2))

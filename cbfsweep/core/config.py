@@ -156,6 +156,7 @@ _EXTENSION_DEFAULTS: dict[str, Any] = {
     "obstacles": (),
     "locked_joints": None,
     "plant": PlantSpec(),
+    "ki": 0.0,
 }
 
 
@@ -180,6 +181,8 @@ class Scenario:
         r_pad: Extra safety padding of the barrier [m].
         kp: Proportional gain of computed torque [1/s²].
         kd: Derivative gain of computed torque [1/s].
+        ki: Integral gain of computed torque [1/s³], ≥ 0: a_ref gains ki ∫(q_d − q̂) dt
+            (q̂ the measured state; no anti-windup); 0 (the paper): no integral term.
         wrist_lock: Add the equality τ_qp[3:6] = 0 (the paper's constraint).
         torque_limits: Enforce the URDF effort limits on the applied torque inside the QP.
         dt: Control and integration step [s].
@@ -215,6 +218,7 @@ class Scenario:
     r_pad: float = 0.05
     kp: float = 100.0
     kd: float = 20.0
+    ki: float = 0.0
     wrist_lock: bool = True
     torque_limits: bool = False
     dt: float = 1e-3
@@ -253,6 +257,10 @@ class Scenario:
         for name in ("t_move", "t_end", "r_ee", "kp", "kd", "dt", "log_dt", "reach_tol"):
             _finite(name, getattr(self, name), positive=True)
         _finite("r_pad", self.r_pad)
+        _finite("ki", self.ki, unit="1/s³")
+        if self.ki < 0:
+            raise ConfigError(f"ki must be non-negative [1/s³], got {self.ki}")
+        object.__setattr__(self, "ki", float(self.ki))
         if self.r_pad < 0:
             raise ConfigError(f"r_pad must be non-negative, got {self.r_pad}")
         _finite("obstacle_phase", self.obstacle_phase)

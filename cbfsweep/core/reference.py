@@ -20,7 +20,14 @@ dynamics and friction f(q̇) = b q̇ + c tanh(q̇ / ε): semi-implicit Euler sol
 M_p q̈ + f(q̇ + dt q̈) = τ − C_p q̇ − G_p (:func:`true_acceleration`), RK4 takes ABA of the
 plant's model with τ − f at each stage. The state of every logged step (k divisible by
 ``log_every``) is checked on the Euler path: a run that is not finite there stops, with
-k + 1 steps done. This loop is the reference the compiled kernel
+k + 1 steps done.
+
+With imperfect signals (:class:`Signals`: a control period P, a delay d, measurement and
+torque noise, a perceived obstacle, an integral term; ``cbfsweep.core.plant``), the controller
+and the filter act at the steps with k mod P = 0 only, on the measurement of step
+max(k − d, 0) (q_j + n_q[j], v_j + n_v[j]) and the perceived obstacles, and their τ is held
+until the next; the plant feels τ + n_τ[k] and the clearance metrics take its own sphere
+centres and the true obstacles. This loop is the reference the compiled kernel
 (:mod:`cbfsweep.core.kernel.run`) is held to, and the engine for what the kernel does not
 cover (a named QP solver, effort limits in the QP).
 """
@@ -37,8 +44,34 @@ import pinocchio as pin
 from .barriers import MovingSphere, constraint_rows, ecbf_bounds, matvec, pair_terms
 from .cbf import CLOSED_FORM, QpStatus, SafetyFilter
 from .kernel.plant import COULOMB_EPSILON, NEWTON_ITERATIONS, NEWTON_TOLERANCE
+from .plant import PlantNoise
 
 Array = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Signals:
+    """The controller's integral term and what stands between the plant and the controller
+    (``[scenario.plant]``'s signal fields; the nominal: none of them).
+
+    Attributes:
+        ki: Integral gain [1/s³]. q_d: Desired q at each step [rad], (steps, nv) (read when
+            ki > 0).
+        delay: d [steps]. period: P [steps].
+        noise: n_τ [N·m], n_q [rad], n_v [rad/s], each (steps, nv) or (0, nv): none.
+        centre_error: Perceived minus true centre of every obstacle [m], (3,).
+        radius_error: Perceived minus true radius [m].
+        apart: The controller's state or obstacles may differ from the plant's.
+    """
+
+    ki: float
+    q_d: Array
+    delay: int
+    period: int
+    noise: PlantNoise
+    centre_error: Array
+    radius_error: float
+    apart: bool
 
 
 @dataclass(frozen=True)
@@ -76,6 +109,7 @@ class Plant:
         rk4: RK4 plant (ABA at each stage) instead of semi-implicit Euler.
         qp: The safety filter (its solver path and effort limits).
         true_plant: The simulated robot where it is not the model; None: it is the model.
+        signals: The integral term, delay, period, noise and perception; None: none.
     """
 
     model: pin.Model
@@ -92,6 +126,7 @@ class Plant:
     rk4: bool
     qp: SafetyFilter
     true_plant: TruePlant | None = None
+    signals: Signals | None = None
 
     @property
     def steps(self) -> int:
@@ -120,11 +155,15 @@ class Plant:
         return np.array([o.velocity for o in self.obstacles], dtype=float)
 
     def pair_radii(self, r_o: float) -> tuple[Array, Array]:
-        """(r_i + r_j + r_pad)² [m²] and r_i + r_j [m] of every pair (pair k = j·bodies + i),
-        shape (pairs,) each, with obstacle 0 of radius r_o [m]."""
+        """(r_i + r̂_j + r_pad)² [m²] (r̂_j the radius the filter sees: r_j plus the signals'
+        radius error) and r_i + r_j [m] of every pair (pair k = j·bodies + i), shape (pairs,)
+        each, with obstacle 0 of radius r_o [m]."""
         radii = [r_o, *(o.radius for o in self.obstacles[1:])]
+        seen = radii
+        if self.signals is not None and self.signals.radius_error != 0.0:
+            seen = [r + self.signals.radius_error for r in radii]
         pairs = [(i, j) for j in range(len(radii)) for i in range(len(self.body_radii))]
-        r_m = np.array([(self.body_radii[i] + radii[j]) + self.r_pad for i, j in pairs])
+        r_m = np.array([(self.body_radii[i] + seen[j]) + self.r_pad for i, j in pairs])
         return r_m * r_m, np.array([self.body_radii[i] + radii[j] for i, j in pairs])
 
 
@@ -342,6 +381,66 @@ class _Log:
         )
 
 
+class Control(NamedTuple):
+    """The controller's and the filter's output at one evaluation, held until the next.
+
+    Attributes:
+        tau: The command τ_nom − τ_qp [N·m], (nv,). tau_qp: [N·m], (nv,).
+        qdd: a_ref − M⁻¹ τ_qp [rad/s²], (nv,) (the plant's q̈ when it is the model).
+        a_ref: [rad/s²], (nv,). gravity: G at the state seen [N·m], (nv,).
+        status: The QpStatus. p: The body spheres' centres at the state seen [m], (bodies, 3).
+        h_min: min over pairs of h [m²]. dd: |p_i − c_j|² of the state seen and the
+            obstacles seen [m²], (pairs,).
+    """
+
+    tau: Array
+    tau_qp: Array
+    qdd: Array
+    a_ref: Array
+    gravity: Array
+    status: int
+    p: Array
+    h_min: float
+    dd: Array
+
+
+def control(
+    plant: Plant, data: pin.Data, k: int, q: Array, v: Array, a_ref: Array, centres: Array,
+    r_m2: Array, gains: tuple[float, float], filter_on: bool,
+) -> Control:  # fmt: skip
+    """The controller and the filter at step k on the state (q, v) [rad, rad/s] they see,
+    with a_ref [rad/s²], (nv,), and the obstacles they see at c_j = ``centres`` [m],
+    (obstacles, 3); ``gains``: (κ1, κ2); ``filter_on`` False: τ_qp = 0, no QP."""
+    s = state_terms(plant.model, data, plant.frame_ids, q, v, a_ref)
+    tau_nom = s.tau_nom
+    terms = pair_terms(s.p, s.p_dot, s.p_acc, centres, plant.velocities)
+    h = terms.dd - r_m2
+    b = ecbf_bounds(terms, h, *gains)
+    tau_qp, qdd, status = np.zeros(plant.nv), a_ref, QpStatus.INACTIVE
+    if filter_on and not (plant.skips_when_safe and b.min() >= 0.0):
+        tau_qp, status, M_inv = filter_torque(plant, data, q, terms.d, b, tau_nom)
+        if status == QpStatus.ACTIVE:
+            qdd = a_ref - matvec(M_inv[None], tau_qp[None])[0]
+    tau = tau_nom - tau_qp
+    return Control(tau, tau_qp, qdd, a_ref, s.gravity, int(status), s.p, h.min(), terms.dd)
+
+
+def measured(plant: Plant, log: _Log, k: int, q: Array, v: Array) -> tuple[Array, Array]:
+    """The state the controller sees at step k: the measurement of step j = max(k − d, 0),
+    (q_j + n_q[j], v_j + n_v[j]), from the plant's state (q, v) at k or the log's at j < k."""
+    signals = plant.signals
+    if signals is None or not signals.apart:
+        return q, v
+    j = max(k - signals.delay, 0)
+    q_j, v_j = (q, v) if j == k else (log.q[j], log.v[j])
+    noise = signals.noise
+    if len(noise.q):
+        q_j = q_j + noise.q[j]
+    if len(noise.v):
+        v_j = v_j + noise.v[j]
+    return q_j, v_j
+
+
 def reference_run(
     plant: Plant, r_o: float, k1: float, k2: float, *, filter_on: bool = True
 ) -> Trace:
@@ -357,43 +456,76 @@ def reference_run(
         state was not finite (Euler path).
     """
     model, nv, steps, dt = plant.model, plant.nv, plant.steps, plant.dt
-    data = model.createData()
+    data, true_data = model.createData(), model.createData()
     r_m2, r_sum = plant.pair_radii(r_o)
     centres = plant.centres(np.arange(steps + 1, dtype=float) * dt)
+    signals = plant.signals
+    seen = centres if signals is None else centres + signals.centre_error
+    period = 1 if signals is None else signals.period
+    integral = np.zeros(nv)
     log = _Log(steps, nv, plant.n_pairs)
     q, v = plant.q0.copy(), np.zeros(nv)
     true_plant = plant.true_plant
-    true_data = true_plant.model.createData() if true_plant is not None else None
+    plant_data = true_plant.model.createData() if true_plant is not None else None
     for k in range(steps):
-        a_ref = plant.feedforward[k] - (plant.kd * v + plant.kp * q)
-        s = state_terms(model, data, plant.frame_ids, q, v, a_ref)
-        tau_nom = s.tau_nom
-        terms = pair_terms(s.p, s.p_dot, s.p_acc, centres[k], plant.velocities)
-        h = terms.dd - r_m2
-        b = ecbf_bounds(terms, h, k1, k2)
-        tau_qp, qdd = np.zeros(nv), a_ref
-        if filter_on and not (plant.skips_when_safe and b.min() >= 0.0):
-            tau_qp, status, M_inv = filter_torque(plant, data, q, terms.d, b, tau_nom)
-            log.status[k] = status
-            if status == QpStatus.ACTIVE:
-                qdd = a_ref - matvec(M_inv[None], tau_qp[None])[0]
-        log.q[k], log.v[k], log.a_ref[k], log.p[k], log.h_min[k] = q, v, a_ref, s.p[0], h.min()
-        log.tau_qp[k], log.tau[k], log.gravity[k] = tau_qp, tau_nom - tau_qp, s.gravity
-        log.clear(np.sqrt(terms.dd) - r_sum)
+        if k % period == 0:
+            q_c, v_c = measured(plant, log, k, q, v)
+            a_ref = plant.feedforward[k] - (plant.kd * v_c + plant.kp * q_c)
+            if signals is not None and signals.ki > 0.0:
+                a_ref = a_ref + signals.ki * integral
+                integral = integral + (signals.q_d[k] - q_c) * (period * dt)
+            c = control(plant, data, k, q_c, v_c, a_ref, seen[k], r_m2, (k1, k2), filter_on)
+        p, dd = c.p, c.dd
+        if signals is not None and signals.apart:
+            p, dd = _true_distances(plant, true_data, q, centres[k])
+        log.q[k], log.v[k], log.a_ref[k], log.p[k], log.h_min[k] = q, v, c.a_ref, p[0], c.h_min
+        log.tau_qp[k], log.tau[k], log.gravity[k], log.status[k] = (
+            c.tau_qp,
+            c.tau,
+            c.gravity,
+            c.status,
+        )
+        log.clear(np.sqrt(dd) - r_sum)
         if not plant.rk4 and k % plant.log_every == 0 and not _finite(q, v):
             log.p[k + 1] = np.nan
             return log.trace(k + 1, False, q, v)
-        if true_plant is not None and true_data is not None:
-            if plant.rk4:
-                q, v = rk4_step(true_plant.model, true_data, q, v, tau_nom - tau_qp, dt, true_plant)
-                continue
-            qdd = true_acceleration(true_plant, true_data, q, v, tau_nom - tau_qp, dt)
-        if plant.rk4:
-            q, v = rk4_step(model, data, q, v, tau_nom - tau_qp, dt)
-        else:
-            v = v + qdd * dt
-            q = q + v * dt
+        tau = (
+            c.tau
+            if signals is None or not len(signals.noise.torque)
+            else c.tau + signals.noise.torque[k]
+        )
+        q, v = _advance(plant, (data, plant_data), q, v, tau, c.qdd)
     return _finish(plant, data, log, centres[steps], r_sum, q, v)
+
+
+def _advance(
+    plant: Plant, datas: tuple[pin.Data, pin.Data | None], q: Array, v: Array, tau: Array,
+    qdd: Array,
+) -> tuple[Array, Array]:  # fmt: skip
+    """The plant's state after one step [rad, rad/s], (nv,) each, from (q, v) with τ [N·m]
+    held: RK4 of ABA, or semi-implicit Euler of the plant's own q̈ (:func:`true_acceleration`)
+    or of ``qdd`` = a_ref − M⁻¹ τ_qp when the plant is the model; ``datas``: the model's and
+    the true plant's data."""
+    true_plant, dt = plant.true_plant, plant.dt
+    data, plant_data = datas
+    if true_plant is not None and plant_data is not None:
+        if plant.rk4:
+            return rk4_step(true_plant.model, plant_data, q, v, tau, dt, true_plant)
+        qdd = true_acceleration(true_plant, plant_data, q, v, tau, dt)
+    elif plant.rk4:
+        return rk4_step(plant.model, data, q, v, tau, dt)
+    v = v + qdd * dt
+    return q + v * dt, v
+
+
+def _true_distances(plant: Plant, data: pin.Data, q: Array, centres: Array) -> tuple[Array, Array]:
+    """The body spheres' centres at the plant's q [m], (bodies, 3), and |p_i − c_j|² of every
+    pair with the true obstacles' centres c_j [m], (obstacles, 3) (pair k = j·bodies + i)."""
+    pin.framesForwardKinematics(plant.model, data, q)
+    p = np.array([data.oMf[f].translation for f in plant.frame_ids])
+    d = p[None, :, :] - centres[:, None, :]
+    sq = d * d
+    return p, (sq[..., 0] + sq[..., 1] + sq[..., 2]).reshape(-1)
 
 
 def _finish(

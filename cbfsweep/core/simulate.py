@@ -31,7 +31,7 @@ from .config import RunSpec, Scenario, run_id
 from .controller import computed_torque, reference_acceleration
 from .meshes import MeshClearance
 from .metrics import ENGINES, KERNEL, REFERENCE, Metrics, RunResult, diverged, trajectory_columns
-from .reference import Plant, Trace, TruePlant, reference_run
+from .reference import Plant, Signals, Trace, TruePlant, reference_run
 from .robot import Robot
 from .trajectory import control_times, desired_joint_motion
 
@@ -80,6 +80,9 @@ class Simulator:
         self._engine_asked = engine
         if not scenario.plant.is_model:  # refused when built, before any run or write
             scenario.plant.friction(self.robot.nv)
+            for j, spec in enumerate(scenario.obstacle_specs()[1:], 1):
+                assert spec.radius is not None
+                scenario.plant.perceived_radius(spec.radius, f"obstacle {j}")
 
     def _locked_joints(self) -> tuple[int, ...]:
         """Velocity indices held at τ_qp = 0: ``locked_joints``, else with ``wrist_lock``
@@ -187,7 +190,9 @@ class Simulator:
         return tau_nom, A, b, h
 
     def check(self, spec: RunSpec) -> None:
-        """Refuse a run whose start pose is already inside a barrier sphere."""
+        """Refuse a run whose start pose is already inside a barrier sphere, or whose
+        obstacle 0 the filter would see with a radius ≤ 0 (``obstacle_radius_error``)."""
+        self.scenario.plant.perceived_radius(spec.r_o, "obstacle 0 (r_o)")
         q0 = np.asarray(self.scenario.q0, dtype=float)
         points = self.robot.frame_positions(q0, [body.frame_id for body in self.bodies])
         zero = [(0.0, 0.0, 0.0)] * len(points)
@@ -224,10 +229,30 @@ class Simulator:
             log_every=sc.log_every,
             rk4=sc.integrator == "rk4",
             qp=SafetyFilter(self.robot.nv, self.locked, self.solver, effort_limit),
-            true_plant=None if sc.plant.is_model else TruePlant(
+            true_plant=None if not sc.plant.own_dynamics else TruePlant(
                 self.robot.plant_model(sc.plant), *sc.plant.friction(self.robot.nv)
             ),
+            signals=self._signals(q_ref),
         )  # fmt: skip
+
+    def _signals(self, q_ref: Array) -> Signals | None:
+        """The run's :class:`~cbfsweep.core.reference.Signals` (the noise drawn once per
+        scenario: :meth:`~cbfsweep.core.plant.PlantSpec.noise`); None when the controller
+        has no integral term and sees the plant's state and the true obstacles."""
+        sc, spec = self.scenario, self.scenario.plant
+        apart = spec.delays_state or spec.perceives
+        if not (apart or sc.ki > 0.0 or spec.torque_noise > 0.0):
+            return None
+        return Signals(
+            ki=sc.ki,
+            q_d=q_ref if sc.ki > 0.0 else np.zeros((0, self.robot.nv)),
+            delay=spec.delay_steps,
+            period=spec.control_period_steps,
+            noise=spec.noise(sc.steps, self.robot.nv),
+            centre_error=np.asarray(spec.obstacle_centre_error, dtype=float),
+            radius_error=spec.obstacle_radius_error,
+            apart=apart,
+        )
 
     @cached_property
     def kernel_models(self) -> KernelModels:

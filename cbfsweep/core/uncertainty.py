@@ -1,19 +1,25 @@
 """What is uncertain about the plant: an ``[uncertainty]`` table of ranges and distributions.
 
-Each key is a scalar field of ``[scenario.plant]`` (:class:`~cbfsweep.core.plant.PlantSpec`)
-and says where its true value may lie:
+Each key is a field of ``[scenario.plant]`` (:class:`~cbfsweep.core.plant.PlantSpec`; every
+one but ``payload_com`` and ``noise_seed``) and says where its true value may lie:
 
-- ``[low, high]``: uniform on the interval (``low`` ≤ ``high``);
-- ``{mean, std, low, high}``: a normal distribution truncated to [low, high] (``std`` > 0).
+- ``[low, high]``: uniform on the interval (``low`` ≤ ``high``); for an integer key
+  (``delay_steps``, ``control_period_steps``) uniform over the integers low, …, high;
+- ``{mean, std, low, high}``: a normal distribution truncated to [low, high] (``std`` > 0;
+  not for an integer key).
 
-A key set so replaces the plant's value; the other fields stay at the scenario's. The box
-[low, high] of every key is what the falsifier searches (:mod:`cbfsweep.search.falsify`).
+``obstacle_centre_error`` takes one distribution that applies to each of its three axes
+independently. A key set so replaces the plant's value; the other fields stay at the
+scenario's. The box [low, high] of every key (of every axis) is what the falsifier searches
+(:mod:`cbfsweep.search.falsify`, through :meth:`Uncertainty.parameters`).
 
-Sample ``index`` of ``seed`` takes one uniform number per key from
-``numpy.random.default_rng([seed, index, k])`` (k: the key's place in :data:`UNCERTAIN_KEYS`)
-and maps it through the key's quantile function (:meth:`Distribution.value`): the same plant
-whatever else is drawn or however the other keys' ranges change, so every gain pair meets the
-same plants (common random numbers).
+Sample ``index`` of ``seed`` takes one uniform number per key (per axis) from
+``numpy.random.default_rng([seed, index, k])`` (k: the key's stream, :data:`STREAMS`: the
+scalar keys in the order of :data:`UNCERTAIN_KEYS` first, then the three axes) and maps it
+through the key's quantile function (:meth:`Distribution.value`): the same plant whatever else
+is drawn or however the other keys' ranges change, so every gain pair meets the same plants
+(common random numbers). It also sets ``noise_seed`` from stream :data:`NOISE_SEED_STREAM`, so
+each sample has noise of its own (the plant drops the seed when every noise is zero).
 """
 
 from __future__ import annotations
@@ -29,10 +35,31 @@ import numpy as np
 
 from ..exceptions import ConfigError
 from .config import Scenario
-from .plant import PLANT_KEYS, PlantSpec, plant_from_table
+from .plant import INTEGER_KEYS, PLANT_KEYS, PlantSpec, plant_from_table
 
-#: The plant fields an ``[uncertainty]`` table may name (the scalar ones).
-UNCERTAIN_KEYS = tuple(k for k in PLANT_KEYS if k != "payload_com")
+#: The plant fields an ``[uncertainty]`` table may name.
+UNCERTAIN_KEYS = tuple(k for k in PLANT_KEYS if k not in ("payload_com", "noise_seed"))
+#: The keys whose distribution applies to each of three axes.
+VECTOR_KEYS = ("obstacle_centre_error",)
+#: Suffixes of a vector key's three parameters (:meth:`Uncertainty.parameters`).
+AXES = ("x", "y", "z")
+#: Each key's random streams: the scalar keys in order, then the axes of the vector key (fixed:
+#: a key added later takes new streams, so the samples of the others do not move).
+STREAMS: dict[str, tuple[int, ...]] = {
+    "payload_mass": (0,),
+    "link_mass_scale": (1,),
+    "friction_viscous": (2,),
+    "friction_coulomb": (3,),
+    "torque_noise": (4,),
+    "q_noise": (5,),
+    "v_noise": (6,),
+    "delay_steps": (7,),
+    "control_period_steps": (8,),
+    "obstacle_radius_error": (9,),
+    "obstacle_centre_error": (10, 11, 12),
+}
+#: The stream of a sample's ``noise_seed``.
+NOISE_SEED_STREAM = 13
 
 
 @dataclass(frozen=True)
@@ -42,16 +69,22 @@ class Distribution:
     Attributes:
         low, high: The interval [low, high] (the box the falsifier searches).
         mean, std: A normal truncated to the interval; None: uniform on it.
+        integer: Uniform over the integers low, …, high (its values are ints).
     """
 
     low: float
     high: float
     mean: float | None = None
     std: float | None = None
+    integer: bool = False
 
     def value(self, u: float) -> float:
         """The value at quantile ``u`` ∈ [0, 1): low + u (high − low), or the truncated
-        normal's inverse CDF, Φ⁻¹(Φ(low) + u (Φ(high) − Φ(low)))."""
+        normal's inverse CDF, Φ⁻¹(Φ(low) + u (Φ(high) − Φ(low))); for an integer key
+        low + ⌊u (high − low + 1)⌋ (at most high)."""
+        if self.integer:
+            span = int(self.high) - int(self.low)
+            return int(self.low) + min(math.floor(u * (span + 1)), span)
         if self.mean is None or self.std is None:
             return self.low + u * (self.high - self.low)
         normal = NormalDist(self.mean, self.std)
@@ -64,6 +97,8 @@ class Distribution:
         return min(max(normal.inv_cdf(p), self.low), self.high)
 
     def as_dict(self) -> Any:
+        if self.integer:
+            return [int(self.low), int(self.high)]
         if self.mean is None:
             return [self.low, self.high]
         return {"mean": self.mean, "std": self.std, "low": self.low, "high": self.high}
@@ -107,12 +142,32 @@ def distribution(key: str, value: Any) -> Distribution:
         )
     if not low <= high:
         raise ConfigError(f"uncertainty {key}: low ({low}) must be <= high ({high})")
+    integer = key in INTEGER_KEYS
+    if integer and mean is not None:
+        raise ConfigError(
+            f"uncertainty {key} is an integer: give [low, high] (uniform over the integers)"
+        )
     try:  # the interval's ends must be plants
         for x in (low, high):
-            plant_from_table({key: x})
+            plant_from_table({key: (x, x, x) if key in VECTOR_KEYS else x})
     except ConfigError as exc:
         raise ConfigError(f"uncertainty {key}: [{low}, {high}]: {exc}") from None
-    return Distribution(low, high, mean, std)
+    return Distribution(low, high, mean, std, integer)
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One coordinate of the box: a scalar key, or one axis of a vector key.
+
+    Attributes:
+        name: ``key``, or ``key_x`` … ``key_z``. key: The plant field. axis: 0–2, or None.
+        distribution: Its :class:`Distribution`.
+    """
+
+    name: str
+    key: str
+    axis: int | None
+    distribution: Distribution
 
 
 @dataclass(frozen=True)
@@ -129,23 +184,61 @@ class Uncertainty:
     def keys(self) -> tuple[str, ...]:
         return tuple(key for key, _ in self.fields)
 
-    def plant(self, base: PlantSpec, values: Mapping[str, float]) -> PlantSpec:
-        """``base`` with ``values`` (one per key) in place of its fields."""
+    @property
+    def parameters(self) -> tuple[Parameter, ...]:
+        """The box's coordinates: each scalar key, and each axis of a vector key."""
+        out = []
+        for key, dist in self.fields:
+            if key in VECTOR_KEYS:
+                out += [Parameter(f"{key}_{c}", key, a, dist) for a, c in enumerate(AXES)]
+            else:
+                out.append(Parameter(key, key, None, dist))
+        return tuple(out)
+
+    def values(self, coordinates: Mapping[str, float]) -> dict[str, Any]:
+        """The plant values (one per key, a vector key's as (x, y, z)) of a point of the box
+        given by its coordinates (one per :attr:`parameters` name)."""
+        out: dict[str, Any] = {}
+        for p in self.parameters:
+            x = coordinates[p.name]
+            value: float = round(x) if p.distribution.integer else float(x)
+            if p.axis is None:
+                out[p.key] = value
+            else:
+                out[p.key] = (*out.get(p.key, ()), value)
+        return out
+
+    def plant(self, base: PlantSpec, values: Mapping[str, Any]) -> PlantSpec:
+        """``base`` with ``values`` (one per key; ``noise_seed`` too) in place of its fields."""
         changes: dict[str, Any] = {}
         for key, value in values.items():
-            changes[key] = (float(value),) if key.startswith("friction") else float(value)
+            if key.startswith("friction"):
+                changes[key] = (float(value),)
+            elif key in VECTOR_KEYS:
+                changes[key] = tuple(float(x) for x in value)
+            elif key in INTEGER_KEYS:
+                changes[key] = int(value)
+            else:
+                changes[key] = float(value)
         return dataclasses.replace(base, **changes)
 
-    def scenario(self, base: Scenario, values: Mapping[str, float]) -> Scenario:
+    def scenario(self, base: Scenario, values: Mapping[str, Any]) -> Scenario:
         """``base`` whose plant has ``values``."""
         return base.replace(plant=self.plant(base.plant, values).as_dict())
 
-    def sample(self, seed: int, index: int) -> dict[str, float]:
-        """Sample ``index`` of ``seed``: one value per key (see the module docstring)."""
-        out = {}
+    def sample(self, seed: int, index: int) -> dict[str, Any]:
+        """Sample ``index`` of ``seed``: one value per key (a vector key's (x, y, z)) and its
+        ``noise_seed`` (see the module docstring)."""
+
+        def uniform(stream: int) -> float:
+            return float(np.random.default_rng([seed, index, stream]).random())
+
+        out: dict[str, Any] = {}
         for key, dist in self.fields:
-            stream = np.random.default_rng([seed, index, UNCERTAIN_KEYS.index(key)])
-            out[key] = dist.value(float(stream.random()))
+            values = tuple(dist.value(uniform(k)) for k in STREAMS[key])
+            out[key] = values if key in VECTOR_KEYS else values[0]
+        noise = np.random.default_rng([seed, index, NOISE_SEED_STREAM])
+        out["noise_seed"] = int(noise.integers(0, 2**63 - 1))
         return out
 
     def as_dict(self) -> dict[str, Any]:
@@ -174,8 +267,13 @@ def uncertainty_from_table(table: Any, *, source: str = "uncertainty") -> Uncert
 
 
 __all__ = [
+    "AXES",
+    "NOISE_SEED_STREAM",
+    "STREAMS",
     "UNCERTAIN_KEYS",
+    "VECTOR_KEYS",
     "Distribution",
+    "Parameter",
     "Uncertainty",
     "distribution",
     "uncertainty_from_table",

@@ -47,14 +47,15 @@ class Trial:
     """One simulated plant.
 
     Attributes:
-        values: Its values of the box's keys. run_id, status: Its run and outcome.
+        values: Its values of the box's keys (an integer key's an int, a vector key's
+            (x, y, z)). run_id, status: Its run and outcome.
         clearance: The run's clearance [m] (:func:`run_clearance`; NaN if it diverged).
         collided: Whether the run collided (``collided``, or ``collided_arm`` when the
             scenario protects the arm).
         objective: What the search minimised: ``clearance``, or :data:`DIVERGED_CLEARANCE`.
     """
 
-    values: dict[str, float]
+    values: dict[str, Any]
     run_id: str
     status: str
     clearance: float
@@ -98,7 +99,7 @@ def run_clearance(row: dict[str, Any], protects_arm: bool) -> float:
     return min(finite) if finite else math.nan
 
 
-def _trial(values: dict[str, float], row: dict[str, Any], protects_arm: bool) -> Trial:
+def _trial(values: dict[str, Any], row: dict[str, Any], protects_arm: bool) -> Trial:
     if row["status"] == "failed":
         raise CbfsweepError(f"falsify: the run of plant {values} failed: {row.get('error')}")
     clearance = run_clearance(row, protects_arm)
@@ -129,6 +130,23 @@ def _sampler(strategy: str, seed: int, round_: int) -> Any:
     if strategy == "tpe":
         return optuna.samplers.TPESampler(seed=seed)
     return optuna.samplers.RandomSampler(seed=seed)
+
+
+def _box(optuna: Any, uncertainty: Uncertainty) -> tuple[dict[str, Any], dict[str, float]]:
+    """Optuna's distribution of each coordinate of the box that spans an interval (an
+    ``IntDistribution`` for an integer key, a ``FloatDistribution`` per axis of a vector
+    key), and the value of each coordinate that does not."""
+    distributions: dict[str, Any] = {}
+    fixed: dict[str, float] = {}
+    for p in uncertainty.parameters:
+        d = p.distribution
+        if not d.high > d.low:
+            fixed[p.name] = d.low
+        elif d.integer:
+            distributions[p.name] = optuna.distributions.IntDistribution(int(d.low), int(d.high))
+        else:
+            distributions[p.name] = optuna.distributions.FloatDistribution(d.low, d.high)
+    return distributions, fixed
 
 
 def falsify(
@@ -169,14 +187,10 @@ def falsify(
         raise ConfigError(f"budget and restarts must be >= 1, got {budget} and {restarts}")
     optuna = _require("optuna", strategy)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    box = {k: d for k, d in uncertainty.fields if d.high > d.low}
-    fixed = {k: d.low for k, d in uncertainty.fields if d.high <= d.low}
-    distributions = {
-        k: optuna.distributions.FloatDistribution(d.low, d.high) for k, d in box.items()
-    }
+    distributions, fixed = _box(optuna, uncertainty)
     for end in ("low", "high"):  # refused before anything is written
-        case = uncertainty.scenario(scenario, {k: getattr(d, end) for k, d in uncertainty.fields})
-        plan_runs(case, [spec], solver)
+        ends = {p.name: getattr(p.distribution, end) for p in uncertainty.parameters}
+        plan_runs(uncertainty.scenario(scenario, uncertainty.values(ends)), [spec], solver)
     resolved = resolve_solver(solver, effort_limits=scenario.torque_limits)
     settings = {
         "falsify": strategy, "r_o": spec.r_o, "k1": spec.k1, "k2": spec.k2, "budget": budget,
@@ -197,8 +211,7 @@ def falsify(
         study = optuna.create_study(direction="minimize", sampler=_sampler(strategy, seed, r))
         for _ in range(size):
             trial = study.ask(distributions)
-            values = {**fixed, **{k: float(v) for k, v in trial.params.items()}}
-            values = {k: values[k] for k in uncertainty.keys}
+            values = uncertainty.values({**fixed, **trial.params})
             case = uncertainty.scenario(scenario, values)
             done = execute(store, plan_runs(case, [spec], resolved), sweep=sweep_id)
             new_runs += done.simulated
