@@ -12,6 +12,7 @@ vector keys, and the falsifier over them.
 from __future__ import annotations
 
 import dataclasses
+import json
 import re
 from pathlib import Path
 
@@ -19,7 +20,9 @@ import numpy as np
 import pinocchio as pin
 import pytest
 from same_run import assert_same_run
+from typer.testing import CliRunner
 
+from cbfsweep.cli import app
 from cbfsweep.core.compiled import run_inputs, run_result
 from cbfsweep.core.config import ObstacleSpec, RunSpec, Scenario, scenario_hash
 from cbfsweep.core.kernel.run import filtered_run
@@ -28,6 +31,10 @@ from cbfsweep.core.reference import Signals, reference_run
 from cbfsweep.core.simulate import Simulator
 from cbfsweep.core.uncertainty import STREAMS, uncertainty_from_table
 from cbfsweep.exceptions import ConfigError
+from cbfsweep.pipeline.grids import feature_names, grid_from_dict, scenario_points
+from cbfsweep.pipeline.scenario_features import scenario_feature_values
+from cbfsweep.results.store import Store
+from cbfsweep.search.falsify import falsify
 
 SPEC = RunSpec(0.2, 15.0, 5.0)
 #: The paper's motion in 6 s: the obstacle at mid-path, the filter acting.
@@ -321,9 +328,6 @@ def test_adding_keys_does_not_move_the_samples_of_the_others():
 
 def test_the_falsifier_searches_integer_and_vector_keys(tmp_path: Path):
     pytest.importorskip("optuna")
-    from cbfsweep.results.store import Store
-    from cbfsweep.search.falsify import falsify
-
     box = uncertainty_from_table(
         {"delay_steps": [0, 2], "obstacle_centre_error": [-0.01, 0.01], "payload_mass": [0, 1]}
     )
@@ -341,3 +345,72 @@ def test_the_falsifier_searches_integer_and_vector_keys(tmp_path: Path):
     assert worst.obstacle_centre_error == found.worst.values["obstacle_centre_error"]
     replay = Simulator(found.scenario).run(SPEC)
     assert replay.run_id == found.worst.run_id
+
+
+PLANT_FAMILY = """
+[grid]
+name = "payload-family"
+r_o = [0.2]
+k1 = [15]
+k2 = [5]
+
+[grid.scenario.plant]
+payload_mass = [0.0, 1.0, 2.0]
+delay_steps = [0, 2]
+
+[scenario]
+t_move = 5.0
+t_end = 6.0
+"""
+
+
+def test_plant_fields_are_scenario_axes_with_features_read_back():
+    table = {
+        "r_o": [0.2], "k1": [15], "k2": [5],
+        "scenario": {"plant": {"payload_mass": [0.0, 2.0],
+                               "obstacle_centre_error": [[0, 0, 0], [0, 0.01, 0]]},
+                     "zip": [["plant.payload_mass", "plant.obstacle_centre_error"]]},
+    }  # fmt: skip
+    grid = grid_from_dict(table, name="g")
+    assert feature_names(grid) == (
+        "payload_mass", "obstacle_centre_error_x", "obstacle_centre_error_y",
+        "obstacle_centre_error_z",
+    )  # fmt: skip
+    base = Scenario(**SHORT)
+    points = scenario_points(grid, base)
+    assert points[0].scenario == base  # the plant at its defaults: the base, its hash
+    assert points[1].scenario.plant == PlantSpec(
+        payload_mass=2.0, obstacle_centre_error=(0.0, 0.01, 0.0)
+    )
+    assert scenario_feature_values(points[1].scenario, feature_names(grid)) == points[1].features
+    assert grid.as_dict()["scenario_axes"][0] == {
+        "field": "payload_mass", "values": [0.0, 2.0], "plant": True,
+    }  # fmt: skip
+    with pytest.raises(ConfigError, match="cannot sweep payload; available: payload_mass"):
+        grid_from_dict({**table, "scenario": {"plant": {"payload": [1.0]}}}, name="g")
+    with pytest.raises(ConfigError, match="delay_steps must be an integer"):
+        scenario_points(
+            grid_from_dict({**table, "scenario": {"plant": {"delay_steps": [0.5]}}}, name="g"),
+            base,
+        )
+
+
+def test_a_family_over_the_payload_sweeps_distinct_plants(tmp_path: Path):
+    grid = tmp_path / "family.toml"
+    grid.write_text(PLANT_FAMILY, encoding="utf-8")
+    db = tmp_path / "f.sqlite"
+    result = CliRunner().invoke(app, ["run", "--grid", str(grid), "--db", str(db), "--json"])
+    assert result.exit_code == 0, result.output
+    payload = json.loads(result.stdout.strip().splitlines()[-1])
+    assert payload["points"] == 6 and payload["simulated"] == 6
+    hashes = payload["scenario_hashes"]
+    assert len(set(hashes)) == 6
+    with Store.open(db) as store:
+        plants = [store.scenario(h).plant for h in hashes]
+        rows = store.runs_frame()
+    assert {(p.payload_mass, p.delay_steps) for p in plants} == {
+        (m, d) for m in (0.0, 1.0, 2.0) for d in (0, 2)
+    }
+    assert rows["min_clearance"].nunique() == 6  # six plants, six different runs
+    nominal = Simulator(Scenario(**SHORT)).run(SPEC)
+    assert nominal.metrics.min_clearance in set(rows["min_clearance"])  # the (0, 0) point

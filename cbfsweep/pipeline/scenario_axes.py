@@ -3,7 +3,9 @@
 An axis sets one scenario field to each of its values: a scalar field of :class:`Scenario`
 (``obstacle_phase``, ``t_move``, ...), a vector field (``obstacle_offset``, ``gravity``), or a
 field of one obstacle of the scenario's obstacle list (``phase``, ``radius``, ``offset``,
-``velocity``, ``centre``). Axes are crossed, except groups named in ``zip`` that move together.
+``velocity``, ``centre``), or a field of the plant (``[grid.scenario.plant]``:
+``payload_mass``, ``delay_steps``, ``obstacle_centre_error``, ...). Axes are crossed, except
+groups named in ``zip`` that move together.
 Each point is validated as a :class:`Scenario`; its *features* are the swept values by column
 name. :mod:`cbfsweep.pipeline.grids` re-exports what a caller needs; see ``docs/grids.md``.
 """
@@ -19,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from ..core.config import Scenario
+from ..core.plant import PLANT_KEYS
 from ..exceptions import ConfigError
 from .axis_values import MAX_AXIS_VALUES, axis_values
 
@@ -32,6 +35,7 @@ SCALAR_FIELDS: tuple[str, ...] = (
     "r_pad",
     "kp",
     "kd",
+    "ki",
     "dt",
     "log_dt",
     "reach_tol",
@@ -41,6 +45,10 @@ VECTOR_FIELDS: tuple[str, ...] = ("obstacle_offset", "gravity")
 #: Fields of one obstacle (``[[grid.scenario.obstacles]]``) an axis may sweep.
 OBSTACLE_SCALARS: tuple[str, ...] = ("phase", "radius")
 OBSTACLE_VECTORS: tuple[str, ...] = ("offset", "velocity", "centre")
+#: Fields of the plant (``[grid.scenario.plant]``) an axis may sweep: every one (a friction
+#: axis sets one value for every joint).
+PLANT_VECTORS: tuple[str, ...] = ("payload_com", "obstacle_centre_error")
+PLANT_SCALARS: tuple[str, ...] = tuple(k for k in PLANT_KEYS if k not in PLANT_VECTORS)
 #: Suffixes of a vector field's three feature columns.
 COMPONENTS: tuple[str, ...] = ("x", "y", "z")
 
@@ -57,20 +65,27 @@ class ScenarioAxis:
         values: The values in order: numbers, or (x, y, z) for a vector field.
         obstacle: Index of the obstacle in ``Scenario.obstacle_specs()`` (0 is the swept
             one), or None for a field of the scenario itself.
+        plant: A field of the scenario's plant (``[scenario.plant]``).
     """
 
     field: str
     values: tuple[Any, ...]
     obstacle: int | None = None
+    plant: bool = False
 
     @property
     def key(self) -> str:
-        """Name of the axis in ``zip`` groups: ``t_move``, ``obstacles[1].velocity``."""
+        """Name of the axis in ``zip`` groups: ``t_move``, ``obstacles[1].velocity``,
+        ``plant.payload_mass``."""
+        if self.plant:
+            return f"plant.{self.field}"
         return self.field if self.obstacle is None else f"obstacles[{self.obstacle}].{self.field}"
 
     @property
     def vector(self) -> bool:
         """Whether the values are (x, y, z) vectors."""
+        if self.plant:
+            return self.field in PLANT_VECTORS
         return self.field in (VECTOR_FIELDS if self.obstacle is None else OBSTACLE_VECTORS)
 
     @property
@@ -95,6 +110,8 @@ class ScenarioAxis:
         }
         if self.obstacle is not None:
             out["obstacle"] = self.obstacle
+        if self.plant:
+            out["plant"] = True
         return out
 
 
@@ -171,8 +188,9 @@ def _make_axis(
     raw: Any,
     obstacle: int | None,
     source: str,
+    plant: bool = False,
 ) -> ScenarioAxis:
-    axis = ScenarioAxis(field, (), obstacle)
+    axis = ScenarioAxis(field, (), obstacle, plant)
     label = f"{source}: grid scenario {axis.key}"
     if axis.vector:
         values: list[Any] = _vector_values(label, raw, MAX_AXIS_VALUES)
@@ -193,7 +211,7 @@ def _make_axis(
         if v in seen:
             raise ConfigError(f"{label}: {list(v) if axis.vector else v!r} appears more than once")
         seen.add(v)
-    return ScenarioAxis(field, tuple(values), obstacle)
+    return ScenarioAxis(field, tuple(values), obstacle, plant)
 
 
 def axes_from_dict(
@@ -202,7 +220,7 @@ def axes_from_dict(
     """The axes and zip groups of a ``[grid.scenario]`` table (see ``docs/grids.md``)."""
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: [grid.scenario] must be a table, got {table!r}")
-    allowed = (*SCALAR_FIELDS, *VECTOR_FIELDS, "obstacles", "zip")
+    allowed = (*SCALAR_FIELDS, *VECTOR_FIELDS, "obstacles", "plant", "zip")
     unknown = sorted(set(table) - set(allowed))
     if unknown:
         raise ConfigError(
@@ -211,8 +229,9 @@ def axes_from_dict(
         )
     axes: list[ScenarioAxis] = []
     for name, raw in table.items():
-        if name not in ("obstacles", "zip"):
+        if name not in ("obstacles", "plant", "zip"):
             axes.append(_make_axis(name, raw, None, source))
+    axes += _plant_axes(table.get("plant", {}), source)
     obstacle_tables = table.get("obstacles", [])
     if not isinstance(obstacle_tables, list) or not all(
         isinstance(t, dict) for t in obstacle_tables
@@ -251,6 +270,19 @@ def axes_from_dict(
     if not axes and zipped:
         raise ConfigError(f"{source}: grid scenario zip without axes")
     return tuple(axes), zipped
+
+
+def _plant_axes(table: Any, source: str) -> list[ScenarioAxis]:
+    """The axes of a ``[grid.scenario.plant]`` table."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"{source}: [grid.scenario.plant] must be a table, got {table!r}")
+    unknown = sorted(set(table) - set(PLANT_KEYS))
+    if unknown:
+        raise ConfigError(
+            f"{source}: [grid.scenario.plant] cannot sweep {', '.join(unknown)}; "
+            f"available: {', '.join(PLANT_KEYS)}"
+        )
+    return [_make_axis(name, raw, None, source, plant=True) for name, raw in table.items()]
 
 
 def _zip_groups(raw: Any, axes: Sequence[ScenarioAxis], source: str) -> tuple[tuple[str, ...], ...]:
@@ -311,9 +343,12 @@ def _apply(base: Scenario, settings: Sequence[tuple[ScenarioAxis, Any]]) -> Scen
     """``base`` with each axis set to its value, validated through ``Scenario.replace``."""
     changes: dict[str, Any] = {}
     per_obstacle: dict[int, dict[str, Any]] = {}
+    plant: dict[str, Any] = {}
     for axis, value in settings:
         plain = list(value) if axis.vector else value
-        if axis.obstacle is None:
+        if axis.plant:
+            plant[axis.field] = plain
+        elif axis.obstacle is None:
             changes[axis.field] = plain
         else:
             per_obstacle.setdefault(axis.obstacle, {})[axis.field] = plain
@@ -336,6 +371,8 @@ def _apply(base: Scenario, settings: Sequence[tuple[ScenarioAxis, Any]]) -> Scen
             if not base.obstacles:  # obstacle 0 moves into the list
                 changes.setdefault("obstacle_phase", 0.5)
                 changes.setdefault("obstacle_offset", [0.0, 0.0, 0.0])
+    if plant:
+        changes["plant"] = {**base.plant.as_dict(), **plant}
     return base.replace(**changes)
 
 
@@ -376,6 +413,8 @@ __all__ = [
     "COMPONENTS",
     "OBSTACLE_SCALARS",
     "OBSTACLE_VECTORS",
+    "PLANT_SCALARS",
+    "PLANT_VECTORS",
     "SCALAR_FIELDS",
     "VECTOR_FIELDS",
     "ScenarioAxis",

@@ -21,6 +21,8 @@ from .scenario_axes import (
     COMPONENTS,
     OBSTACLE_SCALARS,
     OBSTACLE_VECTORS,
+    PLANT_SCALARS,
+    PLANT_VECTORS,
     SCALAR_FIELDS,
     VECTOR_FIELDS,
 )
@@ -29,19 +31,29 @@ _COMPONENTS = COMPONENTS
 _OBSTACLE_FEATURE = re.compile(r"obstacle(\d+)_([a-z]+)(?:_([xyz]))?")
 
 
+#: The obstacle index of a plant field's feature path (the plant is no obstacle).
+PLANT = -1
+
+
 def _feature_path(name: str) -> tuple[int | None, str, int | None] | None:
-    """Where a feature column lives: (obstacle index or None, field, component or None).
+    """Where a feature column lives: (obstacle index, :data:`PLANT` or None, field, component
+    or None).
 
     The names are the columns a scenario axis writes (docs/grids.md): a scalar field an axis
     may sweep (``t_move``; ``scenario_axes.SCALAR_FIELDS``), a component of a vector field
-    (``obstacle_offset_x``), or a field of obstacle i of ``Scenario.obstacle_specs()``
+    (``obstacle_offset_x``), a field of the plant (``payload_mass``,
+    ``obstacle_centre_error_x``), or a field of obstacle i of ``Scenario.obstacle_specs()``
     (``obstacle1_phase``, ``obstacle1_velocity_z``). None for any other name.
     """
     if name in SCALAR_FIELDS:
         return None, name, None
+    if name in PLANT_SCALARS:
+        return PLANT, name, None
     stem, _, component = name.rpartition("_")
     if stem in VECTOR_FIELDS and component in _COMPONENTS:
         return None, stem, _COMPONENTS.index(component)
+    if stem in PLANT_VECTORS and component in _COMPONENTS:
+        return PLANT, stem, _COMPONENTS.index(component)
     match = _OBSTACLE_FEATURE.fullmatch(name)
     if match is None:
         return None
@@ -78,7 +90,9 @@ def scenario_feature_values(scenario: Scenario, names: Sequence[str]) -> dict[st
         assert path is not None
         index, attribute, axis = path
         owner: Any = scenario
-        if index is not None:
+        if index == PLANT:
+            owner = scenario.plant
+        elif index is not None:
             specs = scenario.obstacle_specs()
             if index >= len(specs):
                 raise ConfigError(
@@ -87,6 +101,8 @@ def scenario_feature_values(scenario: Scenario, names: Sequence[str]) -> dict[st
                 )
             owner = specs[index]
         value = getattr(owner, attribute)
+        if isinstance(value, tuple) and axis is None:  # friction: one value for every joint
+            value = value[0] if len(value) == 1 else None
         if value is not None and axis is not None:
             value = value[axis]
         if value is None:
@@ -108,7 +124,10 @@ def unlearned_differences(
     for name, (mine, theirs) in scenario_differences(given, trained).items():
         if name in learned:
             continue
-        if name in ("obstacles", "obstacle_phase", "obstacle_offset"):
+        if name == "plant":
+            if _same_plant(given, trained, learned):
+                continue
+        elif name in ("obstacles", "obstacle_phase", "obstacle_offset"):
             if _same_obstacles(given, trained, learned):
                 continue
         elif (
@@ -123,6 +142,22 @@ def unlearned_differences(
             continue
         out[name] = (mine, theirs)
     return out
+
+
+def _same_plant(given: Scenario, trained: Scenario, learned: set[str]) -> bool:
+    """Whether the two scenarios' plants agree in every field but the learned ones."""
+    mine, theirs = given.plant.as_dict(), trained.plant.as_dict()
+    for key in set(mine) | set(theirs):
+        if mine.get(key) == theirs.get(key):
+            continue
+        if key in PLANT_VECTORS:
+            x, y = mine.get(key, [0.0, 0.0, 0.0]), theirs.get(key, [0.0, 0.0, 0.0])
+            pairs = zip(x, y, _COMPONENTS, strict=True)
+            if all(u == v or f"{key}_{c}" in learned for u, v, c in pairs):
+                continue
+        if key not in learned:
+            return False
+    return True
 
 
 def _same_obstacles(given: Scenario, trained: Scenario, learned: set[str]) -> bool:

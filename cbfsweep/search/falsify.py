@@ -1,7 +1,9 @@
 """A falsifier: the plant in an uncertainty box that brings one gain pair closest to collision.
 
 For fixed (r_o, κ1, κ2), :func:`falsify` searches the box [low, high] of every key of an
-``[uncertainty]`` table (:class:`~cbfsweep.core.uncertainty.Uncertainty`) for the plant
+``[uncertainty]`` table (:class:`~cbfsweep.core.uncertainty.Uncertainty`; its coordinates,
+``Uncertainty.parameters``: an integer key over its integers, each axis of a vector key on its
+own; the base scenario's ``noise_seed`` stays) for the plant
 (``[scenario.plant]``) that minimises the run's clearance: ``min_clearance`` (the end-effector
 sphere), and the body spheres' ``min_clearance_arm`` too when the scenario protects the arm.
 A run that diverges counts as :data:`DIVERGED_CLEARANCE` for the search, below any real
