@@ -479,21 +479,15 @@ def reference_run(
         if signals is not None and signals.apart:
             p, dd = _true_distances(plant, true_data, q, centres[k])
         log.q[k], log.v[k], log.a_ref[k], log.p[k], log.h_min[k] = q, v, c.a_ref, p[0], c.h_min
-        log.tau_qp[k], log.tau[k], log.gravity[k], log.status[k] = (
-            c.tau_qp,
-            c.tau,
-            c.gravity,
-            c.status,
-        )
+        log.tau_qp[k], log.tau[k], log.gravity[k] = c.tau_qp, c.tau, c.gravity
+        log.status[k] = c.status
         log.clear(np.sqrt(dd) - r_sum)
         if not plant.rk4 and k % plant.log_every == 0 and not _finite(q, v):
             log.p[k + 1] = np.nan
             return log.trace(k + 1, False, q, v)
-        tau = (
-            c.tau
-            if signals is None or not len(signals.noise.torque)
-            else c.tau + signals.noise.torque[k]
-        )
+        tau = c.tau  # the plant feels τ + n_τ[k]
+        if signals is not None and len(signals.noise.torque):
+            tau = c.tau + signals.noise.torque[k]
         q, v = _advance(plant, (data, plant_data), q, v, tau, c.qdd)
     return _finish(plant, data, log, centres[steps], r_sum, q, v)
 
