@@ -183,6 +183,31 @@ def test_the_controller_acts_every_period_on_the_state_d_steps_before(
         assert not np.allclose(tau[1 : 3 * delay], late, rtol=1e-6)
 
 
+@pytest.mark.parametrize("engine", ["kernel", "reference"])
+def test_the_controller_sees_measurement_noise_and_the_plant_feels_torque_noise(engine: str):
+    """Every step logged, the obstacle out of the way, delay 1: the command of step k is the
+    controller at the measurement of step k − 1, (q + n_q, v + n_v) with the noise drawn from
+    ``noise_seed``; the plant's acceleration (v_{k+1} − v_k) / dt is ABA at τ_k + n_τ[k]."""
+    plant = {"q_noise": 1e-3, "v_noise": 1e-2, "torque_noise": 2.0, "delay_steps": 1,
+             "noise_seed": 8}  # fmt: skip
+    scenario = Scenario(
+        t_move=0.5, t_end=0.6, log_dt=1e-3, obstacle_offset=(0.0, 0.0, 5.0), plant=plant
+    )
+    sim = Simulator(scenario, engine=engine)
+    run = sim.run(SPEC)
+    tau, q, v = _columns(run, "tau"), _columns(run, "q"), _columns(run, "v")
+    noise = scenario.plant.noise(scenario.steps, 6)
+    model, dt = sim.robot.model, scenario.dt
+    data = model.createData()
+    for k in range(1, scenario.steps - 1):
+        j = k - 1
+        want = _controller_torque(sim, q[j] + noise.q[j], v[j] + noise.v[j], k)
+        assert np.allclose(tau[k], want, rtol=1e-9, atol=1e-9), k
+        felt = pin.aba(model, data, q[k], v[k], tau[k] + noise.torque[k])
+        assert np.allclose((v[k + 1] - v[k]) / dt, felt, rtol=1e-6, atol=1e-6), k
+        assert not np.allclose((v[k + 1] - v[k]) / dt, pin.aba(model, data, q[k], v[k], tau[k]))
+
+
 def test_noise_is_drawn_from_its_seed_one_stream_per_signal_and_only_when_asked():
     nv, steps = 6, 50
     q_only = PlantSpec(q_noise=1e-3, noise_seed=3).noise(steps, nv)
