@@ -146,6 +146,28 @@ def test_the_kernel_agrees_with_the_reference_loop_on_each_signal(case: dict):
     assert_same_run(kernel, reference)
 
 
+def test_the_engines_agree_on_the_whole_arm_with_a_moving_obstacle_seen_elsewhere():
+    """Many pairs (26 spheres, 2 obstacles, one moving): the true distances of every pair in
+    the kernel's order against the reference loop's, with a delay and a perception error."""
+    obstacles = [
+        ObstacleSpec(phase=0.5),
+        ObstacleSpec(radius=0.08, phase=0.3, offset=(0.0, 0.3, 0.0), velocity=(0.0, -0.1, 0.0)),
+    ]
+    plant = {"delay_steps": 1, "obstacle_centre_error": [0.01, 0.0, -0.01],
+             "obstacle_radius_error": 0.01}  # fmt: skip
+    scenario = Scenario(t_move=3.0, t_end=3.5, bodies="arm", obstacles=obstacles, plant=plant)
+    kernel = Simulator(scenario).run(SPEC)
+    sim = Simulator(scenario, engine="reference")
+    reference = sim.run(SPEC)
+    assert kernel.metrics.qp_active_fraction > 0.02
+    assert_same_run(kernel, reference)
+    run = run_inputs(Simulator(scenario), SPEC)  # every pair's clearance, in pair order
+    filtered_run(*run)
+    trace = reference_run(sim.plant, SPEC.r_o, SPEC.k1, SPEC.k2)
+    assert np.allclose(run.out.clearance, trace.clearance, rtol=0, atol=1e-9)
+    assert np.ptp(trace.clearance) > 0.1  # pairs that differ
+
+
 def _controller_torque(sim: Simulator, q: np.ndarray, v: np.ndarray, k: int) -> np.ndarray:
     """τ_nom of step k at the state (q, v) the controller saw: RNEA(q, v, f_k − K_d v − K_p q)."""
     plant = sim.plant
