@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from ..exceptions import ConfigError
+from .motion_spec import MotionSpec, motion_from_table
 from .plant import PlantSpec, plant_from_table
 
 INTEGRATORS = ("semi-implicit-euler", "rk4")
@@ -156,6 +157,7 @@ _EXTENSION_DEFAULTS: dict[str, Any] = {
     "obstacles": (),
     "locked_joints": None,
     "plant": PlantSpec(),
+    "motion": MotionSpec(),
 }
 
 
@@ -199,6 +201,10 @@ class Scenario:
         plant: How the simulated robot differs from the controller's model
             (:class:`~cbfsweep.core.plant.PlantSpec`, ``[scenario.plant]``); default: it is
             the model.
+        motion: The desired motion (:class:`~cbfsweep.core.motion_spec.MotionSpec`,
+            ``[scenario.motion]``); default: the sweep of ``sweep_joint``, ``sweep_angle``
+            and ``t_move``. Another kind starts at its first point (waypoints, file: instead
+            of ``q0``; cartesian: ``q0`` seeds the IK) and leaves the sweep's fields unused.
     """
 
     urdf: str = ""
@@ -226,6 +232,7 @@ class Scenario:
     obstacles: tuple[ObstacleSpec, ...] = ()
     locked_joints: tuple[str, ...] | None = None
     plant: PlantSpec = field(default_factory=PlantSpec)
+    motion: MotionSpec = field(default_factory=MotionSpec)
 
     def __post_init__(self) -> None:
         self._check_extensions()
@@ -258,8 +265,7 @@ class Scenario:
         _finite("obstacle_phase", self.obstacle_phase)
         if not 0.0 <= self.obstacle_phase <= 1.0:
             raise ConfigError(f"obstacle_phase must be in [0, 1], got {self.obstacle_phase}")
-        if self.t_end < self.t_move:
-            raise ConfigError(f"t_end ({self.t_end} s) must be at least t_move ({self.t_move} s)")
+        self._check_motion()
         self._check_size()
         if self.integrator not in INTEGRATORS:
             raise ConfigError(
@@ -319,6 +325,32 @@ class Scenario:
                 raise ConfigError(f"locked_joints names a joint twice: {names!r}")
             object.__setattr__(self, "locked_joints", names)
 
+    def _check_motion(self) -> None:
+        """The run lasts the motion (t_end ≥ its end); another kind than the sweep leaves the
+        sweep's fields and, for waypoints, q0 (its first point replaces it) alone."""
+        motion = motion_from_table(self.motion)
+        object.__setattr__(self, "motion", motion)
+        if motion.kind == "sweep":
+            if self.t_end < self.t_move:
+                raise ConfigError(
+                    f"t_end ({self.t_end} s) must be at least t_move ({self.t_move} s)"
+                )
+            return
+        default = Scenario.__dataclass_fields__
+        for name in ("sweep_joint", "sweep_angle", "t_move"):
+            if getattr(self, name) != default[name].default:
+                raise ConfigError(
+                    f"{name} belongs to the sweep motion; with [scenario.motion] kind = "
+                    f"{motion.kind!r} leave it out"
+                )
+        end = motion.end_time
+        if end is not None and self.t_end < end:
+            raise ConfigError(f"t_end ({self.t_end} s) must be at least the motion's end ({end} s)")
+        if motion.kind == "waypoints" and self.q0 not in (default["q0"].default, motion.q[0]):
+            raise ConfigError(
+                "q0 differs from the first waypoint, which is where the motion starts: leave q0 out"
+            )
+
     def obstacle_specs(self) -> tuple[ObstacleSpec, ...]:
         """Every obstacle, obstacle 0 first (from ``obstacle_phase`` / ``obstacle_offset``
         when the scenario has no ``obstacles`` list)."""
@@ -370,16 +402,24 @@ class Scenario:
                 out[name] = [o.as_dict() for o in value]
             elif name == "locked_joints":
                 out[name] = list(value)
-            elif name == "plant":
+            elif name in ("plant", "motion"):
                 out[name] = value.as_dict()
+        return out
+
+    def identity(self) -> dict[str, Any]:
+        """:meth:`as_dict` as the hash and the run ids see it: a motion file by its content
+        (its SHA-256), not by where it lies."""
+        out = self.as_dict()
+        if "motion" in out:
+            out["motion"] = self.motion.identity()
         return out
 
     def field_values(self) -> dict[str, Any]:
         """Every field in JSON form, also those :meth:`as_dict` leaves out at their default."""
         out = self.as_dict()
         for name, default in _EXTENSION_DEFAULTS.items():
-            if name == "plant" and name not in out:
-                out[name] = {}
+            if name in ("plant", "motion") and name not in out:
+                out[name] = {"kind": "sweep"} if name == "motion" else {}
             elif name not in out:
                 out[name] = list(default) if isinstance(default, tuple) else default
         return out
@@ -414,9 +454,10 @@ def scenario_from_dict(values: dict[str, Any], *, source: str = "scenario") -> S
         if name in ("bodies", "obstacles", "locked_joints"):
             kwargs[name] = _extension_value(source, name, value)
             continue
-        if name == "plant":
+        if name in ("plant", "motion"):
             try:
-                kwargs[name] = plant_from_table(value)
+                read = plant_from_table if name == "plant" else motion_from_table
+                kwargs[name] = read(value)
             except (ConfigError, TypeError) as exc:
                 raise ConfigError(f"{source}: {exc}") from None
             continue
@@ -533,6 +574,12 @@ def load_scenario(path: Path | str | None) -> Scenario:
     table = document.get("scenario", {})
     if not isinstance(table, dict):
         raise ConfigError(f"{path}: [scenario] must be a table")
+    if isinstance(table.get("motion"), dict):  # a motion file is relative to the TOML
+        try:
+            motion = motion_from_table(table["motion"], base=Path(path).parent)
+        except (ConfigError, TypeError) as exc:
+            raise ConfigError(f"{path}: {exc}") from None
+        table = {**table, "motion": motion}
     return scenario_from_dict(table, source=str(path))
 
 
@@ -566,7 +613,7 @@ class RunSpec:
 
 def scenario_hash(scenario: Scenario) -> str:
     """Stable short hash of a scenario's content."""
-    payload = json.dumps(scenario.as_dict(), sort_keys=True, separators=(",", ":"))
+    payload = json.dumps(scenario.identity(), sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -596,7 +643,7 @@ def run_id(scenario: Scenario, spec: RunSpec, solver: str) -> str:
     payload = json.dumps(
         {
             "simulation_version": SIMULATION_VERSION,
-            "scenario": scenario.as_dict(),
+            "scenario": scenario.identity(),
             "solver": solver,
             "r_o": repr(spec.r_o),
             "k1": repr(spec.k1),

@@ -116,7 +116,8 @@ class Robot:
                 f"only joints with nq == nv are supported, got nq={self.model.nq}, "
                 f"nv={self.model.nv}"
             )
-        if len(scenario.q0) != self.model.nq:
+        uses_q0 = scenario.motion.kind in ("sweep", "cartesian")  # else: the first point
+        if uses_q0 and len(scenario.q0) != self.model.nq:
             raise ConfigError(
                 f"q0 has {len(scenario.q0)} entries but the robot has {self.model.nq} joints"
             )

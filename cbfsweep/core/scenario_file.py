@@ -2,8 +2,9 @@
 reads back as the same scenario (``cbfsweep falsify --out`` writes its worst case so).
 
 Every field of :meth:`Scenario.as_dict` is written: scalars and lists under ``[scenario]``,
-then ``[scenario.plant]``, ``[[scenario.bodies]]`` and ``[[scenario.obstacles]]``. Floats are
-written by ``repr``, which TOML reads back to the same float.
+then ``[scenario.plant]``, ``[scenario.motion]`` (a motion file by its absolute path),
+``[[scenario.bodies]]`` and ``[[scenario.obstacles]]``. Floats are written by ``repr``, which
+TOML reads back to the same float.
 """
 
 from __future__ import annotations
@@ -34,12 +35,15 @@ def scenario_toml(scenario: Scenario, comment: str = "") -> str:
     """The TOML text of ``scenario`` (``comment``: lines put first, each after ``# ``)."""
     values = scenario.as_dict()
     plant = values.pop("plant", None)
+    motion = values.pop("motion", None)
     bodies = values.pop("bodies", None)
     obstacles = values.pop("obstacles", None)
     out = [f"# {line}" for line in comment.splitlines()]
     out += ["[scenario]", *_lines(values)]
     if plant:
         out += ["", "[scenario.plant]", *_lines(plant)]
+    if motion:
+        out += ["", "[scenario.motion]", *_lines(motion)]
     if isinstance(bodies, str):
         out.insert(out.index("[scenario]") + 1, f"bodies = {_value(bodies)}")
     elif bodies:

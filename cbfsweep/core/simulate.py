@@ -31,9 +31,10 @@ from .config import RunSpec, Scenario, run_id
 from .controller import computed_torque, reference_acceleration
 from .meshes import MeshClearance
 from .metrics import ENGINES, KERNEL, REFERENCE, Metrics, RunResult, diverged, trajectory_columns
+from .motion import Motion, build_motion
 from .reference import Plant, Trace, TruePlant, reference_run
 from .robot import Robot
-from .trajectory import control_times, desired_joint_motion
+from .trajectory import control_times
 
 logger = logging.getLogger(__name__)
 
@@ -80,6 +81,7 @@ class Simulator:
         self._engine_asked = engine
         if not scenario.plant.is_model:  # refused when built, before any run or write
             scenario.plant.friction(self.robot.nv)
+        self.motion: Motion = build_motion(scenario, self.robot)
 
     def _locked_joints(self) -> tuple[int, ...]:
         """Velocity indices held at τ_qp = 0: ``locked_joints``, else with ``wrist_lock``
@@ -97,20 +99,21 @@ class Simulator:
     @cached_property
     def reference(self) -> tuple[Array, Array, Array, Array]:
         """(t, q_d, v_d, a_d) at every control step, plus the end point at T_end."""
-        ref = desired_joint_motion(self.scenario, control_times(self.scenario))
+        ref = self.motion.at(control_times(self.scenario))
         return ref.t, ref.q, ref.v, ref.a
 
     @cached_property
     def desired_path(self) -> Array:
         """p_d at every control step and at T_end [m], shape (steps + 1, 3)."""
         t_all = np.append(self.reference[0], self.scenario.t_end)
-        q_all = desired_joint_motion(self.scenario, t_all).q
+        q_all = self.motion.at(t_all).q
         return self.robot.positions(q_all)
 
     def path_point(self, phase: float) -> Array:
-        """The nominal end-effector position at ``phase · t_move`` [m], shape (3,)."""
-        t_c = np.array([phase * self.scenario.t_move])
-        return self.robot.position(desired_joint_motion(self.scenario, t_c).q[0])
+        """The nominal end-effector position at the motion's time ``phase · duration`` (the
+        sweep's ``t_move``) [m], shape (3,)."""
+        t_c = np.array([self.motion.phase_time(phase)])
+        return self.robot.position(self.motion.at(t_c).q[0])
 
     @cached_property
     def obstacle_centre(self) -> Array:
@@ -129,7 +132,7 @@ class Simulator:
                 centre, t0 = np.asarray(spec.centre, dtype=float), 0.0
             else:
                 assert spec.phase is not None
-                t0 = spec.phase * self.scenario.t_move
+                t0 = self.motion.phase_time(spec.phase)
                 centre = self.obstacle_centre if j == 0 else self.path_point(spec.phase)
                 if j != 0:
                     centre = centre + np.asarray(spec.offset)
@@ -165,7 +168,7 @@ class Simulator:
         """One step's control from the textbook formulas (unfused): (τ_nom, A, b, h) of the
         paper's single end-effector row, from :mod:`cbfsweep.core.controller` and
         :func:`cbfsweep.core.barriers.ecbf_constraint`; the tests hold :meth:`run` to it."""
-        ref = desired_joint_motion(self.scenario, np.array([t]))
+        ref = self.motion.at(np.array([t]))
         robot = self.robot
         a_ref = reference_acceleration(
             q, v, ref.q[0], ref.v[0], ref.a[0], self.scenario.kp, self.scenario.kd
@@ -188,7 +191,7 @@ class Simulator:
 
     def check(self, spec: RunSpec) -> None:
         """Refuse a run whose start pose is already inside a barrier sphere."""
-        q0 = np.asarray(self.scenario.q0, dtype=float)
+        q0 = self.motion.start
         points = self.robot.frame_positions(q0, [body.frame_id for body in self.bodies])
         zero = [(0.0, 0.0, 0.0)] * len(points)
         rows = self.barriers(spec).rows(0.0, points, zero, zero, zero)
@@ -215,7 +218,7 @@ class Simulator:
             body_radii=tuple(body.radius for body in self.bodies),
             obstacles=tuple(self.obstacles(1.0)),
             r_pad=sc.r_pad,
-            q0=np.array(sc.q0, dtype=float),
+            q0=self.motion.start,
             # a_ref = a_d − kd(v − v_d) − kp(q − q_d) = feedforward − (kd v + kp q)
             feedforward=a_d + sc.kd * v_ref + sc.kp * q_ref,
             kp=sc.kp,
