@@ -159,7 +159,12 @@ def test_an_unreachable_point_is_refused_in_one_line(robot: Robot):
     message = str(info.value)
     assert "\n" not in message
     assert "out of reach" in message and "residual is" in message
-    assert "point 2 ([3, 0, 0.3] m" in message or "the line from point 1 to 2" in message
+    assert "the line from point 1 to 2, at [" in message
+    first = Scenario(motion={"kind": "cartesian", "t": [0.0, 2.0], "points": far[::-2]})
+    with pytest.raises(
+        ConfigError, match=r"point 0 \(\[3, 0, 0.3\] m at t = 0 s\) is out of reach"
+    ):
+        build_motion(first, robot)
 
 
 @pytest.mark.parametrize("with_va", [True, False], ids=["q-v-a", "q-only"])
@@ -174,7 +179,8 @@ def test_a_file_of_todays_sweep_gives_todays_run(
     spec = RunSpec(0.2, 10.0, 10.0)
     today, replayed = simulator.run(spec).metrics, from_file.run(spec).metrics
     assert replayed.outcome == today.outcome == "good"
-    for name in ("min_clearance", "ctrl_effort", "track_sep", "end_error", "min_clearance_arm"):
+    assert replayed.end_error == pytest.approx(today.end_error, abs=1e-12)  # both ~1e-13 m
+    for name in ("min_clearance", "ctrl_effort", "track_sep", "min_clearance_arm"):
         assert getattr(replayed, name) == pytest.approx(getattr(today, name), rel=1e-9), name
     assert csv.exists()
 

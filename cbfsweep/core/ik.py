@@ -130,10 +130,13 @@ def cartesian_path(scenario: Scenario, robot: Robot) -> tuple[KnotPath, float]:
             else:
                 i = int(np.searchsorted(given, m)) - 1
                 where = f"the line from point {i} to {i + 1}, at [{point}] m (t = {times[m]:g} s),"
+            residual, tolerance = f"{err_p:.3g} m", f"{POSITION_TOL:g} m"
+            if rotations[m] is not None:
+                residual += f", {err_r:.3g} rad"
+                tolerance += f", {ORIENTATION_TOL:g} rad"
             raise ConfigError(
-                f"cartesian motion: {where} is out of reach: the IK's residual is "
-                f"{err_p:.3g} m, {err_r:.3g} rad (tolerance {POSITION_TOL:g} m, "
-                f"{ORIENTATION_TOL:g} rad)"
+                f"cartesian motion: {where} is out of reach: the IK's residual is {residual} "
+                f"(tolerance {tolerance})"
             )
         solutions.append(q)
     seconds = time.perf_counter() - started
