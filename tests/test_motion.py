@@ -7,6 +7,7 @@ import shutil
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pinocchio as pin
 import pytest
 from typer.testing import CliRunner
@@ -23,6 +24,7 @@ from cbfsweep.core.trajectory import control_times, desired_joint_motion
 from cbfsweep.exceptions import ConfigError
 
 runner = CliRunner()
+DOCS = Path(__file__).resolve().parent.parent / "docs"
 
 #: The UR10's via points: the base turns and the elbow folds and opens again [rad].
 VIA_T = [0.0, 2.0, 3.5, 6.0]
@@ -289,3 +291,22 @@ def test_motion_fields_are_validated():
         WAYPOINTS.replace(q0=[0.1] * 6)
     with pytest.raises(ConfigError, match=r"at least the motion's end \(6.0 s\)"):
         WAYPOINTS.replace(t_end=5.0)
+
+
+def test_a_parquet_file_is_the_csv_motion(robot: Robot, tmp_path: Path):
+    csv = _sweep_csv(tmp_path / "sweep.csv", with_va=False)
+    parquet = tmp_path / "sweep.parquet"
+    pd.read_csv(csv).to_parquet(parquet)
+    from_csv = build_motion(Scenario(motion={"kind": "file", "path": str(csv)}), robot)
+    from_parquet = build_motion(Scenario(motion={"kind": "file", "path": str(parquet)}), robot)
+    t = np.linspace(0.0, 12.0, 1201)
+    for x in "qva":
+        np.testing.assert_array_equal(getattr(from_parquet.at(t), x), getattr(from_csv.at(t), x))
+
+
+@pytest.mark.parametrize("example", sorted((DOCS / "motions").glob("*.toml")), ids=lambda p: p.stem)
+def test_the_documented_examples_build(example: Path):
+    """Each example of docs/motions builds its motion (the IK, the file) and passes the checks."""
+    sim = Simulator(load_scenario(example))
+    assert sim.motion.kind[:4] in example.stem and sim.motion.duration < sim.scenario.t_end
+    assert sim.check(RunSpec(0.1, 10.0, 10.0)) is None  # the start pose is clear of the obstacle

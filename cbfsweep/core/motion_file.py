@@ -34,7 +34,8 @@ def _read(spec: MotionSpec) -> pd.DataFrame:
     path = Path(spec.path)
     try:
         if not path.is_file():
-            raise ConfigError(f"motion file {path}: no such file")
+            what = "not a regular file" if path.exists() else "no such file"
+            raise ConfigError(f"motion file {path}: {what}")
         if path.stat().st_size > MAX_MOTION_FILE_BYTES:
             raise ConfigError(f"motion file {path}: more than {MAX_MOTION_FILE_BYTES} bytes")
         content = path.read_bytes()

@@ -85,7 +85,8 @@ def file_sha256(path: Path) -> str:
     """SHA-256 of a motion file's bytes (hex); one line for a missing or oversized file."""
     try:
         if not path.is_file():
-            raise ConfigError(f"motion path: no such file {path}")
+            what = "not a regular file" if path.exists() else "no such file"
+            raise ConfigError(f"motion path: {what}: {path}")
         size = path.stat().st_size
         if size > MAX_MOTION_FILE_BYTES:
             raise ConfigError(
