@@ -310,3 +310,38 @@ def test_the_documented_examples_build(example: Path):
     sim = Simulator(load_scenario(example))
     assert sim.motion.kind[:4] in example.stem and sim.motion.duration < sim.scenario.t_end
     assert sim.check(RunSpec(0.1, 10.0, 10.0)) is None  # the start pose is clear of the obstacle
+
+
+def test_a_time_scale_stretches_the_motion(robot: Robot):
+    stretched = {**WAYPOINTS.motion.as_dict(), "time_scale": 1.5}
+    slow = build_motion(WAYPOINTS.replace(motion=stretched, t_end=9.0), robot)
+    fast = build_motion(WAYPOINTS, robot)
+    t = np.linspace(0.0, 6.0, 61)
+    np.testing.assert_allclose(slow.at(1.5 * t).q, fast.at(t).q, atol=1e-12)
+    np.testing.assert_allclose(slow.at(1.5 * t).v, fast.at(t).v / 1.5, atol=1e-12)
+    np.testing.assert_allclose(slow.at(1.5 * t).a, fast.at(t).a / 1.5**2, atol=1e-12)
+    assert slow.duration == 9.0
+    with pytest.raises(ConfigError, match="time_scale does not go with kind = 'sweep'"):
+        Scenario(motion={"kind": "sweep", "time_scale": 2.0})
+
+
+def test_a_family_sweeps_the_motion_time_scale(tmp_path: Path):
+    from cbfsweep.pipeline.grids import load_grid, scenario_points
+    from cbfsweep.pipeline.scenario_features import scenario_feature_values, unlearned_differences
+
+    grid = tmp_path / "family.toml"
+    grid.write_text(
+        "[grid]\nr_o = [0.1]\nk1 = [10]\nk2 = [10]\n"
+        "[grid.scenario]\nmotion_time_scale = [1.0, 1.2]\n"
+        + scenario_toml(WAYPOINTS.replace(t_end=8.0))
+    )
+    points = scenario_points(load_grid(str(grid)), load_scenario(grid))
+    assert [p.features for p in points] == [{"motion_time_scale": 1.0}, {"motion_time_scale": 1.2}]
+    assert points[0].scenario == WAYPOINTS.replace(t_end=8.0)  # 1 is the base scenario itself
+    assert points[1].scenario.motion.end_time == pytest.approx(7.2)
+    assert scenario_feature_values(points[1].scenario, ["motion_time_scale"]) == {
+        "motion_time_scale": 1.2
+    }
+    first, second = points[0].scenario, points[1].scenario
+    assert unlearned_differences(second, first, ["motion_time_scale"]) == {}
+    assert "motion" in unlearned_differences(second, first, [])

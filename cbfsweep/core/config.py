@@ -415,8 +415,9 @@ class Scenario:
         return out
 
     def field_values(self) -> dict[str, Any]:
-        """Every field in JSON form, also those :meth:`as_dict` leaves out at their default."""
-        out = self.as_dict()
+        """Every field in JSON form, also those :meth:`as_dict` leaves out at their default (a
+        motion file by its content, as in :meth:`identity`)."""
+        out = self.identity()
         for name, default in _EXTENSION_DEFAULTS.items():
             if name in ("plant", "motion") and name not in out:
                 out[name] = {"kind": "sweep"} if name == "motion" else {}

@@ -88,7 +88,7 @@ def solve_ik(
 def _targets(scenario: Scenario) -> tuple[Array, Array, list[Array | None], list[int]]:
     """(times (M,), positions (M, 3), rotations, index of each given point among the M)."""
     spec = scenario.motion
-    t, points = np.asarray(spec.t), np.asarray(spec.points, dtype=float)
+    t, points = np.asarray(spec.t) * spec.time_scale, np.asarray(spec.points, dtype=float)
     rotations = [pin.rpy.rpyToMatrix(*r) for r in spec.rpy] if spec.rpy else None
     times, positions, turns, given = [t[:1]], [points[:1]], [], [0]
     out_r: list[Array | None] = [rotations[0] if rotations else None]

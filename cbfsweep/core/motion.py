@@ -114,7 +114,7 @@ def build_motion(scenario: Scenario, robot: Robot) -> Motion:
                 f"waypoints motion: q holds {q.shape[1]} joint values per point; the robot has "
                 f"{nq} joints ({', '.join(robot.joint_names)})"
             )
-        path = waypoint_path(np.asarray(spec.t), q)
+        path = waypoint_path(np.asarray(spec.t) * spec.time_scale, q)
     elif spec.kind == "cartesian":
         path, ik_seconds = cartesian_path(scenario, robot)
     else:

@@ -107,9 +107,10 @@ def file_path(spec: MotionSpec, robot: Robot) -> KnotPath:
         check_times("t", list(t))
     except ConfigError as exc:
         raise ConfigError(f"motion file {spec.path}: {exc}") from None
-    q = values[:, 1 : 1 + nq]
+    q, s = values[:, 1 : 1 + nq], spec.time_scale
+    t = t * s
     if given:
-        v, a = values[:, 1 + nq : 1 + 2 * nq], values[:, 1 + 2 * nq :]
+        v, a = values[:, 1 + nq : 1 + 2 * nq] / s, values[:, 1 + 2 * nq :] / (s * s)
     else:
         rest = [(1, np.zeros(nq)), (2, np.zeros(nq))]
         spline = make_interp_spline(t, q, k=5, bc_type=(rest, rest), axis=0)

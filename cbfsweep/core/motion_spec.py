@@ -9,11 +9,13 @@ Four kinds (``docs/scenario.md``, "Desired motion"):
   ``rpy`` [rad], roll-pitch-yaw of the tool frame in the world) at times ``t`` [s];
 - ``file``: a CSV or Parquet file (``path``) of ``t, q_1..q_n`` and optionally ``v_i, a_i``.
 
-Times start at 0 and increase. A file enters the scenario by its content: ``sha256`` is taken
-when the spec is built (unless given, as in a stored scenario), and the file is read and
-checked against it only when a simulator builds the motion (:mod:`cbfsweep.core.motion`), so a
-stored scenario reads back without its file. This module reads no file other than to hash it
-and imports neither Pinocchio nor the simulator.
+Times start at 0 and increase; ``time_scale`` (> 0, default 1) stretches every time of a
+waypoint, Cartesian or file motion by that factor (velocities / s, accelerations / s²): the
+same path, slower or faster, and a family axis (``motion_time_scale``). A file enters the
+scenario by its content: ``sha256`` is taken when the spec is built (unless given, as in a
+stored scenario), and the file is read and checked against it only when a simulator builds the
+motion (:mod:`cbfsweep.core.motion`), so a stored scenario reads back without its file. This
+module reads no file other than to hash it and imports neither Pinocchio nor the simulator.
 """
 
 from __future__ import annotations
@@ -38,9 +40,9 @@ MOTION_FILE_SUFFIXES = (".csv", ".parquet", ".pq")
 #: The keys each kind takes (besides ``kind``); ``sha256`` is written by cbfsweep.
 _KEYS = {
     "sweep": (),
-    "waypoints": ("t", "q"),
-    "cartesian": ("t", "points", "rpy"),
-    "file": ("path", "sha256"),
+    "waypoints": ("t", "q", "time_scale"),
+    "cartesian": ("t", "points", "rpy", "time_scale"),
+    "file": ("path", "sha256", "time_scale"),
 }
 _REQUIRED = {"sweep": (), "waypoints": ("t", "q"), "cartesian": ("t", "points"), "file": ("path",)}
 
@@ -111,6 +113,7 @@ class MotionSpec:
         path: The motion file (file), made absolute (relative to the working directory; a
             TOML file's is relative to the TOML, :func:`motion_from_table`).
         sha256: SHA-256 of the file's bytes (file); taken from the file when empty.
+        time_scale: Factor on every time of the motion, > 0 (not the sweep's: its t_move).
     """
 
     kind: str = "sweep"
@@ -120,14 +123,19 @@ class MotionSpec:
     rpy: tuple[tuple[float, ...], ...] = ()
     path: str = ""
     sha256: str = ""
+    time_scale: float = 1.0
 
     def __post_init__(self) -> None:
         if self.kind not in MOTION_KINDS:
             raise ConfigError(
                 f"motion kind must be one of {', '.join(MOTION_KINDS)}, got {self.kind!r}"
             )
-        for name in ("t", "q", "points", "rpy", "path", "sha256"):
-            given = bool(getattr(self, name))
+        scale = _number("time_scale", self.time_scale, "1")
+        if not scale > 0.0:
+            raise ConfigError(f"motion time_scale must be positive, got {self.time_scale!r}")
+        object.__setattr__(self, "time_scale", scale)
+        for name in ("t", "q", "points", "rpy", "path", "sha256", "time_scale"):
+            given = bool(getattr(self, name)) and getattr(self, name) != 1.0
             if given and name not in _KEYS[self.kind]:
                 raise ConfigError(
                     f"motion {name} does not go with kind = {self.kind!r}; it takes "
@@ -176,16 +184,16 @@ class MotionSpec:
 
     @property
     def end_time(self) -> float | None:
-        """Time of the last point [s] (waypoints, cartesian); None: the sweep's ``t_move``,
-        a file's last row (known once the file is read)."""
-        return self.t[-1] if self.t else None
+        """Time of the last point [s] (waypoints, cartesian, times ``time_scale``); None: the
+        sweep's ``t_move``, a file's last row (known once the file is read)."""
+        return self.t[-1] * self.time_scale if self.t else None
 
     def as_dict(self) -> dict[str, Any]:
         """The ``[scenario.motion]`` keys that are set, JSON-able."""
         out: dict[str, Any] = {"kind": self.kind}
         for name in _KEYS[self.kind]:
             value = getattr(self, name)
-            if value:
+            if value and not (name == "time_scale" and value == 1.0):
                 out[name] = [list(v) for v in value] if name in ("q", "points", "rpy") else (
                     list(value) if isinstance(value, tuple) else value
                 )  # fmt: skip
@@ -200,7 +208,7 @@ class MotionSpec:
 
 
 #: The keys of a ``[scenario.motion]`` table.
-MOTION_KEYS = ("kind", "t", "q", "points", "rpy", "path", "sha256")
+MOTION_KEYS = ("kind", "t", "q", "points", "rpy", "path", "sha256", "time_scale")
 
 
 def motion_from_table(table: Any, base: Path | None = None) -> MotionSpec:

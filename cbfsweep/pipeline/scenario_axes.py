@@ -36,6 +36,9 @@ SCALAR_FIELDS: tuple[str, ...] = (
     "log_dt",
     "reach_tol",
 )
+#: Fields of the scenario's motion (``[scenario.motion]``) an axis may sweep, as
+#: ``motion_<field>``: the motion's time scale (waypoints, cartesian, file).
+MOTION_FIELDS: tuple[str, ...] = ("motion_time_scale",)
 #: Vector fields (3 components) of :class:`Scenario` an axis may sweep.
 VECTOR_FIELDS: tuple[str, ...] = ("obstacle_offset", "gravity")
 #: Fields of one obstacle (``[[grid.scenario.obstacles]]``) an axis may sweep.
@@ -202,7 +205,7 @@ def axes_from_dict(
     """The axes and zip groups of a ``[grid.scenario]`` table (see ``docs/grids.md``)."""
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: [grid.scenario] must be a table, got {table!r}")
-    allowed = (*SCALAR_FIELDS, *VECTOR_FIELDS, "obstacles", "zip")
+    allowed = (*SCALAR_FIELDS, *MOTION_FIELDS, *VECTOR_FIELDS, "obstacles", "zip")
     unknown = sorted(set(table) - set(allowed))
     if unknown:
         raise ConfigError(
@@ -313,7 +316,10 @@ def _apply(base: Scenario, settings: Sequence[tuple[ScenarioAxis, Any]]) -> Scen
     per_obstacle: dict[int, dict[str, Any]] = {}
     for axis, value in settings:
         plain = list(value) if axis.vector else value
-        if axis.obstacle is None:
+        if axis.field in MOTION_FIELDS:
+            motion = changes.setdefault("motion", base.motion.as_dict())
+            motion[axis.field.removeprefix("motion_")] = plain
+        elif axis.obstacle is None:
             changes[axis.field] = plain
         else:
             per_obstacle.setdefault(axis.obstacle, {})[axis.field] = plain
@@ -374,6 +380,7 @@ def points_of(
 
 __all__ = [
     "COMPONENTS",
+    "MOTION_FIELDS",
     "OBSTACLE_SCALARS",
     "OBSTACLE_VECTORS",
     "SCALAR_FIELDS",

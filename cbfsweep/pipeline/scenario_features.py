@@ -19,6 +19,7 @@ from ..exceptions import ConfigError
 from .dataset import scenario_differences
 from .scenario_axes import (
     COMPONENTS,
+    MOTION_FIELDS,
     OBSTACLE_SCALARS,
     OBSTACLE_VECTORS,
     SCALAR_FIELDS,
@@ -37,7 +38,7 @@ def _feature_path(name: str) -> tuple[int | None, str, int | None] | None:
     (``obstacle_offset_x``), or a field of obstacle i of ``Scenario.obstacle_specs()``
     (``obstacle1_phase``, ``obstacle1_velocity_z``). None for any other name.
     """
-    if name in SCALAR_FIELDS:
+    if name in SCALAR_FIELDS or name in MOTION_FIELDS:
         return None, name, None
     stem, _, component = name.rpartition("_")
     if stem in VECTOR_FIELDS and component in _COMPONENTS:
@@ -86,6 +87,8 @@ def scenario_feature_values(scenario: Scenario, names: Sequence[str]) -> dict[st
                     f"{index}"
                 )
             owner = specs[index]
+        elif attribute in MOTION_FIELDS:
+            owner, attribute = scenario.motion, attribute.removeprefix("motion_")
         value = getattr(owner, attribute)
         if value is not None and axis is not None:
             value = value[axis]
@@ -111,6 +114,10 @@ def unlearned_differences(
         if name in ("obstacles", "obstacle_phase", "obstacle_offset"):
             if _same_obstacles(given, trained, learned):
                 continue
+        elif name == "motion" and isinstance(mine, dict) and isinstance(theirs, dict):
+            learned_keys = {f.removeprefix("motion_") for f in MOTION_FIELDS if f in learned}
+            if _without(mine, learned_keys) == _without(theirs, learned_keys):
+                continue
         elif (
             isinstance(mine, list)
             and isinstance(theirs, list)
@@ -123,6 +130,11 @@ def unlearned_differences(
             continue
         out[name] = (mine, theirs)
     return out
+
+
+def _without(motion: dict[str, Any], keys: set[str]) -> dict[str, Any]:
+    """A motion's JSON form without ``keys`` (and 1, the default, for a time scale)."""
+    return {k: v for k, v in motion.items() if k not in keys and (k, v) != ("time_scale", 1.0)}
 
 
 def _same_obstacles(given: Scenario, trained: Scenario, learned: set[str]) -> bool:
