@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 import pinocchio as pin
 import pytest
+from same_run import assert_same_run
 from typer.testing import CliRunner
 
 from cbfsweep.cli import app
@@ -345,3 +346,20 @@ def test_a_family_sweeps_the_motion_time_scale(tmp_path: Path):
     first, second = points[0].scenario, points[1].scenario
     assert unlearned_differences(second, first, ["motion_time_scale"]) == {}
     assert "motion" in unlearned_differences(second, first, [])
+
+
+def test_a_waypoint_run_is_the_same_on_both_engines():
+    """The kernel takes the motion as arrays per control step: it and the reference loop
+    simulate the same run, from the first waypoint (not q0)."""
+    spec = RunSpec(0.2, 10.0, 10.0)
+    kernel = Simulator(WAYPOINTS, engine="kernel").run(spec)
+    reference = Simulator(WAYPOINTS, engine="reference").run(spec)
+    assert_same_run(kernel, reference)
+    np.testing.assert_array_equal(kernel.trajectory[0, 1:7], VIA_Q[0])
+    assert kernel.metrics.outcome == "good" and kernel.metrics.qp_active_fraction > 0.0
+
+
+def test_a_joint_count_other_than_the_robots_is_refused(robot: Robot):
+    nine = Scenario(motion={"kind": "waypoints", "t": [0.0, 1.0], "q": [[0.0] * 9, [0.1] * 9]})
+    with pytest.raises(ConfigError, match="9 joint values per point; the robot has 6 joints"):
+        build_motion(nine, robot)
