@@ -363,3 +363,25 @@ def test_a_joint_count_other_than_the_robots_is_refused(robot: Robot):
     nine = Scenario(motion={"kind": "waypoints", "t": [0.0, 1.0], "q": [[0.0] * 9, [0.1] * 9]})
     with pytest.raises(ConfigError, match="9 joint values per point; the robot has 6 joints"):
         build_motion(nine, robot)
+
+
+def test_a_noisy_recording_is_smoothed(robot: Robot, tmp_path: Path):
+    """0.1 mrad of noise on 100 Hz samples of today's sweep: the interpolating spline's q̈ is
+    off by rad/s², the smoothing spline's (λ by generalised cross-validation) by far less."""
+    sc = Scenario()
+    t = np.arange(1001) * 0.01
+    truth = desired_joint_motion(sc, t)
+    noisy = truth.q + np.random.default_rng(7).normal(scale=1e-4, size=truth.q.shape)
+    names = ["t", *(f"q_{i}" for i in range(1, 7))]
+    frame = pd.DataFrame(np.column_stack([t, noisy]), columns=names)
+    frame.to_csv(tmp_path / "noisy.csv", index=False)
+    errors = {}
+    for smoothing in (None, "gcv", 1e-3):
+        motion = {"kind": "file", "path": str(tmp_path / "noisy.csv"), "smoothing": smoothing}
+        built = build_motion(Scenario(motion=motion), robot)
+        errors[smoothing] = np.abs(built.at(t[1:-1]).a - truth.a[1:-1]).max()
+        if smoothing is not None:  # the smoothed q replaces the rows' q, near the truth
+            assert np.abs(built.at(t).q - truth.q).max() < 3e-4
+    assert errors[None] > 1.0 and errors["gcv"] < 0.05 and errors[1e-3] < 0.05, errors
+    with pytest.raises(ConfigError, match="smoothing must be a number"):
+        Scenario(motion={"kind": "file", "path": str(tmp_path / "noisy.csv"), "smoothing": "x"})

@@ -2,11 +2,19 @@
 
 Times [s] start at 0 and increase strictly; q [rad], v [rad/s], a [rad/s²]; n is the robot's
 joint count. The file is read when a simulator builds the motion and must still have the
-SHA-256 the scenario recorded. Without v and a they come from the quintic spline through the
-rows' q (scipy's ``make_interp_spline``, k = 5) with zero velocity and acceleration at both
-ends: it passes through every q, is continuous to the fourth derivative, and reproduces any
-quintic polynomial. It interpolates, so it does not smooth: a noisy recording should be
-filtered first or carry its own v and a. The rows are joined by
+SHA-256 the scenario recorded. Without v and a they come from a spline through the rows' q,
+per joint:
+
+- by default the interpolating quintic spline (scipy's ``make_interp_spline``, k = 5) with zero
+  velocity and acceleration at both ends: it passes through every q, is continuous to the
+  fourth derivative, and reproduces any quintic polynomial exactly;
+- with ``smoothing = λ`` [s³] the cubic smoothing spline (scipy's ``make_smoothing_spline``),
+  the f minimising Σᵢ (qᵢ − f(tᵢ))² + λ ∫ f''(t)² dt, natural (f'' = 0 at both ends); with
+  ``smoothing = "gcv"`` λ is chosen by generalised cross-validation. Its q, v and a at the
+  rows replace the file's q (the start pose is f(0)). For a noisy recording.
+
+Both are fitted on the file's own times; ``time_scale`` s then divides v by s and a by s².
+The rows are joined by
 :class:`~cbfsweep.core.knot_path.KnotPath` (exact q, v, a at every row).
 """
 
@@ -19,7 +27,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
-from scipy.interpolate import make_interp_spline
+from scipy.interpolate import make_interp_spline, make_smoothing_spline
 
 from ..exceptions import ConfigError
 from .knot_path import KnotPath
@@ -107,15 +115,34 @@ def file_path(spec: MotionSpec, robot: Robot) -> KnotPath:
         check_times("t", list(t))
     except ConfigError as exc:
         raise ConfigError(f"motion file {spec.path}: {exc}") from None
-    q, s = values[:, 1 : 1 + nq], spec.time_scale
-    t = t * s
+    q = values[:, 1 : 1 + nq].copy()
     if given:
-        v, a = values[:, 1 + nq : 1 + 2 * nq] / s, values[:, 1 + 2 * nq :] / (s * s)
-    else:
+        if spec.smoothing is not None:
+            raise ConfigError(
+                f"motion file {spec.path} gives v and a; smoothing is for a file of t and q only"
+            )
+        v, a = values[:, 1 + nq : 1 + 2 * nq], values[:, 1 + 2 * nq :]
+    elif spec.smoothing is None:
         rest = [(1, np.zeros(nq)), (2, np.zeros(nq))]
         spline = make_interp_spline(t, q, k=5, bc_type=(rest, rest), axis=0)
         v, a = spline.derivative(1)(t), spline.derivative(2)(t)
-    return KnotPath(t.copy(), q.copy(), np.asarray(v, dtype=float), np.asarray(a, dtype=float))
+    else:
+        q, v, a = _smoothed(t, q, spec.smoothing)
+    s = spec.time_scale
+    return KnotPath(t * s, q, np.asarray(v, dtype=float) / s, np.asarray(a, dtype=float) / (s * s))
+
+
+def _smoothed(t: Array, q: Array, smoothing: float | str) -> tuple[Array, Array, Array]:
+    """q, v, a at the times ``t`` (K,) [s] of the cubic smoothing spline of each joint's
+    ``q`` (K, n) [rad], λ = ``smoothing`` [s³] or by generalised cross-validation (``"gcv"``)."""
+    lam = None if smoothing == "gcv" else float(smoothing)
+    out = np.empty((3, *q.shape))
+    for j in range(q.shape[1]):
+        spline = make_smoothing_spline(t, q[:, j], lam=lam)
+        out[0, :, j] = spline(t)
+        out[1, :, j] = spline.derivative(1)(t)
+        out[2, :, j] = spline.derivative(2)(t)
+    return out[0], out[1], out[2]
 
 
 __all__ = ["file_path"]

@@ -42,7 +42,7 @@ _KEYS = {
     "sweep": (),
     "waypoints": ("t", "q", "time_scale"),
     "cartesian": ("t", "points", "rpy", "time_scale"),
-    "file": ("path", "sha256", "time_scale"),
+    "file": ("path", "sha256", "time_scale", "smoothing"),
 }
 _REQUIRED = {"sweep": (), "waypoints": ("t", "q"), "cartesian": ("t", "points"), "file": ("path",)}
 
@@ -114,6 +114,9 @@ class MotionSpec:
             TOML file's is relative to the TOML, :func:`motion_from_table`).
         sha256: SHA-256 of the file's bytes (file); taken from the file when empty.
         time_scale: Factor on every time of the motion, > 0 (not the sweep's: its t_move).
+        smoothing: A file of q only: None (the interpolating quintic spline), λ > 0 [s³] or
+            ``"gcv"`` (λ by generalised cross-validation) for the cubic smoothing spline
+            (:mod:`cbfsweep.core.motion_file`).
     """
 
     kind: str = "sweep"
@@ -124,6 +127,7 @@ class MotionSpec:
     path: str = ""
     sha256: str = ""
     time_scale: float = 1.0
+    smoothing: float | str | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in MOTION_KINDS:
@@ -134,8 +138,9 @@ class MotionSpec:
         if not scale > 0.0:
             raise ConfigError(f"motion time_scale must be positive, got {self.time_scale!r}")
         object.__setattr__(self, "time_scale", scale)
-        for name in ("t", "q", "points", "rpy", "path", "sha256", "time_scale"):
-            given = bool(getattr(self, name)) and getattr(self, name) != 1.0
+        self._check_smoothing()
+        for name in ("t", "q", "points", "rpy", "path", "sha256", "time_scale", "smoothing"):
+            given = getattr(self, name) != MotionSpec.__dataclass_fields__[name].default
             if given and name not in _KEYS[self.kind]:
                 raise ConfigError(
                     f"motion {name} does not go with kind = {self.kind!r}; it takes "
@@ -147,6 +152,17 @@ class MotionSpec:
             self._check_points()
         if self.kind == "file":
             self._check_file()
+
+    def _check_smoothing(self) -> None:
+        value = self.smoothing
+        if value is None or value == "gcv":
+            return
+        if isinstance(value, str):
+            raise ConfigError(f'motion smoothing must be a number [s³] or "gcv", got {value!r}')
+        lam = _number("smoothing", value, "s³")
+        if lam < 0.0:
+            raise ConfigError(f"motion smoothing must be >= 0 [s³], got {value!r}")
+        object.__setattr__(self, "smoothing", lam if lam > 0.0 else None)
 
     def _check_points(self) -> None:
         if not isinstance(self.t, (list, tuple)):
@@ -208,7 +224,7 @@ class MotionSpec:
 
 
 #: The keys of a ``[scenario.motion]`` table.
-MOTION_KEYS = ("kind", "t", "q", "points", "rpy", "path", "sha256", "time_scale")
+MOTION_KEYS = ("kind", "t", "q", "points", "rpy", "path", "sha256", "time_scale", "smoothing")
 
 
 def motion_from_table(table: Any, base: Path | None = None) -> MotionSpec:
