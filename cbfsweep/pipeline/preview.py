@@ -1,7 +1,7 @@
 """The setup of a scenario before any sweep: the nominal tool path against the obstacles.
 
 No simulation and no filter: forward kinematics of the reference motion q_ref(t) over
-[0, t_end] (:func:`cbfsweep.core.trajectory.desired_joint_motion`), and the obstacles exactly
+[0, t_end] (the simulator's motion, :class:`cbfsweep.core.motion.Motion`), and the obstacles exactly
 as a run places them (:meth:`cbfsweep.core.simulate.Simulator.obstacles`), with obstacle 0 of
 radius r_o. Per obstacle j of radius r_j, centre c_j(t):
 
@@ -33,7 +33,6 @@ import numpy.typing as npt
 from ..core.barriers import MovingSphere
 from ..core.config import Scenario, read_toml, scenario_hash
 from ..core.simulate import Simulator
-from ..core.trajectory import desired_joint_motion
 from ..exceptions import ConfigError
 from .grids import grid_from_file
 
@@ -46,7 +45,8 @@ NEAR_START = 0.05
 #: The obstacle radius r_o [m] a preview uses when none is given (``simulate``'s default), or
 #: the radius nearest it of a scenario file's grid (:func:`file_radius`) or of a report's runs.
 DEFAULT_R_O = 0.2
-#: The arm poses drawn, as fractions of the motion's duration t_move: start, middle, end.
+#: The arm poses drawn, as fractions of the motion's duration (the sweep's t_move): start,
+#: middle, end.
 POSE_FRACTIONS = (0.0, 0.5, 1.0)
 #: Golden-section steps that refine a sampled closest approach (bracket 2 dt → 1e-15 s).
 _REFINE_STEPS = 64
@@ -172,7 +172,7 @@ class Preview:
 
 def _tool_points(sim: Simulator, t: Array) -> Array:
     """p_ee(q_ref(t)) [m], shape (len(t), 3), for times ``t`` [s], shape (n,)."""
-    return sim.robot.positions(desired_joint_motion(sim.scenario, t).q)
+    return sim.robot.positions(sim.motion.at(t).q)
 
 
 def _distance(sim: Simulator, obstacle: MovingSphere, t: float) -> float:
@@ -257,7 +257,7 @@ def _warnings(j: int, sim: Simulator, o: ObstaclePreview) -> tuple[str, ...]:
 
 def _pose(sim: Simulator, t: float) -> ArmPose:
     """The protected spheres and the joint origins at q_ref(t)."""
-    q = desired_joint_motion(sim.scenario, np.array([t])).q[0]
+    q = sim.motion.at(np.array([t])).q[0]
     robot = sim.robot
     spheres = np.array(robot.frame_positions(q, [b.frame_id for b in sim.bodies]))
     joints = [robot.data.oMi[j].translation.copy() for j in range(1, robot.model.njoints)]
@@ -325,7 +325,7 @@ def preview_scenario(
             distance, t_min, (float(point[0]), float(point[1]), float(point[2])), (),
         )  # fmt: skip
         obstacles.append(dataclasses.replace(draft, warnings=_warnings(j, sim, draft)))
-    moments = [f * scenario.t_move for f in POSE_FRACTIONS]
+    moments = [f * sim.motion.duration for f in POSE_FRACTIONS]
     return Preview(
         scenario=scenario,
         scenario_hash=scenario_hash(scenario),

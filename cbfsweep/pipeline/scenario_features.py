@@ -19,6 +19,7 @@ from ..exceptions import ConfigError
 from .dataset import scenario_differences
 from .scenario_axes import (
     COMPONENTS,
+    MOTION_FIELDS,
     OBSTACLE_SCALARS,
     OBSTACLE_VECTORS,
     PLANT_SCALARS,
@@ -45,7 +46,7 @@ def _feature_path(name: str) -> tuple[int | None, str, int | None] | None:
     ``obstacle_centre_error_x``), or a field of obstacle i of ``Scenario.obstacle_specs()``
     (``obstacle1_phase``, ``obstacle1_velocity_z``). None for any other name.
     """
-    if name in SCALAR_FIELDS:
+    if name in SCALAR_FIELDS or name in MOTION_FIELDS:
         return None, name, None
     if name in PLANT_SCALARS:
         return PLANT, name, None
@@ -100,6 +101,8 @@ def scenario_feature_values(scenario: Scenario, names: Sequence[str]) -> dict[st
                     f"{index}"
                 )
             owner = specs[index]
+        elif attribute in MOTION_FIELDS:
+            owner, attribute = scenario.motion, attribute.removeprefix("motion_")
         value = getattr(owner, attribute)
         if isinstance(value, tuple) and axis is None:  # friction: one value for every joint
             value = value[0] if len(value) == 1 else None
@@ -130,6 +133,10 @@ def unlearned_differences(
         elif name in ("obstacles", "obstacle_phase", "obstacle_offset"):
             if _same_obstacles(given, trained, learned):
                 continue
+        elif name == "motion" and isinstance(mine, dict) and isinstance(theirs, dict):
+            learned_keys = {f.removeprefix("motion_") for f in MOTION_FIELDS if f in learned}
+            if _without(mine, learned_keys) == _without(theirs, learned_keys):
+                continue
         elif (
             isinstance(mine, list)
             and isinstance(theirs, list)
@@ -158,6 +165,11 @@ def _same_plant(given: Scenario, trained: Scenario, learned: set[str]) -> bool:
         if key not in learned:
             return False
     return True
+
+
+def _without(motion: dict[str, Any], keys: set[str]) -> dict[str, Any]:
+    """A motion's JSON form without ``keys`` (and 1, the default, for a time scale)."""
+    return {k: v for k, v in motion.items() if k not in keys and (k, v) != ("time_scale", 1.0)}
 
 
 def _same_obstacles(given: Scenario, trained: Scenario, learned: set[str]) -> bool:
