@@ -111,16 +111,15 @@ report: $(STAMP)
 # The default scenario family (docs/grids/family.toml; docs/search.md, "The default family"):
 # 5 radii x 3 obstacle phases x 3 durations. `make family` builds the training table by search
 # (warm-started greedy, at most FAMILY_BUDGET simulations per (point, r_o): 45 x 29 = 1305, 14.8 %
-# of the 8820-run brute force), trains the three models with leave-one-scenario-out, checks
-# them at off-grid points (tools/family_checks.py) and writes reports/family. `make family-grid`
-# sweeps the brute-force grid into its own database and compares. Every stage resumes on rerun.
+# of the 8820-run brute force), trains the three models with leave-one-scenario-out (train
+# --loso), scores their held-out runs against every run known at each point (loso-regret), checks
+# the network at off-grid points (offgrid) and writes reports/family. `make family-grid` sweeps
+# the brute-force grid into its own database and compares. Every stage resumes on rerun.
 FAMILY_FILE = docs/grids/family.toml
 FAMILY_OUT = results/family
 FAMILY_DB = $(FAMILY_OUT)/family.sqlite
 FAMILY_TABLE = $(FAMILY_OUT)/search_top5.csv
 MODEL_FAMILY = $(FAMILY_OUT)/gains.skops
-MODEL_FAMILY_GP = $(FAMILY_OUT)/gains_gp.skops
-MODEL_FAMILY_INTERP = $(FAMILY_OUT)/gains_interp.skops
 MODEL_FAMILY_GRID = $(FAMILY_OUT)/gains_grid.skops
 MODEL_FAMILY_SEARCH_VS_GRID = $(FAMILY_OUT)/gains_search_vs_grid.skops
 FAMILY_BUDGET ?= 29
@@ -130,11 +129,10 @@ FAMILY_OFFGRID_DB = $(FAMILY_OUT)/offgrid.sqlite
 FAMILY_GRID_DB = $(FAMILY_OUT)/grid.sqlite
 FAMILY_GRID_TABLE = $(FAMILY_OUT)/grid_top5.csv
 FAMILY_REPORT = reports/family
-FAMILY_CHECKS = OMP_NUM_THREADS=1 $(BIN)/python tools/family_checks.py
 # train --db of the search-built table records the family's scenario (its first point) in the
 # model; the database has no grid runs, so the gains are clipped to the paper grid's [1, 100],
-# the family's box. Its leave-one-scenario-out runs through tools/family_checks.py loso (the
-# same function, with a regret against the grid's best where there is one).
+# the family's box, and --loso's regret against a grid is NaN: loso-regret scores the same
+# held-out runs against every run the database holds at their point.
 FAMILY_TRAIN = $(CBF) train --top-ranks $(FAMILY_TOP_RANKS) --dataset $(FAMILY_TABLE) --db $(FAMILY_DB)
 
 family: $(STAMP)
@@ -144,18 +142,18 @@ family: $(STAMP)
 		--top-k 5 --db $(FAMILY_DB) --out $(FAMILY_TABLE) --json > $(FAMILY_OUT)/build.json.tmp \
 		&& mv $(FAMILY_OUT)/build.json.tmp $(FAMILY_OUT)/build.json
 	@echo "== family: train mlp, gp, interp; leave-one-scenario-out, each held-out prediction simulated"
-	$(FAMILY_TRAIN) --out $(MODEL_FAMILY) --model mlp
-	$(FAMILY_TRAIN) --out $(MODEL_FAMILY_GP) --model gp
-	$(FAMILY_TRAIN) --out $(MODEL_FAMILY_INTERP) --model interp
 	@for kind in mlp gp interp; do \
-		$(FAMILY_CHECKS) loso --dataset $(FAMILY_TABLE) --db $(FAMILY_DB) --model $$kind \
-			--top-ranks $(FAMILY_TOP_RANKS) --jobs $(JOBS) --out $(FAMILY_OUT)/train_$$kind.json \
-		&& $(FAMILY_CHECKS) loso-regret --train-json $(FAMILY_OUT)/train_$$kind.json \
-			--db $(FAMILY_DB) --out $(FAMILY_OUT)/loso_$$kind.json || exit 1; done
+		model=$(FAMILY_OUT)/gains_$$kind.skops; [ $$kind = mlp ] && model=$(MODEL_FAMILY); \
+		$(FAMILY_TRAIN) --out $$model --model $$kind --loso --jobs $(JOBS) --json \
+			> $(FAMILY_OUT)/train_$$kind.json.tmp \
+		&& mv $(FAMILY_OUT)/train_$$kind.json.tmp $(FAMILY_OUT)/train_$$kind.json \
+		&& $(CBF) loso-regret --train-json $(FAMILY_OUT)/train_$$kind.json --db $(FAMILY_DB) \
+			--json > $(FAMILY_OUT)/loso_$$kind.json.tmp \
+		&& mv $(FAMILY_OUT)/loso_$$kind.json.tmp $(FAMILY_OUT)/loso_$$kind.json || exit 1; done
 	@echo "== family: off-grid check points (a 196-run gain grid at each, then predict, --refine $(FAMILY_REFINE))"
-	$(FAMILY_CHECKS) offgrid-grids --db $(FAMILY_OFFGRID_DB) --dir $(FAMILY_OUT)/offgrid --jobs $(JOBS)
-	$(FAMILY_CHECKS) offgrid --model $(MODEL_FAMILY) --db $(FAMILY_OFFGRID_DB) \
-		--dir $(FAMILY_OUT)/offgrid --refine $(FAMILY_REFINE) --out $(FAMILY_OUT)/offgrid.json
+	$(CBF) offgrid --model $(MODEL_FAMILY) --db $(FAMILY_OFFGRID_DB) --dir $(FAMILY_OUT)/offgrid \
+		--refine $(FAMILY_REFINE) --jobs $(JOBS) --json > $(FAMILY_OUT)/offgrid.json.tmp \
+		&& mv $(FAMILY_OUT)/offgrid.json.tmp $(FAMILY_OUT)/offgrid.json
 	@$(MAKE) --no-print-directory family-report
 
 family-grid: $(STAMP)

@@ -1,14 +1,13 @@
 """``cbfsweep report --family DIR``: the family's section, from a tiny real family.
 
 The family (two obstacle phases, two radii, 3 × 3 gains, a short motion) is built by search,
-a model trained on it with leave-one-scenario-out simulated, and the held-out runs scored by
-``tools/family_checks.py loso-regret``; the off-grid file is written by hand (its 196-run grids
+a model trained on it with leave-one-scenario-out simulated (``train --loso``), and the held-out
+runs scored by ``cbfsweep loso-regret``; the off-grid file is written by hand (its 196-run grids
 are too long for a test) so that the verdicts can be checked both ways.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 from pathlib import Path
@@ -55,14 +54,6 @@ def invoke(*args: str) -> str:
     return result.stdout
 
 
-def family_checks():
-    spec = importlib.util.spec_from_file_location("family_checks", ROOT / "tools/family_checks.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def offgrid_file(ratio: float, refined: float) -> dict:
     point = {
         "obstacle_phase": 0.42,
@@ -95,19 +86,15 @@ def family_dir(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
         "--budget", str(BUDGET), "--json",
     )  # fmt: skip
     (folder / "build.json").write_text(build)
-    invoke(
+    train = invoke(
         "train", "--dataset", str(folder / "t.csv"), "--out", str(folder / "gains.skops"),
-        "--top-ranks", "1",
+        "--top-ranks", "1", "--db", str(db), "--loso", "--jobs", "1", "--json",
     )  # fmt: skip
-    checks = family_checks()
-    checks.main(
-        ["loso", "--dataset", str(folder / "t.csv"), "--db", str(db), "--top-ranks", "1",
-         "--jobs", "1", "--out", str(folder / "train_mlp.json")]
-    )  # fmt: skip
-    checks.main(
-        ["loso-regret", "--train-json", str(folder / "train_mlp.json"), "--db", str(db),
-         "--out", str(folder / "loso_mlp.json")]
-    )  # fmt: skip
+    (folder / "train_mlp.json").write_text(train)
+    regret = invoke(
+        "loso-regret", "--train-json", str(folder / "train_mlp.json"), "--db", str(db), "--json"
+    )
+    (folder / "loso_mlp.json").write_text(regret)
     return folder, db
 
 

@@ -32,6 +32,7 @@ MODULES = (
     "scenarios_cmd",
     "search_cmd",
     "falsify_cmd",
+    "family_cmd",
     "report_cmd",
 )
 
@@ -52,6 +53,10 @@ COMMAND_MODULES = {
     "compare-search": "search_cmd",
     "build-dataset": "search_cmd",
     "falsify": "falsify_cmd",
+    "offgrid": "family_cmd",
+    "loso-regret": "family_cmd",
+    "grid-partial": "family_cmd",
+    "grid-subset": "family_cmd",
     "report": "report_cmd",
 }
 

@@ -8,16 +8,16 @@ family"), each read if present:
   simulations it spent against the brute-force grid;
 - ``train_<kind>.json``: ``cbfsweep train --loso --json`` of the search-built table;
   ``loso_<kind>.json``: the same folds scored against every run the database holds at their
-  point (``tools/family_checks.py loso-regret``, for a database without a grid);
-- ``offgrid.json``: the off-grid check points (``tools/family_checks.py offgrid``);
+  point (``cbfsweep loso-regret --json``, for a database without a grid);
+- ``offgrid.json``: the off-grid check points (``cbfsweep offgrid --json``);
 - ``grid_train_mlp.json`` and ``search_vs_grid_mlp.json``: leave-one-scenario-out against the
   brute-force grid of a model of the grid's table and of the search's (``make family-grid``);
 - ``gains.skops``: the family's model, drawn as κ1, κ2 over the first two scenario features at
   one radius.
 
-The goals' thresholds are this module's (:data:`OFF_GRID_GOAL`, :data:`REFINED_GOAL`,
-:data:`BUDGET_GOAL`, :data:`REGRET_GOAL`), and the verdicts are computed here from the
-figures, not copied from the inputs.
+The goals' thresholds are :data:`BUDGET_GOAL` and :data:`REGRET_GOAL` here, and those of the
+off-grid check (:data:`~cbfsweep.search.family_checks.OFF_GRID_GOAL`, ``REFINED_GOAL``); the
+verdicts are computed here from the figures, not copied from the inputs.
 """
 
 from __future__ import annotations
@@ -35,14 +35,11 @@ from ..exceptions import ConfigError
 from ..pipeline.surrogate import GainModel
 from ..results.json_files import check_shape, read_json_file
 from ..results.store import Store
+from ..search.family_checks import OFF_GRID_GOAL, REFINED_GOAL
 from .family_figures import figure_family_gains
 from .report_tables import provenance_table
 from .report_writer import Figure, Report, check_out_dir, write_pages, write_whole
 
-#: Off-grid goal: the predicted gains' score ≥ this fraction of the 196-run grid's best.
-OFF_GRID_GOAL = 0.9
-#: The same with ``predict --refine 8``.
-REFINED_GOAL = 0.97
 #: The search-built table's simulations ≤ this fraction of the brute-force grid's.
 BUDGET_GOAL = 0.15
 #: A model of the search-built table within this LOSO regret of one of the grid's table.
@@ -383,4 +380,11 @@ def build_family_report(store: Store, out_dir: Path | str, family: Path | str) -
     return write_whole(out, write, shown=out_dir)
 
 
-__all__ = ["FamilyInputs", "add_family", "build_family_report", "read_family"]
+__all__ = [
+    "OFF_GRID_GOAL",
+    "REFINED_GOAL",
+    "FamilyInputs",
+    "add_family",
+    "build_family_report",
+    "read_family",
+]
