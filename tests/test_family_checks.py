@@ -30,6 +30,7 @@ from cbfsweep.search.family_checks import (
 )
 
 FAMILY = Path(__file__).resolve().parents[1] / "docs/grids/family.toml"
+DATA = Path(__file__).resolve().parent / "data"
 
 
 def test_a_points_files_are_its_scenario_and_the_paper_gains_at_its_radius(
@@ -121,3 +122,26 @@ def test_grid_partial_refuses_a_build_file_without_its_searches(tmp_path: Path) 
          "--db", str(tmp_path / "a"), "--grid-db", str(tmp_path / "b")]
     )  # fmt: skip
     assert_one_error_line(code, err, "scenario_hash")
+
+
+def test_offgrid_refuses_a_missing_model_before_it_sweeps(tmp_path: Path) -> None:
+    db = tmp_path / "offgrid.sqlite"
+    code, _, err = run_main(
+        ["offgrid", "--model", str(tmp_path / "none.skops"), "--db", str(db),
+         "--dir", str(tmp_path / "points")]
+    )  # fmt: skip
+    assert_one_error_line(code, err, "none.skops")
+    assert not db.exists() and not (tmp_path / "points").exists()
+
+
+def test_offgrid_refuses_a_folder_that_is_a_file_before_it_opens_the_database(
+    tmp_path: Path,
+) -> None:
+    (tmp_path / "points").write_text("")
+    db = tmp_path / "offgrid.sqlite"
+    code, _, err = run_main(
+        ["offgrid", "--model", str(DATA / "old_model_interp.skops"), "--db", str(db),
+         "--dir", str(tmp_path / "points")]
+    )  # fmt: skip
+    assert_one_error_line(code, err, "--dir", "not a folder")
+    assert not db.exists()

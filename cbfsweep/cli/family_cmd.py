@@ -15,6 +15,7 @@ from typing import Annotated, Any
 import typer
 
 from ..pipeline.dataset import read_dataset, write_dataset
+from ..pipeline.surrogate import GainModel
 from ..results.json_files import check_shape, read_json_file
 from ..search.family_checks import (
     check_off_grid,
@@ -25,7 +26,7 @@ from ..search.family_checks import (
 )
 from ..search.refine import check_refine_budget
 from .common import MAX_COUNT, cli_errors, configure_logging, console, print_json
-from .options import DbOption, JsonOption, VerboseOption
+from .options import MAX_REFINE, DbOption, JsonOption, VerboseOption
 
 #: This module's commands, merged into the root ``cbfsweep`` app (no group name).
 app = typer.Typer()
@@ -67,7 +68,8 @@ def offgrid(
         Path, typer.Option("--dir", help="Folder of the points' scenario and grid files.")
     ],
     refine: Annotated[
-        int, typer.Option("--refine", help="Simulations of each local search, ≥ 1.")
+        int,
+        typer.Option("--refine", max=MAX_REFINE, help="Simulations of each local search, ≥ 1."),
     ] = 8,
     jobs: Annotated[
         int, typer.Option("--jobs", min=1, max=MAX_COUNT, help="Parallel simulations.")
@@ -83,8 +85,9 @@ def offgrid(
     configure_logging(verbose)
     with cli_errors():
         check_refine_budget(refine)
+        model = GainModel.load(model_path)
         sweep_off_grid(db, directory, jobs)
-        result = check_off_grid(model_path, db, directory, refine)
+        result = check_off_grid(model, db, directory, refine, label=str(model_path))
     if json_out:
         print_json(result)
         return

@@ -48,6 +48,7 @@ RefineDbOption = Annotated[
 FIELD_FLAGS: Mapping[str, str] = {
     "backend": "--backend",
     "db": "--db",
+    "directory": "--dir",
     "engine": "--engine",
     "jobs": "--jobs",
     "loso": "--loso",

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -34,6 +34,7 @@ from ..exceptions import ConfigError, StoreError
 from ..pipeline.grids import PAPER_GAINS, load_grid
 from ..pipeline.surrogate import GainModel
 from ..pipeline.sweep import SweepSummary, run_sweep
+from ..results.files import write_atomically
 from ..results.score import judged_runs, normalised_scores
 from ..results.store import Store
 from . import Gains, SearchSpace
@@ -103,23 +104,39 @@ OFF_GRID_POINTS: tuple[OffGridPoint, ...] = (
 
 
 def write_point_files(directory: Path, point: OffGridPoint) -> tuple[Path, Path]:
-    """Write the point's scenario file and its grid file into ``directory``; both paths."""
-    directory.mkdir(parents=True, exist_ok=True)
+    """Write the point's scenario file and its grid file into ``directory``; both paths.
+
+    Raises:
+        ConfigError: ``directory`` cannot be made or written in (names the field).
+    """
     scenario = directory / f"{point.name}.toml"
     grid = directory / f"{point.name}_grid.toml"
-    scenario.write_text(point.scenario_text(), encoding="utf-8")
-    grid.write_text(point.grid_text(), encoding="utf-8")
+    try:
+        directory.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(
+            f"{{directory}} {directory}: not a folder that can be made ({exc.strerror or exc})",
+            field="directory",
+            value=str(directory),
+        ) from None
+    write_atomically(scenario, _writer(point.scenario_text()))
+    write_atomically(grid, _writer(point.grid_text()))
     return scenario, grid
+
+
+def _writer(text: str) -> Callable[[Path], object]:
+    """A ``write_atomically`` writer of ``text`` (UTF-8)."""
+    return lambda path: path.write_text(text, encoding="utf-8")
 
 
 def sweep_off_grid(
     db: Path, directory: Path, jobs: int, points: Sequence[OffGridPoint] = OFF_GRID_POINTS
 ) -> list[SweepSummary]:
     """Sweep each point's grid (196 runs; stored ones are reused) into ``db``."""
+    grid_files = [write_point_files(directory, point)[1] for point in points]
     summaries = []
     with Store.create_or_open(db) as store:
-        for point in points:
-            _, grid_file = write_point_files(directory, point)
+        for point, grid_file in zip(points, grid_files, strict=True):
             logger.info("off-grid grid %s", point.name)
             summaries.append(
                 run_sweep(store, load_grid(str(grid_file)), load_scenario(grid_file), jobs=jobs)
@@ -234,33 +251,34 @@ def _check_point(
 
 
 def check_off_grid(
-    model_path: Path,
+    model: GainModel,
     db: Path,
     directory: Path,
     refine: int,
+    *,
     points: Sequence[OffGridPoint] = OFF_GRID_POINTS,
+    label: str = "",
 ) -> dict[str, Any]:
     """At each point, the model's prediction simulated and refined (``refine`` simulations,
     stored in ``db``), each scored against the point's grid in ``db``.
 
     Returns:
-        ``model``, ``refine``, ``points`` (one object per point: its fields, the predicted
-        and refined gains, ``good_run``, ``ratio``, ``refined_ratio``, ``simulations``, the
-        grid's best gains), ``all_good``, ``ratio_min``, ``refined_ratio_min`` and the goals
-        ``goal_predicted`` (every prediction good, ratio ≥ :data:`OFF_GRID_GOAL`) and
-        ``goal_refined`` (refined ratio ≥ :data:`REFINED_GOAL`).
+        ``model`` (``label``, its file), ``refine``, ``points`` (one object per point: its
+        fields, the predicted and refined gains, ``good_run``, ``ratio``, ``refined_ratio``,
+        ``simulations``, the grid's best gains), ``all_good``, ``ratio_min``,
+        ``refined_ratio_min`` and the goals: ``goal_predicted`` (every prediction good, ratio
+        ≥ :data:`OFF_GRID_GOAL`), ``goal_refined`` (refined ratio ≥ :data:`REFINED_GOAL`).
 
     Raises:
         StoreError: A point whose grid is not in ``db`` (:func:`sweep_off_grid` first).
     """
-    model = GainModel.load(model_path)
     with Store.open(db) as store:
         rows = [_check_point(model, store, directory, point, refine) for point in points]
     ratios = [r["ratio"] for r in rows]
     refined_ratios = [r["refined_ratio"] for r in rows]
     all_good = all(r["good_run"] for r in rows)
     return {
-        "model": str(model_path),
+        "model": label,
         "refine": refine,
         "points": rows,
         "all_good": all_good,
