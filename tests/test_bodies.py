@@ -273,6 +273,7 @@ def test_any_urdf_falls_back_to_one_ball_per_geometry(
     assert path.distance == pytest.approx(expected.distance, abs=1e-12)
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 def test_point_triangle_distance_matches_dense_sampling() -> None:
     rng = np.random.default_rng(5)
     triangles = rng.normal(size=(40, 3, 3))

@@ -128,6 +128,7 @@ def test_dataset_is_the_ranked_good_runs(scored_db: Path, tmp_path: Path):
     assert all((r.r_o, r.k1, r.k2) in pairs for r in table.itertuples())
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 def test_train_reports_leave_one_radius_out(cv_table: Path, tmp_path: Path):
     for kind in ("mlp", "gp", "interp"):
         out = tmp_path / f"{kind}.skops"

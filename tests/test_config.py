@@ -128,6 +128,7 @@ def test_an_accepted_scenario_has_a_step_and_fits_the_memory_limit(t_end: float,
     assert run_memory_bytes(sc.steps, len(sc.q0)) <= MAX_RUN_BYTES
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 @settings(max_examples=300, deadline=None)
 @given(st.dictionaries(st.sampled_from([*FIELDS, "nope"]), VALUES, max_size=6))
 def test_random_scenario_values_give_a_scenario_or_a_config_error(values):
@@ -147,6 +148,7 @@ def _load_text(text: str) -> None:
             assert "\n" not in str(exc).strip() or "malformed TOML" in str(exc)
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 @settings(max_examples=300, deadline=None)
 @given(toml_table("scenario", FIELDS))
 def test_random_scenario_toml_never_gives_a_traceback(text: str):

@@ -200,6 +200,7 @@ def test_the_limits_leave_room_for_real_grids():
     assert len(BUILTIN["paper"]) < MAX_GRID_RUNS and len(PAPER_GAINS) < MAX_AXIS_VALUES
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 @settings(max_examples=300, deadline=None)
 @given(toml_table("grid", list(_GRID_KEYS)))
 def test_random_grid_toml_gives_a_grid_or_one_config_error(text: str):

@@ -73,6 +73,7 @@ def test_a_one_radius_report_has_no_figure_1_and_says_why(tmp_path: Path):
     assert figure_2 == "Figure 2 — r_o = 0.3 m, two gain pairs"  # the best, one collided
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 def test_a_database_without_a_good_run_at_0_2_m_draws_figure_2_where_one_is(tmp_path: Path):
     runs = _gains(0.2, {(1.0, 30.0): "stalled"}) + _gains(0.4, {(10.0, 10.0): "good"})
     db = build_db(tmp_path / "nogood.sqlite", runs)
@@ -96,6 +97,7 @@ def test_a_database_without_any_good_run_has_no_figure_2_and_says_why(tmp_path: 
     assert _duplicates(headings) == []
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 def test_figure_1_claims_gains_differ_only_when_its_pair_does(tmp_path: Path):
     same = {(10.0, 10.0): "good", (30.0, 30.0): "stalled"}
     db = build_db(tmp_path / "same.sqlite", _gains(0.1, same) + _gains(0.3, same))

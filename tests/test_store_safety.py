@@ -87,6 +87,7 @@ FILE_NAMES = st.text(
 ).filter(_usable)
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(first=FILE_NAMES, second=FILE_NAMES)
 @example(first="cA.sqlite", second="c%41.sqlite")

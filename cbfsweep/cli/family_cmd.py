@@ -3,7 +3,8 @@
 offgrid → the off-grid check points, each with its 196-run grid, a prediction and a local
 search; loso-regret → ``train --loso``'s held-out runs scored against every run known at their
 point; grid-partial and grid-subset → the same against a brute-force grid that may be
-unfinished (:mod:`cbfsweep.search.family_checks`; docs/search.md, "The default family").
+unfinished (:mod:`cbfsweep.search.offgrid`, :mod:`cbfsweep.search.family_regret`;
+docs/search.md, "The default family").
 """
 
 from __future__ import annotations
@@ -17,13 +18,8 @@ import typer
 from ..pipeline.dataset import read_dataset, write_dataset
 from ..pipeline.surrogate import GainModel
 from ..results.json_files import check_shape, read_json_file
-from ..search.family_checks import (
-    check_off_grid,
-    grid_partial,
-    grid_subset,
-    loso_regret,
-    sweep_off_grid,
-)
+from ..search.family_regret import grid_partial, grid_subset, loso_regret
+from ..search.offgrid import check_off_grid, sweep_off_grid
 from ..search.refine import check_refine_budget
 from .common import MAX_COUNT, cli_errors, configure_logging, console, print_json
 from .options import MAX_REFINE, DbOption, JsonOption, VerboseOption

@@ -16,7 +16,7 @@ family"), each read if present:
   one radius.
 
 The goals' thresholds are :data:`BUDGET_GOAL` and :data:`REGRET_GOAL` here, and those of the
-off-grid check (:data:`~cbfsweep.search.family_checks.OFF_GRID_GOAL`, ``REFINED_GOAL``); the
+off-grid check (:data:`~cbfsweep.search.offgrid.OFF_GRID_GOAL`, ``REFINED_GOAL``); the
 verdicts are computed here from the figures, not copied from the inputs.
 """
 
@@ -35,7 +35,7 @@ from ..exceptions import ConfigError
 from ..pipeline.surrogate import GainModel
 from ..results.json_files import check_shape, read_json_file
 from ..results.store import Store
-from ..search.family_checks import OFF_GRID_GOAL, REFINED_GOAL
+from ..search.offgrid import OFF_GRID_GOAL, REFINED_GOAL
 from .family_figures import figure_family_gains
 from .report_tables import provenance_table
 from .report_writer import Figure, Report, check_out_dir, write_pages, write_whole

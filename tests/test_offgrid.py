@@ -21,10 +21,10 @@ from cbfsweep.core.config import load_scenario
 from cbfsweep.exceptions import ConfigError
 from cbfsweep.pipeline.grids import PAPER_GAINS, load_grid
 from cbfsweep.results.score import normalised_scores
-from cbfsweep.search.family_checks import (
+from cbfsweep.search.family_regret import complete_points
+from cbfsweep.search.offgrid import (
     OFF_GRID_POINTS,
     OffGridPoint,
-    complete_points,
     scored_with_grid,
     write_point_files,
 )
