@@ -16,11 +16,13 @@ from cbfsweep.cli import app
 from cbfsweep.core.config import RunSpec, Scenario, scenario_hash
 from cbfsweep.core.simulate import Simulator
 from cbfsweep.exceptions import ConfigError
+from cbfsweep.pipeline.cross_validation import FitSettings
 from cbfsweep.pipeline.dataset import top_k
 from cbfsweep.pipeline.grids import Grid
 from cbfsweep.pipeline.surrogate import GainModel, fit_model
 from cbfsweep.pipeline.sweep import run_sweep
 from cbfsweep.pipeline.validate import (
+    HeldOut,
     leave_one_scenario_out,
     local_grid,
     simulate_held_out,
@@ -37,6 +39,9 @@ from cbfsweep.results.score import (
 from cbfsweep.results.store import Store
 
 runner = CliRunner()
+#: The model of each leave-one-scenario-out fold, and its held-out runs (one job, gains 10-100).
+MLP = FitSettings("mlp")
+HELD_OUT = HeldOut((10.0, 100.0), jobs=1)
 
 
 @pytest.fixture()
@@ -85,13 +90,12 @@ def test_simulated_cv_scores_the_prediction_among_the_swept_runs(swept_db: Path)
         }
     )
     folds = pd.DataFrame({"r_o": [0.2], "k1": [10.0], "k2": [250.0]})  # k2 clipped to 100
-    out = simulated_cv(
-        folds, swept, scenario, store=store, sweep=sweep, gain_range=(1.0, 100.0), jobs=1
-    )
+    held_out = HeldOut((1.0, 100.0), jobs=1)
+    out = simulated_cv(folds, swept, scenario, store=store, sweep=sweep, held_out=held_out)
     assert out["k2"].tolist() == [100.0]
     folds = pd.DataFrame({"r_o": [0.2], "k1": [10.0], "k2": [10.0]})
     (row,) = simulated_cv(
-        folds, swept, scenario, store=store, sweep=sweep, gain_range=(1.0, 100.0), jobs=1
+        folds, swept, scenario, store=store, sweep=sweep, held_out=held_out
     ).to_dict(orient="records")
     store.close()
     expected = normalised_scores(
@@ -205,7 +209,7 @@ def _stored_run(store: Store, key: str, r_o: float, k1: float, k2: float) -> pd.
 def test_leave_one_scenario_out_simulates_each_held_out_point(family, monkeypatch):
     path, table = family
     with Store.open(path) as store:
-        folds = leave_one_scenario_out(table, store, "mlp", gain_range=(10.0, 100.0), jobs=1)
+        folds = leave_one_scenario_out(table, store, MLP, HELD_OUT)
         keys = list(dict.fromkeys(folds["scenario_hash"]))
         assert len(folds) == 4 and len(keys) == 2
         for row in folds.to_dict(orient="records"):
@@ -245,7 +249,7 @@ def test_leave_one_scenario_out_simulates_each_held_out_point(family, monkeypatc
     monkeypatch.setattr(Simulator, "run", refuse)
     monkeypatch.setattr(Simulator, "run_batch", refuse)
     with Store.open(path) as store:
-        again = leave_one_scenario_out(table, store, "mlp", gain_range=(10.0, 100.0), jobs=1)
+        again = leave_one_scenario_out(table, store, MLP, HELD_OUT)
     pd.testing.assert_frame_equal(again, folds)
 
 

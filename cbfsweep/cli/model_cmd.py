@@ -426,23 +426,15 @@ def train(
     configure_logging(verbose)
     with cli_errors():
         from ..pipeline.surrogate import MODEL_KINDS, MODEL_SUFFIX, TARGET_SPACES
-        from ..pipeline.train import train_in_database
+        from ..pipeline.train import FitSettings, TrainingOptions, train_in_database
 
         _choice("--model", model, MODEL_KINDS)
         _choice("--target-space", target_space, TARGET_SPACES)
         check_output_path(out, (MODEL_SUFFIX,), option="--out")
         training = train_in_database(
             dataset_path,
-            model,
-            seed=seed,
-            target_space=target_space,
-            db=db,
-            simulate_cv=simulate_cv,
-            jobs=jobs,
-            scenario_hash_option=scenario_hash,
-            scenario_file=scenario_file,
-            loso=loso,
-            top_ranks=top_ranks,
+            FitSettings(model, seed, target_space, top_ranks),
+            TrainingOptions(db, simulate_cv, loso, jobs, scenario_hash, scenario_file),
         )
         training.model.save(out)
     _print_training(training, out, f"{model} ({target_space} targets, seed {seed})", json_out)

@@ -2,11 +2,13 @@
 
 Each fold refits the model (:func:`cbfsweep.pipeline.surrogate.fit_model`) without one radius
 and predicts it; :func:`cv_summary` averages the folds. A family table is cross-validated by
-leaving scenario points out (:func:`cbfsweep.pipeline.validate.leave_one_scenario_out`).
+leaving scenario points out (:func:`cbfsweep.pipeline.loso.leave_one_scenario_out`). Both refit
+the model a :class:`FitSettings` names.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -15,6 +17,23 @@ import pandas as pd
 from ..exceptions import ConfigError
 from .dataset import validate_dataset
 from .surrogate import FEATURES, TARGETS, fit_model, table_features
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """The model a training or a cross-validation fold fits (:func:`fit_model`'s settings).
+
+    Attributes:
+        kind: ``mlp`` (the paper's network), ``gp`` or ``interp``.
+        seed: Seed of the fit.
+        target_space: ``linear`` or ``log``: the targets before their [0, 1] scaling.
+        top_ranks: Fit on the rows of rank ≤ this of each (point, r_o) only (None: every row).
+    """
+
+    kind: str = "mlp"
+    seed: int = 0
+    target_space: str = "linear"
+    top_ranks: int | None = None
 
 
 def leave_one_radius_out(
@@ -26,7 +45,7 @@ def leave_one_radius_out(
 ) -> pd.DataFrame:
     """Leave-one-radius-out cross-validation of a model of r_o alone: refit without each
     radius, predict it. (A family table is cross-validated by leaving scenario points out:
-    :func:`cbfsweep.pipeline.validate.leave_one_scenario_out`.)
+    :func:`cbfsweep.pipeline.loso.leave_one_scenario_out`.)
 
     Returns:
         One row per held-out radius: ``r_o``, the prediction ``k1, k2`` (unclipped), the held-out
@@ -89,4 +108,4 @@ def cv_summary(folds: pd.DataFrame) -> dict[str, float]:
     return out
 
 
-__all__ = ["cv_summary", "leave_one_radius_out"]
+__all__ = ["FitSettings", "cv_summary", "leave_one_radius_out"]

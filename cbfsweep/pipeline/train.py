@@ -3,7 +3,7 @@
 :func:`train_in_database` fits the model (:func:`cbfsweep.pipeline.surrogate.fit_model`) and,
 when asked, cross-validates it in simulation through the sweep engine: leave-one-radius-out
 (:func:`cbfsweep.pipeline.validate.simulated_cv`) for a table of r_o alone, leave-one-scenario-out
-(:func:`cbfsweep.pipeline.validate.leave_one_scenario_out`) for a family table; the held-out runs
+(:func:`cbfsweep.pipeline.loso.leave_one_scenario_out`) for a family table; the held-out runs
 go into the results database under sweeps that never enter a training table.
 """
 
@@ -17,11 +17,9 @@ import pandas as pd
 
 from ..core.config import Scenario, load_scenario, scenario_hash
 from ..exceptions import ConfigError, StoreError
-from ..results.score import (
-    scoring_inputs,
-)
+from ..results.score import scoring_inputs
 from ..results.store import Store
-from .cross_validation import cv_summary, leave_one_radius_out
+from .cross_validation import FitSettings, cv_summary, leave_one_radius_out
 from .dataset import (
     DATASET_COLUMNS,
     grid_gain_range,
@@ -29,6 +27,8 @@ from .dataset import (
     read_dataset,
     resolve_scenario_hash,
 )
+from .held_out import HeldOut, held_out_sweep, scored_effort
+from .loso import leave_one_scenario_out, loso_summary
 from .scenario_features import unlearned_differences
 from .surrogate import (
     FEATURES,
@@ -38,13 +38,7 @@ from .surrogate import (
     fit_model,
     table_features,
 )
-from .validate import (
-    held_out_sweep,
-    leave_one_scenario_out,
-    loso_summary,
-    scored_effort,
-    simulated_cv,
-)
+from .validate import simulated_cv
 
 logger = logging.getLogger(__name__)
 
@@ -142,131 +136,182 @@ def _training_gain_range(store: Store, family: bool) -> tuple[float, float]:
         return PAPER_GAIN_RANGE
 
 
-def train_in_database(
-    dataset_path: Path,
-    kind: str,
-    *,
-    seed: int = 0,
-    target_space: str = "linear",
-    db: Path | None = None,
-    simulate_cv: bool = False,
-    jobs: int = 2,
-    scenario_hash_option: str | None = None,
-    scenario_file: Path | None = None,
-    loso: bool = False,
-    top_ranks: int | None = None,
-) -> Training:
-    """Fit a model on a training table, cross-validate it and (``simulate_cv``) simulate the folds.
+@dataclass(frozen=True)
+class TrainingOptions:
+    """Where ``train`` finds its scenario and which cross-validations it simulates.
 
-    ``db``: the sweep the table came from: the gains' clipping range and the scenario (a
-    family table's database may hold no grid runs, a family built by search: the paper grid's
-    range, :func:`_training_gain_range`); with
-    ``simulate_cv`` it is opened for writing and the fold runs are stored in it under the
-    held-out sweep ``validate:<kind>:cv``. A family table (feature columns besides r_o) is fitted
-    on every feature; it records the scenario of its first point (from ``db``); leave-one-radius-out
-    is skipped, and ``loso`` runs :func:`leave_one_scenario_out` instead (runs stored under
-    ``validate:<kind>:loso``). Nothing is written to the model file here.
+    Attributes:
+        db: The sweep the table came from: the gains' clipping range and the scenario (a
+            family table's database may hold no grid runs, a family built by search: the
+            paper grid's range, :func:`_training_gain_range`). Opened for writing with
+            ``simulate_cv`` or ``loso``.
+        simulate_cv: Simulate each leave-one-radius-out fold (a table of r_o alone), stored
+            under ``validate:<kind>:cv``.
+        loso: Leave each scenario point of a family table out (:func:`leave_one_scenario_out`),
+            stored under ``validate:<kind>:loso``.
+        jobs: Parallel simulations of those runs.
+        scenario_hash: The scenario in ``db`` the model records (default: the table's).
+        scenario_file: A TOML file whose ``[scenario]`` names it instead (or, without ``db``,
+            is recorded as it is).
+    """
+
+    db: Path | None = None
+    simulate_cv: bool = False
+    loso: bool = False
+    jobs: int = 2
+    scenario_hash: str | None = None
+    scenario_file: Path | None = None
+
+    def check(self) -> None:
+        """Refuse options that need a database given without one.
+
+        Raises:
+            ConfigError: ``simulate_cv``, ``loso`` or ``scenario_hash`` without ``db``.
+        """
+        if self.db is not None:
+            return
+        if self.simulate_cv:
+            raise ConfigError(
+                "{simulate_cv} needs {db}, the sweep the table was taken from",
+                inputs=("simulate_cv", "db"),
+                value=self.simulate_cv,
+            )
+        if self.loso:
+            raise ConfigError(
+                "{loso} needs {db}, the database the family was swept into",
+                inputs=("loso", "db"),
+                value=self.loso,
+            )
+        if self.scenario_hash is not None:
+            raise ConfigError(
+                "{scenario_hash} needs {db}, the database that holds the scenario",
+                inputs=("scenario_hash", "db"),
+                value=self.scenario_hash,
+            )
+
+
+def _check_table(table: pd.DataFrame, dataset_path: Path, options: TrainingOptions) -> bool:
+    """Whether ``table`` is a family table; refuses the cross-validation it cannot have.
 
     Raises:
-        ConfigError: ``simulate_cv``, ``loso`` or ``scenario_hash_option`` without ``db``;
-            ``loso`` on a single-scenario table, ``simulate_cv`` on a family table; a bad
-            table.
+        ConfigError: ``loso`` on a single-scenario table, ``simulate_cv`` on a family table, a
+            family table without its ``scenario_hash`` column matched to ``db``.
     """
-    if simulate_cv and db is None:
-        raise ConfigError(
-            "{simulate_cv} needs {db}, the sweep the table was taken from",
-            inputs=("simulate_cv", "db"),
-            value=simulate_cv,
-        )
-    if loso and db is None:
-        raise ConfigError(
-            "{loso} needs {db}, the database the family was swept into",
-            inputs=("loso", "db"),
-            value=loso,
-        )
-    if scenario_hash_option is not None and db is None:
-        raise ConfigError(
-            "{scenario_hash} needs {db}, the database that holds the scenario",
-            inputs=("scenario_hash", "db"),
-            value=scenario_hash_option,
-        )
-    table = read_training_table(dataset_path)
     family = table_features(table) != FEATURES
-    if loso and not family:
+    if options.loso and not family:
         raise ConfigError(
             "{loso} leaves scenario points out: it needs a family table (feature columns "
             "besides r_o); a single-scenario table is cross-validated by radius ({simulate_cv})",
             inputs=("loso", "simulate_cv"),
-            value=loso,
+            value=options.loso,
         )
-    if simulate_cv and family:
+    if options.simulate_cv and family:
         raise ConfigError(
             "{simulate_cv} is leave-one-radius-out, for a single-scenario table; a family "
             "table is cross-validated with {loso}",
             inputs=("simulate_cv", "loso"),
-            value=simulate_cv,
+            value=options.simulate_cv,
         )
-    if family and "scenario_hash" not in table.columns and db is not None:
+    if family and "scenario_hash" not in table.columns and options.db is not None:
         raise ConfigError(
             f"{dataset_path}: a family table needs its scenario_hash column to be matched to "
             "{db}",
             inputs=("db",),
         )
-    gain_range = PAPER_GAIN_RANGE
-    scenario: Scenario | None = None
-    store = Store.open(db, read_only=not (simulate_cv or loso)) if db is not None else None
+    return family
+
+
+def _recorded_scenario(
+    store: Store | None, table: pd.DataFrame, family: bool, options: TrainingOptions
+) -> tuple[Scenario | None, str | None]:
+    """The scenario the model records and its hash in ``store``: the table's (a family's first
+    point), the one ``options`` choose there, or ``scenario_file`` without a database (no
+    hash)."""
+    if store is None:
+        if options.scenario_file is None:
+            return None, None
+        return load_scenario(options.scenario_file), None
+    if family and options.scenario_hash is None and options.scenario_file is None:
+        scenario = family_scenario(store, table)
+        return scenario, scenario_hash(scenario)
+    key = resolve_scenario_hash(store, options.scenario_hash, options.scenario_file)
+    return store.scenario(key), key
+
+
+def _simulated_folds(
+    store: Store, folds: pd.DataFrame, scenario: Scenario, key: str, kind: str, held_out: HeldOut
+) -> pd.DataFrame:
+    """``simulated_cv`` of the leave-one-radius-out folds against the scenario's own runs."""
+    runs = scoring_inputs(store)
+    return simulated_cv(
+        folds,
+        runs[runs["scenario_hash"] == key],
+        scenario,
+        store=store,
+        sweep=f"{held_out_sweep(kind)}:cv",
+        held_out=held_out,
+    )
+
+
+def train_in_database(
+    dataset_path: Path,
+    fit: FitSettings | None = None,
+    options: TrainingOptions | None = None,
+) -> Training:
+    """Fit a model on a training table, cross-validate it and simulate the folds if asked.
+
+    A table of r_o alone is cross-validated leave-one-radius-out (three radii or more;
+    ``simulate_cv`` simulates the folds); a family table (feature columns besides r_o) is
+    fitted on every feature, records the scenario of its first point (from ``db``) and is
+    cross-validated by ``loso``. Nothing is written to the model file here.
+
+    Raises:
+        ConfigError: An option that needs ``db`` without it (:meth:`TrainingOptions.check`),
+            a cross-validation the table cannot have (:func:`_check_table`), a bad table.
+    """
+    fit = fit if fit is not None else FitSettings()
+    options = options if options is not None else TrainingOptions()
+    options.check()
+    table = read_training_table(dataset_path)
+    family = _check_table(table, dataset_path, options)
+    writes = options.simulate_cv or options.loso
+    store = Store.open(options.db, read_only=not writes) if options.db is not None else None
     try:
-        if store is not None:
-            gain_range = _training_gain_range(store, family)
-            if family and scenario_hash_option is None and scenario_file is None:
-                scenario = family_scenario(store, table)
-                key = scenario_hash(scenario)
-            else:
-                key = resolve_scenario_hash(store, scenario_hash_option, scenario_file)
-                scenario = store.scenario(key)
-        elif scenario_file is not None:
-            scenario = load_scenario(scenario_file)
+        gain_range = PAPER_GAIN_RANGE if store is None else _training_gain_range(store, family)
+        scenario, key = _recorded_scenario(store, table, family, options)
         fitted = fit_model(
             table,
-            kind,
-            seed,
-            target_space,
+            fit.kind,
+            fit.seed,
+            fit.target_space,
             gain_range,
             str(dataset_path),
             scenario,
-            top_ranks=top_ranks,
+            top_ranks=fit.top_ranks,
         )
-        enough = not family and table["r_o"].nunique() >= 3
-        folds = leave_one_radius_out(table, kind, seed, target_space, top_ranks) if enough else None
-        closed = None
-        if simulate_cv and folds is not None and store is not None and scenario is not None:
-            runs = scoring_inputs(store)
-            closed = simulated_cv(
-                folds,
-                runs[runs["scenario_hash"] == key],
-                scenario,
-                store=store,
-                sweep=f"{held_out_sweep(kind)}:cv",
-                gain_range=gain_range,
-                jobs=jobs,
-                effort=scored_effort(store),
-            )
-        loso_rows = None
-        if loso and store is not None:
-            loso_rows = leave_one_scenario_out(
-                table,
-                store,
-                kind,
-                seed=seed,
-                target_space=target_space,
-                gain_range=gain_range,
-                jobs=jobs,
-                effort=scored_effort(store),
-                top_ranks=top_ranks,
-            )
+        folds = None
+        if not family and table["r_o"].nunique() >= 3:
+            folds = leave_one_radius_out(table, fit.kind, fit.seed, fit.target_space, fit.top_ranks)
+        closed = loso_rows = None
+        if store is not None:
+            held_out = HeldOut(gain_range, jobs=options.jobs, effort=scored_effort(store))
+            if options.simulate_cv and folds is not None and scenario is not None and key:
+                closed = _simulated_folds(store, folds, scenario, key, fit.kind, held_out)
+            if options.loso:
+                loso_rows = leave_one_scenario_out(table, store, fit, held_out)
     finally:
         if store is not None:
             store.close()
+    return _training(fitted, folds, closed, loso_rows)
+
+
+def _training(
+    fitted: GainModel,
+    folds: pd.DataFrame | None,
+    closed: pd.DataFrame | None,
+    loso_rows: pd.DataFrame | None,
+) -> Training:
+    """The :class:`Training`: the CV figures computed and recorded in the model's metadata."""
     summary = cv_summary(folds) if folds is not None else None
     if summary is not None and closed is not None:
         summary["good_folds"] = int(closed["good_run"].sum())
@@ -277,7 +322,9 @@ def train_in_database(
 
 
 __all__ = [
+    "FitSettings",
     "Training",
+    "TrainingOptions",
     "family_scenario",
     "read_training_table",
     "train_in_database",

@@ -1,18 +1,17 @@
-"""Closing the loop: simulate a gain model's predictions at held-out radii and judge them.
+"""Held-out validation: simulate a gain model's predictions at held-out radii and judge them.
 
 For every radius r_o the model proposes (κ1, κ2); around it a 3 × 3 multiplicative
 neighbourhood {κ1/f, κ1, κ1·f} × {κ2/f, κ2, κ2·f} (clipped to the grid's gain range) is
 simulated too. The prediction's *relative score* is its normalised score within that local set
-(:func:`cbfsweep.results.score.normalised_scores`, minima over the local good runs) divided by the
-best
-score of the set: 1 means no neighbour beats it, 0 means it is not a good run.
+(:func:`cbfsweep.results.score.normalised_scores`, minima over the local good runs) divided by
+the best score of the set: 1 means no neighbour beats it, 0 means it is not a good run.
 
-Every simulation goes through the sweep engine (:func:`cbfsweep.pipeline.sweep.plan_runs`,
-:func:`cbfsweep.pipeline.sweep.execute`) into the results database, under a sweep named
-``validate:<model kind>`` (:data:`cbfsweep.results.score.HELD_OUT_SWEEP_PREFIX`): a rerun simulates
-nothing, and these held-out runs never enter a training table. :func:`validate_in_database`
-is what the ``validate`` command calls; training (``train``, its cross-validations through
-these functions) is :mod:`cbfsweep.pipeline.train`.
+Every simulation is a held-out run (:mod:`cbfsweep.pipeline.held_out`: through the sweep
+engine into the results database, under ``validate:<model kind>``; a rerun simulates nothing).
+:func:`validate_in_database` is what the ``validate`` command calls; :func:`simulated_cv` closes
+the loop on ``train``'s leave-one-radius-out. Training is :mod:`cbfsweep.pipeline.train`,
+leave-one-scenario-out :mod:`cbfsweep.pipeline.loso`; their names and the held-out runs' are
+importable from here too.
 """
 
 from __future__ import annotations
@@ -29,29 +28,14 @@ import pandas as pd
 
 from ..core.config import RunSpec, Scenario, load_scenario, scenario_hash
 from ..core.simulate import Metrics
-from ..exceptions import CbfsweepError, ConfigError, ModelError
-from ..results.score import (
-    HELD_OUT_SWEEP_PREFIX,
-    RADIUS_TOLERANCE,
-    check_effort,
-    judged_runs,
-    normalised_scores,
-)
-from ..results.store import METRIC_COLUMNS, Store
-from .dataset import (
-    resolve_scenario_hash,
-)
+from ..exceptions import ConfigError
+from ..results.score import RADIUS_TOLERANCE, check_effort, normalised_scores
+from ..results.store import Store
+from .dataset import resolve_scenario_hash
 from .grids import LOCAL_FACTOR
-from .scenario_features import scenario_feature_values
-from .surrogate import (
-    PAPER_GAIN_RANGE,
-    GainModel,
-    GainPrediction,
-    feature_table,
-    fit_model,
-    table_features,
-)
-from .sweep import Execution, NewSweep, execute, plan_runs
+from .held_out import HeldOut, held_out_sweep, metrics_of, scored_effort, simulate_held_out
+from .loso import leave_one_scenario_out, loso_summary
+from .surrogate import GainModel, GainPrediction
 
 logger = logging.getLogger(__name__)
 
@@ -80,50 +64,6 @@ def local_grid(
             if pair not in pairs:
                 pairs.append(pair)
     return tuple(pairs)
-
-
-def scored_effort(store: Store) -> str:
-    """The effort the database's scores were computed with (ctrl_effort if unscored)."""
-    settings = store.query("score_settings", {})
-    return str(settings["effort"].iloc[0]) if len(settings) else "ctrl_effort"
-
-
-def held_out_sweep(model_kind: str) -> str:
-    """The name of the sweep that holds the runs validating a model of ``model_kind``."""
-    return f"{HELD_OUT_SWEEP_PREFIX}{model_kind}"
-
-
-def metrics_of(row: dict[str, Any]) -> Metrics:
-    """The :class:`Metrics` of a stored ``runs`` row (of a run that did not fail)."""
-    return Metrics(**{name: row[name] for name in METRIC_COLUMNS})
-
-
-def simulate_held_out(
-    store: Store,
-    scenario: Scenario,
-    specs: Sequence[RunSpec],
-    *,
-    sweep: str,
-    solver: str = "auto",
-    jobs: int = 2,
-) -> list[Metrics]:
-    """Metrics of every run, in the order of ``specs``, through the sweep engine.
-
-    The runs the database lacks are simulated (``jobs`` loky workers, clamped to the cores)
-    and stored under the held-out sweep named ``sweep``; stored ones are reused.
-
-    Raises:
-        ConfigError: An unknown solver, or a radius whose obstacle contains the start pose.
-        CbfsweepError: A run raised (stored as ``failed``); names the run and the error.
-    """
-    plan = plan_runs(scenario, specs, solver, execution=Execution(jobs))
-    result = execute(store, plan, sweep=NewSweep(sweep, reuse_finished=True))
-    for row in result.rows:
-        if row["status"] == "failed":
-            raise CbfsweepError(
-                f"run r_o={row['r_o']:g} k1={row['k1']:g} k2={row['k2']:g} failed: {row['error']}"
-            )
-    return [metrics_of(row) for row in result.rows]
 
 
 @dataclass(frozen=True)
@@ -255,10 +195,7 @@ def simulated_cv(
     *,
     store: Store,
     sweep: str,
-    gain_range: tuple[float, float],
-    solver: str = "auto",
-    jobs: int = 2,
-    effort: str = "ctrl_effort",
+    held_out: HeldOut,
 ) -> pd.DataFrame:
     """Close the loop on leave-one-radius-out CV: simulate each fold's prediction.
 
@@ -266,14 +203,12 @@ def simulated_cv(
         folds: Output of :func:`cbfsweep.pipeline.cross_validation.leave_one_radius_out`
             (r_o, k1, k2, ...).
         runs: The swept runs of the same scenario (columns r_o, good_run, track_sep and
-            ``effort``), e.g. :func:`cbfsweep.results.score.scoring_inputs` of one scenario.
+            the effort), e.g. :func:`cbfsweep.results.score.scoring_inputs` of one scenario.
         scenario: The scenario of those runs.
         store: The results database the runs are stored in (and reused from).
         sweep: Name of the held-out sweep they are stored under.
-        gain_range: Predictions are clipped to it before simulating.
-        solver: QP path.
-        jobs: joblib workers.
-        effort: Effort column of the score.
+        held_out: Clipping range (predictions are clipped to it before they run), solver,
+            jobs and effort of the score.
 
     Returns:
         One row per fold: ``r_o, k1, k2`` (clipped), ``outcome``, ``good_run``,
@@ -281,14 +216,15 @@ def simulated_cv(
         radius plus itself (minima over all of their good runs) divided by the best score
         there — 1 means it beats every swept gain pair, 0 that it is not a good run.
     """
-    check_effort(effort)
-    lo, hi = gain_range
-    gains = np.clip(folds[["k1", "k2"]].to_numpy(float), lo, hi)
+    effort = held_out.effort
+    gains = held_out.clip(folds[["k1", "k2"]].to_numpy(float))
     specs = [
         RunSpec(float(r_o), float(k1), float(k2))
         for r_o, (k1, k2) in zip(folds["r_o"].to_numpy(float), gains, strict=True)
     ]
-    metrics = simulate_held_out(store, scenario, specs, sweep=sweep, solver=solver, jobs=jobs)
+    metrics = simulate_held_out(
+        store, scenario, specs, sweep=sweep, solver=held_out.solver, jobs=held_out.jobs
+    )
     rows = []
     for spec, m in zip(specs, metrics, strict=True):
         group = runs[
@@ -312,169 +248,6 @@ def simulated_cv(
             }
         )
     return pd.DataFrame(rows)
-
-
-def leave_one_scenario_out(
-    table: pd.DataFrame,
-    store: Store,
-    kind: str = "mlp",
-    *,
-    seed: int = 0,
-    target_space: str = "linear",
-    gain_range: tuple[float, float] = PAPER_GAIN_RANGE,
-    solver: str = "auto",
-    jobs: int = 2,
-    effort: str = "ctrl_effort",
-    sweep: str | None = None,
-    top_ranks: int | None = None,
-) -> pd.DataFrame:
-    """Leave-one-scenario-out on a family table, every held-out prediction simulated.
-
-    For each scenario point of the table (its ``scenario_hash``, all its r_o rows), fit a
-    model of ``kind`` on the other points, predict the point's gains at each of its radii from
-    its stored scenario's features (clipped to ``gain_range``), simulate them in that scenario
-    through the sweep engine (stored under the held-out sweep ``sweep``, by default
-    ``validate:<kind>:loso``; a rerun simulates nothing), and score the run together with the
-    point's grid runs of that radius (:func:`normalised_scores`, minima over their good runs).
-
-    Args:
-        table: A family training table: r_o, feature columns, ``scenario_hash``, k1, k2,
-            score, rank (:func:`cbfsweep.pipeline.surrogate.feature_table`).
-        store: The database of the family's grid runs (opened for writing).
-        kind, seed, target_space, top_ranks: The model fitted in each fold (:func:`fit_model`).
-        gain_range: Predictions are clipped to it before simulating.
-        solver: QP path.
-        jobs: joblib workers.
-        effort: Effort column of the score.
-        sweep: Name of the held-out sweep.
-
-    Returns:
-        One row per (held-out point, radius): ``scenario_hash``, the point's features,
-        ``r_o``, the gains ``k1, k2``, ``outcome``, ``good_run``, ``min_clearance``, ``score``
-        (the run's, among the grid runs), ``grid_best`` and its gains ``best_k1, best_k2``,
-        ``regret`` = 1 − score / grid_best (the search's regret, docs/search.md; NaN without a
-        good grid run), ``score_gap`` = grid_best − score, ``grid_runs``.
-
-    Raises:
-        ConfigError: No ``scenario_hash`` column, fewer than two scenario points, a point whose
-            scenario the database lacks, or whose stored features differ from the table's.
-        CbfsweepError: A run failed.
-    """
-    check_effort(effort)
-    features = table_features(table)
-    if "scenario_hash" not in table.columns:
-        raise ConfigError(
-            "leave-one-scenario-out needs a family table with a scenario_hash column "
-            "(cbfsweep dataset of a grid with scenario axes)"
-        )
-    table = feature_table(table, features)
-    points = list(dict.fromkeys(table["scenario_hash"]))
-    if len(points) < 2:
-        raise ConfigError(
-            f"leave-one-scenario-out needs at least two scenario points, the table has "
-            f"{len(points)}"
-        )
-    known = set(store.query("scenario_hashes", {})["scenario_hash"])
-    absent = [key for key in points if key not in known]
-    if absent:
-        raise ConfigError(
-            f"the database has no runs of the table's scenario(s) {', '.join(absent)}: give the "
-            "{db} the family was swept into",
-            inputs=("db",),
-        )
-    sweep = sweep or f"{held_out_sweep(kind)}:loso"
-    names = features[1:]
-    lo, hi = gain_range
-    rows = []
-    for number, key in enumerate(points, start=1):
-        held = table[table["scenario_hash"] == key]
-        scenario = store.scenario(key)
-        values = scenario_feature_values(scenario, names)
-        for name, value in values.items():
-            listed = held[name].to_numpy(float)
-            if not np.allclose(listed, value, rtol=1e-9, atol=1e-12):
-                raise ConfigError(
-                    f"scenario {key}: the table gives {name} = {listed[0]:g}, its stored "
-                    f"scenario {value:g}"
-                )
-        model = fit_model(
-            table[table["scenario_hash"] != key],
-            kind,
-            seed,
-            target_space,
-            gain_range,
-            features=features,
-            top_ranks=top_ranks,
-        )
-        radii = sorted(set(held["r_o"].to_numpy(float)))
-        X = np.array([[r_o, *values.values()] for r_o in radii])
-        gains = np.clip(model.predict_raw(X)[0], lo, hi)
-        if np.isnan(gains).any():
-            raise ModelError(f"the {kind} model predicts NaN gains at scenario {key}")
-        specs = [
-            RunSpec(float(r_o), float(k1), float(k2))
-            for r_o, (k1, k2) in zip(radii, gains, strict=True)
-        ]
-        logger.info(
-            "leave-one-scenario-out: point %d/%d (%s), %d run(s)",
-            number,
-            len(points),
-            key,
-            len(specs),
-        )
-        metrics = simulate_held_out(store, scenario, specs, sweep=sweep, solver=solver, jobs=jobs)
-        grid = judged_runs(store, scenario_hash=key, grid_only=True)
-        for spec, m in zip(specs, metrics, strict=True):
-            rows.append({"scenario_hash": key, **values, **_scored_against(spec, m, grid, effort)})
-    return pd.DataFrame(rows)
-
-
-def _scored_against(spec: RunSpec, m: Metrics, grid: pd.DataFrame, effort: str) -> dict[str, Any]:
-    """One run scored together with the grid runs of its radius (a LOSO row, less the point)."""
-    group = grid[np.isclose(grid["r_o"].to_numpy(float), spec.r_o, rtol=0, atol=RADIUS_TOLERANCE)]
-    good = group["good_run"].to_numpy(bool)
-    scores = normalised_scores(
-        np.append(group[effort].to_numpy(float), getattr(m, effort)),
-        np.append(group["track_sep"].to_numpy(float), m.track_sep),
-        np.append(good, m.good_run),
-    )
-    grid_scores = scores[:-1]
-    if good.any():
-        best = int(np.argmax(grid_scores))
-        grid_best = float(grid_scores[best])
-        best_k1, best_k2 = float(group["k1"].iloc[best]), float(group["k2"].iloc[best])
-        regret = 1.0 - float(scores[-1]) / grid_best
-    else:
-        grid_best, best_k1, best_k2, regret = 0.0, math.nan, math.nan, math.nan
-    return {
-        "r_o": spec.r_o,
-        "k1": spec.k1,
-        "k2": spec.k2,
-        "outcome": m.outcome,
-        "good_run": m.good_run,
-        "min_clearance": m.min_clearance,
-        "score": float(scores[-1]),
-        "grid_best": grid_best,
-        "best_k1": best_k1,
-        "best_k2": best_k2,
-        "regret": regret,
-        "score_gap": grid_best - float(scores[-1]),
-        "grid_runs": len(group),
-    }
-
-
-def loso_summary(folds: pd.DataFrame) -> dict[str, float]:
-    """Points, runs, good runs, and the mean and worst regret of leave-one-scenario-out."""
-    regret = folds["regret"].astype(float)
-    return {
-        "points": int(folds["scenario_hash"].nunique()),
-        "runs": len(folds),
-        "good": int(folds["good_run"].sum()),
-        "good_fraction": float(folds["good_run"].mean()),
-        "regret_mean": float(regret.mean()),
-        "regret_max": float(regret.max()),
-        "score_gap_mean": float(folds["score_gap"].mean()),
-    }
 
 
 @dataclass(frozen=True)
@@ -579,6 +352,7 @@ def validate_in_database(
 
 __all__ = [
     "LOCAL_FACTOR",
+    "HeldOut",
     "RadiusValidation",
     "Validation",
     "held_out_sweep",
