@@ -400,6 +400,39 @@ def test_the_module_sizes_of_architecture_md_are_the_modules_sizes() -> None:
             assert module in listed, f"{module} has {lines} lines: not in the table"
 
 
+#: ``| `pipeline/loso.py` | what it owns |``: a row of architecture.md's table of every module.
+MODULE_ROW = re.compile(r"^\| `([\w/]+\.py)` \| (.+) \|$", re.MULTILINE)
+
+
+def documented_modules(text: str) -> list[str]:
+    """The modules listed under architecture.md's ``## Every module``, in the page's order."""
+    section = text.split("## Every module", 1)[1].split("\n## ", 1)[0]
+    return [name for name, what in MODULE_ROW.findall(section) if what.strip()]
+
+
+def package_modules() -> set[str]:
+    """Every module of the package, as a path under ``cbfsweep/``."""
+    package = ROOT / "cbfsweep"
+    return {p.relative_to(package).as_posix() for p in package.rglob("*.py")}
+
+
+def test_architecture_md_lists_every_module_and_no_other() -> None:
+    documented = documented_modules((DOCS / "architecture.md").read_text())
+    assert len(documented) == len(set(documented)), "a module is listed twice"
+    tree = package_modules()
+    assert not tree - set(documented), f"not in architecture.md: {sorted(tree - set(documented))}"
+    assert not set(documented) - tree, f"listed but absent: {sorted(set(documented) - tree)}"
+    assert documented == sorted(documented), "the table is in path order"
+
+
+def test_the_module_table_check_sees_a_missing_and_an_absent_module() -> None:
+    text = (DOCS / "architecture.md").read_text()
+    missing = text.replace("| `pipeline/loso.py` |", "| pipeline/loso.py |", 1)
+    assert "pipeline/loso.py" not in documented_modules(missing)
+    extra = text.replace("## Every module\n", "## Every module\n| `pipeline/gone.py` | x |\n", 1)
+    assert "pipeline/gone.py" in set(documented_modules(extra)) - package_modules()
+
+
 def test_the_scenarios_example_counts_the_runs_make_run_stores() -> None:
     """docs/cli.md's ``scenarios`` example after make run: the paper grid's runs plus validate's
     local grid (3 × 3 gain pairs) at each held-out radius of the Makefile."""
