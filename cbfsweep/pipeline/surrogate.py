@@ -21,29 +21,23 @@ is standardised before the model sees it:
   (nearest neighbour: a crossed family grid is degenerate for a Delaunay triangulation, and a
   nearest neighbour never leaves the gains the grid tried).
 
-A model with one feature is the same estimator, fitted on the same rows, as before features
-existed, so the paper's single-feature results do not change.
+A model with one feature is the paper's estimator, fitted on the paper's rows: a family's
+features add inputs, never change the single-feature model.
 
 With ``target_space="log"`` the targets are log κ before the [0, 1] scaling (the grid is
 roughly logarithmic); the default ``linear`` is the paper's scaling.
 
-A model file (suffix ``.skops``) is a :mod:`skops.io` archive of a dict ``{"format",
-"format_version", "estimator", "metadata"}`` with the metadata as a JSON string. skops stores
-the estimator's parameters as ``.npy`` arrays plus a JSON schema of the objects, and on loading
-it builds only types it is told to trust: the ones skops itself trusts (scikit-learn estimators,
-numpy) and :data:`TRUSTED_TYPES`. A file naming any other type is refused before anything is
-built, so a shared model file cannot run code. A pickle (the joblib files of format version 1)
-can run code while it is read, so it is refused without being unpickled.
+The model is spread over four modules, all of whose public names this one re-exports: the
+features (:mod:`~cbfsweep.pipeline.model_features`), the estimators
+(:mod:`~cbfsweep.pipeline.estimators`), the file format (:mod:`~cbfsweep.pipeline.model_file`)
+and, here, the fitted model (:class:`GainModel`, :func:`fit_model`) and the radius lists
+(:func:`parse_radii`). Leave-one-radius-out is :mod:`cbfsweep.pipeline.cross_validation`.
 """
 
 from __future__ import annotations
 
-import importlib.metadata
-import json
 import logging
 import math
-import platform
-import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from datetime import UTC, datetime
@@ -53,22 +47,41 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import pandas as pd
-import skops.io as sio
-from sklearn.base import BaseEstimator, RegressorMixin
-from sklearn.compose import TransformedTargetRegressor
-from sklearn.exceptions import ConvergenceWarning
-from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.gaussian_process.kernels import RBF, ConstantKernel, WhiteKernel
-from sklearn.neural_network import MLPRegressor
-from sklearn.pipeline import Pipeline
-from sklearn.preprocessing import FunctionTransformer, MinMaxScaler, StandardScaler
 
-from .. import __version__
-from ..core.config import Scenario, scenario_from_dict, scenario_hash
+from ..core.config import Scenario, scenario_hash
 from ..exceptions import ConfigError, ModelError
-from ..results.files import file_head, write_atomically
-from ..results.json_files import check_shape, parse_json
-from .dataset import dataset_sha256, feature_columns, validate_dataset
+from .dataset import dataset_sha256
+from .estimators import (
+    MLP_ALPHA,
+    MLP_HIDDEN,
+    MODEL_KINDS,
+    PAPER_GAIN_RANGE,
+    TARGET_SPACES,
+    Z95,
+    BestGainInterpolator,
+    build_estimator,
+    fit_estimator,
+)
+from .model_features import (
+    FEATURES,
+    RADIUS_FEATURE,
+    TARGETS,
+    feature_table,
+    table_features,
+    training_rows,
+)
+from .model_file import (
+    METADATA_SHAPE,
+    MODEL_FORMAT,
+    MODEL_FORMAT_VERSION,
+    MODEL_SUFFIX,
+    READABLE_FORMAT_VERSIONS,
+    TRUSTED_TYPES,
+    ModelMetadata,
+    package_versions,
+    read_model_file,
+    write_model_file,
+)
 from .scenario_features import (
     is_scenario_feature,
     scenario_feature_values,
@@ -78,258 +91,6 @@ from .scenario_features import (
 logger = logging.getLogger(__name__)
 
 Array = npt.NDArray[np.float64]
-
-MODEL_KINDS = ("mlp", "gp", "interp")
-TARGET_SPACES = ("linear", "log")
-#: The feature every model has, first: the obstacle radius [m] (given as ``--r-o``, not a
-#: scenario field).
-RADIUS_FEATURE = "r_o"
-#: The features of a model trained on a single-scenario table (the paper's network).
-FEATURES = (RADIUS_FEATURE,)
-TARGETS = ("k1", "k2")
-#: κ range of the paper grid [1, 100]: predictions are clipped to it when no other is given.
-PAPER_GAIN_RANGE = (1.0, 100.0)
-#: Hidden layers of the MLP (our choice; two small tanh layers suffice for a 1-D input).
-MLP_HIDDEN = (10, 10)
-#: L2 penalty of the MLP. Chosen among 1e-3, 0.1 and 1 by simulated leave-one-radius-out CV on
-#: the paper sweep: the top-5 table mixes two clusters of gains per radius, and the weaker
-#: penalties fit wiggles between them whose gains collide at a held-out radius (docs/scoring.md).
-MLP_ALPHA = 1.0
-#: z of the two-sided 95 % interval of a normal distribution.
-Z95 = 1.959963984540054
-
-MODEL_FORMAT = "cbfsweep-gain-model"
-#: 1: a joblib pickle (refused, it can run code); 2: a skops archive (r_o only); 3: the same
-#: with the feature names' trained ranges in the metadata (``feature_ranges``).
-MODEL_FORMAT_VERSION = 3
-#: Format versions :meth:`GainModel.load` reads (a version-2 file is a model of r_o alone).
-READABLE_FORMAT_VERSIONS = (2, 3)
-#: Suffix of a model file.
-MODEL_SUFFIX = ".skops"
-#: Types a model file may hold beyond those skops trusts by default: the GP kernel and the
-#: interpolation baseline. Any other type in a file is refused before the file is loaded.
-TRUSTED_TYPES = (
-    "cbfsweep.pipeline.surrogate.BestGainInterpolator",
-    "sklearn.gaussian_process.kernels.ConstantKernel",
-    "sklearn.gaussian_process.kernels.Product",
-    "sklearn.gaussian_process.kernels.RBF",
-    "sklearn.gaussian_process.kernels.Sum",
-    "sklearn.gaussian_process.kernels.WhiteKernel",
-)
-#: First bytes of a zip archive (a skops file is one).
-_ZIP_MAGIC = b"PK\x03\x04"
-#: First bytes of a pickle (protocol ≥ 2) and of joblib's compressed pickles.
-_PICKLE_MAGICS = (b"\x80", b"\x78", b"\x1f\x8b", b"BZh", b"\xfd7zXZ", b"]\x00\x00", b'\x04"M\x18')
-_PICKLE_SUFFIXES = (".joblib", ".pkl", ".pickle")
-#: The types of the metadata's fields as :meth:`ModelMetadata.as_dict` writes them
-#: (``results.json_files``); the values are checked when the metadata is built.
-METADATA_SHAPE = {
-    "kind": "string",
-    "seed": "integer",
-    "target_space": "string",
-    "features": ["string"],
-    "targets": ["string"],
-    "dataset_sha256": "string",
-    "dataset_rows": "integer",
-    "r_o_values": ["number"],
-    "gain_range": ["number"],
-    "versions?": {"*": "string"},
-    "created_at?": "string",
-    "dataset_path?": "string",
-    "scenario_hash?": "string",
-    "feature_ranges?": "any",
-    "top_ranks?": "integer?",
-}
-
-
-class BestGainInterpolator(RegressorMixin, BaseEstimator):
-    """The baseline: interpolation of y over one feature, nearest neighbour over several.
-
-    One feature: piecewise-linear in it, constant outside its range. Several features X of
-    shape (n, d): y of the nearest knot (Euclidean distance in X as given, standardised by the
-    pipeline's scaler; ties go to the first knot in sorted order). Rows with the same feature
-    values are averaged. Fit it on the rank-1 rows only to get "the best gains of the nearest
-    training point".
-    """
-
-    def fit(self, X: Array, y: Array) -> BestGainInterpolator:
-        points = np.asarray(X, dtype=float).reshape(len(X), -1)
-        targets = np.asarray(y, dtype=float).reshape(len(points), -1)
-        knots, inverse = np.unique(points, axis=0, return_inverse=True)
-        inverse = np.asarray(inverse).reshape(-1)
-        self.y_ = np.stack([targets[inverse == i].mean(axis=0) for i in range(len(knots))])
-        self.n_features_in_ = points.shape[1]
-        if self.n_features_in_ == 1:
-            self.x_ = knots[:, 0]
-        else:
-            self.points_ = knots
-        return self
-
-    def predict(self, X: Array) -> Array:
-        points = np.asarray(X, dtype=float).reshape(len(X), -1)
-        if points.shape[1] != self.n_features_in_:
-            raise ValueError(
-                f"X has {points.shape[1]} features, "
-                f"the baseline was fitted on {self.n_features_in_}"
-            )
-        if self.n_features_in_ == 1:
-            x = points[:, 0]
-            columns = [np.interp(x, self.x_, self.y_[:, j]) for j in range(self.y_.shape[1])]
-            return np.stack(columns, axis=1)
-        distances = ((points[:, None, :] - self.points_[None, :, :]) ** 2).sum(axis=2)
-        return np.asarray(self.y_[np.argmin(distances, axis=1)], dtype=float)
-
-
-@dataclass(frozen=True)
-class ModelMetadata:
-    """What a model file says about itself.
-
-    Attributes:
-        kind: ``mlp``, ``gp`` or ``interp``.
-        seed: Seed of the fit.
-        target_space: ``linear`` or ``log`` (targets before the [0, 1] scaling).
-        features: Input names: ``r_o`` first, then the scenario fields of a family table
-            (``("r_o",)`` for a single-scenario table).
-        targets: Output names, ``("k1", "k2")``.
-        dataset_sha256: SHA-256 of the canonical training table (:func:`dataset_sha256`).
-        dataset_rows: Rows of the training table.
-        r_o_values: Distinct radii of the training table [m].
-        gain_range: (κ_min, κ_max) of the sweep grid; predictions are clipped to it.
-        versions: Package versions at training time.
-        created_at: UTC time stamp (ISO 8601).
-        dataset_path: Where the training table was read from, if known.
-        scenario_hash: Hash of the scenario the training runs were simulated with ("" when
-            the model was trained without one: ``train`` without ``--db`` or ``--scenario``).
-        scenario: That scenario, every field (:meth:`Scenario.as_dict`), or None.
-        cv: Leave-one-radius-out summary (:func:`cv_summary`: ``mae_k1, mae_k2, rmse_k1,
-            rmse_k2, log_err``, ``coverage`` for ``gp``; with ``train --simulate-cv`` also
-            ``good_folds`` and ``score_vs_grid``), or None when not cross-validated (fewer
-            than three radii).
-        cv_folds: One record per held-out radius (:func:`leave_one_radius_out`), or None.
-        cv_simulated: One record per simulated fold (``cbfsweep.pipeline.validate.simulated_cv``),
-            or None without ``--simulate-cv``.
-        feature_ranges: (min, max) of every feature over the training table; None in a
-            version-2 file (r_o only: :attr:`ranges` derives it from ``r_o_values``).
-        loso: Leave-one-scenario-out summary (``train --loso``:
-            :func:`cbfsweep.pipeline.validate.leave_one_scenario_out`), or None.
-        loso_folds: One record per held-out scenario point and radius, or None.
-        top_ranks: The model was fitted on the rows of rank ≤ it only; None: on every row.
-    """
-
-    kind: str
-    seed: int
-    target_space: str
-    features: tuple[str, ...]
-    targets: tuple[str, ...]
-    dataset_sha256: str
-    dataset_rows: int
-    r_o_values: tuple[float, ...]
-    gain_range: tuple[float, float]
-    versions: dict[str, str] = field(default_factory=dict)
-    created_at: str = ""
-    dataset_path: str = ""
-    scenario_hash: str = ""
-    scenario: dict[str, Any] | None = None
-    cv: dict[str, float] | None = None
-    cv_folds: list[dict[str, Any]] | None = None
-    cv_simulated: list[dict[str, Any]] | None = None
-    feature_ranges: dict[str, tuple[float, float]] | None = None
-    loso: dict[str, float] | None = None
-    loso_folds: list[dict[str, Any]] | None = None
-    top_ranks: int | None = None
-
-    def __post_init__(self) -> None:
-        if not self.features or self.features[0] != RADIUS_FEATURE:
-            raise ModelError(f"a model's first feature must be r_o, got {list(self.features)}")
-        if len(set(self.features)) != len(self.features):
-            raise ModelError(f"a model's features must be distinct, got {list(self.features)}")
-        if self.feature_ranges is not None:
-            if set(self.feature_ranges) != set(self.features):
-                raise ModelError(
-                    f"the model's feature ranges name {sorted(self.feature_ranges)}, "
-                    f"its features are {list(self.features)}"
-                )
-            for name, (lo, hi) in self.feature_ranges.items():
-                if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi):
-                    raise ModelError(f"feature {name}: range must be finite, min ≤ max")
-        if self.kind not in MODEL_KINDS:
-            raise ModelError(
-                f"model kind must be one of {', '.join(MODEL_KINDS)}, got {self.kind!r}"
-            )
-        if self.target_space not in TARGET_SPACES:
-            raise ModelError(
-                f"target space must be one of {', '.join(TARGET_SPACES)}, got {self.target_space!r}"
-            )
-        if not self.r_o_values:
-            raise ModelError("a model must have been trained on at least one radius")
-        lo, hi = self.gain_range
-        if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
-            raise ModelError(f"gain range must satisfy 0 < min ≤ max, got {self.gain_range}")
-        if self.scenario is not None:
-            try:
-                trained = scenario_from_dict(dict(self.scenario), source="the model's scenario")
-            except (ConfigError, TypeError, ValueError) as exc:
-                raise ModelError(str(exc)) from None
-            if scenario_hash(trained) != self.scenario_hash:
-                raise ModelError(
-                    f"the model's scenario has hash {scenario_hash(trained)}, "
-                    f"not the {self.scenario_hash!r} it records"
-                )
-
-    @property
-    def trained_scenario(self) -> Scenario | None:
-        """The scenario of the training runs, or None when the model does not record one."""
-        if self.scenario is None:
-            return None
-        return scenario_from_dict(dict(self.scenario), source="the model's scenario")
-
-    @property
-    def r_o_range(self) -> tuple[float, float]:
-        """(min, max) of the trained radii [m]."""
-        return min(self.r_o_values), max(self.r_o_values)
-
-    @property
-    def ranges(self) -> dict[str, tuple[float, float]]:
-        """(min, max) of every feature over the training table, in feature order."""
-        if self.feature_ranges is None:
-            return {RADIUS_FEATURE: self.r_o_range}
-        return {name: self.feature_ranges[name] for name in self.features}
-
-    @property
-    def scenario_features(self) -> tuple[str, ...]:
-        """The features read from a scenario (every feature but r_o)."""
-        return self.features[1:]
-
-    def as_dict(self) -> dict[str, Any]:
-        """Plain JSON-able dict (tuples become lists), with ``r_o_range``."""
-        out = asdict(self)
-        for key in ("features", "targets", "r_o_values", "gain_range"):
-            out[key] = list(out[key])
-        if self.feature_ranges is not None:
-            out["feature_ranges"] = {k: list(v) for k, v in self.feature_ranges.items()}
-        out["r_o_range"] = list(self.r_o_range)
-        return out
-
-    @classmethod
-    def from_dict(cls, values: dict[str, Any]) -> ModelMetadata:
-        """Inverse of :meth:`as_dict` (also of a version-2 file's metadata, without ranges)."""
-        values = {k: v for k, v in values.items() if k != "r_o_range"}
-        try:
-            ranges = values.get("feature_ranges")
-            return cls(
-                **{
-                    **values,
-                    "features": tuple(values["features"]),
-                    "targets": tuple(values["targets"]),
-                    "r_o_values": tuple(float(r) for r in values["r_o_values"]),
-                    "gain_range": (float(values["gain_range"][0]), float(values["gain_range"][1])),
-                    "feature_ranges": None
-                    if ranges is None
-                    else {str(k): (float(v[0]), float(v[1])) for k, v in ranges.items()},
-                }
-            )
-        except (KeyError, TypeError, IndexError, ValueError, AttributeError) as exc:
-            raise ModelError(f"the model's metadata is incomplete or malformed: {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -372,119 +133,6 @@ class GainPrediction:
             if out[key] is not None:
                 out[key] = list(out[key])
         return out
-
-
-def _target_transformer(target_space: str) -> Pipeline:
-    steps: list[tuple[str, Any]] = []
-    if target_space == "log":
-        steps.append(("log", FunctionTransformer(np.log, np.exp, check_inverse=False)))
-    steps.append(("unit", MinMaxScaler(feature_range=(0.0, 1.0))))
-    return Pipeline(steps)
-
-
-def build_estimator(
-    kind: str, seed: int = 0, target_space: str = "linear", n_features: int = 1
-) -> Any:
-    """An unfitted estimator of the given kind for ``n_features`` inputs (module docstring).
-
-    With one input the estimator is the paper-table one unchanged; with several, the GP's RBF
-    has one length scale per (standardised) input.
-    """
-    if kind not in MODEL_KINDS:
-        raise ConfigError(f"model must be one of {', '.join(MODEL_KINDS)}, got {kind!r}")
-    if target_space not in TARGET_SPACES:
-        raise ConfigError(
-            f"target space must be one of {', '.join(TARGET_SPACES)}, got {target_space!r}"
-        )
-    model: Any
-    if kind == "mlp":
-        model = MLPRegressor(
-            hidden_layer_sizes=MLP_HIDDEN,
-            activation="tanh",
-            solver="lbfgs",
-            alpha=MLP_ALPHA,
-            max_iter=5000,
-            random_state=seed,
-        )
-    elif kind == "gp":
-        length_scale: float | Array = 1.0 if n_features == 1 else np.ones(n_features)
-        kernel = ConstantKernel(0.1, (1e-3, 1e2)) * RBF(length_scale, (5e-2, 1e2)) + WhiteKernel(
-            1e-2, (1e-6, 1.0)
-        )
-        model = GaussianProcessRegressor(
-            kernel=kernel, normalize_y=True, n_restarts_optimizer=4, random_state=seed
-        )
-    else:
-        model = BestGainInterpolator()
-    return TransformedTargetRegressor(
-        regressor=Pipeline([("scale", StandardScaler()), ("model", model)]),
-        transformer=_target_transformer(target_space),
-        check_inverse=False,
-    )
-
-
-def training_rows(
-    table: pd.DataFrame, kind: str, features: Sequence[str] = FEATURES
-) -> tuple[Array, Array]:
-    """(X, y) a model of ``kind`` is fitted on: every row, or for ``interp`` the rank-1 rows of
-    each training point (each distinct combination of ``features``)."""
-    if kind == "interp":
-        best = table.groupby(list(features))["rank"].transform("min")
-        table = table[table["rank"] == best]
-    X = table[list(features)].to_numpy(float)
-    y = table[list(TARGETS)].to_numpy(float)
-    return X, y
-
-
-def table_features(table: pd.DataFrame) -> tuple[str, ...]:
-    """The features of a training table: r_o, then its feature columns in order.
-
-    Which columns are features is :func:`cbfsweep.pipeline.dataset.feature_columns`' rule (a
-    family table: every column but ``r_o, k1, k2, score, rank, scenario_hash``); a
-    single-scenario table has the features ``("r_o",)``.
-    """
-    return (RADIUS_FEATURE, *feature_columns(table))
-
-
-def feature_table(table: pd.DataFrame, features: Sequence[str] | None = None) -> pd.DataFrame:
-    """The canonical form of a training table (:func:`validate_dataset`) with its features.
-
-    A family table keeps its feature columns and ``scenario_hash``, sorted by the features,
-    then scenario_hash, r_o and rank; a single-scenario table is ``r_o, k1, k2, score, rank``.
-
-    Raises:
-        ConfigError: A bad table, or a column of ``features`` it does not have.
-    """
-    canonical = validate_dataset(table)
-    features = tuple(features) if features is not None else table_features(table)
-    missing = [name for name in features if name not in canonical.columns]
-    if missing:
-        raise ConfigError(
-            f"training table: no column for the feature(s) {', '.join(missing)}; "
-            f"it has {', '.join(map(str, table.columns))}"
-        )
-    return canonical
-
-
-def _fit(estimator: Any, X: Array, y: Array) -> Any:
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", ConvergenceWarning)
-        estimator.fit(X, y)
-    for warning in caught:
-        if issubclass(warning.category, ConvergenceWarning):
-            logger.debug("fit: %s", warning.message)
-    return estimator
-
-
-def package_versions() -> dict[str, str]:
-    """Versions of the packages a model file depends on."""
-    out = {"python": platform.python_version(), "cbfsweep": __version__}
-    for name in ("numpy", "scipy", "scikit-learn", "pandas", "joblib", "skops"):
-        try:
-            out[name] = importlib.metadata.version(name)
-        except importlib.metadata.PackageNotFoundError:
-            out[name] = "missing"
-    return out
 
 
 def _plain_records(frame: pd.DataFrame | None) -> list[dict[str, Any]] | None:
@@ -721,83 +369,24 @@ class GainModel:
         )
 
     def save(self, path: Path | str) -> Path:
-        """Write the model and its metadata as a skops archive (atomically).
+        """Write the model and its metadata as a model file (atomically,
+        :func:`~cbfsweep.pipeline.model_file.write_model_file`).
 
         Raises:
             ModelError: The file cannot be written.
         """
-        path = Path(path)
-        if not path.name or path.is_dir():
-            raise ModelError(f"{path}: is a folder; give the model file's name")
-        payload = {
-            "format": MODEL_FORMAT,
-            "format_version": MODEL_FORMAT_VERSION,
-            "estimator": self.estimator,
-            "metadata": json.dumps(self.metadata.as_dict(), allow_nan=True),
-        }
-        return write_atomically(
-            path, lambda tmp: sio.dump(payload, tmp), error=ModelError, what="the model"
-        )
+        return write_model_file(self.estimator, self.metadata, path)
 
     @classmethod
     def load(cls, path: Path | str) -> GainModel:
-        """Read a model file written by :meth:`save`, building only trusted types.
+        """Read a model file written by :meth:`save`, building only trusted types
+        (:func:`~cbfsweep.pipeline.model_file.read_model_file`).
 
         Raises:
             ModelError: Missing file, a pickle, a file naming an untrusted type, not a
                 cbfsweep gain model, corrupt, or another format version.
         """
-        path = Path(path)
-        head = file_head(
-            path, len(_ZIP_MAGIC), error=ModelError, missing="no such model file", what=" the model"
-        )
-        if head != _ZIP_MAGIC:
-            if head.startswith(_PICKLE_MAGICS) or path.suffix.lower() in _PICKLE_SUFFIXES:
-                raise ModelError(
-                    f"{path}: pickle model files are not loaded because they can run code; "
-                    "retrain with cbfsweep train"
-                )
-            raise ModelError(f"{path}: not a readable cbfsweep gain model (not a skops file)")
-        try:
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always")
-                untrusted = sio.get_untrusted_types(file=path)
-                refused = sorted(set(untrusted) - set(TRUSTED_TYPES))
-                if refused:
-                    raise ModelError(
-                        f"{path}: the model file holds types that are not trusted, so it is not "
-                        f"loaded: {', '.join(refused)}"
-                    )
-                payload = sio.load(path, trusted=list(untrusted))
-        except ModelError:
-            raise
-        except Exception as exc:  # a corrupt or foreign archive raises anything
-            raise ModelError(
-                f"{path}: not a readable cbfsweep gain model ({type(exc).__name__}: {exc})"
-            ) from None
-        if not isinstance(payload, dict) or payload.get("format") != MODEL_FORMAT:
-            raise ModelError(f"{path}: not a cbfsweep gain model (no '{MODEL_FORMAT}' header)")
-        if payload.get("format_version") not in READABLE_FORMAT_VERSIONS:
-            raise ModelError(
-                f"{path}: model format version {payload.get('format_version')!r}, "
-                f"this cbfsweep reads versions "
-                f"{', '.join(map(str, READABLE_FORMAT_VERSIONS))}"
-            )
-        text = payload.get("metadata") or "{}"
-        source = f"{path}: the model's metadata"
-        if not isinstance(text, str | bytes):
-            raise ModelError(f"{source} is not JSON text")
-        values = parse_json(text, source=source, error=ModelError)
-        check_shape(values, METADATA_SHAPE, source=source, error=ModelError)
-        try:
-            metadata = ModelMetadata.from_dict(values)
-        except ModelError as exc:
-            raise ModelError(f"{path}: {exc}") from None
-        for warning in caught:
-            logger.warning("%s: %s", path, warning.message)
-        estimator = payload.get("estimator")
-        if not hasattr(estimator, "predict"):
-            raise ModelError(f"{path}: the model file holds no estimator")
+        estimator, metadata = read_model_file(path)
         return cls(estimator, metadata)
 
 
@@ -847,7 +436,7 @@ def fit_model(
     estimator = build_estimator(kind, seed, target_space, len(features))
     fitted_rows = table if top_ranks is None else table[table["rank"] <= top_ranks]
     X, y = training_rows(fitted_rows, kind, features)
-    _fit(estimator, X, y)
+    fit_estimator(estimator, X, y)
     ranges = {name: (float(table[name].min()), float(table[name].max())) for name in features}
     metadata = ModelMetadata(
         kind=kind,
@@ -911,13 +500,20 @@ def parse_radii(text: str | Sequence[float]) -> tuple[float, ...]:
 __all__ = [
     "FEATURES",
     "MAX_RADII",
+    "METADATA_SHAPE",
+    "MLP_ALPHA",
+    "MLP_HIDDEN",
+    "MODEL_FORMAT",
+    "MODEL_FORMAT_VERSION",
     "MODEL_KINDS",
     "MODEL_SUFFIX",
     "PAPER_GAIN_RANGE",
     "RADIUS_FEATURE",
     "READABLE_FORMAT_VERSIONS",
+    "TARGETS",
     "TARGET_SPACES",
     "TRUSTED_TYPES",
+    "Z95",
     "BestGainInterpolator",
     "GainModel",
     "GainPrediction",
@@ -926,8 +522,10 @@ __all__ = [
     "feature_table",
     "fit_model",
     "is_scenario_feature",
+    "package_versions",
     "parse_radii",
     "scenario_feature_values",
     "table_features",
+    "training_rows",
     "unlearned_differences",
 ]
