@@ -276,6 +276,9 @@ def _version_2_copy(source: Path, target: Path) -> None:
     with sqlite3.connect(target) as connection:
         connection.execute("DROP TABLE scenario_features")
         connection.execute("DROP TABLE trajectory_checksums")
+        connection.execute("DROP TABLE plant_samples")
+        connection.execute("DROP TABLE robust_scores")
+        connection.execute("ALTER TABLE scores DROP COLUMN margin")
         connection.execute("UPDATE meta SET value = '2' WHERE key = 'schema_version'")
     connection.close()
 
@@ -298,7 +301,7 @@ def test_a_version_2_database_is_read_as_it_is_and_upgraded_for_writing(
         ).fetchone()
         tables = {r[0] for r in connection.execute("SELECT name FROM sqlite_master")}
     connection.close()
-    assert version == expected_schema_version() == "4" and "scenario_features" in tables
+    assert version == expected_schema_version() == "5" and "scenario_features" in tables
 
 
 def test_an_impossible_point_is_named_and_refused_before_the_database_exists(tmp_path: Path):

@@ -27,8 +27,10 @@ from .common import EXIT_BAD_INPUT, error_line, report_repeated_warnings
 #: The command modules, in the order their commands are listed in the help.
 MODULES = (
     "simulate_cmd",
+    "preview_cmd",
     "sweep_cmd",
     "model_cmd",
+    "export_cmd",
     "scenarios_cmd",
     "search_cmd",
     "falsify_cmd",
@@ -40,6 +42,7 @@ MODULES = (
 #: what the modules register).
 COMMAND_MODULES = {
     "simulate": "simulate_cmd",
+    "preview": "preview_cmd",
     "run": "sweep_cmd",
     "runs": "sweep_cmd",
     "export": "sweep_cmd",
@@ -48,6 +51,8 @@ COMMAND_MODULES = {
     "train": "model_cmd",
     "predict": "model_cmd",
     "validate": "model_cmd",
+    "export-model": "export_cmd",
+    "export-gains": "export_cmd",
     "scenarios": "scenarios_cmd",
     "search": "search_cmd",
     "compare-search": "search_cmd",

@@ -46,15 +46,19 @@ RefineDbOption = Annotated[
 #: The flag of each field a library error names (:attr:`CbfsweepError.inputs`); the
 #: parameter names of the library calls, the CLI's flags.
 FIELD_FLAGS: Mapping[str, str] = {
+    "alpha": "--alpha",
     "backend": "--backend",
     "db": "--db",
     "directory": "--dir",
     "engine": "--engine",
     "jobs": "--jobs",
     "loso": "--loso",
+    "margin": "--margin",
     "radii": "--radii",
     "refine": "--refine",
+    "robust": "--robust",
     "safety": "--safety",
+    "samples": "--samples",
     "scenario_file": "--scenario",
     "scenario_hash": "--scenario-hash",
     "scheduler": "--scheduler",
@@ -62,4 +66,5 @@ FIELD_FLAGS: Mapping[str, str] = {
     "solver": "--solver",
     "strategy": "--strategy",
     "top_k": "--top-k",
+    "uncertainty": "--uncertainty",
 }

@@ -39,6 +39,8 @@ from .report_figures import (
     predicted_runs,
 )
 from .report_inputs import ReportInputs, read_inputs
+from .report_preview import add_setup
+from .report_robust import add_robustness
 from .report_source import choose_scenario, scenario_note, score_source, scored_runs
 from .report_tables import (
     best_table,
@@ -125,6 +127,8 @@ def _write_report(
     sim = Simulator(scenario, solver)
     report = Report(out, scenario_hash=key, scenario_note=scenario_note(store, key))
     report.notes += [report.scenario_note, score_source(store).note]
+    say("setup: the nominal path and the obstacles")
+    add_setup(report, sim, runs)
 
     absent = figure_1_absent(runs)
     if absent:
@@ -164,6 +168,7 @@ def _write_report(
     report.tables.append((f"Training table (top {top_k} per r_o)", training_caption, training))
     say("whole-arm safety")
     add_whole_arm(report, store, runs, sim)
+    add_robustness(report, store, key)
     _add_inputs(report, inputs)
     report.tables.append(("Provenance", "Sweeps stored in the database.", provenance_table(store)))
     write_pages(report, store.path)

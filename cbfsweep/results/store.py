@@ -481,9 +481,22 @@ class Store:
         status: str | None = None,
         sweep_id: int | None = None,
     ) -> int:
-        """Write the runs (as :meth:`runs_frame`) to ``out`` (.parquet or .csv); the count."""
+        """Write the runs (as :meth:`runs_frame`) to ``out`` (.parquet or .csv); the count.
+
+        In a database with a sampled sweep, two more columns: ``sample`` (the run's sample
+        index, NA for a nominal run) and ``plant`` (its sampled ``[scenario.plant]`` as JSON).
+        """
         self._refuse_own_file(out)
         frame = self.runs_frame(r_o=r_o, status=status, sweep_id=sweep_id)
+        samples = self.sample_frame()
+        if not samples.empty:  # a sampled sweep's runs: which sample, and its plant (JSON)
+            by_hash = samples.set_index("scenario_hash")
+            keys = frame["scenario_hash"].astype(str).to_numpy()
+            plant = by_hash["plant"].map(lambda p: json.dumps(p, sort_keys=True))
+            frame = frame.assign(
+                sample=pd.array(by_hash["sample"].reindex(keys).to_numpy(), dtype="Int64"),
+                plant=plant.reindex(keys).to_numpy(),
+            )
         write_frame(frame, out)
         return len(frame)
 
@@ -564,6 +577,33 @@ class Store:
                 [(key, name, float(v), i) for i, (name, v) in enumerate(features.items())],
             )
         return key
+
+    def add_sample(
+        self, scenario: Scenario, nominal_hash: str, seed: int, index: int, uncertainty_json: str
+    ) -> str:
+        """Store ``scenario`` if new as sample ``index`` of ``seed`` drawn around the scenario
+        ``nominal_hash`` (``plant_samples``); its hash. Storing it again changes nothing."""
+        key = self.add_scenario(scenario)
+        self._write(
+            _sql("insert_plant_sample"),
+            [(key, nominal_hash, int(seed), int(index), uncertainty_json)],
+        )
+        return key
+
+    def sample_frame(self) -> pd.DataFrame:
+        """Every sampled plant's scenario: ``scenario_hash``, ``nominal_hash``, ``seed``,
+        ``sample`` and ``plant`` (the sampled ``[scenario.plant]`` values, a dict); no rows
+        when the database holds no sampled sweep."""
+        frame = self.query("plant_samples", {})
+        plants = [json.loads(text).get("plant", {}) for text in frame.get("scenario_json", [])]
+        return frame.drop(columns=["scenario_json", "uncertainty_json"]).assign(plant=plants)
+
+    def replace_robust_scores(self, rows: Sequence[Mapping[str, Any]]) -> int:
+        """Replace every row of ``robust_scores`` by ``rows`` in one transaction; their number."""
+        with self.writing("cannot write the robust_scores table"):
+            self.connection.execute(_sql("delete_robust_scores"))
+            self.connection.executemany(_sql("insert_robust_score"), rows)
+        return len(rows)
 
     def begin_sweep(
         self,
@@ -658,7 +698,7 @@ class Store:
 
         ``rows_of`` runs inside the transaction (it reads the runs to score: a database of an
         older schema is upgraded first, and an error it raises leaves the file as it was). A
-        row is (run_id, score, effort, normalise, scored_at, safety).
+        row is (run_id, score, effort, normalise, scored_at, safety, margin).
         """
         with self.writing("cannot write the scores table"):
             rows = rows_of()
