@@ -8,6 +8,7 @@ load Pinocchio).
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -210,8 +211,12 @@ def test_no_command_module_imports_another(path: Path):
 FLAG = re.compile(r"(?<![\w-])(--[a-z][a-z0-9-]*)")
 
 
-def _cli_flags() -> set[str]:
-    """Every flag the CLI declares (the string constants of cli/ that are a whole flag)."""
+@functools.cache
+def _cli_flags() -> frozenset[str]:
+    """Every flag the CLI declares (the string constants of cli/ that are a whole flag).
+
+    Read once a session: each library module's check uses it, and cli/ does not change.
+    """
     flags = set()
     for path in (PACKAGE / "cli").rglob("*.py"):
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
@@ -221,7 +226,7 @@ def _cli_flags() -> set[str]:
                 and re.fullmatch(r"--[a-z][a-z0-9-]*", node.value)
             ):
                 flags.add(node.value)
-    return flags
+    return frozenset(flags)
 
 
 def _strings_but_docstrings(tree: ast.AST) -> list[ast.Constant]:

@@ -186,6 +186,7 @@ def exact_distance(arm: Arm, q: np.ndarray, centre: np.ndarray, radius: float) -
     return float(point_triangle_distance(centre[None], triangles)[0]) - radius
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 def test_branch_and_bound_equals_brute_force(ur10: tuple[Arm, MeshClearance]) -> None:
     arm, clearance = ur10
     qs = joint_line(300)

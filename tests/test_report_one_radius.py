@@ -54,6 +54,7 @@ def _gains(r_o: float, status: dict[tuple[float, float], str]) -> list[FakeRun]:
 GOOD = {(10.0, 10.0): "good", (30.0, 10.0): "good", (30.0, 30.0): "good", (1.0, 30.0): "stalled"}
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 def test_a_one_radius_report_has_no_figure_1_and_says_why(tmp_path: Path):
     db = build_db(tmp_path / "one.sqlite", _gains(0.3, GOOD))
     markdown, html = _report(db, tmp_path / "report")
@@ -86,6 +87,7 @@ def test_a_database_without_a_good_run_at_0_2_m_draws_figure_2_where_one_is(tmp_
     assert _duplicates(headings) == []
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 def test_a_database_without_any_good_run_has_no_figure_2_and_says_why(tmp_path: Path):
     db = build_db(tmp_path / "bad.sqlite", _gains(0.2, {}) + _gains(0.4, {(1.0, 30.0): "stalled"}))
     markdown, html = _report(db, tmp_path / "report")

@@ -172,6 +172,7 @@ def _records(n: int, start: int = 1000) -> list[RunRecord]:
     return out
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 def test_a_full_disk_during_a_write_reports_the_full_disk(tmp_path: Path):
     db = _database(tmp_path / "full.sqlite")
     with Store.open(db) as store:
