@@ -332,22 +332,7 @@ class GainModel:
                 lo,
                 hi,
             )
-        out_of_range = []
-        for name, value in {RADIUS_FEATURE: r_o, **values}.items():
-            lo_f, hi_f = self.metadata.ranges[name]
-            if not (lo_f <= value <= hi_f):
-                out_of_range.append(name)
-                unit = " m" if name == RADIUS_FEATURE else ""
-                logger.warning(
-                    "%s = %g%s is outside the trained range [%g, %g]%s: the prediction is an "
-                    "extrapolation",
-                    name,
-                    value,
-                    unit,
-                    lo_f,
-                    hi_f,
-                    unit,
-                )
+        out_of_range = self._out_of_range({RADIUS_FEATURE: r_o, **values})
         extrapolated = bool(out_of_range)
         intervals: list[tuple[float, float] | None] = [None, None]
         if lower is not None and upper is not None:
@@ -367,6 +352,22 @@ class GainModel:
             features=values,
             out_of_range=tuple(out_of_range),
         )
+
+    def _out_of_range(self, values: Mapping[str, float]) -> list[str]:
+        """The names of ``values`` (r_o [m] and the scenario features) outside their trained
+        range, each warned about (logging): the prediction there is an extrapolation."""
+        out = []
+        for name, value in values.items():
+            lo, hi = self.metadata.ranges[name]
+            if not (lo <= value <= hi):
+                out.append(name)
+                unit = " m" if name == RADIUS_FEATURE else ""
+                logger.warning(
+                    "%s = %g%s is outside the trained range [%g, %g]%s: the prediction is an "
+                    "extrapolation",
+                    *(name, value, unit, lo, hi, unit),
+                )
+        return out
 
     def save(self, path: Path | str) -> Path:
         """Write the model and its metadata as a model file (atomically,
