@@ -87,6 +87,7 @@ FILE_NAMES = st.text(
 ).filter(_usable)
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 @settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(first=FILE_NAMES, second=FILE_NAMES)
 @example(first="cA.sqlite", second="c%41.sqlite")
@@ -171,6 +172,7 @@ def _records(n: int, start: int = 1000) -> list[RunRecord]:
     return out
 
 
+@pytest.mark.slow  # over 2 s of the fast loop's time (make test runs it)
 def test_a_full_disk_during_a_write_reports_the_full_disk(tmp_path: Path):
     db = _database(tmp_path / "full.sqlite")
     with Store.open(db) as store:

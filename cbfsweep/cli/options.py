@@ -49,6 +49,7 @@ FIELD_FLAGS: Mapping[str, str] = {
     "alpha": "--alpha",
     "backend": "--backend",
     "db": "--db",
+    "directory": "--dir",
     "engine": "--engine",
     "jobs": "--jobs",
     "loso": "--loso",
