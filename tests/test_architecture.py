@@ -298,3 +298,17 @@ def test_only_store_uses_its_connection(path: Path):
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Attribute) and node.attr == "connection":
             pytest.fail(f"{path}:{node.lineno}: uses a Store's connection; add a Store method")
+
+
+def test_the_sweep_engine_names_its_tasks_as_its_own():
+    """loky and Dask pickle a task's function by reference (module and name): the tasks of
+    ``pipeline/worker.py`` go out as ``cbfsweep.pipeline.sweep``'s, so that a worker resolves
+    them there (where a ``dask worker --preload`` may replace them: tests/test_dask_cluster.py)."""
+    import pickle
+
+    from cbfsweep.pipeline import sweep, worker
+
+    for task in (worker.simulate_one, worker.simulate_batch):
+        assert getattr(sweep, task.__name__) is task
+        assert pickle.dumps(task) == pickle.dumps(getattr(sweep, task.__name__))
+        assert b"cbfsweep.pipeline.sweep" in pickle.dumps(task), task.__name__
