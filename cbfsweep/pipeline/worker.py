@@ -24,7 +24,7 @@ from pathlib import Path
 
 from ..core.compiled import load_kernel
 from ..core.config import RunSpec, Scenario
-from ..core.metrics import KERNEL
+from ..core.metrics import KERNEL, RunResult
 from ..core.simulate import Simulator
 from ..results.store import RunRecord
 
@@ -109,6 +109,12 @@ def simulate_one(
         result = worker_simulator(scenario, solver).run(spec)
     except Exception as exc:
         return RunRecord.failed(expected_id, key, solver, spec, _error_text(exc))
+    return _record(result, expected_id, key, solver, spec)
+
+
+def _record(result: RunResult, expected_id: str, key: str, solver: str, spec: RunSpec) -> RunRecord:
+    """The record of a finished run, ``failed`` if it was simulated under another run id than
+    the parent planned (a worker of another cbfsweep or ``SIMULATION_VERSION``)."""
     if result.run_id != expected_id:
         return RunRecord.failed(
             expected_id, key, solver, spec, f"run id mismatch: simulated {result.run_id}"
@@ -158,14 +164,7 @@ def simulate_batch(
         results = worker_simulator(scenario, solver).run_batch([spec for _, spec in items])
     except Exception:
         return [simulate_one(scenario, solver, spec, rid, key) for rid, spec in items]
-    records = []
-    for (rid, spec), result in zip(items, results, strict=True):
-        if result.run_id != rid:
-            records.append(
-                RunRecord.failed(
-                    rid, key, solver, spec, f"run id mismatch: simulated {result.run_id}"
-                )
-            )
-        else:
-            records.append(RunRecord.from_result(result, key))
-    return records
+    return [
+        _record(result, rid, key, solver, spec)
+        for (rid, spec), result in zip(items, results, strict=True)
+    ]
