@@ -113,6 +113,8 @@ def test_the_falsifier_finds_the_payload_collision_and_resumes(tmp_path: Path):
         other = falsify(store, SHORT, spec, BOX, budget=4, seed=4, strategy="tpe")
         nominal = store.runs_by_id([first.trials[0].run_id])
     assert first.collided and first.worst.collided and first.worst.clearance < 0.0
+    assert 1 <= first.collisions <= 12 and 1 <= (first.first_collision or 0) <= 12
+    assert first.least_clearance == first.worst.clearance
     assert first.simulations == first.new_runs == 12 and len(first.trials) == 12
     assert [t.values for t in again.trials] == [t.values for t in first.trials]
     assert again.new_runs == 0 and again.worst == first.worst
@@ -205,3 +207,23 @@ def test_falsify_takes_the_gains_a_model_predicts(tmp_path: Path):
     ]:
         refused = runner.invoke(app, [*common, *extra])
         assert refused.exit_code == 2 and message in refused.stderr, refused.output
+
+
+def test_the_result_counts_each_distinct_run_once():
+    from cbfsweep.search.falsify import FalsifyResult, Trial
+
+    def trial(run_id: str, status: str, clearance: float, collided: bool) -> Trial:
+        return Trial({}, run_id, status, clearance, collided, clearance)
+
+    trials = (
+        trial("a", "good", 0.05, False),
+        trial("b", "diverged", math.nan, True),  # collided, then diverged
+        trial("b", "diverged", math.nan, True),  # the same plant proposed again
+        trial("c", "collided", -0.02, True),
+        trial("d", "diverged", math.nan, False),
+    )
+    result = FalsifyResult(trials[1], SHORT, trials, 4, 4, 1)
+    assert (result.collisions, result.divergences, result.first_collision) == (2, 2, 2)
+    assert result.least_clearance == -0.02
+    clear = FalsifyResult(trials[0], SHORT, trials[:1], 1, 1, 1)
+    assert clear.collisions == 0 and clear.first_collision is None

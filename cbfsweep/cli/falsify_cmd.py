@@ -134,17 +134,42 @@ def falsify_command(
         "worst_min_clearance": worst.clearance,
         "collided": result.collided, "status": worst.status, "run_id": worst.run_id,
         "simulations": result.simulations, "new_runs": result.new_runs,
+        "collisions": result.collisions, "first_collision": result.first_collision,
+        "divergences": result.divergences,
+        "least_clearance": result.least_clearance if math.isfinite(result.least_clearance)
+        else None,
         "plant": result.scenario.plant.as_dict(), "uncertain": worst.values,
         "scenario_file": str(out) if out is not None else None, "sweep_id": result.sweep_id,
     }  # fmt: skip
     if json_out:
         print_json(payload)
         return
-    verdict = "collides" if result.collided else "stays clear"
+    verdict = (
+        "collides"
+        if result.collided
+        else "no clearance: the run diverged"
+        if worst.status == "diverged"
+        else "stays clear"
+    )
     clearance = f"clearance {worst.clearance:.4f} m" if math.isfinite(worst.clearance) else ""
     console.print(
         f"worst case: {worst.status} ({verdict}{', ' + clearance if clearance else ''}) after "
         f"{result.simulations} simulations ({result.new_runs} new); plant {worst.values}"
+    )
+    found = (
+        f"{result.collisions} of them collided (the first after {result.first_collision} "
+        "simulations)"
+        if result.collisions
+        else "none collided"
+    )
+    least = result.least_clearance
+    console.print(
+        f"{found}, {result.divergences} diverged"
+        + (
+            f"; least clearance of a run that did not diverge {least:.4f} m"
+            if math.isfinite(least)
+            else ""
+        )
     )
     if out is not None:
         console.print(f"scenario written to {out} (cbfsweep simulate --scenario {out} replays it)")

@@ -88,6 +88,37 @@ class FalsifyResult:
     def collided(self) -> bool:
         return self.worst.collided
 
+    def _distinct(self) -> list[Trial]:
+        """Each distinct run once, in the order the search first met it."""
+        seen: dict[str, Trial] = {}
+        for trial in self.trials:
+            seen.setdefault(trial.run_id, trial)
+        return list(seen.values())
+
+    @property
+    def collisions(self) -> int:
+        """Distinct runs that collided (a diverged run counts if it collided first)."""
+        return sum(trial.collided for trial in self._distinct())
+
+    @property
+    def divergences(self) -> int:
+        """Distinct runs that diverged."""
+        return sum(trial.status == "diverged" for trial in self._distinct())
+
+    @property
+    def first_collision(self) -> int | None:
+        """The simulations spent when the first colliding run was found (1-based), or None."""
+        for spent, trial in enumerate(self._distinct(), 1):
+            if trial.collided:
+                return spent
+        return None
+
+    @property
+    def least_clearance(self) -> float:
+        """The least clearance of a run that did not diverge [m] (NaN: every run diverged)."""
+        finite = [t.clearance for t in self.trials if math.isfinite(t.clearance)]
+        return min(finite) if finite else math.nan
+
 
 def run_clearance(row: dict[str, Any], protects_arm: bool) -> float:
     """The clearance a stored run gave [m]: ``min_clearance``, and with ``protects_arm`` the
