@@ -4,11 +4,11 @@ and its ``RunResult`` back.
 :func:`kernel_models` reads a simulator's robot into the kernel's models once (or says why
 the kernel does not cover its scenario: :class:`KernelModels` ``refusal``); :func:`run_inputs`
 reads a :class:`~cbfsweep.core.simulate.Simulator` (its plant constants, obstacles, pair radii,
-locked joints, desired path and limits) into the run's :class:`~.kernel.run.Scene`, work and
-output arrays, with the controller's and the plant's models as two
-:class:`~.kernel.model.ChainModel` values; :func:`simulate_compiled` runs it and returns what
-``Simulator.run`` returns: :func:`run_result` turns the accumulators of :mod:`.kernel.metrics`
-into the metrics ``Simulator._metrics`` computes from a whole trace.
+locked joints, the filter's metric, desired path and limits) into the run's
+:class:`~.kernel.run.Scene`, work and output arrays, with the controller's and the plant's
+models as two :class:`~.kernel.model.ChainModel` values; :func:`simulate_compiled` runs it
+and returns what ``Simulator.run`` returns: :func:`run_result` turns the accumulators of
+:mod:`.kernel.metrics` into the metrics ``Simulator._metrics`` computes from a whole trace.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import numpy as np
 from .. import NOTICE_LOGGER
 from ..exceptions import ConfigError, SolverError
 from .cbf import CLOSED_FORM
-from .config import RunSpec, run_id
+from .config import INERTIA, RunSpec, run_id
 from .kernel import metrics as m
 from .kernel.model import ChainModel, FrameSet, chain_model, frame_set
 from .kernel.run import RunOutputs, RunWork, Scene, filtered_run, run_outputs, run_work
@@ -158,6 +158,7 @@ def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
         k1=float(spec.k1),
         k2=float(spec.k2),
         unlocked=unlocked,
+        inertia_metric=sim_plant.qp.metric == INERTIA,
         p_d=simulator.desired_path,
         velocity_limit=np.asarray(limits.velocity, dtype=float),
         effort_limit=np.asarray(limits.effort, dtype=float),

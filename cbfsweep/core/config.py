@@ -20,6 +20,11 @@ from .plant import PlantSpec, plant_from_table
 
 INTEGRATORS = ("semi-implicit-euler", "rk4")
 
+#: ``qp_metric`` values: the filter minimises |τ_qp|² (the paper's) or τ_qpᵀ M⁻¹ τ_qp.
+IDENTITY = "identity"
+INERTIA = "inertia"
+QP_METRICS = (IDENTITY, INERTIA)
+
 #: Most memory the arrays of one run may take [bytes]; a scenario needing more is refused.
 MAX_RUN_BYTES = 2**30
 
@@ -156,6 +161,7 @@ _EXTENSION_DEFAULTS: dict[str, Any] = {
     "obstacles": (),
     "locked_joints": None,
     "plant": PlantSpec(),
+    "qp_metric": IDENTITY,
 }
 
 
@@ -199,6 +205,9 @@ class Scenario:
         plant: How the simulated robot differs from the controller's model
             (:class:`~cbfsweep.core.plant.PlantSpec`, ``[scenario.plant]``); default: it is
             the model.
+        qp_metric: What the filter minimises: ``"identity"``, |τ_qp|² (the paper's), or
+            ``"inertia"``, τ_qpᵀ M⁻¹ τ_qp (the change in acceleration M⁻¹ τ_qp in the
+            kinetic-energy norm; :mod:`cbfsweep.core.cbf`).
     """
 
     urdf: str = ""
@@ -226,6 +235,7 @@ class Scenario:
     obstacles: tuple[ObstacleSpec, ...] = ()
     locked_joints: tuple[str, ...] | None = None
     plant: PlantSpec = field(default_factory=PlantSpec)
+    qp_metric: str = IDENTITY
 
     def __post_init__(self) -> None:
         self._check_extensions()
@@ -311,6 +321,10 @@ class Scenario:
                 )
         object.__setattr__(self, "obstacles", obstacles)
         object.__setattr__(self, "plant", plant_from_table(self.plant))
+        if self.qp_metric not in QP_METRICS:
+            raise ConfigError(
+                f"qp_metric must be one of {', '.join(QP_METRICS)}, got {self.qp_metric!r}"
+            )
         if self.locked_joints is not None:
             names = tuple(self.locked_joints)
             if not all(isinstance(n, str) and n for n in names):
@@ -610,10 +624,13 @@ def run_id(scenario: Scenario, spec: RunSpec, solver: str) -> str:
 
 __all__ = [
     "BODY_MODES",
+    "IDENTITY",
+    "INERTIA",
     "INTEGRATORS",
     "MAX_BODIES",
     "MAX_OBSTACLES",
     "MAX_RUN_BYTES",
+    "QP_METRICS",
     "ROBOTS",
     "SIMULATION_VERSION",
     "BodySpec",

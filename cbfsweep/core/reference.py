@@ -206,8 +206,9 @@ def filter_torque(
     Each body sphere's translational Jacobian J_i (world-aligned, (3, nv)) and M⁻¹ from
     Pinocchio give the rows A_k = 2 d_kᵀ J_i M⁻¹ of every pair
     (:func:`~cbfsweep.core.barriers.constraint_rows`), and the filter solves
-    min |τ_qp|² s.t. A τ_qp ≤ b (:meth:`~cbfsweep.core.cbf.SafetyFilter.solve_batch`, a batch
-    of one). τ_qp is the solution only when the filter acted (status ACTIVE), else 0.
+    min |τ_qp|² (or τ_qpᵀ M⁻¹ τ_qp, ``qp_metric = "inertia"``) s.t. A τ_qp ≤ b
+    (:meth:`~cbfsweep.core.cbf.SafetyFilter.solve_batch`, a batch of one). τ_qp is the
+    solution only when the filter acted (status ACTIVE), else 0.
 
     Args:
         d: p_i − c_j of every pair [m], (pairs, 3). b: The bounds [m²/s²], (pairs,).
@@ -222,7 +223,7 @@ def filter_torque(
     M_inv = pin.computeMinverse(model, data, q)
     J_pairs = np.tile(J, (len(plant.obstacles), 1, 1))  # pair k = j·bodies + i
     A = constraint_rows(d[None], J_pairs[None], M_inv[None])
-    x, status = plant.qp.solve_batch(A, b[None], tau_nom[None])
+    x, status = plant.qp.solve_batch(A, b[None], tau_nom[None], M_inv[None])
     acted = QpStatus(int(status[0]))
     tau_qp = x[0] if acted == QpStatus.ACTIVE else np.zeros(nv)
     return tau_qp, acted, M_inv

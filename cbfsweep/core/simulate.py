@@ -223,7 +223,9 @@ class Simulator:
             dt=sc.dt,
             log_every=sc.log_every,
             rk4=sc.integrator == "rk4",
-            qp=SafetyFilter(self.robot.nv, self.locked, self.solver, effort_limit),
+            qp=SafetyFilter(
+                self.robot.nv, self.locked, self.solver, effort_limit, sc.qp_metric
+            ),
             true_plant=None if sc.plant.is_model else TruePlant(
                 self.robot.plant_model(sc.plant), *sc.plant.friction(self.robot.nv)
             ),

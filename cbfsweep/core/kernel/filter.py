@@ -13,6 +13,10 @@ conditions, with one multiplier λ_k ≥ 0 per row:
 
     x_f = −Σ_k λ_k a_k,f,   A x ≤ b,   λ_k (b_k − a_k x) = 0.
 
+The inertia metric, min x_fᵀ W x_f with W = (M⁻¹)_ff (``qp_metric = "inertia"``), is the
+same path on whitened torques (:func:`solve_filter_inertia`, ``SafetyFilter`` with
+``metric="inertia"``): W = L Lᵀ, u = Lᵀ x_f, rows Ãᵀ = L⁻¹ A_fᵀ, then x_f = L⁻ᵀ u.
+
 Statuses are :class:`~cbfsweep.core.cbf.QpStatus`' values (:data:`INACTIVE`, :data:`ACTIVE`,
 :data:`FAILED`); a failed QP leaves x = 0, as the Python path applies it.
 """
@@ -25,6 +29,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
+from .dynamics import cholesky
 from .jit import JIT
 
 Array = npt.NDArray[np.float64]
@@ -62,6 +67,12 @@ class FilterWork(NamedTuple):
         R: Upper triangular, a_{active[k]},f = Σ_{e ≤ k} R[e, k] basis[e], shape (nv, nv).
         z: Work: the step in x, shape (nv,). r: Work: R⁻¹ basis a_p, shape (nv,).
         y: Work: coefficients in the basis, shape (nv,).
+        free: The free joints' indices (the inertia metric), shape (nv,); the first n_f set.
+        W: (M⁻¹)_ff in its top-left n_f × n_f block [1/(kg·m²)], shape (nv, nv).
+        L: Its lower Cholesky factor, W = L Lᵀ, in the same block, shape (nv, nv).
+        A_w: The whitened rows Ã = A_f L⁻ᵀ in the first n_f columns, 0 after, (pairs, nv).
+        whitened: True on the first n_f entries of u, shape (nv,).
+        u: The whitened torques Lᵀ x_f, shape (nv,).
     """
 
     lam: Array
@@ -72,6 +83,12 @@ class FilterWork(NamedTuple):
     z: Array
     r: Array
     y: Array
+    free: Index
+    W: Array
+    L: Array
+    A_w: Array
+    whitened: Mask
+    u: Array
 
 
 def filter_work(nv: int, pairs: int) -> FilterWork:
@@ -85,6 +102,12 @@ def filter_work(nv: int, pairs: int) -> FilterWork:
         z=np.zeros(nv),
         r=np.zeros(nv),
         y=np.zeros(nv),
+        free=np.zeros(nv, dtype=np.int64),
+        W=np.zeros((nv, nv)),
+        L=np.zeros((nv, nv)),
+        A_w=np.zeros((pairs, nv)),
+        whitened=np.zeros(nv, dtype=np.bool_),
+        u=np.zeros(nv),
     )
 
 
@@ -409,6 +432,98 @@ def solve_filter(A: Array, b: Array, unlocked: Mask, x: Array, work: FilterWork)
     return active_set_solve(A, b, unlocked, x, work)
 
 
+@njit(**JIT)
+def whiten_rows(A: Array, unlocked: Mask, M_inv: Array, work: FilterWork) -> int:
+    """W = (M⁻¹)_ff = L Lᵀ on the free joints f (in order), and the whitened rows
+    Ã_k = L⁻¹ a_k,f (forward substitution) into ``work.A_w``; ``work.whitened`` marks the
+    first n_f entries of u.
+
+    Args:
+        A: Rows, shape (m, nv). unlocked: Free joints, shape (nv,).
+        M_inv: M(q)⁻¹ [1/(kg·m²)], shape (nv, nv). work: Out: ``free``, ``W``, ``L``,
+            ``A_w``, ``whitened``.
+
+    Returns:
+        n_f, or −1 when W is not positive definite (or not finite).
+    """
+    nv = A.shape[1]
+    nf = 0
+    for j in range(nv):
+        work.whitened[j] = False
+        if unlocked[j]:
+            work.free[nf] = j
+            nf += 1
+    for i in range(nf):
+        work.whitened[i] = True
+        for j in range(nf):
+            work.W[i, j] = M_inv[work.free[i], work.free[j]]
+    if not cholesky(work.W[:nf, :nf], work.L[:nf, :nf]):
+        return -1
+    L, A_w = work.L, work.A_w
+    for k in range(A.shape[0]):
+        for i in range(nf):
+            s = A[k, work.free[i]]
+            for e in range(i):
+                s -= L[i, e] * A_w[k, e]
+            A_w[k, i] = s / L[i, i]
+        for i in range(nf, nv):
+            A_w[k, i] = 0.0
+    return nf
+
+
+@njit(**JIT)
+def solve_filter_inertia(
+    A: Array, b: Array, unlocked: Mask, M_inv: Array, x: Array, work: FilterWork
+) -> int:
+    """τ_qp of one state with the inertia metric: min x_fᵀ (M⁻¹)_ff x_f s.t. A x ≤ b, x = 0
+    on the locked joints (``SafetyFilter._solve_batch_inertia``): x = 0 if every b ≥ 0, else
+    :func:`whiten_rows`, :func:`solve_filter` on Ã u ≤ b, and x_f = L⁻ᵀ u (back
+    substitution). One violated row gives x_f = W⁻¹ a_fᵀ b / (a_f W⁻¹ a_fᵀ).
+
+    Args:
+        A: The rows, shape (m, nv) [m²/(N·m·s²)]. b: Their bounds, shape (m,) [m²/s²].
+        unlocked: True for the joints the filter may move, shape (nv,).
+        M_inv: M(q)⁻¹ [1/(kg·m²)], shape (nv, nv).
+        x: Out: τ_qp [N·m], shape (nv,) (0 unless the status is :data:`ACTIVE`).
+        work: :func:`filter_work`; ``lam[:m]`` gets each row's λ (those of the whitened QP,
+            which are the metric's).
+
+    Returns:
+        :data:`INACTIVE`, :data:`ACTIVE` or :data:`FAILED` (W not positive definite too).
+    """
+    woke = False
+    for i in range(b.shape[0]):
+        woke = woke or not b[i] >= 0.0
+    if not woke:
+        return solve_filter(A, b, unlocked, x, work)  # x = 0, INACTIVE
+    nf = whiten_rows(A, unlocked, M_inv, work)
+    if nf < 0:
+        return _failed(x, work)
+    status = solve_filter(work.A_w, b, work.whitened, work.u, work)
+    L, u = work.L, work.u
+    for j in range(x.shape[0]):
+        x[j] = 0.0
+    if status != ACTIVE:
+        return status
+    for i in range(nf - 1, -1, -1):
+        s = u[i]
+        for e in range(i + 1, nf):
+            s -= L[e, i] * x[work.free[e]]
+        x[work.free[i]] = s / L[i, i]
+    return status
+
+
+@njit(**JIT)
+def solve_filter_metric(
+    A: Array, b: Array, unlocked: Mask, inertia: bool, M_inv: Array, x: Array, work: FilterWork
+) -> int:
+    """:func:`solve_filter_inertia` when ``inertia`` (``qp_metric = "inertia"``), else
+    :func:`solve_filter` (the identity metric; ``M_inv`` unused). Arguments as theirs."""
+    if inertia:
+        return solve_filter_inertia(A, b, unlocked, M_inv, x, work)
+    return solve_filter(A, b, unlocked, x, work)
+
+
 __all__ = [
     "ACTIVE",
     "FAILED",
@@ -419,4 +534,7 @@ __all__ = [
     "filter_work",
     "rows_hold",
     "solve_filter",
+    "solve_filter_inertia",
+    "solve_filter_metric",
+    "whiten_rows",
 ]

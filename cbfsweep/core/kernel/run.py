@@ -30,7 +30,7 @@ from numba import njit
 from . import barriers as bar
 from . import metrics as m
 from .dynamics import cholesky_inverse, rnea_forces
-from .filter import ACTIVE, INACTIVE, FilterWork, filter_work, solve_filter
+from .filter import ACTIVE, INACTIVE, FilterWork, filter_work, solve_filter_metric
 from .jit import JIT
 from .kinematics import frame_positions, joint_motions, joint_placements
 from .model import ChainModel, FrameSet
@@ -53,6 +53,7 @@ class Scene(NamedTuple):
         t0: Each obstacle's reference time [s], (obstacles,).
         r_m2: (r_i + r_j + r_pad)² [m²], (pairs,). rsum: r_i + r_j [m], (pairs,).
         k1, k2: ECBF gains [1/s², 1/s]. unlocked: Joints the filter may move, (nv,).
+        inertia_metric: The filter minimises τ_qpᵀ M⁻¹ τ_qp, else |τ_qp|² (``qp_metric``).
         p_d: Desired end-effector position at each step and at T_end [m], (steps + 1, 3).
         velocity_limit, effort_limit: URDF limits [rad/s], [N·m], (nv,).
         rk4: RK4 of the plant instead of semi-implicit Euler.
@@ -77,6 +78,7 @@ class Scene(NamedTuple):
     k1: float
     k2: float
     unlocked: npt.NDArray[np.bool_]
+    inertia_metric: bool
     p_d: Array
     velocity_limit: Array
     effort_limit: Array
@@ -196,11 +198,11 @@ def barrier_bounds(scene: Scene, t: float, v: Array, work: RunWork) -> bool:
 @njit(inline="always", **JIT)
 def filter_torque(scene: Scene, work: RunWork) -> int:
     """τ_qp of a step whose filter woke: M⁻¹ from the Cholesky factor, the rows
-    A_k = 2 d_kᵀ J_i M⁻¹, then :func:`~.filter.solve_filter` on A τ_qp ≤ b.
+    A_k = 2 d_kᵀ J_i M⁻¹, then :func:`~.filter.solve_filter_metric` on A τ_qp ≤ b.
 
     Args:
-        scene: The run (its ``unlocked`` joints). work: ``ws_c`` and ``rows`` of the step;
-            out: ``M_inv``, ``rows.A``, ``x`` (τ_qp [N·m], 0 unless the status is ACTIVE).
+        scene: The run (its ``unlocked`` joints and metric). work: ``ws_c`` and ``rows`` of
+            the step; out: ``M_inv``, ``rows.A``, ``x`` (τ_qp [N·m], 0 unless the status is ACTIVE).
 
     Returns:
         The QpStatus.
@@ -208,7 +210,9 @@ def filter_torque(scene: Scene, work: RunWork) -> int:
     ws, rows = work.ws_c, work.rows
     cholesky_inverse(ws.L, work.M_inv)
     bar.constraint_rows(rows.d, ws.J, work.M_inv, rows.sj, rows.A)
-    status = solve_filter(rows.A, rows.b, scene.unlocked, work.x, work.qp)
+    status = solve_filter_metric(
+        rows.A, rows.b, scene.unlocked, scene.inertia_metric, work.M_inv, work.x, work.qp
+    )
     if status != ACTIVE:
         for j in range(work.x.shape[0]):
             work.x[j] = 0.0
