@@ -287,9 +287,13 @@ def recorded_qps(
     solve = SafetyFilter.solve_batch
 
     def record(
-        self: SafetyFilter, A: np.ndarray, b: np.ndarray, tau: np.ndarray | None = None
+        self: SafetyFilter,
+        A: np.ndarray,
+        b: np.ndarray,
+        tau: np.ndarray | None = None,
+        M_inv: np.ndarray | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
-        x, status = solve(self, A, b, tau)
+        x, status = solve(self, A, b, tau, M_inv)
         for i in range(len(b)):
             qps.append((A[i].copy(), b[i].copy(), self.locked, x[i].copy(), int(status[i])))
         return x, status

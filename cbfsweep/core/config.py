@@ -54,6 +54,24 @@ def _finite(name: str, value: float, *, positive: bool = False, unit: str = "") 
 BODY_MODES = ("ee", "arm")
 #: Robots of example-robot-data that ``Scenario.robot`` can name.
 ROBOTS = ("ur10", "ur5", "panda")
+#: The Panda's finger joints: not part of the arm, so held at τ_qp = 0 on a Panda unless
+#: ``locked_joints`` names other joints (or none: ``locked_joints = []``).
+PANDA_FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
+#: What ``robot = NAME`` sets for each field a scenario file leaves out, where that differs
+#: from the UR10's value (docs/scenario.md, "The Panda"): the tool point of the hand; the
+#: base joint turns 2.4 rad from −1.2 rad (within its ±2.90 rad limit), so the tool point
+#: sweeps a horizontal arc 0.48 m from the base axis at z = 0.41 m, through obstacle 0 at
+#: the arc's middle; the fingers are locked and the filter minimises τ_qpᵀ M⁻¹ τ_qp.
+ROBOT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "panda": {
+        "frame": "panda_hand_tcp",
+        "q0": (-1.2, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.02, 0.02),
+        "sweep_joint": 0,
+        "sweep_angle": 2.4,
+        "locked_joints": PANDA_FINGERS,
+        "qp_metric": INERTIA,
+    },
+}
 #: Most obstacles and body spheres a scenario may hold (the QP has one row per pair).
 MAX_OBSTACLES = 16
 MAX_BODIES = 64
@@ -154,7 +172,8 @@ class BodySpec:
 
 
 #: Fields added after the paper's scenario: left out of :meth:`Scenario.as_dict` while they
-#: hold their default, so the hash (and every run id) of an older scenario does not change.
+#: hold their default (and the robot's :data:`ROBOT_DEFAULTS` has no other value for them), so
+#: the hash (and every run id) of an older scenario does not change.
 _EXTENSION_DEFAULTS: dict[str, Any] = {
     "robot": "",
     "bodies": "ee",
@@ -194,14 +213,16 @@ class Scenario:
         reach_tol: A run has reached its goal when the final end-effector error is at most
             this [m].
         robot: ``"ur10"``, ``"ur5"`` or ``"panda"`` of example-robot-data (instead of
-            ``urdf``); empty: ``urdf``, or the UR10.
+            ``urdf``); empty: ``urdf``, or the UR10. :func:`scenario_from_dict` (a scenario
+            file) fills the fields it is not given from :data:`ROBOT_DEFAULTS`.
         bodies: The spheres on the robot that the filter protects: ``"ee"`` (the paper's
             one sphere of radius ``r_ee`` at ``frame``), ``"arm"`` (the robot's builtin
             whole-arm model, :mod:`cbfsweep.core.bodies`) or a tuple of :class:`BodySpec`.
         obstacles: The obstacles (:class:`ObstacleSpec`); obstacle 0 is the swept one (its
             radius is r_o). Empty: one obstacle at ``obstacle_phase`` / ``obstacle_offset``.
         locked_joints: Names of the joints held at τ_qp = 0; None: the three wrists of a UR
-            arm when ``wrist_lock`` (the paper's constraint), nothing on other arms.
+            arm when ``wrist_lock`` (the paper's constraint), nothing on other arms. On the
+            Panda (``robot = "panda"``) None becomes :data:`PANDA_FINGERS`.
         plant: How the simulated robot differs from the controller's model
             (:class:`~cbfsweep.core.plant.PlantSpec`, ``[scenario.plant]``); default: it is
             the model.
@@ -325,6 +346,8 @@ class Scenario:
             raise ConfigError(
                 f"qp_metric must be one of {', '.join(QP_METRICS)}, got {self.qp_metric!r}"
             )
+        if self.locked_joints is None and self.robot == "panda":
+            object.__setattr__(self, "locked_joints", PANDA_FINGERS)
         if self.locked_joints is not None:
             names = tuple(self.locked_joints)
             if not all(isinstance(n, str) and n for n in names):
@@ -374,9 +397,10 @@ class Scenario:
         out["gravity"] = list(self.gravity)
         out["q0"] = list(self.q0)
         out["obstacle_offset"] = list(self.obstacle_offset)
+        robot_defaults = ROBOT_DEFAULTS.get(self.robot, {})
         for name, default in _EXTENSION_DEFAULTS.items():
             value = getattr(self, name)
-            if value == default:
+            if value == default and robot_defaults.get(name, default) == default:
                 del out[name]
             elif name == "bodies" and not isinstance(value, str):
                 out[name] = [b.as_dict() for b in value]
@@ -415,7 +439,14 @@ def _as_float(source: str, name: str, value: float) -> float:
 
 
 def scenario_from_dict(values: dict[str, Any], *, source: str = "scenario") -> Scenario:
-    """Build a :class:`Scenario` from plain values, refusing unknown keys and wrong types."""
+    """Build a :class:`Scenario` from plain values, refusing unknown keys and wrong types.
+
+    With ``robot`` one of :data:`ROBOT_DEFAULTS`, every field ``values`` leaves out takes
+    that robot's default (``robot = "panda"`` alone is the Panda's default scenario).
+    """
+    robot = values.get("robot")
+    if isinstance(robot, str) and robot in ROBOT_DEFAULTS:
+        values = {**ROBOT_DEFAULTS[robot], **values}
     unknown = sorted(set(values) - set(_SCENARIO_FIELDS))
     if unknown:
         raise ConfigError(
@@ -630,8 +661,10 @@ __all__ = [
     "MAX_BODIES",
     "MAX_OBSTACLES",
     "MAX_RUN_BYTES",
+    "PANDA_FINGERS",
     "QP_METRICS",
     "ROBOTS",
+    "ROBOT_DEFAULTS",
     "SIMULATION_VERSION",
     "BodySpec",
     "ObstacleSpec",
