@@ -76,12 +76,12 @@ def qp_states(sim: Simulator) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]
     states: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     solve = SafetyFilter.solve_batch
 
-    def record(self: SafetyFilter, A: np.ndarray, b: np.ndarray, tau=None):  # type: ignore[no-untyped-def]
+    def record(self: SafetyFilter, A: np.ndarray, b: np.ndarray, tau=None, M_inv=None):  # type: ignore[no-untyped-def]
         for i in range(len(b)):
             if b.shape[1] > 1 and (b[i] < 0).any():
                 t = tau[i] if tau is not None else np.zeros(A.shape[2])
                 states.append((A[i].copy(), b[i].copy(), t.copy()))
-        return solve(self, A, b, tau)
+        return solve(self, A, b, tau, M_inv)
 
     SafetyFilter.solve_batch = record  # type: ignore[method-assign]
     try:

@@ -253,12 +253,12 @@ def test_clarabel_agrees_with_the_default_path_on_real_multi_row_states(monkeypa
     states = []
     solve = SafetyFilter.solve_batch
 
-    def record(self, A, b, tau=None):
+    def record(self, A, b, tau=None, M_inv=None):
         for i in range(len(b)):
             if b.shape[1] > 1 and (b[i] < 0).any():
                 t = tau[i] if tau is not None else np.zeros(A.shape[2])
                 states.append((A[i].copy(), b[i].copy(), t.copy()))
-        return solve(self, A, b, tau)
+        return solve(self, A, b, tau, M_inv)
 
     monkeypatch.setattr(SafetyFilter, "solve_batch", record)
     sim = Simulator(Scenario(bodies="arm"), engine="reference")
