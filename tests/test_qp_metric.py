@@ -12,8 +12,6 @@ the same rows and on random multi-row QPs at real M(q), and whole runs on both e
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -242,11 +240,13 @@ def test_the_identity_metric_is_the_paper_filter_bit_for_bit(real_states) -> Non
 
 
 def test_the_panda_default_scenario_has_the_obstacle_on_its_path() -> None:
-    """``robot = "panda"`` alone: fingers locked, the inertia metric, a start pose outside
-    the obstacle at the grid's radii, the obstacle on the nominal tool path (the unfiltered
-    run collides), and a good run at (κ1, κ2) = (40, 10), r_o = 0.1 m."""
+    """``robot = "panda"`` alone: the whole arm protected, fingers locked, the inertia metric,
+    a start pose outside every barrier at the grid's radii, the obstacle on the nominal tool
+    path (the unfiltered run collides), and a good run at (κ1, κ2) = (40, 10), r_o = 0.1 m,
+    whose meshes stay out of the obstacle."""
     scenario = panda_default()
     assert scenario.qp_metric == "inertia" and scenario.locked_joints == PANDA_FINGERS
+    assert scenario.bodies == "arm"
     assert scenario_from_dict(scenario.as_dict()) == scenario
     sim = Simulator(scenario)
     assert [sim.robot.joint_names[i] for i in sim.locked] == list(PANDA_FINGERS)
@@ -260,4 +260,4 @@ def test_the_panda_default_scenario_has_the_obstacle_on_its_path() -> None:
         assert closest < r_o + scenario.r_ee  # the tool sphere would enter the obstacle
     good = sim.run(RunSpec(0.1, 40.0, 10.0))
     assert good.metrics.good_run and good.metrics.qp_active_fraction > 0.01
-    assert not math.isnan(good.metrics.min_clearance_mesh)
+    assert good.metrics.min_clearance_mesh > 0.0 and not good.metrics.collided_arm

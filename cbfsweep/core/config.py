@@ -61,13 +61,15 @@ PANDA_FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
 #: from the UR10's value (docs/scenario.md, "The Panda"): the tool point of the hand; the
 #: base joint turns 2.4 rad from −1.2 rad (within its ±2.90 rad limit), so the tool point
 #: sweeps a horizontal arc 0.48 m from the base axis at z = 0.41 m, through obstacle 0 at
-#: the arc's middle; the fingers are locked and the filter minimises τ_qpᵀ M⁻¹ τ_qp.
+#: the arc's middle; the whole arm's spheres are protected, the fingers are locked and the
+#: filter minimises τ_qpᵀ M⁻¹ τ_qp.
 ROBOT_DEFAULTS: dict[str, dict[str, Any]] = {
     "panda": {
         "frame": "panda_hand_tcp",
         "q0": (-1.2, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.02, 0.02),
         "sweep_joint": 0,
         "sweep_angle": 2.4,
+        "bodies": "arm",
         "locked_joints": PANDA_FINGERS,
         "qp_metric": INERTIA,
     },
