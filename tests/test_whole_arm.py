@@ -183,14 +183,15 @@ def test_one_violated_row_uses_the_exact_closed_form_only_when_the_others_hold()
     assert qp_struct.G.shape == (2, 6) and qp_struct.A_eq is not None
 
 
-def test_ur_locks_its_wrists_by_name_and_other_arms_lock_nothing():
+def test_ur_locks_its_wrists_and_the_panda_its_fingers_by_name():
     assert Simulator(Scenario()).locked == (3, 4, 5)
     assert Simulator(Scenario(locked_joints=("elbow_joint",))).locked == (2,)
     assert Simulator(Scenario(wrist_lock=False)).locked == ()
     with pytest.raises(ScenarioError, match="not among the robot's joints"):
         Simulator(Scenario(locked_joints=("knee",)))
     panda = Scenario(robot="panda", q0=PANDA_Q0, frame="panda_hand")
-    assert Simulator(panda).locked == ()
+    assert Simulator(panda).locked == (7, 8)  # the fingers are not part of the arm
+    assert Simulator(panda.replace(locked_joints=[])).locked == ()
 
 
 def test_arm_mode_protects_more_than_the_end_effector():
