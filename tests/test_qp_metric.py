@@ -12,6 +12,8 @@ the same rows and on random multi-row QPs at real M(q), and whole runs on both e
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -261,3 +263,17 @@ def test_the_panda_default_scenario_has_the_obstacle_on_its_path() -> None:
     good = sim.run(RunSpec(0.1, 40.0, 10.0))
     assert good.metrics.good_run and good.metrics.qp_active_fraction > 0.01
     assert good.metrics.min_clearance_mesh > 0.0 and not good.metrics.collided_arm
+
+
+def test_a_stored_scenario_reads_back_without_the_robots_defaults() -> None:
+    """``as_dict`` of a Panda scenario holds every field a robot default would fill, so it
+    reads back the same with or without them; a stored scenario of an older version (no
+    ``bodies`` or ``qp_metric`` key) keeps the class defaults it was written with."""
+    for scenario in (panda_default(), panda_default().replace(bodies="ee", qp_metric="identity")):
+        values = scenario.as_dict()
+        assert scenario_from_dict(values, robot_defaults=False) == scenario
+        assert scenario_from_dict(values) == scenario
+    older = {"robot": "panda", "frame": "panda_hand", "q0": [0.0, -0.3, 0.0, -2.2, 0, 2, 0.8, 0, 0]}
+    kept = scenario_from_dict(older, robot_defaults=False)
+    assert kept.bodies == "ee" and kept.qp_metric == "identity" and kept.sweep_angle == math.pi
+    assert scenario_from_dict(older).bodies == "arm"

@@ -440,14 +440,20 @@ def _as_float(source: str, name: str, value: float) -> float:
         raise ConfigError(f"{source}: {name}: {value} is too large for a number") from None
 
 
-def scenario_from_dict(values: dict[str, Any], *, source: str = "scenario") -> Scenario:
+def scenario_from_dict(
+    values: dict[str, Any], *, source: str = "scenario", robot_defaults: bool = True
+) -> Scenario:
     """Build a :class:`Scenario` from plain values, refusing unknown keys and wrong types.
 
-    With ``robot`` one of :data:`ROBOT_DEFAULTS`, every field ``values`` leaves out takes
-    that robot's default (``robot = "panda"`` alone is the Panda's default scenario).
+    With ``robot`` one of :data:`ROBOT_DEFAULTS` (and ``robot_defaults``), every field
+    ``values`` leaves out takes that robot's default (``robot = "panda"`` alone is the
+    Panda's default scenario). :meth:`Scenario.as_dict` writes every field where a robot's
+    default differs from the class default, so its output reads back the same either way;
+    ``robot_defaults=False`` reads a stored scenario of a version without robot defaults as
+    it was written.
     """
     robot = values.get("robot")
-    if isinstance(robot, str) and robot in ROBOT_DEFAULTS:
+    if robot_defaults and isinstance(robot, str) and robot in ROBOT_DEFAULTS:
         values = {**ROBOT_DEFAULTS[robot], **values}
     unknown = sorted(set(values) - set(_SCENARIO_FIELDS))
     if unknown:

@@ -472,7 +472,8 @@ class Store:
             source=source,
             error=StoreError,
         )
-        return scenario_from_dict(values, source=f"scenario {scenario_hash}")
+        # as written: a field left out is the class default, not a robot's (older versions)
+        return scenario_from_dict(values, source=f"scenario {scenario_hash}", robot_defaults=False)
 
     def export_runs(
         self,
