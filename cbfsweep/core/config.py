@@ -21,6 +21,11 @@ from .plant import PlantSpec, plant_from_table
 
 INTEGRATORS = ("semi-implicit-euler", "rk4")
 
+#: ``qp_metric`` values: the filter minimises |τ_qp|² (the paper's) or τ_qpᵀ M⁻¹ τ_qp.
+IDENTITY = "identity"
+INERTIA = "inertia"
+QP_METRICS = (IDENTITY, INERTIA)
+
 #: Most memory the arrays of one run may take [bytes]; a scenario needing more is refused.
 MAX_RUN_BYTES = 2**30
 
@@ -50,6 +55,26 @@ def _finite(name: str, value: float, *, positive: bool = False, unit: str = "") 
 BODY_MODES = ("ee", "arm")
 #: Robots of example-robot-data that ``Scenario.robot`` can name.
 ROBOTS = ("ur10", "ur5", "panda")
+#: The Panda's finger joints: not part of the arm, so held at τ_qp = 0 on a Panda unless
+#: ``locked_joints`` names other joints (or none: ``locked_joints = []``).
+PANDA_FINGERS = ("panda_finger_joint1", "panda_finger_joint2")
+#: What ``robot = NAME`` sets for each field a scenario file leaves out, where that differs
+#: from the UR10's value (docs/scenario.md, "The Panda"): the tool point of the hand; the
+#: base joint turns 2.4 rad from −1.2 rad (within its ±2.90 rad limit), so the tool point
+#: sweeps a horizontal arc 0.48 m from the base axis at z = 0.41 m, through obstacle 0 at
+#: the arc's middle; the whole arm's spheres are protected, the fingers are locked and the
+#: filter minimises τ_qpᵀ M⁻¹ τ_qp.
+ROBOT_DEFAULTS: dict[str, dict[str, Any]] = {
+    "panda": {
+        "frame": "panda_hand_tcp",
+        "q0": (-1.2, -0.3, 0.0, -2.2, 0.0, 2.0, 0.8, 0.02, 0.02),
+        "sweep_joint": 0,
+        "sweep_angle": 2.4,
+        "bodies": "arm",
+        "locked_joints": PANDA_FINGERS,
+        "qp_metric": INERTIA,
+    },
+}
 #: Most obstacles and body spheres a scenario may hold (the QP has one row per pair).
 MAX_OBSTACLES = 16
 MAX_BODIES = 64
@@ -150,7 +175,8 @@ class BodySpec:
 
 
 #: Fields added after the paper's scenario: left out of :meth:`Scenario.as_dict` while they
-#: hold their default, so the hash (and every run id) of an older scenario does not change.
+#: hold their default (and the robot's :data:`ROBOT_DEFAULTS` has no other value for them), so
+#: the hash (and every run id) of an older scenario does not change.
 _EXTENSION_DEFAULTS: dict[str, Any] = {
     "robot": "",
     "bodies": "ee",
@@ -159,6 +185,7 @@ _EXTENSION_DEFAULTS: dict[str, Any] = {
     "plant": PlantSpec(),
     "ki": 0.0,
     "motion": MotionSpec(),
+    "qp_metric": IDENTITY,
 }
 
 
@@ -193,14 +220,16 @@ class Scenario:
         reach_tol: A run has reached its goal when the final end-effector error is at most
             this [m].
         robot: ``"ur10"``, ``"ur5"`` or ``"panda"`` of example-robot-data (instead of
-            ``urdf``); empty: ``urdf``, or the UR10.
+            ``urdf``); empty: ``urdf``, or the UR10. :func:`scenario_from_dict` (a scenario
+            file) fills the fields it is not given from :data:`ROBOT_DEFAULTS`.
         bodies: The spheres on the robot that the filter protects: ``"ee"`` (the paper's
             one sphere of radius ``r_ee`` at ``frame``), ``"arm"`` (the robot's builtin
             whole-arm model, :mod:`cbfsweep.core.bodies`) or a tuple of :class:`BodySpec`.
         obstacles: The obstacles (:class:`ObstacleSpec`); obstacle 0 is the swept one (its
             radius is r_o). Empty: one obstacle at ``obstacle_phase`` / ``obstacle_offset``.
         locked_joints: Names of the joints held at τ_qp = 0; None: the three wrists of a UR
-            arm when ``wrist_lock`` (the paper's constraint), nothing on other arms.
+            arm when ``wrist_lock`` (the paper's constraint), nothing on other arms. On the
+            Panda (``robot = "panda"``) None becomes :data:`PANDA_FINGERS`.
         plant: How the simulated robot differs from the controller's model
             (:class:`~cbfsweep.core.plant.PlantSpec`, ``[scenario.plant]``); default: it is
             the model.
@@ -208,6 +237,9 @@ class Scenario:
             ``[scenario.motion]``); default: the sweep of ``sweep_joint``, ``sweep_angle``
             and ``t_move``. Another kind starts at its first point (waypoints, file: instead
             of ``q0``; cartesian: ``q0`` seeds the IK) and leaves the sweep's fields unused.
+        qp_metric: What the filter minimises: ``"identity"``, |τ_qp|² (the paper's), or
+            ``"inertia"``, τ_qpᵀ M⁻¹ τ_qp (the change in acceleration M⁻¹ τ_qp in the
+            kinetic-energy norm; :mod:`cbfsweep.core.cbf`).
     """
 
     urdf: str = ""
@@ -237,6 +269,7 @@ class Scenario:
     locked_joints: tuple[str, ...] | None = None
     plant: PlantSpec = field(default_factory=PlantSpec)
     motion: MotionSpec = field(default_factory=MotionSpec)
+    qp_metric: str = IDENTITY
 
     def __post_init__(self) -> None:
         self._check_extensions()
@@ -325,6 +358,12 @@ class Scenario:
                 )
         object.__setattr__(self, "obstacles", obstacles)
         object.__setattr__(self, "plant", plant_from_table(self.plant))
+        if self.qp_metric not in QP_METRICS:
+            raise ConfigError(
+                f"qp_metric must be one of {', '.join(QP_METRICS)}, got {self.qp_metric!r}"
+            )
+        if self.locked_joints is None and self.robot == "panda":
+            object.__setattr__(self, "locked_joints", PANDA_FINGERS)
         if self.locked_joints is not None:
             names = tuple(self.locked_joints)
             if not all(isinstance(n, str) and n for n in names):
@@ -400,9 +439,10 @@ class Scenario:
         out["gravity"] = list(self.gravity)
         out["q0"] = list(self.q0)
         out["obstacle_offset"] = list(self.obstacle_offset)
+        robot_defaults = ROBOT_DEFAULTS.get(self.robot, {})
         for name, default in _EXTENSION_DEFAULTS.items():
             value = getattr(self, name)
-            if value == default:
+            if value == default and robot_defaults.get(name, default) == default:
                 del out[name]
             elif name == "bodies" and not isinstance(value, str):
                 out[name] = [b.as_dict() for b in value]
@@ -449,8 +489,21 @@ def _as_float(source: str, name: str, value: float) -> float:
         raise ConfigError(f"{source}: {name}: {value} is too large for a number") from None
 
 
-def scenario_from_dict(values: dict[str, Any], *, source: str = "scenario") -> Scenario:
-    """Build a :class:`Scenario` from plain values, refusing unknown keys and wrong types."""
+def scenario_from_dict(
+    values: dict[str, Any], *, source: str = "scenario", robot_defaults: bool = True
+) -> Scenario:
+    """Build a :class:`Scenario` from plain values, refusing unknown keys and wrong types.
+
+    With ``robot`` one of :data:`ROBOT_DEFAULTS` (and ``robot_defaults``), every field
+    ``values`` leaves out takes that robot's default (``robot = "panda"`` alone is the
+    Panda's default scenario). :meth:`Scenario.as_dict` writes every field where a robot's
+    default differs from the class default, so its output reads back the same either way;
+    ``robot_defaults=False`` reads a stored scenario of a version without robot defaults as
+    it was written.
+    """
+    robot = values.get("robot")
+    if robot_defaults and isinstance(robot, str) and robot in ROBOT_DEFAULTS:
+        values = {**ROBOT_DEFAULTS[robot], **values}
     unknown = sorted(set(values) - set(_SCENARIO_FIELDS))
     if unknown:
         raise ConfigError(
@@ -666,11 +719,16 @@ def run_id(scenario: Scenario, spec: RunSpec, solver: str) -> str:
 
 __all__ = [
     "BODY_MODES",
+    "IDENTITY",
+    "INERTIA",
     "INTEGRATORS",
     "MAX_BODIES",
     "MAX_OBSTACLES",
     "MAX_RUN_BYTES",
+    "PANDA_FINGERS",
+    "QP_METRICS",
     "ROBOTS",
+    "ROBOT_DEFAULTS",
     "SIMULATION_VERSION",
     "BodySpec",
     "ObstacleSpec",
