@@ -75,6 +75,26 @@ ROBOT_DEFAULTS: dict[str, dict[str, Any]] = {
         "qp_metric": INERTIA,
     },
 }
+
+
+def _robot_defaults(robot: str, motion: Any) -> dict[str, Any]:
+    """:data:`ROBOT_DEFAULTS` of ``robot`` for a scenario of ``motion`` (its table): a motion
+    other than the sweep takes none of the sweep's fields, and a waypoint or file motion,
+    which starts at its own first point, not ``q0`` either."""
+    defaults = dict(ROBOT_DEFAULTS[robot])
+    kind = (
+        motion.get("kind", "sweep")
+        if isinstance(motion, dict)
+        else getattr(motion, "kind", "sweep")
+    )
+    if kind != "sweep":
+        for name in ("sweep_joint", "sweep_angle", "t_move"):
+            defaults.pop(name, None)
+        if kind != "cartesian":
+            defaults.pop("q0", None)
+    return defaults
+
+
 #: Most obstacles and body spheres a scenario may hold (the QP has one row per pair).
 MAX_OBSTACLES = 16
 MAX_BODIES = 64
@@ -503,7 +523,7 @@ def scenario_from_dict(
     """
     robot = values.get("robot")
     if robot_defaults and isinstance(robot, str) and robot in ROBOT_DEFAULTS:
-        values = {**ROBOT_DEFAULTS[robot], **values}
+        values = {**_robot_defaults(robot, values.get("motion")), **values}
     unknown = sorted(set(values) - set(_SCENARIO_FIELDS))
     if unknown:
         raise ConfigError(
