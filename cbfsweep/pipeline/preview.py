@@ -217,7 +217,7 @@ def _start_clearances(
     sim: Simulator, obstacle: MovingSphere
 ) -> tuple[float, float | None, str | None]:
     """The tool sphere's clearance at q0 and, when the arm is protected, its closest sphere's."""
-    q0 = np.asarray(sim.scenario.q0, dtype=float)
+    q0 = sim.motion.start
     points = np.array(sim.robot.frame_positions(q0, [b.frame_id for b in sim.bodies]))
     radii = np.array([b.radius for b in sim.bodies])
     gaps = np.linalg.norm(points - np.asarray(obstacle.centre_at(0.0)), axis=1)
