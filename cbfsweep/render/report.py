@@ -22,8 +22,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from ..core.config import Scenario
+from ..core.config import RunSpec, Scenario
 from ..core.simulate import Simulator
+from ..exceptions import ScenarioError
 from ..pipeline.surrogate import GainModel
 from ..results.store import Store
 from .report_arm import add_whole_arm
@@ -175,6 +176,27 @@ def _write_report(
     return report
 
 
+def _runnable_radii(report: Report, sim: Simulator, radii: tuple[float, ...]) -> tuple[float, ...]:
+    """The radii of Figure 3 that the scenario can run: a radius whose obstacle contains the
+    start pose (a small robot's, at the default 0.45 m) is left out with a note."""
+    kept, refused = [], []
+    for r_o in radii:
+        try:
+            sim.check(RunSpec(r_o, 1.0, 1.0))
+        except ScenarioError:
+            refused.append(r_o)
+        else:
+            kept.append(r_o)
+    if refused:
+        which = ", ".join(f"{r:g}" for r in refused)
+        report.notes.append(
+            f"Figure 3 leaves out r_o = {which} m: the obstacle would contain this scenario's "
+            "start pose (give other radii with --predicted-radii)."
+            + ("" if kept else " No radius is left, so Figure 3 is not drawn.")
+        )
+    return tuple(kept)
+
+
 def _add_models(
     report: Report,
     models: Sequence[tuple[Path, GainModel]],
@@ -186,6 +208,9 @@ def _add_models(
 ) -> None:
     """Figure 3 (the first model) and, with several models, their comparison."""
     first_path, first = models[0]
+    predicted_radii = _runnable_radii(report, sim, predicted_radii)
+    if not predicted_radii:
+        return
     say(f"figure 3: gains predicted by the {first.kind} model")
     first_runs = predicted_runs(first, sim, predicted_radii)
     caption, predicted = figure_predicted(
