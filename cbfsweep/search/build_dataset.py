@@ -355,43 +355,10 @@ def build_family_dataset(
             None if neighbour is None else Gains(neighbour.result.best.k1, neighbour.result.best.k2)
         )
         strategy = make_warm_strategy(settings, space, warm)
-        description = {
-            **settings.as_sweep_settings(),
-            "family": grid.name,
-            "warm_start": warm_start,
-            "warm_k1": None if warm is None else warm.k1,
-            "warm_k2": None if warm is None else warm.k2,
-        }
-        evaluator = _ReplayingEvaluator(
-            SimulationEvaluator(
-                store,
-                search.point.scenario,
-                solver,
-                strategy=settings.strategy,
-                settings=description,
-            )
+        evaluator = _search_evaluator(store, grid, search, settings, solver, warm_start, warm)
+        step_progress = _step_progress(
+            progress, search, (len(answers), simulations, new_runs), len(searches)
         )
-        done_before = (len(answers), simulations, new_runs)
-
-        def step_progress(
-            step: Step,
-            history: History,
-            search: FamilySearch = search,
-            done_before: tuple[int, int, int] = done_before,
-        ) -> None:
-            if progress is not None:
-                fresh = sum(1 for s in history.steps if s.new and s.run.fresh)
-                progress(
-                    BuildProgress(
-                        done_before[0],
-                        len(searches),
-                        search,
-                        done_before[1] + history.simulations,
-                        done_before[2] + fresh,
-                        step,
-                    )
-                )
-
         result = run_search(
             strategy,
             evaluator,
@@ -411,6 +378,60 @@ def build_family_dataset(
     features = feature_names(grid)
     table = family_table(answers, features, top_k)
     return BuiltDataset(grid, settings, warm_start, top_k, tuple(answers), table, None, features)
+
+
+def _search_evaluator(
+    store: Store,
+    grid: Grid,
+    search: FamilySearch,
+    settings: SearchSettings,
+    solver: str,
+    warm_start: str,
+    warm: Gains | None,
+) -> _ReplayingEvaluator:
+    """The evaluator of one search of the family: its runs stored with the warm start."""
+    description = {
+        **settings.as_sweep_settings(),
+        "family": grid.name,
+        "warm_start": warm_start,
+        "warm_k1": None if warm is None else warm.k1,
+        "warm_k2": None if warm is None else warm.k2,
+    }
+    return _ReplayingEvaluator(
+        SimulationEvaluator(
+            store,
+            search.point.scenario,
+            solver,
+            strategy=settings.strategy,
+            settings=description,
+        )
+    )
+
+
+def _step_progress(
+    progress: Callable[[BuildProgress], None] | None,
+    search: FamilySearch,
+    done_before: tuple[int, int, int],
+    total: int,
+) -> Callable[[Step, History], None]:
+    """The per-step callback of one search: ``done_before`` is (searches, simulations, new
+    runs) finished before it, ``total`` the number of searches."""
+
+    def step_progress(step: Step, history: History) -> None:
+        if progress is not None:
+            fresh = sum(1 for s in history.steps if s.new and s.run.fresh)
+            progress(
+                BuildProgress(
+                    done_before[0],
+                    total,
+                    search,
+                    done_before[1] + history.simulations,
+                    done_before[2] + fresh,
+                    step,
+                )
+            )
+
+    return step_progress
 
 
 def family_table(
