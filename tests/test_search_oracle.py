@@ -16,7 +16,13 @@ from cbfsweep.pipeline.grids import Grid
 from cbfsweep.pipeline.sweep import run_sweep, start_sweep
 from cbfsweep.results.store import RunRecord, Store
 from cbfsweep.search import Gains, make_strategy, run_search
-from cbfsweep.search.compare import benchmark, measure, summarise, tune_greedy
+from cbfsweep.search.compare import (
+    BenchmarkSettings,
+    benchmark,
+    measure,
+    summarise,
+    tune_greedy,
+)
 from cbfsweep.search.evaluate import SimulationEvaluator
 from cbfsweep.search.greedy import GreedyParams
 from cbfsweep.search.oracle import GridOracle
@@ -144,7 +150,9 @@ def test_grid_scores_are_normalised_over_all_grid_runs(oracle: GridOracle) -> No
 
 
 def test_benchmark_measures_regret_on_the_grid_scale(oracle: GridOracle) -> None:
-    trials = benchmark(oracle, strategies=["greedy", "random"], seeds=2, budget=8)
+    trials = benchmark(
+        oracle, BenchmarkSettings(strategies=("greedy", "random"), seeds=2, budget=8)
+    )
     assert {(t.strategy, t.seed) for t in trials} == {("greedy", 0), ("random", 0), ("random", 1)}
     for t in trials:
         assert 0.0 <= t.regret <= 1.0

@@ -128,52 +128,71 @@ def measure(result: SearchResult, grid_scores: pd.Series, seed: int = 0) -> Tria
     )
 
 
-def benchmark(
-    oracle: GridOracle,
-    *,
-    radii: Sequence[float] | None = None,
-    strategies: Sequence[str] = STRATEGIES,
-    seeds: int = 5,
-    budget: int = DEFAULT_BUDGET,
-    greedy_budget: int | None = None,
-    effort: str = "ctrl_effort",
-    params: GreedyParams | None = None,
-    progress: Callable[[str], None] | None = None,
-) -> list[Trial]:
-    """Every strategy on every radius of ``oracle`` (stochastic ones with seeds 0 … seeds−1).
+@dataclass(frozen=True)
+class BenchmarkSettings:
+    """What the benchmark runs: which strategies, how many seeds, their budgets and score.
 
-    Args:
-        oracle: The full sweep.
-        radii: Radii to benchmark (default: all of the sweep's).
+    Attributes:
         strategies: Strategy names.
         seeds: Seeds per stochastic strategy, ≥ 1.
         budget: Simulations allowed to the strategies without a stopping rule.
         greedy_budget: Simulations allowed to greedy (default: none, its own stopping rule).
         effort: Effort column of the score.
         params: Algorithm 1's parameters (None: defaults).
+
+    Raises:
+        ConfigError: A bad seed count or budget, or an unknown strategy.
+    """
+
+    strategies: Sequence[str] = STRATEGIES
+    seeds: int = 5
+    budget: int = DEFAULT_BUDGET
+    greedy_budget: int | None = None
+    effort: str = "ctrl_effort"
+    params: GreedyParams | None = None
+
+    def __post_init__(self) -> None:
+        seeds = self.seeds
+        if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
+            raise ConfigError(f"seeds must be a whole number ≥ 1, got {seeds!r}")
+        check_budget(self.budget)
+        check_budget(self.greedy_budget)
+        for name in self.strategies:
+            if name not in STRATEGIES:
+                raise ConfigError(f"unknown strategy {name!r}; available: {', '.join(STRATEGIES)}")
+
+
+def benchmark(
+    oracle: GridOracle,
+    settings: BenchmarkSettings | None = None,
+    *,
+    radii: Sequence[float] | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[Trial]:
+    """Every strategy on every radius of ``oracle`` (stochastic ones with seeds 0 … seeds−1).
+
+    Args:
+        oracle: The full sweep.
+        settings: The strategies, seeds, budgets and score (None: the defaults).
+        radii: Radii to benchmark (default: all of the sweep's).
         progress: Called with a short label before each search.
     """
-    if isinstance(seeds, bool) or not isinstance(seeds, int) or seeds < 1:
-        raise ConfigError(f"seeds must be a whole number ≥ 1, got {seeds!r}")
-    check_budget(budget)
-    check_budget(greedy_budget)
-    for name in strategies:
-        if name not in STRATEGIES:
-            raise ConfigError(f"unknown strategy {name!r}; available: {', '.join(STRATEGIES)}")
+    settings = BenchmarkSettings() if settings is None else settings
+    effort = settings.effort
     radii = tuple(oracle.radii if radii is None else radii)
     trials: list[Trial] = []
     for r_o in radii:
         grid_scores = oracle.grid_scores(r_o, effort)
-        for name in strategies:
-            for seed in range(1 if name in DETERMINISTIC else seeds):
+        for name in settings.strategies:
+            for seed in range(1 if name in DETERMINISTIC else settings.seeds):
                 if progress is not None:
                     progress(f"r_o={r_o:g} {name} seed {seed}")
-                strategy = make_strategy(name, seed=seed, params=params)
+                strategy = make_strategy(name, seed=seed, params=settings.params)
                 result = run_search(
                     strategy,
                     oracle,
                     r_o,
-                    budget=greedy_budget if name in DETERMINISTIC else budget,
+                    budget=settings.greedy_budget if name in DETERMINISTIC else settings.budget,
                     effort=effort,
                 )
                 trials.append(measure(result, grid_scores, seed))
@@ -374,6 +393,21 @@ def tune_greedy(
             f"out), so it needs a sweep of at least 2 radii; this one has {len(oracle.radii)} "
             f"(r_o = {', '.join(f'{r:g}' for r in oracle.radii)} m)"
         )
+    frame = _tune_trials(oracle, gammas, i_values, j_values, ratio, quarter, tolerance, effort)
+    return _rank_settings(frame), _held_out_settings(frame, oracle.radii)
+
+
+def _tune_trials(
+    oracle: GridOracle,
+    gammas: Sequence[float],
+    i_values: Sequence[int],
+    j_values: Sequence[int],
+    ratio: float,
+    quarter: int,
+    tolerance: float,
+    effort: str,
+) -> pd.DataFrame:
+    """One row per (γ, i, j, r_o): Algorithm 1's simulations and regret, and whether it passed."""
     rows = []
     for gamma in gammas:
         for i in i_values:
@@ -396,27 +430,32 @@ def tune_greedy(
                             ),
                         }
                     )
-    frame = pd.DataFrame(rows)
+    return pd.DataFrame(rows)
 
-    def rank(part: pd.DataFrame) -> pd.DataFrame:
-        summary = (
-            part.groupby(["gamma", "i", "j"])
-            .agg(
-                passed=("passed", "sum"),
-                sims_mean=("simulations", "mean"),
-                sims_max=("simulations", "max"),
-                regret_mean=("regret", "mean"),
-                regret_max=("regret", "max"),
-            )
-            .reset_index()
+
+def _rank_settings(part: pd.DataFrame) -> pd.DataFrame:
+    """Per (γ, i, j) of ``part``: radii passed, simulations and regrets, best first."""
+    summary = (
+        part.groupby(["gamma", "i", "j"])
+        .agg(
+            passed=("passed", "sum"),
+            sims_mean=("simulations", "mean"),
+            sims_max=("simulations", "max"),
+            regret_mean=("regret", "mean"),
+            regret_max=("regret", "max"),
         )
-        return summary.sort_values(
-            ["passed", "regret_mean", "sims_mean"], ascending=[False, True, True], kind="stable"
-        ).reset_index(drop=True)
+        .reset_index()
+    )
+    return summary.sort_values(
+        ["passed", "regret_mean", "sims_mean"], ascending=[False, True, True], kind="stable"
+    ).reset_index(drop=True)
 
+
+def _held_out_settings(frame: pd.DataFrame, radii: Sequence[float]) -> pd.DataFrame:
+    """Per radius: the (γ, i, j) ranked first on the other radii, and how it does on this one."""
     held_out = []
-    for r_o in oracle.radii:
-        choice = rank(frame[frame["r_o"] != r_o]).iloc[0]
+    for r_o in radii:
+        choice = _rank_settings(frame[frame["r_o"] != r_o]).iloc[0]
         mask = (
             (frame["r_o"] == r_o)
             & (frame["gamma"] == choice["gamma"])
@@ -435,4 +474,4 @@ def tune_greedy(
                 "passed": bool(test["passed"]),
             }
         )
-    return rank(frame), pd.DataFrame(held_out)
+    return pd.DataFrame(held_out)

@@ -25,6 +25,7 @@ from .compare import (
     TUNE_GAMMAS,
     TUNE_IS,
     TUNE_JS,
+    BenchmarkSettings,
     Trial,
     benchmark,
     greedy_goal,
@@ -251,15 +252,10 @@ def compare_strategies(
     progress: Callable[[str], None] | None = None,
 ) -> Comparison:
     """The benchmark of ``strategies`` on every radius of ``oracle``."""
-    trials = benchmark(
-        oracle,
-        strategies=strategies,
-        seeds=seeds,
-        budget=budget,
-        effort=effort,
-        params=params,
-        progress=progress,
+    settings = BenchmarkSettings(
+        strategies=tuple(strategies), seeds=seeds, budget=budget, effort=effort, params=params
     )
+    trials = benchmark(oracle, settings, progress=progress)
     return Comparison(
         trials=tuple(trials),
         summary=summarise(trials),
