@@ -22,7 +22,7 @@ from cbfsweep.core.config import RunSpec, Scenario, load_scenario
 from cbfsweep.core.uncertainty import Distribution, uncertainty_from_table
 from cbfsweep.exceptions import ConfigError
 from cbfsweep.results.store import Store
-from cbfsweep.search.falsify import falsify
+from cbfsweep.search.falsify import FalsifySettings, falsify
 
 runner = CliRunner()
 
@@ -108,9 +108,9 @@ def test_the_falsifier_finds_the_payload_collision_and_resumes(tmp_path: Path):
     spec = RunSpec(0.2, 15.0, 5.0)
     db = tmp_path / "f.sqlite"
     with Store.create_or_open(db) as store:
-        first = falsify(store, SHORT, spec, BOX, budget=12, seed=3, strategy="tpe")
-        again = falsify(store, SHORT, spec, BOX, budget=12, seed=3, strategy="tpe")
-        other = falsify(store, SHORT, spec, BOX, budget=4, seed=4, strategy="tpe")
+        first = falsify(store, SHORT, spec, BOX, FalsifySettings(12, seed=3, strategy="tpe"))
+        again = falsify(store, SHORT, spec, BOX, FalsifySettings(12, seed=3, strategy="tpe"))
+        other = falsify(store, SHORT, spec, BOX, FalsifySettings(4, seed=4, strategy="tpe"))
         nominal = store.runs_by_id([first.trials[0].run_id])
     assert first.collided and first.worst.collided and first.worst.clearance < 0.0
     assert 1 <= first.collisions <= 12 and 1 <= (first.first_collision or 0) <= 12

@@ -34,7 +34,7 @@ from cbfsweep.exceptions import ConfigError
 from cbfsweep.pipeline.grids import feature_names, grid_from_dict, scenario_points
 from cbfsweep.pipeline.scenario_features import scenario_feature_values
 from cbfsweep.results.store import Store
-from cbfsweep.search.falsify import falsify
+from cbfsweep.search.falsify import FalsifySettings, falsify
 
 SPEC = RunSpec(0.2, 15.0, 5.0)
 #: The paper's motion in 6 s: the obstacle at mid-path, the filter acting.
@@ -379,7 +379,9 @@ def test_the_falsifier_searches_integer_and_vector_keys(tmp_path: Path):
         {"delay_steps": [0, 2], "obstacle_centre_error": [-0.01, 0.01], "payload_mass": [0, 1]}
     )
     with Store.create_or_open(tmp_path / "f.sqlite") as store:
-        found = falsify(store, Scenario(**SHORT), SPEC, box, budget=4, seed=1, strategy="random")
+        found = falsify(
+            store, Scenario(**SHORT), SPEC, box, FalsifySettings(4, seed=1, strategy="random")
+        )
     assert found.simulations == 4
     for trial in found.trials:
         assert (

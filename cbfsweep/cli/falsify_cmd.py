@@ -15,7 +15,7 @@ from ..core.scenario_file import scenario_toml
 from ..core.uncertainty import uncertainty_from_table
 from ..exceptions import ConfigError
 from ..results.store import Store
-from ..search.falsify import STRATEGIES, check_strategy, falsify
+from ..search.falsify import STRATEGIES, FalsifySettings, falsify
 from .common import (
     MAX_COUNT,
     MAX_SEED,
@@ -106,7 +106,9 @@ def falsify_command(
     with cli_errors():
         if out is not None:
             check_output_path(out, (".toml",), option="--out")
-        check_strategy(strategy)  # before the database is opened
+        settings = FalsifySettings(  # checked before the database is opened
+            budget=budget, seed=seed, strategy=strategy, restarts=restarts
+        )
         base = load_scenario(scenario)
         k1, k2, base = _gains(r_o, k1, k2, model, base, scenario)
         spec = RunSpec(r_o, k1, k2)
@@ -114,10 +116,7 @@ def falsify_command(
             read_toml(uncertainty).get("uncertainty"), source=str(uncertainty)
         )
         with Store.create_or_open(db) as store, status(f"falsify: {budget} simulations"):
-            result = falsify(
-                store, base, spec, box, budget=budget, seed=seed, strategy=strategy,
-                restarts=restarts, solver=solver,
-            )  # fmt: skip
+            result = falsify(store, base, spec, box, settings, solver=solver)
         if out is not None:
             worst = result.worst
             comment = (

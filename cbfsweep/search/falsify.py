@@ -182,16 +182,46 @@ def _box(optuna: Any, uncertainty: Uncertainty) -> tuple[dict[str, Any], dict[st
     return distributions, fixed
 
 
+@dataclass(frozen=True)
+class FalsifySettings:
+    """How the falsifier searches: its trials, seed, strategy and rounds.
+
+    Attributes:
+        budget: Trials (proposals), ≥ 1; a proposal repeated is not simulated again.
+        seed: Seed of the samplers (round r's from ``SeedSequence([seed, r])``).
+        strategy: ``cmaes``, ``tpe`` or ``random`` (Optuna, the ``search`` extra).
+        restarts: Rounds the budget is split into, ≥ 1.
+
+    Raises:
+        ConfigError: A bad budget, strategy or restarts.
+    """
+
+    budget: int
+    seed: int = 0
+    strategy: str = "cmaes"
+    restarts: int = 2
+
+    def __post_init__(self) -> None:
+        check_strategy(self.strategy)
+        if self.budget < 1 or self.restarts < 1:
+            raise ConfigError(
+                f"budget and restarts must be >= 1, got {self.budget} and {self.restarts}"
+            )
+
+    @property
+    def rounds(self) -> list[int]:
+        """The trials of each round: the budget split as evenly as it goes, earlier first."""
+        budget, restarts = self.budget, self.restarts
+        return [budget // restarts + (1 if r < budget % restarts else 0) for r in range(restarts)]
+
+
 def falsify(
     store: Store,
     scenario: Scenario,
     spec: RunSpec,
     uncertainty: Uncertainty,
+    settings: FalsifySettings,
     *,
-    budget: int,
-    seed: int = 0,
-    strategy: str = "cmaes",
-    restarts: int = 2,
     solver: str = AUTO,
 ) -> FalsifyResult:
     """Search ``uncertainty``'s box for the plant of least clearance for ``spec``.
@@ -201,23 +231,18 @@ def falsify(
         scenario: The base scenario (its plant's other fields stay).
         spec: The radius and gains under test.
         uncertainty: The box (:class:`~cbfsweep.core.uncertainty.Uncertainty`).
-        budget: Trials (proposals), ≥ 1; a proposal repeated is not simulated again.
-        seed: Seed of the samplers (round r's from ``SeedSequence([seed, r])``).
-        strategy: ``cmaes``, ``tpe`` or ``random`` (Optuna, the ``search`` extra).
-        restarts: Rounds the budget is split into, ≥ 1.
+        settings: The budget, seed, strategy and rounds of the search.
         solver: As for ``cbfsweep run``.
 
     Raises:
-        ConfigError: A bad budget, strategy or restarts, a plant of the box that is no valid
-            scenario, or a radius whose obstacle contains the start pose (before anything is
-            written).
+        ConfigError: A plant of the box that is no valid scenario, or a radius whose obstacle
+            contains the start pose (before anything is written).
         CbfsweepError: A run failed (an error in the simulation, not a collision).
     """
     from ..pipeline.sweep import execute, plan_runs, start_sweep
 
-    check_strategy(strategy)
-    if budget < 1 or restarts < 1:
-        raise ConfigError(f"budget and restarts must be >= 1, got {budget} and {restarts}")
+    budget, seed, strategy = settings.budget, settings.seed, settings.strategy
+    restarts = settings.restarts
     optuna = _require("optuna", strategy)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     distributions, fixed = _box(optuna, uncertainty)
@@ -225,22 +250,21 @@ def falsify(
         ends = {p.name: getattr(p.distribution, end) for p in uncertainty.parameters}
         plan_runs(uncertainty.scenario(scenario, uncertainty.values(ends)), [spec], solver)
     resolved = resolve_solver(solver, effort_limits=scenario.torque_limits)
-    settings = {
+    recorded = {
         "falsify": strategy, "r_o": spec.r_o, "k1": spec.k1, "k2": spec.k2, "budget": budget,
         "seed": seed, "restarts": restarts, "uncertainty": uncertainty.as_dict(),
         "scenario": scenario.as_dict(),
     }  # fmt: skip
     sweep_id = start_sweep(
         store, name=f"{SEARCH_SWEEP_PREFIX}falsify",
-        grid_json=json.dumps(settings, sort_keys=True), scenario=scenario, solver=resolved,
+        grid_json=json.dumps(recorded, sort_keys=True), scenario=scenario, solver=resolved,
         n_runs=budget,
     )  # fmt: skip
     protects_arm = scenario.bodies != "ee"
     trials: list[Trial] = []
     seen: set[str] = set()
     new_runs = 0
-    rounds = [budget // restarts + (1 if r < budget % restarts else 0) for r in range(restarts)]
-    for r, size in enumerate(rounds):
+    for r, size in enumerate(settings.rounds):
         study = optuna.create_study(direction="minimize", sampler=_sampler(strategy, seed, r))
         for _ in range(size):
             trial = study.ask(distributions)
@@ -265,6 +289,7 @@ __all__ = [
     "DIVERGED_CLEARANCE",
     "STRATEGIES",
     "FalsifyResult",
+    "FalsifySettings",
     "Trial",
     "check_strategy",
     "falsify",
