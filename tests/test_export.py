@@ -28,7 +28,13 @@ from cbfsweep.core.config import Scenario, load_scenario, scenario_hash
 from cbfsweep.exceptions import ConfigError, ModelError
 from cbfsweep.pipeline.export_model import model_json, model_onnx
 from cbfsweep.pipeline.gain_file import gain_file, read_gain_file
-from cbfsweep.pipeline.surrogate import MODEL_KINDS, GainModel, GainPrediction, fit_model
+from cbfsweep.pipeline.surrogate import (
+    MODEL_KINDS,
+    FitSettings,
+    GainModel,
+    GainPrediction,
+    fit_model,
+)
 
 onnxruntime = pytest.importorskip("onnxruntime")
 
@@ -76,7 +82,7 @@ def models() -> dict[tuple[str, str, str], GainModel]:
     tables = {"single": _table(), "family": family[family["rank"] <= 2]}
     return {
         (kind, space, name): fit_model(
-            tables[name], kind, seed=2, target_space=space, gain_range=GAIN_RANGE
+            tables[name], FitSettings(kind, seed=2, target_space=space), gain_range=GAIN_RANGE
         )
         for kind, space, name in MODEL_KEYS
     }
@@ -228,7 +234,7 @@ def test_a_gp_in_float32_is_refused(models):
 
 def test_the_exports_record_the_scenario_the_model_was_trained_for(tmp_path: Path):
     scenario = Scenario(t_move=9.0, t_end=11.0)
-    model = fit_model(_table(), "mlp", seed=1, scenario=scenario)
+    model = fit_model(_table(), FitSettings("mlp", seed=1), scenario=scenario)
     document = model_json(model)
     assert document["scenario_hash"] == scenario_hash(scenario)
     assert document["scenario"] == scenario.as_dict()
@@ -263,8 +269,8 @@ def _snapshot(folder: Path) -> dict[str, str]:
 def inputs(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A folder with an mlp and a gp model file, a table that is no model and a folder."""
     folder = tmp_path_factory.mktemp("inputs")
-    fit_model(_table(), "mlp", seed=1).save(folder / "gains.skops")
-    fit_model(_table(), "gp", seed=1).save(folder / "gp.skops")
+    fit_model(_table(), FitSettings("mlp", seed=1)).save(folder / "gains.skops")
+    fit_model(_table(), FitSettings("gp", seed=1)).save(folder / "gp.skops")
     (folder / "table.csv").write_text("r_o,k1\n0.1,2\n")
     (folder / "folder.json").mkdir()
     return folder

@@ -16,7 +16,7 @@ import pytest
 from model_db import FakeRun, build_db
 
 from cbfsweep.cli import main
-from cbfsweep.pipeline.surrogate import fit_model
+from cbfsweep.pipeline.surrogate import FitSettings, fit_model
 from cbfsweep.results.score import write_scores
 from cbfsweep.results.store import Store
 
@@ -33,7 +33,7 @@ def inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         {"r_o": [0.1, 0.2, 0.3], "k1": [10.0, 12.0, 14.0], "k2": 5.0, "score": 1.0, "rank": 1}
     )
     table.to_csv(folder / "table.csv", index=False)
-    fit_model(table, "interp").save(folder / "gains.skops")
+    fit_model(table, FitSettings("interp")).save(folder / "gains.skops")
     (folder / "a_file").write_text("not a folder")
     (folder / "a_folder").mkdir()
     (folder / "garbage.parquet").write_bytes(b"not parquet")

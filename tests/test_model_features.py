@@ -25,6 +25,7 @@ from cbfsweep.pipeline.surrogate import (
     FEATURES,
     MODEL_FORMAT_VERSION,
     MODEL_KINDS,
+    FitSettings,
     GainModel,
     ModelMetadata,
     feature_table,
@@ -78,7 +79,7 @@ def table() -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def models(table: pd.DataFrame) -> dict[str, GainModel]:
-    return {kind: fit_model(table, kind, seed=1) for kind in MODEL_KINDS}
+    return {kind: fit_model(table, FitSettings(kind, seed=1)) for kind in MODEL_KINDS}
 
 
 def _inputs(table: pd.DataFrame) -> np.ndarray:
@@ -211,7 +212,9 @@ def test_a_missing_feature_is_refused(models):
 
 
 def test_a_family_model_runs_in_scenarios_that_differ_only_in_its_features(table):
-    model = fit_model(table, "interp", scenario=Scenario(obstacle_phase=0.3, t_move=8.0))
+    model = fit_model(
+        table, FitSettings("interp"), scenario=Scenario(obstacle_phase=0.3, t_move=8.0)
+    )
     given = Scenario(obstacle_phase=0.42, t_move=8.5)
     assert model.scenario_for(given) == given
     assert model.features_of(given) == {"obstacle_phase": 0.42, "t_move": 8.5}
@@ -282,7 +285,7 @@ def test_a_single_feature_model_is_the_one_fitted_before_features(kind: str):
     old = GainModel.load(DATA / f"old_model_{kind}.skops")
     if old.metadata.versions.get("scikit-learn") != importlib.metadata.version("scikit-learn"):
         pytest.skip("the old files were fitted with another scikit-learn")
-    new = fit_model(_old_table(), kind, seed=0, scenario=Scenario())
+    new = fit_model(_old_table(), FitSettings(kind, seed=0), scenario=Scenario())
     assert new.metadata.dataset_sha256 == old.metadata.dataset_sha256
     radii = np.array([0.05, 0.15, 0.25, 0.35, 0.5])
     np.testing.assert_allclose(
@@ -453,7 +456,7 @@ def test_a_vector_feature_frees_only_its_component(table):
         obstacle_offset_y=lambda t: (t["obstacle_offset_y"] - 10.0) / 100.0
     )
     trained = Scenario(obstacle_offset=(0.0, -0.02, 0.0))
-    model = fit_model(offsets, "interp", scenario=trained)
+    model = fit_model(offsets, FitSettings("interp"), scenario=trained)
     assert model.features == ("r_o", "obstacle_phase", "obstacle_offset_y")
     given = Scenario(obstacle_phase=0.6, obstacle_offset=(0.0, 0.01, 0.0))
     assert model.scenario_for(given) == given
@@ -462,7 +465,7 @@ def test_a_vector_feature_frees_only_its_component(table):
         model.scenario_for(Scenario(obstacle_offset=(0.0, 0.01, 0.05)))  # z was not learned
     moving = fit_model(
         table.rename(columns={"t_move": "obstacle1_velocity_x"}),
-        "interp",
+        FitSettings("interp"),
         scenario=Scenario(
             obstacles=(
                 ObstacleSpec(phase=0.5),
@@ -491,7 +494,9 @@ def test_validate_runs_a_family_model_at_an_off_grid_scenario(table, files, tmp_
     from cbfsweep.pipeline.validate import validation_scenario
     from cbfsweep.results.store import Store
 
-    model = fit_model(table, "interp", scenario=Scenario(obstacle_phase=0.3, t_move=8.0))
+    model = fit_model(
+        table, FitSettings("interp"), scenario=Scenario(obstacle_phase=0.3, t_move=8.0)
+    )
     with Store.create_or_open(tmp_path / "empty.sqlite") as store:  # holds no run of it
         chosen = validation_scenario(store, model, None, files["off_grid"])
         assert chosen == Scenario(obstacle_phase=0.42, t_move=8.5)
@@ -506,14 +511,14 @@ def test_top_ranks_fits_the_best_rows_only(table, tmp_path: Path):
     spread = table.assign(k1=table["k1"] + 30.0 * (table["rank"] - 1))
     best = spread[spread["rank"] == 1]
     X, target = _inputs(best), best[["k1", "k2"]].to_numpy(float)
-    every = fit_model(spread, "mlp", seed=1)
-    top = fit_model(spread, "mlp", seed=1, top_ranks=1)
+    every = fit_model(spread, FitSettings("mlp", seed=1))
+    top = fit_model(spread, FitSettings("mlp", seed=1, top_ranks=1))
     assert top.metadata.top_ranks == 1 and every.metadata.top_ranks is None
     error_every = np.abs(every.predict_raw(X)[0][:, 0] - target[:, 0]).mean()
     error_top = np.abs(top.predict_raw(X)[0][:, 0] - target[:, 0]).mean()
     assert error_every > 20.0 and error_top < 5.0  # the mean of ranks 1-3 is 30 away
     with pytest.raises(ConfigError, match="top ranks"):
-        fit_model(spread, "mlp", top_ranks=0)
+        fit_model(spread, FitSettings("mlp", top_ranks=0))
     dataset = tmp_path / "spread.csv"
     spread.to_csv(dataset, index=False)
     out = tmp_path / "gains.skops"

@@ -16,7 +16,7 @@ from cbfsweep.cli import app
 from cbfsweep.core.config import RunSpec, Scenario, run_id, scenario_hash
 from cbfsweep.exceptions import ConfigError, ModelError
 from cbfsweep.pipeline import validate
-from cbfsweep.pipeline.surrogate import GainModel, ModelMetadata, fit_model
+from cbfsweep.pipeline.surrogate import FitSettings, GainModel, ModelMetadata, fit_model
 from cbfsweep.results.score import write_scores
 from cbfsweep.results.store import Store
 
@@ -222,13 +222,13 @@ def test_validate_runs_in_the_model_s_scenario(files: dict[str, Path], monkeypat
 
 def test_a_model_without_a_scenario_assumes_the_default_and_says_so(caplog):
     table = _table_of_two_radii()
-    model = fit_model(table, "interp")
+    model = fit_model(table, FitSettings("interp"))
     assert model.metadata.scenario is None
     with caplog.at_level(logging.WARNING, logger="cbfsweep"):
         assert model.scenario_for(None) == Scenario()
     assert "records no scenario" in caplog.text
     assert model.scenario_for(OTHER) == OTHER
-    trained = fit_model(table, "interp", scenario=OTHER)
+    trained = fit_model(table, FitSettings("interp"), scenario=OTHER)
     assert trained.scenario_for(None) == OTHER
     with pytest.raises(ConfigError, match=r"kp \(100\.0, trained with 90\.0\)"):
         trained.scenario_for(Scenario(obstacle_offset=(0.0, 0.05, 0.0)))
@@ -241,7 +241,7 @@ def _table_of_two_radii() -> pd.DataFrame:
 
 
 def test_a_scenario_that_does_not_match_its_recorded_hash_is_refused(tmp_path: Path):
-    model = fit_model(_table_of_two_radii(), "interp", scenario=OTHER)
+    model = fit_model(_table_of_two_radii(), FitSettings("interp"), scenario=OTHER)
     values = model.metadata.as_dict()
     with pytest.raises(ModelError, match="not the 'd4016b9cc8fc1c9f' it records"):
         ModelMetadata.from_dict({**values, "scenario_hash": scenario_hash(Scenario())})

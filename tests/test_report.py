@@ -19,7 +19,7 @@ from cbfsweep.cli import app
 from cbfsweep.core.config import Scenario, load_scenario, scenario_hash
 from cbfsweep.exceptions import ConfigError
 from cbfsweep.pipeline.dataset import grid_gain_range, top_k
-from cbfsweep.pipeline.surrogate import fit_model
+from cbfsweep.pipeline.surrogate import FitSettings, fit_model
 from cbfsweep.render import report as report_module
 from cbfsweep.render import report_figures, report_inputs, report_source, report_writer
 from cbfsweep.render.report import build_report
@@ -407,7 +407,7 @@ def three_models(smoke_db: Path, tmp_path_factory: pytest.TempPathFactory) -> li
         gain_range = grid_gain_range(store)
     paths = []
     for kind, name in (("mlp", "gains"), ("gp", "gains_gp"), ("interp", "gains_interp")):
-        model = fit_model(table, kind, gain_range=gain_range, scenario=Scenario())
+        model = fit_model(table, FitSettings(kind), gain_range=gain_range, scenario=Scenario())
         paths.append(model.save(folder / f"{name}.skops"))
     return paths
 

@@ -15,6 +15,7 @@ from cbfsweep.exceptions import ConfigError, ModelError
 from cbfsweep.pipeline.cross_validation import cv_summary, leave_one_radius_out
 from cbfsweep.pipeline.surrogate import (
     MODEL_KINDS,
+    FitSettings,
     GainModel,
     ModelMetadata,
     fit_model,
@@ -49,7 +50,7 @@ def table() -> pd.DataFrame:
 
 @pytest.fixture(scope="module")
 def models(table: pd.DataFrame) -> dict[str, GainModel]:
-    return {kind: fit_model(table, kind, seed=3) for kind in MODEL_KINDS}
+    return {kind: fit_model(table, FitSettings(kind, seed=3)) for kind in MODEL_KINDS}
 
 
 QUERY = np.array([0.07, 0.15, 0.35, 0.5])
@@ -72,7 +73,7 @@ def test_save_load_gives_the_same_predictions(models, kind: str, tmp_path: Path)
 
 @pytest.mark.parametrize("kind", MODEL_KINDS)
 def test_the_same_seed_gives_the_same_model(table, models, kind: str):
-    again = fit_model(table, kind, seed=3)
+    again = fit_model(table, FitSettings(kind, seed=3))
     # the same fit twice on this machine: bit for bit; across CPUs see tests/precision.py
     np.testing.assert_array_equal(again.predict_raw(QUERY)[0], models[kind].predict_raw(QUERY)[0])
 
@@ -83,7 +84,7 @@ def test_metadata_records_the_training_table(table, models):
     assert meta.features == ("r_o",) and meta.r_o_range == (0.05, 0.6)
     assert {"scikit-learn", "numpy", "python", "cbfsweep"} <= set(meta.versions)
     shuffled = table.sample(frac=1.0, random_state=1)
-    assert fit_model(shuffled, "interp").metadata.dataset_sha256 == meta.dataset_sha256
+    assert fit_model(shuffled, FitSettings("interp")).metadata.dataset_sha256 == meta.dataset_sha256
     mlp = models["mlp"].estimator.regressor_.named_steps["model"]
     assert mlp.activation == "tanh"
 
@@ -187,18 +188,18 @@ def test_loro_has_one_fold_per_radius(table):
 
 
 def test_log_targets_stay_positive(table):
-    model = fit_model(table, "mlp", target_space="log")
+    model = fit_model(table, FitSettings("mlp", target_space="log"))
     mean = model.predict_raw(np.linspace(0.01, 2.0, 50))[0]
     assert np.all(mean > 0)
 
 
 def test_too_little_data_is_refused(table):
     with pytest.raises(ConfigError, match="at least two radii"):
-        fit_model(table[table["r_o"] == 0.1], "mlp")
+        fit_model(table[table["r_o"] == 0.1], FitSettings("mlp"))
     with pytest.raises(ConfigError, match="at least three radii"):
         leave_one_radius_out(table[table["r_o"] < 0.15], "gp")
     with pytest.raises(ConfigError, match="model must be one of"):
-        fit_model(table, "svm")
+        fit_model(table, FitSettings("svm"))
 
 
 def test_bad_model_files_are_refused(tmp_path: Path):
@@ -214,7 +215,7 @@ def test_bad_model_files_are_refused(tmp_path: Path):
         GainModel.load(foreign)
     truncated = tmp_path / "truncated.skops"
     good = tmp_path / "good.skops"
-    fit_model(_table(), "interp").save(good)
+    fit_model(_table(), FitSettings("interp")).save(good)
     truncated.write_bytes(good.read_bytes()[:40])
     with pytest.raises(ModelError, match="not a readable cbfsweep gain model"):
         GainModel.load(truncated)

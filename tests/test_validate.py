@@ -117,7 +117,7 @@ def test_validate_stores_its_runs_as_held_out_and_reuses_them(swept_db: Path, mo
     with Store.open(swept_db, read_only=True) as store:
         table = top_k(store, 3)
         scenario = store.scenario(store.runs_frame()["scenario_hash"].iloc[0])
-    model = fit_model(table, "interp", scenario=scenario)
+    model = fit_model(table, FitSettings("interp"), scenario=scenario)
     first = validate_in_database(swept_db, model, [0.25], jobs=1)
     (sweep,) = _held_out_sweeps(swept_db).itertuples()
     assert sweep.grid_name == f"{HELD_OUT_SWEEP_PREFIX}interp" and sweep.n_runs == 9
@@ -138,7 +138,7 @@ def _table_after_validate(db: Path, radii: list[float]) -> tuple[pd.DataFrame, p
     with Store.open(db, read_only=True) as store:
         before = top_k(store, 3)
         scenario = store.scenario(store.runs_frame()["scenario_hash"].iloc[0])
-    model = fit_model(before, "interp", scenario=scenario)
+    model = fit_model(before, FitSettings("interp"), scenario=scenario)
     validate_in_database(db, model, radii, jobs=1)
     with Store.open(db) as store:
         write_scores(store)  # the held-out runs are scored too, yet never enter the table
@@ -217,7 +217,10 @@ def test_leave_one_scenario_out_simulates_each_held_out_point(family, monkeypatc
             # the gains are those of a model fitted on the other point only
             rest = table[table["scenario_hash"] != key]
             model = fit_model(
-                rest, "mlp", gain_range=(10.0, 100.0), features=("r_o", "obstacle_phase")
+                rest,
+                FitSettings("mlp"),
+                gain_range=(10.0, 100.0),
+                features=("r_o", "obstacle_phase"),
             )
             raw = model.predict_raw(np.array([[row["r_o"], row["obstacle_phase"]]]))[0][0]
             np.testing.assert_allclose([row["k1"], row["k2"]], np.clip(raw, 10.0, 100.0))

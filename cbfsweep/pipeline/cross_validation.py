@@ -8,7 +8,6 @@ the model a :class:`FitSettings` names.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -16,24 +15,8 @@ import pandas as pd
 
 from ..exceptions import ConfigError
 from .dataset import validate_dataset
+from .estimators import FitSettings
 from .surrogate import FEATURES, TARGETS, fit_model, table_features
-
-
-@dataclass(frozen=True)
-class FitSettings:
-    """The model a training or a cross-validation fold fits (:func:`fit_model`'s settings).
-
-    Attributes:
-        kind: ``mlp`` (the paper's network), ``gp`` or ``interp``.
-        seed: Seed of the fit.
-        target_space: ``linear`` or ``log``: the targets before their [0, 1] scaling.
-        top_ranks: Fit on the rows of rank ≤ this of each (point, r_o) only (None: every row).
-    """
-
-    kind: str = "mlp"
-    seed: int = 0
-    target_space: str = "linear"
-    top_ranks: int | None = None
 
 
 def leave_one_radius_out(
@@ -69,7 +52,8 @@ def leave_one_radius_out(
     for r_o in radii:
         train = table[table["r_o"] != r_o]
         test = table[table["r_o"] == r_o]
-        model = fit_model(train, kind, seed, target_space, features=FEATURES, top_ranks=top_ranks)
+        fit = FitSettings(kind, seed, target_space, top_ranks)
+        model = fit_model(train, fit, features=FEATURES)
         mean, lower, upper = model.predict_raw(np.array([r_o]))
         pred = mean[0]
         best = test.loc[test["rank"].idxmin(), list(TARGETS)].to_numpy(float)

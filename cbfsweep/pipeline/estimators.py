@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import logging
 import warnings
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -36,6 +37,26 @@ MODEL_KINDS = ("mlp", "gp", "interp")
 TARGET_SPACES = ("linear", "log")
 #: κ range of the paper grid [1, 100]: predictions are clipped to it when no other is given.
 PAPER_GAIN_RANGE = (1.0, 100.0)
+
+
+@dataclass(frozen=True)
+class FitSettings:
+    """The model a fit makes (:func:`~cbfsweep.pipeline.surrogate.fit_model`'s settings, and
+    those of a training's cross-validation folds).
+
+    Attributes:
+        kind: ``mlp`` (the paper's network), ``gp`` or ``interp``.
+        seed: Seed of the fit.
+        target_space: ``linear`` or ``log``: the targets before their [0, 1] scaling.
+        top_ranks: Fit on the rows of rank ≤ this of each (point, r_o) only (None: every row).
+    """
+
+    kind: str = "mlp"
+    seed: int = 0
+    target_space: str = "linear"
+    top_ranks: int | None = None
+
+
 #: Hidden layers of the MLP (our choice; two small tanh layers suffice for a 1-D input).
 MLP_HIDDEN = (10, 10)
 #: L2 penalty of the MLP. Chosen among 1e-3, 0.1 and 1 by simulated leave-one-radius-out CV on
@@ -156,6 +177,7 @@ __all__ = [
     "TARGET_SPACES",
     "Z95",
     "BestGainInterpolator",
+    "FitSettings",
     "build_estimator",
     "fit_estimator",
 ]

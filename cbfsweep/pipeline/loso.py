@@ -119,13 +119,7 @@ def _fold(
                 f"scenario {value:g}"
             )
     model = fit_model(
-        table[table["scenario_hash"] != key],
-        fit.kind,
-        fit.seed,
-        fit.target_space,
-        held_out.gain_range,
-        features=features,
-        top_ranks=fit.top_ranks,
+        table[table["scenario_hash"] != key], fit, gain_range=held_out.gain_range, features=features
     )
     radii = sorted(set(held["r_o"].to_numpy(float)))
     X = np.array([[r_o, *values.values()] for r_o in radii])

@@ -59,6 +59,7 @@ from .estimators import (
     TARGET_SPACES,
     Z95,
     BestGainInterpolator,
+    FitSettings,
     build_estimator,
     fit_estimator,
 )
@@ -393,27 +394,29 @@ class GainModel:
 
 def fit_model(
     table: pd.DataFrame,
-    kind: str = "mlp",
-    seed: int = 0,
-    target_space: str = "linear",
+    fit: FitSettings | None = None,
+    *,
     gain_range: tuple[float, float] = PAPER_GAIN_RANGE,
     dataset_path: str = "",
     scenario: Scenario | None = None,
     features: Sequence[str] | None = None,
-    top_ranks: int | None = None,
 ) -> GainModel:
-    """Fit a model of ``kind`` on a training table (columns r_o, features, k1, k2, score, rank).
+    """Fit the model ``fit`` names on a training table (columns r_o, features, k1, k2, score,
+    rank).
 
-    ``features``: the inputs, r_o first; by default :func:`table_features` (every scenario
-    feature column of the table). ``scenario`` is the scenario the table's runs were simulated
-    with (for a family table, one of its points); the model records it, and is valid only for
-    it, up to its learned features (:meth:`GainModel.scenario_for`). ``top_ranks``: fit on the
-    rows of rank ≤ it only (None: every row, the paper's).
+    ``fit``: the kind, seed, target space and top ranks (None: the paper's MLP, seed 0, on
+    every row). ``gain_range``: the κ range [1] predictions are clipped to. ``features``: the
+    inputs, r_o first; by default :func:`table_features` (every scenario feature column of the
+    table). ``scenario`` is the scenario the table's runs were simulated with (for a family
+    table, one of its points); the model records it, and is valid only for it, up to its
+    learned features (:meth:`GainModel.scenario_for`).
 
     Raises:
         ConfigError: Invalid table, kind, target space or top_ranks; fewer than two radii for
             ``mlp``/``gp``.
     """
+    fit = fit if fit is not None else FitSettings()
+    kind, seed, target_space, top_ranks = fit.kind, fit.seed, fit.target_space, fit.top_ranks
     if top_ranks is not None and (
         isinstance(top_ranks, bool) or not isinstance(top_ranks, int) or top_ranks < 1
     ):
@@ -516,6 +519,7 @@ __all__ = [
     "TRUSTED_TYPES",
     "Z95",
     "BestGainInterpolator",
+    "FitSettings",
     "GainModel",
     "GainPrediction",
     "ModelMetadata",

@@ -280,14 +280,7 @@ def train_in_database(
         gain_range = PAPER_GAIN_RANGE if store is None else _training_gain_range(store, family)
         scenario, key = _recorded_scenario(store, table, family, options)
         fitted = fit_model(
-            table,
-            fit.kind,
-            fit.seed,
-            fit.target_space,
-            gain_range,
-            str(dataset_path),
-            scenario,
-            top_ranks=fit.top_ranks,
+            table, fit, gain_range=gain_range, dataset_path=str(dataset_path), scenario=scenario
         )
         folds = None
         if not family and table["r_o"].nunique() >= 3:
