@@ -42,12 +42,12 @@ def smoke_db(tmp_path_factory: pytest.TempPathFactory) -> Path:
     Shared by the tests of the session: copy it before changing it.
     """
     from cbfsweep.pipeline.grids import load_grid
-    from cbfsweep.pipeline.sweep import run_sweep
+    from cbfsweep.pipeline.sweep import Execution, run_sweep
     from cbfsweep.results.store import Store
 
     path = tmp_path_factory.mktemp("smoke") / "smoke.sqlite"
     with Store.create_or_open(path) as store:
-        summary = run_sweep(store, load_grid("smoke"), Scenario(), jobs=2)
+        summary = run_sweep(store, load_grid("smoke"), Scenario(), execution=Execution(jobs=2))
     assert summary.as_dict()["failed"] == 0
     return path
 

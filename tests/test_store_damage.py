@@ -19,7 +19,7 @@ from cbfsweep.cli import app
 from cbfsweep.core.config import Scenario
 from cbfsweep.exceptions import StoreError
 from cbfsweep.pipeline.grids import Grid
-from cbfsweep.pipeline.sweep import run_sweep
+from cbfsweep.pipeline.sweep import Execution, run_sweep
 from cbfsweep.results import database
 from cbfsweep.results.store import Store, trajectory_dir
 from cbfsweep.results.trajectories import footer_names
@@ -195,7 +195,7 @@ TINY = Grid(name="tiny", radii=(0.2,), k1s=(10.0, 40.0), k2s=(5.0,))
 def test_a_database_behind_a_link_is_the_database_itself(tmp_path: Path):
     real = tmp_path / "real" / "x.sqlite"
     with Store.create_or_open(real) as store:
-        assert run_sweep(store, TINY, SHORT, jobs=1).simulated == 2
+        assert run_sweep(store, TINY, SHORT, execution=Execution(jobs=1)).simulated == 2
     folder = real.with_name("x.sqlite-trajectories")
     before = sorted(p.name for p in folder.iterdir())
     (tmp_path / "elsewhere").mkdir()
@@ -212,7 +212,9 @@ def test_a_database_behind_a_link_is_the_database_itself(tmp_path: Path):
             for other in (real, link, linked_folder / "x.sqlite"):
                 with pytest.raises(StoreError, match="already open for writing"):
                     Store.open(other)
-            again = run_sweep(store, TINY, SHORT, jobs=1)  # every run found: none again
+            again = run_sweep(
+                store, TINY, SHORT, execution=Execution(jobs=1)
+            )  # every run found: none again
             assert again.nothing_to_do and again.simulated == 0
     assert sorted(p.name for p in folder.iterdir()) == before
     assert sorted(p.name for p in link.parent.iterdir()) == ["link.db"]  # no lock, no folder
@@ -226,7 +228,7 @@ def test_a_database_behind_a_link_is_the_database_itself(tmp_path: Path):
 def test_an_export_onto_the_databases_own_files_is_refused(tmp_path: Path):
     db = tmp_path / "x.sqlite"
     with Store.create_or_open(db) as store:
-        run_sweep(store, TINY, SHORT, jobs=1)
+        run_sweep(store, TINY, SHORT, execution=Execution(jobs=1))
         first, second = sorted(store.runs_frame()["run_id"])
         folder = store.trajectory_dir
     (tmp_path / "alias").symlink_to(folder, target_is_directory=True)
@@ -253,7 +255,7 @@ def test_an_export_onto_the_databases_own_files_is_refused(tmp_path: Path):
     result = CliRunner().invoke(app, ["export", "--db", str(db), "--out", str(targets[-1][1])])
     assert result.exit_code == 0 and targets[-1][1].is_file()
     with Store.open(db) as store:
-        assert run_sweep(store, TINY, SHORT, jobs=1).nothing_to_do
+        assert run_sweep(store, TINY, SHORT, execution=Execution(jobs=1)).nothing_to_do
 
 
 # --- a trajectory folder that cannot take a file ------------------------------------------------
@@ -291,7 +293,7 @@ def test_a_read_only_trajectory_folder_is_refused_before_any_run(tmp_path: Path)
             if os.access(folder, os.W_OK):
                 pytest.skip("this user writes into a read-only folder (root)")
             with pytest.raises(StoreError, match="cannot write the trajectories of"):
-                run_sweep(store, TINY, SHORT, jobs=1)
+                run_sweep(store, TINY, SHORT, execution=Execution(jobs=1))
             assert len(store.sweeps_frame()) == 0 and len(store.runs_frame()) == 0
         finally:
             folder.chmod(0o700)
@@ -315,7 +317,7 @@ def test_a_trajectory_damaged_under_an_intact_footer_is_resimulated_and_never_ex
 ):
     db = tmp_path / "x.sqlite"
     with Store.create_or_open(db) as store:
-        run_sweep(store, TINY, SHORT, jobs=1)
+        run_sweep(store, TINY, SHORT, execution=Execution(jobs=1))
         ids = sorted(store.runs_frame()["run_id"])
         damaged, sound = ids
         original = store.trajectory(damaged)
@@ -334,18 +336,18 @@ def test_a_trajectory_damaged_under_an_intact_footer_is_resimulated_and_never_ex
     assert len(lines) == 1 and f"run {damaged}: trajectory file damaged" in lines[0], lines
     sound_bytes = Path(str(path).replace(damaged, sound)).read_bytes()
     with Store.open(db) as store:
-        again = run_sweep(store, TINY, SHORT, jobs=1)
+        again = run_sweep(store, TINY, SHORT, execution=Execution(jobs=1))
         assert (again.simulated, again.nothing_to_do) == (1, False)  # that run only
         pd.testing.assert_frame_equal(store.trajectory(damaged), original)
         assert store.existing_run_ids(ids) == set(ids)
-        assert run_sweep(store, TINY, SHORT, jobs=1).nothing_to_do
+        assert run_sweep(store, TINY, SHORT, execution=Execution(jobs=1)).nothing_to_do
     assert Path(str(path).replace(damaged, sound)).read_bytes() == sound_bytes
 
 
 def test_a_run_stored_without_a_checksum_is_checked_by_its_footer(tmp_path: Path):
     db = tmp_path / "x.sqlite"
     with Store.create_or_open(db) as store:
-        run_sweep(store, TINY, SHORT, jobs=1)
+        run_sweep(store, TINY, SHORT, execution=Execution(jobs=1))
         ids = sorted(store.runs_frame()["run_id"])
         (count,) = store.connection.execute("SELECT count(*) FROM trajectory_checksums").fetchone()
         assert count == 2

@@ -29,7 +29,7 @@ from cbfsweep.core.config import RunSpec, Scenario, run_id, scenario_hash
 from cbfsweep.core.metrics import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.exceptions import StoreError
 from cbfsweep.pipeline.grids import Grid
-from cbfsweep.pipeline.sweep import run_sweep
+from cbfsweep.pipeline.sweep import Execution, run_sweep
 from cbfsweep.results.store import (
     RESERVED_SUFFIXES,
     RunRecord,
@@ -485,7 +485,7 @@ TINY = Grid(name="tiny", radii=(0.2,), k1s=(10.0, 40.0), k2s=(5.0, 10.0))
 def test_a_missing_or_swapped_trajectory_is_reported_and_resimulated(tmp_path: Path):
     db = tmp_path / "sweep.sqlite"
     with Store.create_or_open(db) as store:
-        first = run_sweep(store, TINY, SHORT, jobs=1)
+        first = run_sweep(store, TINY, SHORT, execution=Execution(jobs=1))
         assert first.simulated == 4
         runs = store.runs_frame().sort_values("run_id")
         lost, intact, overwritten, _ = list(runs["run_id"])
@@ -510,14 +510,14 @@ def test_a_missing_or_swapped_trajectory_is_reported_and_resimulated(tmp_path: P
     assert len(result.stderr.strip().splitlines()) == 1 and not out.exists()
 
     with Store.open(db) as store:  # the same sweep again: not "nothing to do"
-        again = run_sweep(store, TINY, SHORT, jobs=1)
+        again = run_sweep(store, TINY, SHORT, execution=Execution(jobs=1))
         assert not again.nothing_to_do and again.simulated == 2
         assert store.existing_run_ids(runs["run_id"]) == set(runs["run_id"])
         for run, trajectory in originals.items():
             pd.testing.assert_frame_equal(store.trajectory(run), trajectory)
         assert store.runs_by_id([intact]) == rows_before  # a sound run is never rewritten
         assert len(store.runs_frame()) == 4
-        assert run_sweep(store, TINY, SHORT, jobs=1).nothing_to_do
+        assert run_sweep(store, TINY, SHORT, execution=Execution(jobs=1)).nothing_to_do
 
 
 def test_only_a_run_whose_trajectory_was_bad_is_replaced(tmp_path: Path):

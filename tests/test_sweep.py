@@ -28,7 +28,7 @@ from cbfsweep.core.config import RunSpec, Scenario
 from cbfsweep.core.robot import ur10_urdf_path
 from cbfsweep.core.simulate import Simulator
 from cbfsweep.pipeline.grids import BUILTIN
-from cbfsweep.pipeline.sweep import SweepProgress, effective_jobs, evaluate
+from cbfsweep.pipeline.sweep import Execution, Storing, SweepProgress, effective_jobs, evaluate
 from cbfsweep.results.store import Store, trajectory_dir
 
 pytestmark = pytest.mark.slow
@@ -75,7 +75,7 @@ def short_serial(tmp_path_factory: pytest.TempPathFactory) -> list[dict[str, Any
     """The smoke grid on the 3 s scenario, in this process (jobs=1)."""
     db = tmp_path_factory.mktemp("short") / "serial.sqlite"
     with Store.create_or_open(db) as store:
-        return evaluate(store, SHORT, SMOKE.specs(), jobs=1)
+        return evaluate(store, SHORT, SMOKE.specs(), execution=Execution(jobs=1))
 
 
 def test_smoke_sweep_has_every_outcome_at_every_radius(reference: Path):
@@ -271,7 +271,9 @@ def test_jobs_above_the_core_count_are_clamped(caplog: pytest.LogCaptureFixture)
 def test_jobs_1_and_2_give_identical_rows(short_serial: list[dict[str, Any]], tmp_path: Path):
     states: list[SweepProgress] = []
     with Store.create_or_open(tmp_path / "parallel.sqlite") as store:
-        parallel = evaluate(store, SHORT, SMOKE.specs(), jobs=2, progress=states.append)
+        parallel = evaluate(
+            store, SHORT, SMOKE.specs(), execution=Execution(jobs=2), progress=states.append
+        )
     assert rows_equal(parallel, short_serial)
     assert [r["r_o"] for r in parallel] == [s.r_o for s in SMOKE.specs()]  # in spec order
     assert states[0].simulated == 0 and states[-1].simulated == states[-1].to_run == 18
@@ -297,7 +299,7 @@ def test_evaluate_reuses_stored_runs_and_returns_every_spec(tmp_path: Path, monk
     db = tmp_path / "reuse.sqlite"
     specs = SMOKE.specs()
     with Store.create_or_open(db) as store:
-        first = evaluate(store, SHORT, specs[:4], jobs=1)
+        first = evaluate(store, SHORT, specs[:4], execution=Execution(jobs=1))
 
         def refuse(self: Simulator, specs: list[RunSpec], **kwargs: Any) -> None:
             raise AssertionError(f"re-simulated {specs}")
@@ -341,7 +343,7 @@ def test_a_failing_run_is_recorded_and_the_sweep_completes(tmp_path: Path, monke
         monkeypatch.setattr(Simulator, "run_batch", real_run)
         kept = evaluate(store, SHORT, [broken])
         assert kept[0]["status"] == "failed"  # a stored failure is not retried by default
-        retried = evaluate(store, SHORT, [broken], retry_failed=True)
+        retried = evaluate(store, SHORT, [broken], storing=Storing(retry_failed=True))
         assert retried[0]["status"] not in ("failed", "diverged") and retried[0]["error"] is None
 
 
@@ -453,7 +455,10 @@ def test_dask_local_cluster_gives_the_same_rows_as_loky(
         Store.create_or_open(tmp_path / "dask.sqlite") as store,
     ):
         rows = evaluate(
-            store, SHORT, SMOKE.specs(), backend="dask", scheduler=cluster.scheduler_address
+            store,
+            SHORT,
+            SMOKE.specs(),
+            execution=Execution(backend="dask", scheduler=cluster.scheduler_address),
         )
         assert store.sweeps_frame().loc[0, "backend"] == "dask"
     assert rows_equal(rows, short_serial)
@@ -528,5 +533,5 @@ def test_a_finished_task_is_stored_while_the_next_one_is_still_running(tmp_path:
 
     monkeypatch.setattr(sweep_module, "_execute", tasks)
     with Store.create_or_open(db) as store:
-        rows = evaluate(store, SHORT, specs, commit_every=3600.0)
+        rows = evaluate(store, SHORT, specs, storing=Storing(commit_every=3600.0))
     assert seen == [2] and len(rows) == 3

@@ -20,7 +20,7 @@ from cbfsweep.pipeline.cross_validation import FitSettings
 from cbfsweep.pipeline.dataset import top_k
 from cbfsweep.pipeline.grids import Grid
 from cbfsweep.pipeline.surrogate import GainModel, fit_model
-from cbfsweep.pipeline.sweep import run_sweep
+from cbfsweep.pipeline.sweep import Execution, run_sweep
 from cbfsweep.pipeline.validate import (
     HeldOut,
     leave_one_scenario_out,
@@ -183,7 +183,9 @@ def family(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, pd.DataFrame
     parts = []
     with Store.create_or_open(path) as store:
         for phase in FAMILY_PHASES:
-            run_sweep(store, FAMILY_GRID, Scenario(obstacle_phase=phase), jobs=2)
+            run_sweep(
+                store, FAMILY_GRID, Scenario(obstacle_phase=phase), execution=Execution(jobs=2)
+            )
         write_scores(store)
         for phase in FAMILY_PHASES:
             key = scenario_hash(Scenario(obstacle_phase=phase))

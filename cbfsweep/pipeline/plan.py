@@ -1,5 +1,6 @@
-"""A plan of runs: where they are simulated (:class:`Execution`) and the runs checked and
-identified (:class:`RunPlan`, which :func:`~cbfsweep.pipeline.sweep.plan_runs` returns).
+"""A plan of runs: where they are simulated (:class:`Execution`), how their results are
+stored (:class:`Storing`) and the runs checked and identified (:class:`RunPlan`, which
+:func:`~cbfsweep.pipeline.sweep.plan_runs` returns).
 
 :func:`check_specs` refuses an unknown solver or a radius whose obstacle contains the start
 pose, :func:`effective_jobs` resolves ``jobs`` for a backend; neither simulates or writes.
@@ -43,6 +44,23 @@ class Execution:
     backend: str = "loky"
     scheduler: Any = None
     scheduler_timeout: float = DEFAULT_SCHEDULER_TIMEOUT
+
+
+@dataclass(frozen=True)
+class Storing:
+    """How the parent process stores the results of a call
+    (:func:`~cbfsweep.pipeline.sweep.evaluate`, :func:`~cbfsweep.pipeline.sweep.run_sweep`).
+
+    Attributes:
+        commit_every: Longest wait [s] of a result before its batch is committed.
+        batch_max: Largest batch (one transaction).
+        retry_failed: Simulate again the stored runs of status ``failed`` (a deterministic
+            failure fails again; use it after fixing its cause).
+    """
+
+    commit_every: float = 2.0
+    batch_max: int = 64
+    retry_failed: bool = False
 
 
 @dataclass(frozen=True)

@@ -44,7 +44,7 @@ from .dask_backend import (
 )
 from .grids import Grid
 from .outcomes import Evaluation, ProgressCallback, SweepProgress, SweepSummary
-from .plan import BACKENDS, Execution, RunPlan, check_specs, effective_jobs
+from .plan import BACKENDS, Execution, RunPlan, Storing, check_specs, effective_jobs
 from .provenance import RECORDED_PACKAGES, NewSweep, provenance, start_sweep
 from .worker import (
     TASK_RUNS,
@@ -113,8 +113,9 @@ def execute(
     """Look up the stored runs of ``plan`` once, simulate the rest and store them.
 
     ``sweep``: the id of a ``sweeps`` row to attach the runs to (its caller finishes it), or
-    the :class:`NewSweep` this call records, resumes and finishes. The rest of the arguments
-    are those of :func:`evaluate`.
+    the :class:`NewSweep` this call records, resumes and finishes. ``commit_every``,
+    ``batch_max`` and ``retry_failed`` are those of :class:`Storing`; ``progress`` that of
+    :func:`evaluate`.
     """
     unique = plan.unique
     existing = store.existing_run_ids(unique, include_failed=not retry_failed)
@@ -238,15 +239,10 @@ def evaluate(
     specs: Sequence[RunSpec],
     solver: str = AUTO,
     *,
-    jobs: int | None = None,
-    backend: str = "loky",
-    scheduler: Any = None,
+    execution: Execution = Execution(),
+    storing: Storing = Storing(),
+    sweep: int | NewSweep = NewSweep("evaluate"),
     progress: ProgressCallback | None = None,
-    sweep_id: int | None = None,
-    commit_every: float = 2.0,
-    batch_max: int = 64,
-    name: str = "evaluate",
-    retry_failed: bool = False,
 ) -> list[dict[str, Any]]:
     """The stored ``runs`` rows of ``specs``, simulating (and storing) those not stored yet.
 
@@ -257,19 +253,12 @@ def evaluate(
         scenario: The experiment of every spec.
         specs: Runs to evaluate; duplicates are simulated once.
         solver: ``auto``, ``closed-form`` or a qpsolvers backend (resolved once, here).
-        jobs: loky: worker processes (1 = in this process, -1 = all cores; default 1).
-            dask: concurrent tasks (default -1 = every worker thread of the cluster).
-        backend: ``loky`` or ``dask``.
-        scheduler: dask: a scheduler address or a ``distributed.Client`` (default: the
-            current client).
+        execution: Where the runs are simulated (:class:`Execution`: jobs, backend, scheduler;
+            default: in this process).
+        storing: How the results are stored (:class:`Storing`: batches, ``retry_failed``).
+        sweep: The id of a ``sweeps`` row to attach the runs to (its caller finishes it), or
+            the :class:`NewSweep` this call records (default: one named ``evaluate``).
         progress: Called with a :class:`SweepProgress` at the start and after each run.
-        sweep_id: The ``sweeps`` row to attach the runs to; None records a sweep named
-            ``name`` for this call.
-        commit_every: Longest wait [s] of a result before its batch is committed.
-        batch_max: Largest batch (one transaction).
-        name: Grid name of the sweep recorded when ``sweep_id`` is None.
-        retry_failed: Simulate again the stored runs of status ``failed`` (a deterministic
-            failure fails again; use it after fixing its cause).
 
     Returns:
         One dict per spec, in order, with every ``runs`` column (flags as bool, NULL floats
@@ -282,15 +271,15 @@ def evaluate(
         StoreError: The database could not be written.
         KeyboardInterrupt: After storing every result received; call again to resume.
     """
-    plan = plan_runs(scenario, specs, solver, execution=Execution(jobs, backend, scheduler))
+    plan = plan_runs(scenario, specs, solver, execution=execution)
     return execute(
         store,
         plan,
-        sweep=NewSweep(name) if sweep_id is None else sweep_id,
+        sweep=sweep,
         progress=progress,
-        commit_every=commit_every,
-        batch_max=batch_max,
-        retry_failed=retry_failed,
+        commit_every=storing.commit_every,
+        batch_max=storing.batch_max,
+        retry_failed=storing.retry_failed,
     ).rows
 
 
@@ -301,6 +290,7 @@ def sweep_grid(
     *,
     progress: ProgressCallback | None = None,
     commit_every: float = 2.0,
+    batch_max: int = 64,
     retry_failed: bool = False,
 ) -> SweepSummary:
     """Run the runs of ``plan`` (``grid``'s specs) not stored yet, as the sweep of ``grid``.
@@ -316,6 +306,7 @@ def sweep_grid(
         sweep=NewSweep(grid.name, grid.to_json(), reuse_finished=True),
         progress=progress,
         commit_every=commit_every,
+        batch_max=batch_max,
         retry_failed=retry_failed,
     )
     # nothing to do: the runs counted once each, as the stored runs of the grid
@@ -342,20 +333,24 @@ def run_sweep(
     scenario: Scenario,
     solver: str = AUTO,
     *,
-    jobs: int | None = None,
-    backend: str = "loky",
-    scheduler: Any = None,
+    execution: Execution = Execution(),
+    storing: Storing = Storing(),
     progress: ProgressCallback | None = None,
-    commit_every: float = 2.0,
-    retry_failed: bool = False,
 ) -> SweepSummary:
     """Run every run of ``grid`` not stored yet, recording (or resuming) its ``sweeps`` row.
 
-    :func:`plan_runs` then :func:`sweep_grid`, for a caller that has no plan.
+    :func:`plan_runs` then :func:`sweep_grid`, for a caller that has no plan; ``execution``
+    and ``storing`` as for :func:`evaluate`.
     """
-    plan = plan_runs(scenario, grid.specs(), solver, execution=Execution(jobs, backend, scheduler))
+    plan = plan_runs(scenario, grid.specs(), solver, execution=execution)
     return sweep_grid(
-        store, grid, plan, progress=progress, commit_every=commit_every, retry_failed=retry_failed
+        store,
+        grid,
+        plan,
+        progress=progress,
+        commit_every=storing.commit_every,
+        batch_max=storing.batch_max,
+        retry_failed=storing.retry_failed,
     )
 
 
@@ -371,6 +366,7 @@ __all__ = [
     "NewSweep",
     "ProgressCallback",
     "RunPlan",
+    "Storing",
     "SweepProgress",
     "SweepSummary",
     "check_scheduler_address",

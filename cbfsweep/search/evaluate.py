@@ -90,7 +90,7 @@ class SimulationEvaluator:
         return self.sweep_id
 
     def evaluate(self, r_o: float, gains: Sequence[Gains]) -> list[RunRow]:
-        from ..pipeline.sweep import evaluate
+        from ..pipeline.sweep import Execution, Storing, evaluate
 
         specs = [RunSpec(r_o, g.k1, g.k2) for g in gains]
         ids = [run_id(self.scenario, spec, self.solver) for spec in specs]
@@ -100,9 +100,9 @@ class SimulationEvaluator:
             self.scenario,
             specs,
             self.solver,
-            jobs=1,
-            sweep_id=self._sweep(r_o),
-            commit_every=0.0,
+            execution=Execution(jobs=1),
+            storing=Storing(commit_every=0.0),
+            sweep=self._sweep(r_o),
         )
         good = good_mask(pd.DataFrame(rows, columns=["status", "good_run"]))
         out = []

@@ -25,7 +25,7 @@ from ..core.simulate import Simulator
 from ..exceptions import ConfigError, StoreError
 from ..pipeline.grids import PAPER_GAINS, load_grid
 from ..pipeline.surrogate import GainModel
-from ..pipeline.sweep import SweepSummary, run_sweep
+from ..pipeline.sweep import Execution, SweepSummary, run_sweep
 from ..results.files import write_atomically
 from ..results.score import RADIUS_TOLERANCE, judged_runs, normalised_scores
 from ..results.store import Store
@@ -130,7 +130,12 @@ def sweep_off_grid(
         for point, grid_file in zip(points, grid_files, strict=True):
             logger.info("off-grid grid %s", point.name)
             summaries.append(
-                run_sweep(store, load_grid(str(grid_file)), load_scenario(grid_file), jobs=jobs)
+                run_sweep(
+                    store,
+                    load_grid(str(grid_file)),
+                    load_scenario(grid_file),
+                    execution=Execution(jobs=jobs),
+                )
             )
     return summaries
 
