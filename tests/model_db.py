@@ -14,6 +14,7 @@ import numpy as np
 
 from cbfsweep.core.config import RunSpec, Scenario, run_id, scenario_hash
 from cbfsweep.core.metrics import TRAJECTORY_COLUMNS, Metrics
+from cbfsweep.results.records import SweepProvenance
 from cbfsweep.results.store import RunRecord, Store
 
 
@@ -67,11 +68,7 @@ def build_db(path: Path, runs: list[FakeRun], scenario: Scenario | None = None) 
             scenario=scenario,
             solver="closed-form",
             n_runs=len(runs),
-            backend="loky",
-            jobs=1,
-            packages={},
-            git_revision=None,
-            machine={},
+            provenance=SweepProvenance(),
             resume=False,
         )
         records = []

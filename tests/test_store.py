@@ -15,6 +15,7 @@ import pytest
 from cbfsweep.core.config import RunSpec, Scenario, scenario_hash
 from cbfsweep.core.metrics import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.exceptions import StoreError
+from cbfsweep.results.records import SweepProvenance
 from cbfsweep.results.store import (
     METRIC_COLUMNS,
     RUN_COLUMNS,
@@ -82,11 +83,7 @@ def sweep(store: Store) -> int:
         scenario=SCENARIO,
         solver="closed-form",
         n_runs=3,
-        backend="loky",
-        jobs=1,
-        packages={"numpy": np.__version__},
-        git_revision=None,
-        machine={"cpus": 2},
+        provenance=SweepProvenance(packages={"numpy": np.__version__}, machine={"cpus": 2}),
     )
 
 

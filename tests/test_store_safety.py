@@ -30,6 +30,7 @@ from cbfsweep.core.metrics import TRAJECTORY_COLUMNS, Metrics
 from cbfsweep.exceptions import StoreError
 from cbfsweep.pipeline.grids import Grid
 from cbfsweep.pipeline.sweep import Execution, run_sweep
+from cbfsweep.results.records import SweepProvenance
 from cbfsweep.results.store import (
     RESERVED_SUFFIXES,
     RunRecord,
@@ -437,11 +438,7 @@ def _write_one(db: Path) -> Path:
             scenario=Scenario(),
             solver="closed-form",
             n_runs=1,
-            backend="loky",
-            jobs=1,
-            packages={},
-            git_revision=None,
-            machine={},
+            provenance=SweepProvenance(),
         )
         record = _records(1)[0]
         store.write_results([record], sweep_id)

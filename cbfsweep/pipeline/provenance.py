@@ -15,6 +15,7 @@ from typing import Any
 
 from ..core.cbf import resolve_solver
 from ..core.config import Scenario
+from ..results.records import SweepProvenance
 from ..results.store import Store
 from .plan import RunPlan
 
@@ -93,11 +94,7 @@ def start_sweep(
         scenario=scenario,
         solver=resolve_solver(solver, effort_limits=scenario.torque_limits),
         n_runs=n_runs,
-        backend=backend,
-        jobs=jobs,
-        packages=packages,
-        git_revision=git_revision,
-        machine=machine,
+        provenance=SweepProvenance(backend, jobs, packages, git_revision, machine),
     )
 
 

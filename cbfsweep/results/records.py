@@ -1,4 +1,5 @@
-"""The records of the results database: a run as the store writes it, and the typed rows back.
+"""The records of the results database: a run as the store writes it, and the typed rows back;
+where and with what a sweep ran (:class:`SweepProvenance`, in its ``sweeps`` row).
 
 The columns of the ``runs`` table are the run's identity (run_id, scenario, solver, r_o, κ1, κ2),
 its status and the :class:`~cbfsweep.core.metrics.Metrics` fields, in ``sql/schema.sql``'s order.
@@ -7,7 +8,8 @@ its status and the :class:`~cbfsweep.core.metrics.Metrics` fields, in ``sql/sche
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -50,6 +52,26 @@ _FLOAT_COLUMNS = (
     "k2",
     *(f.name for f in fields(Metrics) if f.type in ("float", float)),
 )
+
+
+@dataclass(frozen=True)
+class SweepProvenance:
+    """Where and with what a sweep ran: the ``backend``, ``jobs``, ``packages_json``,
+    ``git_revision`` and ``machine`` columns of its ``sweeps`` row.
+
+    Attributes:
+        backend: ``loky`` or ``dask``.
+        jobs: Worker processes (loky) or concurrent tasks (dask), as resolved.
+        packages: Package name → version.
+        git_revision: The checkout's revision (``+dirty`` when modified), or None.
+        machine: Hostname, platform, machine and CPU count.
+    """
+
+    backend: str = "loky"
+    jobs: int = 1
+    packages: Mapping[str, str] = field(default_factory=dict)
+    git_revision: str | None = None
+    machine: Mapping[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -173,6 +195,7 @@ __all__ = [
     "RUN_COLUMNS",
     "STATUSES",
     "RunRecord",
+    "SweepProvenance",
     "python_row",
     "typed_frame",
 ]

@@ -71,7 +71,15 @@ from .features import feature_frame, with_features
 from .files import EXPORT_FORMATS, fsync_dir, remove_quietly, write_frame
 from .json_files import check_shape, parse_json
 from .older_schema import drop_views, show_current_schema
-from .records import METRIC_COLUMNS, RUN_COLUMNS, STATUSES, RunRecord, python_row, typed_frame
+from .records import (
+    METRIC_COLUMNS,
+    RUN_COLUMNS,
+    STATUSES,
+    RunRecord,
+    SweepProvenance,
+    python_row,
+    typed_frame,
+)
 from .trajectories import (
     TRAJECTORY_DIR_KEY,
     folder_listing,
@@ -614,14 +622,13 @@ class Store:
         scenario: Scenario,
         solver: str,
         n_runs: int,
-        backend: str,
-        jobs: int,
-        packages: Mapping[str, str],
-        git_revision: str | None,
-        machine: Mapping[str, Any],
+        provenance: SweepProvenance,
         resume: bool = True,
     ) -> int:
         """A new ``sweeps`` row, or (``resume``) the unfinished one of the same grid; its id.
+
+        ``provenance``: where and with what the sweep runs (backend, jobs, packages, git
+        revision, machine).
 
         Refused, before anything is written, where the trajectory folder cannot take a file
         (:meth:`check_trajectories_writable`): a sweep never simulates what it cannot store.
@@ -639,11 +646,11 @@ class Store:
             "scenario_hash": key,
             "scenario_json": json.dumps(scenario.as_dict(), sort_keys=True),
             "solver": solver,
-            "packages_json": json.dumps(dict(packages), sort_keys=True),
-            "git_revision": git_revision,
-            "machine": json.dumps(dict(machine), sort_keys=True),
-            "backend": backend,
-            "jobs": jobs,
+            "packages_json": json.dumps(dict(provenance.packages), sort_keys=True),
+            "git_revision": provenance.git_revision,
+            "machine": json.dumps(dict(provenance.machine), sort_keys=True),
+            "backend": provenance.backend,
+            "jobs": provenance.jobs,
             "n_runs": n_runs,
             "started_at": now_utc(),
         }
