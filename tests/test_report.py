@@ -22,7 +22,7 @@ from cbfsweep.pipeline.dataset import grid_gain_range, top_k
 from cbfsweep.pipeline.surrogate import FitSettings, fit_model
 from cbfsweep.render import report as report_module
 from cbfsweep.render import report_figures, report_inputs, report_source, report_writer
-from cbfsweep.render.report import build_report
+from cbfsweep.render.report import ReportSettings, build_report
 from cbfsweep.render.report_source import scored_runs
 from cbfsweep.render.report_tables import best_table
 from cbfsweep.results.store import Store, trajectory_dir
@@ -198,7 +198,7 @@ def test_table_1_is_the_table_dataset_wrote_from_the_stored_scores(smoke_db: Pat
     written = runner.invoke(app, ["dataset", "--db", str(db), "--top-k", "3", "--out", str(csv)])
     assert written.exit_code == 0, written.output
     with Store.open(db) as store:
-        report = build_report(store, tmp_path / "report", top_k=3)
+        report = build_report(store, tmp_path / "report", ReportSettings(top_k=3))
         runs = scored_runs(store)
     table_1 = _table(report, "Training table")
     pd.testing.assert_frame_equal(

@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 
 from ..pipeline.surrogate import parse_radii
-from ..render.report import build_report
+from ..render.report import ReportSettings, build_report
 from ..results.store import Store
 from .common import (
     MAX_COUNT,
@@ -95,18 +95,21 @@ def report(
     with cli_errors({"radii": "--predicted-radii"}):
         radii = parse_radii(predicted_radii)
         with Store.open(db, read_only=True) as store:
-            result = build_report(
-                store,
-                out,
+            settings = ReportSettings(
                 model=model,
                 validation=validation,
                 search=search,
                 search_plot=search_plot,
                 top_k=top_k,
                 predicted_radii=radii,
-                progress=lambda msg: console.print(f"[dim]{escape(msg)}[/]"),
                 scenario_hash=scenario_hash,
                 scenario_file=scenario_file,
+            )
+            result = build_report(
+                store,
+                out,
+                settings,
+                progress=lambda msg: console.print(f"[dim]{escape(msg)}[/]"),
                 family=family,
             )
     console.print(f"report: {escape(str(result.index_html))} — {escape(result.scenario_note)}")

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import shutil
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import pandas as pd
@@ -55,28 +56,49 @@ from .report_writer import Figure, Report, check_out_dir, write_pages, write_who
 Progress = Callable[[str], None]
 
 
+@dataclass(frozen=True)
+class ReportSettings:
+    """What a report shows besides the database: its optional input files, its scenario and
+    the sizes of its tables and figures.
+
+    Attributes:
+        model: One model file or several: the first is the paper's Figure 3; with more than
+            one, a section compares them (:func:`model_comparison`, :func:`figure_model_gains`).
+        validation: The rows of ``cbfsweep validate --json``, as a file.
+        search: The ``search_compare.csv`` of ``cbfsweep compare-search`` (one row per search).
+        search_plot: Its figure (PNG).
+        top_k: Runs per r_o in the training table.
+        predicted_radii: The radii [m] of the model's predicted runs (Figure 3).
+        scenario_hash: The scenario drawn (None: see :func:`choose_scenario`).
+        scenario_file: A scenario TOML whose hash names the scenario drawn.
+    """
+
+    model: Path | Sequence[Path] | None = None
+    validation: Path | None = None
+    search: Path | None = None
+    search_plot: Path | None = None
+    top_k: int = 5
+    predicted_radii: tuple[float, ...] = (0.12, 0.45)
+    scenario_hash: str | None = None
+    scenario_file: Path | None = None
+
+
 def build_report(
     store: Store,
     out_dir: Path | str,
-    model: Path | Sequence[Path] | None = None,
-    validation: Path | None = None,
-    search: Path | None = None,
-    search_plot: Path | None = None,
-    top_k: int = 5,
-    predicted_radii: tuple[float, ...] = (0.12, 0.45),
+    settings: ReportSettings | None = None,
+    *,
     progress: Progress | None = None,
-    scenario_hash: str | None = None,
-    scenario_file: Path | None = None,
     family: Path | None = None,
 ) -> Report:
     """Write the figures, ``index.html`` and ``report.md`` of ``store`` into ``out_dir``.
 
     With ``family`` (a folder that ``make family`` wrote), the report is the family's instead
-    (:mod:`cbfsweep.render.report_family`; the other inputs are not used).
+    (:mod:`cbfsweep.render.report_family`; ``settings`` are not used).
 
-    The report draws one scenario of the database: see :func:`choose_scenario`. ``model`` is
-    one model file or several: the first is the paper's Figure 3; with more than one, a
-    section compares them (:func:`model_comparison`, :func:`figure_model_gains`).
+    The report draws one scenario of the database: see :func:`choose_scenario`; ``settings``
+    names its optional inputs (None: none, the defaults of :class:`ReportSettings`).
+    ``progress`` is called with a short message before each part.
 
     The report is built in a temporary sibling folder and replaces ``out_dir`` only when
     complete; on any failure ``out_dir`` is left as it was.
@@ -89,8 +111,9 @@ def build_report(
     """
     if family is not None:
         return build_family_report(store, out_dir, family)
-    inputs = read_inputs(model, validation, search, search_plot)
-    key = choose_scenario(store, scenario_hash, scenario_file)
+    settings = settings if settings is not None else ReportSettings()
+    inputs = read_inputs(settings.model, settings.validation, settings.search, settings.search_plot)
+    key = choose_scenario(store, settings.scenario_hash, settings.scenario_file)
     drawn = store.scenario(key)
     for _, gain_model in inputs.models:
         gain_model.scenario_for(drawn, source=f"the report's scenario {key}")
@@ -102,8 +125,8 @@ def build_report(
             staging,
             inputs,
             key,
-            top_k=top_k,
-            predicted_radii=predicted_radii,
+            top_k=settings.top_k,
+            predicted_radii=settings.predicted_radii,
             progress=progress,
         ),
         shown=out_dir,
