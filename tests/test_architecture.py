@@ -317,3 +317,95 @@ def test_the_sweep_engine_names_its_tasks_as_its_own():
         assert getattr(sweep, task.__name__) is task
         assert pickle.dumps(task) == pickle.dumps(getattr(sweep, task.__name__))
         assert b"cbfsweep.pipeline.sweep" in pickle.dumps(task), task.__name__
+
+
+#: The longest function outside cli/ (typer's option lists) and core/kernel/ [lines, its
+#: decorators not counted], and the most parameters of a public one (self and cls not counted).
+MAX_FUNCTION_LINES = 80
+MAX_PUBLIC_PARAMETERS = 8
+#: Where neither holds: the typer commands (their option lists) and the compiled kernel, whose
+#: @njit functions take plain arrays by design (docs/architecture.md).
+SIZE_EXEMPT = ("cli", "core/kernel")
+#: Public functions that keep more parameters, each for the reason docs/architecture.md gives.
+WIDE_ALLOWED = {
+    # the ECBF row's formula: one argument per symbol of the equation, each with its shape
+    # and unit (p, ṗ, p̈_nom, J, M⁻¹, c, r_m, κ1, κ2)
+    "core/barriers.py:ecbf_constraint",
+    # the reference loop's step, the twin of core/kernel/run.py's: the step's state as
+    # arguments, built every step, as the kernel's are
+    "core/reference.py:control",
+}
+
+
+def _parameters(node: ast.FunctionDef | ast.AsyncFunctionDef) -> int:
+    """How many parameters a caller can give ``node`` (self and cls not counted)."""
+    a = node.args
+    names = [x.arg for x in (*a.posonlyargs, *a.args, *a.kwonlyargs)]
+    if names and names[0] in ("self", "cls"):
+        names = names[1:]
+    return len(names) + (a.vararg is not None) + (a.kwarg is not None)
+
+
+def _size_findings(source: str, where: str) -> list[str]:
+    """The functions of ``source`` over :data:`MAX_FUNCTION_LINES` lines (nested ones too),
+    and the public ones (module functions and methods, ``__init__`` included) with more than
+    :data:`MAX_PUBLIC_PARAMETERS` parameters, as ``where:name`` findings."""
+    tree = ast.parse(source)
+    public: set[int] = set()
+    for parent in [tree, *(n for n in tree.body if isinstance(n, ast.ClassDef))]:
+        for node in parent.body:
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef) and (
+                not node.name.startswith("_") or node.name == "__init__"
+            ):
+                public.add(id(node))
+    findings = []
+    for node in ast.walk(tree):
+        if not isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+            continue
+        lines = (node.end_lineno or node.lineno) - node.lineno + 1
+        if lines > MAX_FUNCTION_LINES:
+            findings.append(f"{where}:{node.name} has {lines} lines")
+        wide = _parameters(node) > MAX_PUBLIC_PARAMETERS
+        if wide and id(node) in public and f"{where}:{node.name}" not in WIDE_ALLOWED:
+            findings.append(f"{where}:{node.name} has {_parameters(node)} parameters")
+    return findings
+
+
+SIZED = [
+    p
+    for p in SOURCES
+    if not any(p.relative_to(PACKAGE).as_posix().startswith(e + "/") for e in SIZE_EXEMPT)
+]
+
+
+@pytest.mark.parametrize("path", SIZED, ids=lambda p: str(p.relative_to(PACKAGE)))
+def test_functions_are_short_and_public_ones_narrow(path: Path):
+    """No function over 80 lines; a public one with more than 8 parameters takes a settings
+    dataclass instead (``FitSettings``, ``Execution``, ``ReportSettings``, ...)."""
+    where = path.relative_to(PACKAGE).as_posix()
+    findings = _size_findings(path.read_text(encoding="utf-8"), where)
+    assert not findings, "; ".join(findings)
+
+
+def test_the_size_checker_sees_a_long_and_a_wide_function():
+    body = "".join(f"    x{i} = {i}\n" for i in range(MAX_FUNCTION_LINES))
+    source = (
+        f"def long():\n{body}\n"
+        "def wide(a, b, c, d, e, f, g, h, *, i):\n    return a\n\n"
+        "def _wide(a, b, c, d, e, f, g, h, i):\n    return a\n\n"
+        "class C:\n    def method(self, a, b, c, d, e, f, g, h):\n        return a\n"
+    )
+    assert _size_findings(source, "m.py") == [
+        f"m.py:long has {MAX_FUNCTION_LINES + 1} lines",
+        "m.py:wide has 9 parameters",
+    ]
+
+
+def test_every_wide_function_allowed_is_still_wide():
+    """The allow-list holds no stale entry: each names a public function that needs it."""
+    for entry in WIDE_ALLOWED:
+        where, name = entry.split(":")
+        tree = ast.parse((PACKAGE / where).read_text(encoding="utf-8"))
+        found = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == name]
+        assert found, f"{entry}: no such module-level function"
+        assert _parameters(found[0]) > MAX_PUBLIC_PARAMETERS, f"{entry}: no longer needs it"
