@@ -101,7 +101,7 @@ CREATE TABLE scores (
     -- schema version 2: which collision makes a run not good (score --safety ee|arm|mesh)
     safety    TEXT NOT NULL DEFAULT 'ee' CHECK (safety IN ('ee', 'arm', 'mesh')),
     -- schema version 5: the clearance a good run needs [m] (score --margin; 0: none)
-    margin    REAL NOT NULL DEFAULT 0
+    margin    REAL NOT NULL DEFAULT 0.0
 );
 
 -- schema version 3: the feature values of a scenario that is a point of a scenario family

@@ -1,7 +1,7 @@
 -- Schema version 4 -> 5: sampled plants and robust scores (docs/results.md), and the clearance
 -- margin of a score. The runs, sweeps and scores stored before keep every value; their scores
 -- had no margin (0).
-ALTER TABLE scores ADD COLUMN margin REAL NOT NULL DEFAULT 0;
+ALTER TABLE scores ADD COLUMN margin REAL NOT NULL DEFAULT 0.0;
 CREATE TABLE plant_samples (
     scenario_hash    TEXT PRIMARY KEY REFERENCES scenarios (scenario_hash),
     nominal_hash     TEXT NOT NULL REFERENCES scenarios (scenario_hash),
