@@ -365,6 +365,7 @@ def test_a_joint_count_other_than_the_robots_is_refused(robot: Robot):
         build_motion(nine, robot)
 
 
+@pytest.mark.slow  # about 3 s: three spline fits of a 100 Hz recording
 def test_a_noisy_recording_is_smoothed(robot: Robot, tmp_path: Path):
     """0.1 mrad of noise on 100 Hz samples of today's sweep: the interpolating spline's q̈ is
     off by rad/s², the smoothing spline's (λ by generalised cross-validation) by far less."""
