@@ -13,7 +13,7 @@ help:
 	@echo "make run    set up .venv and run the main job: paper sweep -> report"
 	@echo "make smoke  the same on the smoke grid (under a minute)"
 	@echo "make test   set up .venv and run the test suite"
-	@echo "make check  the fast loop, 59 s of CPU (about the wall time when quiet): the tests that need no sweep, whole run, cluster or subprocess"
+	@echo "make check  the fast loop, about 60 s on a quiet 2-core machine: the tests that need no sweep, whole run, cluster or subprocess"
 	@echo "make lint   ruff + mypy"
 	@echo "make bench  performance benchmarks (figures go to docs/performance.md by hand)"
 	@echo "make bench-sweep  sweep speed-up (jobs 1 vs 2), memory and storage per run;"
