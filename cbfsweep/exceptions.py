@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 
 
 class CbfsweepError(Exception):
@@ -70,3 +70,11 @@ class StoreError(CbfsweepError):
 
 class ModelError(CbfsweepError):
     """A gain-prediction model file is missing, invalid, or cannot answer."""
+
+
+def refuse_unknown_keys(keys: Iterable[str], allowed: Sequence[str], lead: str) -> None:
+    """Raise :class:`ConfigError` ``"<lead> <unknown keys>; available: <allowed>"`` when
+    ``keys`` (a table's) holds any not in ``allowed``; the unknown ones sorted."""
+    unknown = sorted(set(keys) - set(allowed))
+    if unknown:
+        raise ConfigError(f"{lead} {', '.join(unknown)}; available: {', '.join(allowed)}")

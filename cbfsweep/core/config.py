@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
-from ..exceptions import ConfigError
+from ..exceptions import ConfigError, refuse_unknown_keys
 from .motion_spec import MotionSpec, motion_from_table
 from .plant import PlantSpec, plant_from_table
 
@@ -524,12 +524,7 @@ def scenario_from_dict(
     robot = values.get("robot")
     if robot_defaults and isinstance(robot, str) and robot in ROBOT_DEFAULTS:
         values = {**_robot_defaults(robot, values.get("motion")), **values}
-    unknown = sorted(set(values) - set(_SCENARIO_FIELDS))
-    if unknown:
-        raise ConfigError(
-            f"{source}: unknown scenario key(s) {', '.join(unknown)}; "
-            f"available: {', '.join(_SCENARIO_FIELDS)}"
-        )
+    refuse_unknown_keys(values, tuple(_SCENARIO_FIELDS), f"{source}: unknown scenario key(s)")
     kwargs: dict[str, Any] = {}
     defaults = Scenario()
     for name, value in values.items():
@@ -579,12 +574,7 @@ def _tables(source: str, name: str, value: Any, keys: tuple[str, ...]) -> list[d
     if not isinstance(value, (list, tuple)) or not all(isinstance(t, dict) for t in value):
         raise ConfigError(f"{source}: {name} must be a list of tables ([[scenario.{name}]])")
     for i, table in enumerate(value):
-        unknown = sorted(set(table) - set(keys))
-        if unknown:
-            raise ConfigError(
-                f"{source}: {name}[{i}]: unknown key(s) {', '.join(unknown)}; "
-                f"available: {', '.join(keys)}"
-            )
+        refuse_unknown_keys(table, keys, f"{source}: {name}[{i}]: unknown key(s)")
     return list(value)
 
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..exceptions import ConfigError
+from ..exceptions import ConfigError, refuse_unknown_keys
 
 #: The kinds of motion.
 MOTION_KINDS = ("sweep", "waypoints", "cartesian", "file")
@@ -239,11 +239,7 @@ def motion_from_table(table: Any, base: Path | None = None) -> MotionSpec:
         return table
     if not isinstance(table, dict):
         raise ConfigError(f"motion must be a table ([scenario.motion]), got {table!r}")
-    unknown = sorted(set(table) - set(MOTION_KEYS))
-    if unknown:
-        raise ConfigError(
-            f"motion: unknown key(s) {', '.join(unknown)}; available: {', '.join(MOTION_KEYS)}"
-        )
+    refuse_unknown_keys(table, MOTION_KEYS, "motion: unknown key(s)")
     values = dict(table)
     if base is not None and isinstance(values.get("path"), str) and values["path"]:
         values["path"] = str((base / values["path"]).resolve())

@@ -45,7 +45,7 @@ from typing import Any, NamedTuple
 import numpy as np
 import numpy.typing as npt
 
-from ..exceptions import ConfigError
+from ..exceptions import ConfigError, refuse_unknown_keys
 
 Array = npt.NDArray[np.float64]
 
@@ -276,11 +276,7 @@ def plant_from_table(table: Any) -> PlantSpec:
         return table
     if not isinstance(table, dict):
         raise ConfigError(f"plant must be a table ([scenario.plant]), got {table!r}")
-    unknown = sorted(set(table) - set(PLANT_KEYS))
-    if unknown:
-        raise ConfigError(
-            f"plant: unknown key(s) {', '.join(unknown)}; available: {', '.join(PLANT_KEYS)}"
-        )
+    refuse_unknown_keys(table, PLANT_KEYS, "plant: unknown key(s)")
     return PlantSpec(**table)
 
 

@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from ..exceptions import ConfigError
+from ..exceptions import ConfigError, refuse_unknown_keys
 from .config import Scenario
 from .plant import INTEGER_KEYS, PLANT_KEYS, PlantSpec, plant_from_table
 
@@ -253,12 +253,7 @@ def uncertainty_from_table(table: Any, *, source: str = "uncertainty") -> Uncert
     """
     if not isinstance(table, Mapping) or not table:
         raise ConfigError(f"{source}: [uncertainty] must be a table with at least one key")
-    unknown = sorted(set(table) - set(UNCERTAIN_KEYS))
-    if unknown:
-        raise ConfigError(
-            f"{source}: unknown uncertainty key(s) {', '.join(unknown)}; "
-            f"available: {', '.join(UNCERTAIN_KEYS)}"
-        )
+    refuse_unknown_keys(table, UNCERTAIN_KEYS, f"{source}: unknown uncertainty key(s)")
     try:
         fields = tuple((k, distribution(k, table[k])) for k in UNCERTAIN_KEYS if k in table)
     except ConfigError as exc:

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from ..core.config import RunSpec, Scenario, read_toml
-from ..exceptions import ConfigError
+from ..exceptions import ConfigError, refuse_unknown_keys
 from .axis_values import MAX_AXIS_VALUES, axis_values, significant
 from .scenario_axes import (
     ScenarioAxis,
@@ -240,12 +240,7 @@ BUILTIN: dict[str, Grid] = {
 
 def grid_from_dict(table: dict[str, Any], *, name: str, source: str = "grid") -> Grid:
     """Build a :class:`Grid` from a ``[grid]`` table (see ``docs/grids.md``)."""
-    unknown = sorted(set(table) - set(_GRID_KEYS))
-    if unknown:
-        raise ConfigError(
-            f"{source}: unknown grid key(s) {', '.join(unknown)}; "
-            f"available: {', '.join(_GRID_KEYS)}"
-        )
+    refuse_unknown_keys(table, _GRID_KEYS, f"{source}: unknown grid key(s)")
     if "r_o" not in table:
         raise ConfigError(f"{source}: the [grid] table needs r_o (the obstacle radii [m])")
     grid_name = table.get("name", name)

@@ -22,7 +22,7 @@ import numpy as np
 
 from ..core.config import Scenario
 from ..core.plant import PLANT_KEYS
-from ..exceptions import ConfigError
+from ..exceptions import ConfigError, refuse_unknown_keys
 from .axis_values import MAX_AXIS_VALUES, axis_values
 
 #: Scalar fields of :class:`Scenario` an axis may sweep (every float field).
@@ -224,12 +224,7 @@ def axes_from_dict(
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: [grid.scenario] must be a table, got {table!r}")
     allowed = (*SCALAR_FIELDS, *MOTION_FIELDS, *VECTOR_FIELDS, "obstacles", "plant", "zip")
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise ConfigError(
-            f"{source}: [grid.scenario] cannot sweep {', '.join(unknown)}; "
-            f"available: {', '.join(allowed)}"
-        )
+    refuse_unknown_keys(table, allowed, f"{source}: [grid.scenario] cannot sweep")
     axes: list[ScenarioAxis] = []
     for name, raw in table.items():
         if name not in ("obstacles", "plant", "zip"):
@@ -244,12 +239,11 @@ def axes_from_dict(
         )
     obstacle_keys = ("obstacle", *OBSTACLE_SCALARS, *OBSTACLE_VECTORS)
     for position, obstacle_table in enumerate(obstacle_tables):
-        unknown = sorted(set(obstacle_table) - set(obstacle_keys))
-        if unknown:
-            raise ConfigError(
-                f"{source}: grid scenario obstacles[{position}]: cannot sweep "
-                f"{', '.join(unknown)}; available: {', '.join(obstacle_keys)}"
-            )
+        refuse_unknown_keys(
+            obstacle_table,
+            obstacle_keys,
+            f"{source}: grid scenario obstacles[{position}]: cannot sweep",
+        )
         index = obstacle_table.get("obstacle", position)
         if isinstance(index, bool) or not isinstance(index, int) or index < 0:
             raise ConfigError(
@@ -279,12 +273,7 @@ def _plant_axes(table: Any, source: str) -> list[ScenarioAxis]:
     """The axes of a ``[grid.scenario.plant]`` table."""
     if not isinstance(table, dict):
         raise ConfigError(f"{source}: [grid.scenario.plant] must be a table, got {table!r}")
-    unknown = sorted(set(table) - set(PLANT_KEYS))
-    if unknown:
-        raise ConfigError(
-            f"{source}: [grid.scenario.plant] cannot sweep {', '.join(unknown)}; "
-            f"available: {', '.join(PLANT_KEYS)}"
-        )
+    refuse_unknown_keys(table, PLANT_KEYS, f"{source}: [grid.scenario.plant] cannot sweep")
     return [_make_axis(name, raw, None, source, plant=True) for name, raw in table.items()]
 
 
