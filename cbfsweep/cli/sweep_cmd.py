@@ -467,22 +467,13 @@ def runs_command(
     """List the runs of a results database."""
     configure_logging(verbose)
     with cli_errors(), Store.open(db, read_only=True) as store:
-        frame = store.runs_frame(r_o=r_o, status=status, sweep_id=sweep)
+        # a sampled sweep's runs also carry their sample and its plant
+        frame = store.with_samples(store.runs_frame(r_o=r_o, status=status, sweep_id=sweep))
         arm = {key for key in frame["scenario_hash"].unique() if protects_arm(store.scenario(key))}
-        samples = store.sample_frame().set_index("scenario_hash")
     if json_out:
-        rows = _json_rows(frame)
-        if not samples.empty:  # a sampled sweep's runs: which sample, and its plant
-            index = {str(k): int(v) for k, v in samples["sample"].items()}
-            plant = {str(k): v for k, v in samples["plant"].items()}
-            for item in rows:
-                item["sample"] = index.get(item["scenario_hash"])
-                item["plant"] = plant.get(item["scenario_hash"])
-        print_json({"db": str(db), "count": len(frame), "runs": rows})
+        print_json({"db": str(db), "count": len(frame), "runs": _json_rows(frame)})
         return
-    if not samples.empty:
-        sample = samples["sample"].reindex(frame["scenario_hash"].astype(str).to_numpy())
-        frame = frame.assign(sample=sample.to_numpy())
+    frame = frame.drop(columns=["plant"], errors="ignore")
     table = Table(show_header=True, header_style="bold")
     columns = [
         ("run_id", "run_id", "", "{}"),

@@ -291,16 +291,13 @@ def write_robust_scores(
 
 
 def _sql_value(value: Any) -> Any:
-    """A value SQLite stores: NaN as NULL, numpy scalars as Python ones, flags as 0/1."""
+    """A value SQLite binds: flags as 0/1, numpy scalars as Python ones, NA as NULL (SQLite
+    binds a NaN as NULL itself)."""
     if isinstance(value, bool | np.bool_):
         return int(value)
-    if isinstance(value, float | np.floating):
-        return None if math.isnan(value) else float(value)
-    if isinstance(value, np.integer):
-        return int(value)
-    if value is pd.NA or (isinstance(value, float) and math.isnan(value)):
-        return None
-    return value
+    if isinstance(value, np.generic):
+        return value.item()
+    return None if value is pd.NA else value
 
 
 def stored_robust_scores(store: SampleStore, scenario_hash: str | None = None) -> pd.DataFrame:

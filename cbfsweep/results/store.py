@@ -497,15 +497,11 @@ class Store:
         """
         self._refuse_own_file(out)
         frame = self.runs_frame(r_o=r_o, status=status, sweep_id=sweep_id)
-        samples = self.sample_frame()
-        if not samples.empty:  # a sampled sweep's runs: which sample, and its plant (JSON)
-            by_hash = samples.set_index("scenario_hash")
-            keys = frame["scenario_hash"].astype(str).to_numpy()
-            plant = by_hash["plant"].map(lambda p: json.dumps(p, sort_keys=True))
-            frame = frame.assign(
-                sample=pd.array(by_hash["sample"].reindex(keys).to_numpy(), dtype="Int64"),
-                plant=plant.reindex(keys).to_numpy(),
-            )
+        frame = self.with_samples(frame)
+        if "plant" in frame:  # a file's column holds the plant as JSON
+            frame["plant"] = [
+                None if p is None else json.dumps(p, sort_keys=True) for p in frame["plant"]
+            ]
         write_frame(frame, out)
         return len(frame)
 
@@ -606,6 +602,21 @@ class Store:
         frame = self.query("plant_samples", {})
         plants = [json.loads(text).get("plant", {}) for text in frame.get("scenario_json", [])]
         return frame.drop(columns=["scenario_json", "uncertainty_json"]).assign(plant=plants)
+
+    def with_samples(self, runs: pd.DataFrame) -> pd.DataFrame:
+        """``runs`` with each run's ``sample`` (its index, ``Int64``, NA for a run of no
+        sampled plant) and ``plant`` (the sampled ``[scenario.plant]`` values, a dict, or
+        None) when the database holds a sampled sweep; else ``runs`` itself."""
+        samples = self.sample_frame()
+        if samples.empty:
+            return runs
+        index = dict(zip(samples["scenario_hash"], samples["sample"], strict=True))
+        plants = dict(zip(samples["scenario_hash"], samples["plant"], strict=True))
+        keys = runs["scenario_hash"].astype(str)
+        plant: list[Any] = [plants.get(k) for k in keys]
+        return runs.assign(
+            sample=pd.array([index.get(k) for k in keys], dtype="Int64"), plant=plant
+        )
 
     def replace_robust_scores(self, rows: Sequence[Mapping[str, Any]]) -> int:
         """Replace every row of ``robust_scores`` by ``rows`` in one transaction; their number."""
