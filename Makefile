@@ -187,7 +187,7 @@ test: $(STAMP)
 # starts a Dask cluster or a subprocess (the smoke database among them), on top of those marked
 # by hand.
 check: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow"
+	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow" -n $(JOBS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check cbfsweep tests benchmarks tools

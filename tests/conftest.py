@@ -3,12 +3,20 @@
 from __future__ import annotations
 
 import inspect
+import os
 import types
 from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 import pytest
+
+# A pytest-xdist worker (make check) inherits COLUMNS=80 and LINES=24 from execnet; rich would
+# fix its consoles at 80 columns when cbfsweep.cli is imported, and the tests that read whole
+# tables (COLUMNS=250 given to the runner) would see them squeezed.
+if os.environ.get("PYTEST_XDIST_WORKER"):
+    os.environ.pop("COLUMNS", None)
+    os.environ.pop("LINES", None)
 
 from cbfsweep.core.config import Scenario
 from cbfsweep.core.robot import Robot
