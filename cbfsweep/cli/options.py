@@ -51,6 +51,7 @@ FIELD_FLAGS: Mapping[str, str] = {
     "db": "--db",
     "directory": "--dir",
     "engine": "--engine",
+    "family": "--family",
     "jobs": "--jobs",
     "loso": "--loso",
     "margin": "--margin",

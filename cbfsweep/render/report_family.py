@@ -120,10 +120,18 @@ def read_family(folder: Path | str) -> FamilyInputs:
     """
     folder = Path(folder)
     if not folder.is_dir():
-        raise ConfigError(f"--family {folder}: not a folder (make family writes results/family)")
+        raise ConfigError(
+            f"{{family}} {folder}: not a folder (make family writes results/family)",
+            field="family",
+            value=str(folder),
+        )
     build_path = folder / "build.json"
     if not build_path.is_file():
-        raise ConfigError(f"--family {folder}: no build.json (cbfsweep build-dataset --json)")
+        raise ConfigError(
+            f"{{family}} {folder}: no build.json (cbfsweep build-dataset --json)",
+            field="family",
+            value=str(folder),
+        )
     build = _read_json(build_path, "build")
     _check_features(build_path, "per_search", build["per_search"], build["features"])
     inputs = FamilyInputs(folder, build)

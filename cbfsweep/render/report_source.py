@@ -109,7 +109,10 @@ def choose_scenario(
         StoreError: The database has no runs.
     """
     if scenario_hash is not None and scenario_file is not None:
-        raise ConfigError("give --scenario-hash or --scenario FILE, not both")
+        raise ConfigError(
+            "give {scenario_hash} or {scenario_file} FILE, not both",
+            inputs=("scenario_hash", "scenario_file"),
+        )
     if scenario_hash is not None or scenario_file is not None:
         return resolve_scenario_hash(store, scenario_hash, scenario_file)
     found = store.query("scenario_hashes", {})
