@@ -263,6 +263,22 @@ def test_library_code_names_fields_not_cli_flags(path: Path):
         assert not named, f"{path}:{node.lineno}: names the CLI flag(s) {', '.join(named)}"
 
 
+@pytest.mark.parametrize(
+    "path", sorted((PACKAGE / "render").rglob("*.py")), ids=lambda p: str(p.relative_to(PACKAGE))
+)
+def test_report_errors_name_fields_not_cli_flags(path: Path):
+    """The report's prose may name commands (it tells a reader what to run), its errors not:
+    an error names its input by field; the command line that writes a file it reads
+    ("cbfsweep build-dataset --json") is a hint, not an input."""
+    flags = _cli_flags()
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.Raise) and node.exc is not None:
+            for string in _strings_but_docstrings(node.exc):
+                inputs = re.sub(r"cbfsweep [a-z-]+( --[a-z][a-z0-9-]*)*", "", string.value)
+                named = [f for f in FLAG.findall(inputs) if f in flags]
+                assert not named, f"{path}:{string.lineno}: an error names {', '.join(named)}"
+
+
 def test_a_library_error_carries_its_field_and_the_cli_names_the_flag():
     from cbfsweep.cli.common import error_line
     from cbfsweep.exceptions import ConfigError
