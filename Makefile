@@ -95,8 +95,7 @@ validate: $(STAMP)
 	@echo "== validate the network at held-out radii $(VALIDATE_RADII)"
 	$(CBF) validate --model $(MODEL) --db $(DB) --radii $(VALIDATE_RADII) --jobs $(JOBS) --json \
 		> $(VALIDATION).tmp && mv $(VALIDATION).tmp $(VALIDATION)
-	@$(BIN)/python -c "import json; d = json.load(open('$(VALIDATION)')); \
-		print('held-out radii all good runs:', d['all_good'])"
+	@echo "held-out radii all good runs: $$(grep -o '"all_good": [a-z]*' $(VALIDATION) | cut -d' ' -f2)"
 
 search-compare: $(STAMP)
 	@echo "== search strategies against the grid (oracle mode)"
