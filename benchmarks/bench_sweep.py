@@ -18,7 +18,8 @@ with ``--against``). ``--scenario FILE``: the sweeps of ``--against`` run that s
 
 ``--samples N``: the cost of a sampled sweep (``run --samples N``, the plants of
 ``--uncertainty``, default ``docs/uncertainty/ur10.toml``) against the nominal sweep of the same
-``--grid`` (default the paper grid, ``--jobs``), side by side in ABBA order, each into a fresh
+``--grid`` (default the paper grid, ``--jobs``), side by side in ABBA order (``--order ABA``
+when the sampled sweep is long), each into a fresh
 database: wall times and their ratio, which the N + 1 plants' runs set against one plant's.
 
 ``make bench-sweep AGAINST=WORKTREE [BENCH_ARGS=...]`` runs ``--against``;
@@ -231,7 +232,7 @@ def against(
                 f"({us:.2f} µs per simulated step), load {os.getloadavg()[0]:.2f}",
                 flush=True,
             )
-        a, b = sum(wall["A"]) / 2, sum(wall["B"]) / 2
+        a, b = (sum(wall[side]) / len(wall[side]) for side in "AB")
         print(f"A = {worktree}: {a:.1f} s, B = this version: {b:.1f} s; B/A = {b / a:.3f}")
         subprocess.run(
             [
@@ -244,14 +245,15 @@ def against(
         )
 
 
-def sampled(grid: str, jobs: int, samples: int, uncertainty: Path) -> None:
-    """ABBA: A = the nominal sweep of ``grid``, B = the same grid with ``samples`` plants."""
+def sampled(grid: str, jobs: int, samples: int, uncertainty: Path, order: str = "ABBA") -> None:
+    """``order`` (ABBA, or ABA when B is long): A = the nominal sweep of ``grid``, B = the same
+    grid with ``samples`` plants; each side's time is the mean of its sweeps."""
     extra = ("--samples", str(samples), "--seed", "0", "--uncertainty", str(uncertainty))
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         wall: dict[str, list[float]] = {"A": [], "B": []}
         runs: dict[str, int] = {}
-        for step, side in enumerate("ABBA"):
+        for step, side in enumerate(order):
             db = folder / f"{step}{side}.sqlite"
             result = sweep(grid, db, jobs, extra=extra if side == "B" else ())
             wall[side].append(result["wall_s"])
@@ -261,12 +263,12 @@ def sampled(grid: str, jobs: int, samples: int, uncertainty: Path) -> None:
                 f"({result['runs_per_s']:.2f} runs/s), load {os.getloadavg()[0]:.2f}",
                 flush=True,
             )
-        a, b = sum(wall["A"]) / 2, sum(wall["B"]) / 2
+        a, b = (sum(wall[side]) / len(wall[side]) for side in "AB")
         per_run = (b / runs["B"]) / (a / runs["A"])
         print(
             f"grid {grid}, jobs {jobs}: nominal {a:.1f} s ({runs['A']} runs), {samples} samples "
             f"{b:.1f} s ({runs['B']} runs); B/A = {b / a:.2f}x (goal <= 20x for 16 samples); "
-            f"per run {per_run:.2f}x"
+            f"per run {per_run:.2f}x ({order})"
         )
 
 
@@ -290,6 +292,9 @@ def main() -> None:
     parser.add_argument("--scenario", type=Path, help="scenario TOML of --against's sweeps")
     parser.add_argument("--samples", type=int, help="a sampled sweep of --grid against nominal")
     parser.add_argument(
+        "--order", choices=("ABBA", "ABA"), default="ABBA", help="order of --samples' sweeps"
+    )
+    parser.add_argument(
         "--uncertainty",
         type=Path,
         default=ROOT / "docs" / "uncertainty" / "ur10.toml",
@@ -298,7 +303,7 @@ def main() -> None:
     args = parser.parse_args()
     warm_kernel()
     if args.samples is not None:
-        sampled(args.grid, args.jobs, args.samples, args.uncertainty)
+        sampled(args.grid, args.jobs, args.samples, args.uncertainty, args.order)
         return
     if args.against is not None:
         against(args.against, args.grid, args.jobs, args.per_step, args.r_o, args.scenario)
