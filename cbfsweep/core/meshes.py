@@ -35,195 +35,16 @@ import numpy.typing as npt
 import pinocchio as pin
 
 from ..exceptions import ConfigError
-from .bodies import builtin_bodies, builtin_urdf, mesh_package_dir, protected_links, robot_name
+from .bodies import builtin_bodies, builtin_urdf, protected_links, robot_name
 from .kernel.mesh import HEAD_STRIDE, MeshSoups, mesh_work, path_minimum
 from .kernel.model import ChainModel, chain_model
+from .mesh_geometry import frame_triangles, geometry_triangles, link_geometries, load_collision
+from .mesh_soups import LEAF_TRIANGLES, mesh_soups
+from .triangle_distance import point_triangle_distance, uncovered_triangles
 
 logger = logging.getLogger(__name__)
 
 Array = npt.NDArray[np.float64]
-
-# The 12 triangles of a box, as corner indices; corner k has signs ((k>>2)&1, (k>>1)&1, k&1).
-_BOX_TRIANGLES = np.array(
-    [
-        [0, 1, 3], [0, 3, 2], [4, 6, 7], [4, 7, 5],  # x = -h, +h
-        [0, 4, 5], [0, 5, 1], [2, 3, 7], [2, 7, 6],  # y = -h, +h
-        [0, 2, 6], [0, 6, 4], [1, 5, 7], [1, 7, 3],  # z = -h, +h
-    ]
-)  # fmt: skip
-
-
-def load_collision(
-    model: pin.Model, urdf_path: Path, package_dirs: Sequence[Path] | None = None
-) -> pin.GeometryModel:
-    """The URDF's collision geometry for ``model``, meshes loaded (scale applied) as BVHs.
-
-    Args:
-        package_dirs: Folders against which ``package://`` mesh names resolve; by default
-            the one holding ``example-robot-data/`` (:func:`cbfsweep.core.bodies.mesh_package_dir`).
-    """
-    dirs = [str(d) for d in (package_dirs or [mesh_package_dir()])]
-    try:
-        return pin.buildGeomFromUrdf(model, str(urdf_path), pin.COLLISION, package_dirs=dirs)
-    except (RuntimeError, ValueError) as exc:
-        raise ConfigError(f"cannot load the collision meshes of {urdf_path}: {exc}") from exc
-
-
-def geometry_triangles(obj: pin.GeometryObject) -> Array:
-    """The triangles of one collision geometry in its own frame [m], shape (n, 3, 3).
-
-    A mesh gives the triangles of its BVH (the vertices as coal loaded them, mesh scale
-    applied); a box its 12 surface triangles. Other shapes are refused.
-    """
-    geometry = obj.geometry
-    if isinstance(geometry, coal.BVHModelBase):
-        vertices = np.asarray(geometry.vertices(), dtype=float)
-        indices = np.array(
-            [[t[0], t[1], t[2]] for t in map(geometry.tri_indices, range(geometry.num_tris))],
-            dtype=int,
-        )
-        return np.asarray(vertices[indices], dtype=float)
-    if isinstance(geometry, coal.Box):
-        half = np.asarray(geometry.halfSide, dtype=float)
-        signs = np.array([[(k >> 2) & 1, (k >> 1) & 1, k & 1] for k in range(8)]) * 2.0 - 1.0
-        return np.asarray((signs * half)[_BOX_TRIANGLES], dtype=float)
-    raise ConfigError(
-        f"collision geometry {obj.name}: shape {type(geometry).__name__} is not supported "
-        "(meshes and boxes are)"
-    )
-
-
-def link_geometries(model: pin.Model, geom_model: pin.GeometryModel, link: str) -> list[int]:
-    """Indices in ``geom_model`` of the collision geometries attached to frame ``link``."""
-    return [
-        i
-        for i, obj in enumerate(geom_model.geometryObjects)
-        if model.frames[obj.parentFrame].name == link
-    ]
-
-
-def frame_triangles(model: pin.Model, geom_model: pin.GeometryModel, link: str) -> Array:
-    """Every collision triangle of ``link`` in the coordinates of frame ``link`` [m], (n, 3, 3).
-
-    A geometry's placement is relative to its parent joint; the frame's placement too, so
-    the triangles are ``frame.placement⁻¹ · geometry.placement · vertex``.
-    """
-    frame = model.frames[model.getFrameId(link)]
-    parts = []
-    for i in link_geometries(model, geom_model, link):
-        obj = geom_model.geometryObjects[i]
-        if obj.parentJoint != frame.parentJoint:
-            raise ConfigError(f"geometry {obj.name} and frame {link} move with different joints")
-        to_frame = frame.placement.actInv(obj.placement)
-        local = geometry_triangles(obj)
-        parts.append(local @ to_frame.rotation.T + to_frame.translation)
-    if not parts:
-        raise ConfigError(f"link {link} has no collision geometry")
-    return np.concatenate(parts)
-
-
-def uncovered_triangles(
-    triangles: Array, centres: Array, radii: Array, *, min_edge: float = 1e-4
-) -> npt.NDArray[np.int64]:
-    """Indices of the triangles not proven to lie inside the union of the balls.
-
-    Proof by subdivision: a triangle whose three corners lie in one ball lies in it (a ball
-    is convex); any other is cut in two at the middle of its longest edge, until every piece
-    is inside one ball, or one of its corners is in no ball, or its longest edge is below
-    ``min_edge`` [m] (in the last two cases the triangle it came from is reported). An empty
-    result proves the cover of every point.
-
-    Args:
-        triangles: Shape (n, 3, 3) [m].
-        centres: Ball centres, shape (m, 3) [m], in the same coordinates.
-        radii: Shape (m,) [m].
-    """
-    centres = np.asarray(centres, dtype=float).reshape(-1, 3)
-    r2 = (np.asarray(radii, dtype=float) + 1e-12) ** 2
-    pieces = np.asarray(triangles, dtype=float).reshape(-1, 3, 3)
-    owner = np.arange(len(pieces))
-    dead = np.zeros(len(pieces), dtype=bool)  # triangles with a point shown outside
-    chunk = max(1, 2_000_000 // (9 * max(1, len(centres))))
-    while len(pieces):
-        inside = np.zeros(len(pieces), dtype=bool)
-        bare = np.zeros(len(pieces), dtype=bool)
-        for start in range(0, len(pieces), chunk):
-            block = pieces[start : start + chunk]
-            held = ((block[:, :, None, :] - centres[None, None]) ** 2).sum(axis=-1) <= r2
-            inside[start : start + chunk] = held.all(axis=1).any(axis=1)
-            # A corner in no ball is a point of the triangle outside the union: no need to cut.
-            bare[start : start + chunk] = (~held.any(axis=2)).any(axis=1)
-        dead[owner[bare]] = True
-        keep = ~inside & ~dead[owner]
-        pieces, owner = pieces[keep], owner[keep]
-        # Edge k joins corners k and k+1 (mod 3).
-        edges = np.linalg.norm(pieces[:, [1, 2, 0]] - pieces, axis=-1)
-        longest = edges.argmax(axis=1)
-        small = edges.max(axis=1, initial=0.0) < min_edge
-        dead[owner[small]] = True
-        pieces, owner, longest = pieces[~small], owner[~small], longest[~small]
-        rows = np.arange(len(pieces))
-        a = pieces[rows, longest]
-        b = pieces[rows, (longest + 1) % 3]
-        c = pieces[rows, (longest + 2) % 3]
-        mid = (a + b) / 2
-        pieces = np.concatenate([np.stack([a, mid, c], 1), np.stack([mid, b, c], 1)])
-        owner = np.concatenate([owner, owner])
-    return np.flatnonzero(dead)
-
-
-def point_triangle_distance(points: Array, triangles: Array) -> Array:
-    """Exact distance from each point to the nearest of the triangles [m].
-
-    Args:
-        points: Shape (p, 3) [m].
-        triangles: Shape (n, 3, 3) [m].
-
-    Returns:
-        Shape (p,): min over triangles of the distance from the point to the closest point of
-        the (filled) triangle, by Ericson's closest-point regions (Real-Time Collision
-        Detection, §5.1.5).
-    """
-    p = np.asarray(points, dtype=float).reshape(-1, 1, 3)
-    tri = np.asarray(triangles, dtype=float).reshape(1, -1, 3, 3)
-    return np.asarray(np.linalg.norm(p - _closest_points(p, tri), axis=-1).min(axis=1), dtype=float)
-
-
-def _closest_points(p: Array, tri: Array) -> Array:
-    """The closest point of each (filled) triangle ``tri`` (..., 3, 3) to each point ``p``
-    (..., 3), the two broadcast against each other [m]."""
-    a, b, c = tri[..., 0, :], tri[..., 1, :], tri[..., 2, :]
-    ab, ac, ap = b - a, c - a, p - a
-    d1, d2 = (ab * ap).sum(-1), (ac * ap).sum(-1)
-    bp = p - b
-    d3, d4 = (ab * bp).sum(-1), (ac * bp).sum(-1)
-    cp = p - c
-    d5, d6 = (ab * cp).sum(-1), (ac * cp).sum(-1)
-    va = d3 * d6 - d5 * d4
-    vb = d5 * d2 - d1 * d6
-    vc = d1 * d4 - d3 * d2
-    with np.errstate(divide="ignore", invalid="ignore"):
-        # Face region first, then overwrite by edge and vertex regions where they apply.
-        denom = va + vb + vc
-        v = np.where(denom != 0, vb / denom, 0.0)
-        w = np.where(denom != 0, vc / denom, 0.0)
-        closest = a + ab * v[..., None] + ac * w[..., None]
-        t_ab = np.clip(np.where(d1 - d3 != 0, d1 / (d1 - d3), 0.0), 0, 1)
-        t_ac = np.clip(np.where(d2 - d6 != 0, d2 / (d2 - d6), 0.0), 0, 1)
-        t_bc = np.clip(
-            np.where((d4 - d3) + (d5 - d6) != 0, (d4 - d3) / ((d4 - d3) + (d5 - d6)), 0.0), 0, 1
-        )
-    regions = [
-        ((va <= 0) & (d4 - d3 >= 0) & (d5 - d6 >= 0), b + (c - b) * t_bc[..., None]),
-        ((vb <= 0) & (d2 >= 0) & (d6 <= 0), a + ac * t_ac[..., None]),
-        ((vc <= 0) & (d1 >= 0) & (d3 <= 0), a + ab * t_ab[..., None]),
-        ((d6 >= 0) & (d5 <= d6), np.broadcast_to(c, closest.shape)),
-        ((d3 >= 0) & (d4 <= d3), np.broadcast_to(b, closest.shape)),
-        ((d1 <= 0) & (d2 <= 0), np.broadcast_to(a, closest.shape)),
-    ]
-    for mask, point in regions:
-        closest = np.where(mask[..., None], point, closest)
-    return np.asarray(closest)
 
 
 class MeshDistance(NamedTuple):
@@ -245,72 +66,6 @@ class MeshDistance(NamedTuple):
     link: str
     obstacle: int
     evaluated: int
-
-
-#: Most triangles of a leaf of :class:`~.kernel.mesh.MeshSoups` (neighbours along the widest
-#: axis of their centroids). The 12000 states of a UR10 stall that stays near the obstacle
-#: cost 14 ms with 32, 16 ms with 16, and 65 ms with a ball around each triangle instead of
-#: the boxes and no leaves.
-LEAF_TRIANGLES = 32
-
-
-def _leaves(centroids: Array, members: npt.NDArray[np.intp]) -> list[npt.NDArray[np.intp]]:
-    """``members`` (indices into ``centroids`` (T, 3)) cut at the median of the widest axis of
-    their centroids until each piece has at most :data:`LEAF_TRIANGLES`."""
-    if len(members) <= LEAF_TRIANGLES:
-        return [members]
-    points = centroids[members]
-    axis = int(np.argmax(points.max(axis=0) - points.min(axis=0)))
-    ordered = members[np.argsort(points[:, axis], kind="stable")]
-    half = len(ordered) // 2
-    return _leaves(centroids, ordered[:half]) + _leaves(centroids, ordered[half:])
-
-
-def mesh_soups(
-    njoints: int,
-    joint_triangles: dict[int, tuple[Array, npt.NDArray[np.intp]]],
-    balls: Sequence[tuple[int, Array, float]],
-) -> MeshSoups:
-    """The arrays of the compiled mesh clearance (:class:`~.kernel.mesh.MeshSoups`).
-
-    Args:
-        njoints: Kernel joints nq (Pinocchio's ``njoints − 1``).
-        joint_triangles: Per kernel joint with geometry: its triangles in its frame [m],
-            (T_k, 3, 3), and the geometry index of each, (T_k,).
-        balls: (kernel joint, centre in its frame [m], radius [m]) of each cover ball.
-    """
-    margin = 1e-12  # boxes a hair larger than the corners' extremes: conservative rounding
-    joint_leaves = np.zeros(njoints + 1, dtype=np.int64)
-    leaf_start, triangles, geometry = [0], [], []
-    for k in range(njoints):
-        pieces: list[npt.NDArray[np.intp]] = []
-        if k in joint_triangles:
-            soup, owner = joint_triangles[k]
-            pieces = _leaves(soup.mean(axis=1), np.arange(len(soup)))
-            triangles += [soup[piece] for piece in pieces]
-            geometry += [owner[piece] for piece in pieces]
-            leaf_start += list(leaf_start[-1] + np.cumsum([len(p) for p in pieces]))
-        joint_leaves[k + 1] = joint_leaves[k] + len(pieces)
-    flat = np.ascontiguousarray(np.concatenate(triangles), dtype=float)
-    corners = [t.reshape(-1, 3) for t in triangles]
-    owners = np.concatenate(geometry).astype(np.int64)
-    geometries = np.zeros(njoints, dtype=np.int64)
-    for k, (_, owner) in joint_triangles.items():
-        geometries[k] = len(np.unique(owner))
-    return MeshSoups(
-        ball_joint=np.array([b[0] for b in balls], dtype=np.int64),
-        ball_offset=np.array([b[1] for b in balls], dtype=float).reshape(-1, 3),
-        ball_radius=np.array([b[2] for b in balls], dtype=float),
-        joint_leaves=joint_leaves,
-        leaf_start=np.array(leaf_start, dtype=np.int64),
-        leaf_low=np.array([c.min(axis=0) for c in corners]) - margin,
-        leaf_high=np.array([c.max(axis=0) for c in corners]) + margin,
-        triangles=flat,
-        low=flat.min(axis=1) - margin,
-        high=flat.max(axis=1) + margin,
-        geometry=owners,
-        geometries=geometries,
-    )
 
 
 class MeshClearance:
@@ -587,3 +342,17 @@ class MeshClearance:
         logger.debug("mesh clearance %.4f m after %d of %d coal calls", distance, evaluated,
                      len(qs) * len(radii) * len(self._objects))  # fmt: skip
         return MeshDistance(float(distance), sample, self._object_links[k], obstacle, evaluated)
+
+
+__all__ = [
+    "LEAF_TRIANGLES",
+    "MeshClearance",
+    "MeshDistance",
+    "frame_triangles",
+    "geometry_triangles",
+    "link_geometries",
+    "load_collision",
+    "mesh_soups",
+    "point_triangle_distance",
+    "uncovered_triangles",
+]
