@@ -32,7 +32,7 @@ t_move = 1.5
 """
 N_RUNS = 8
 
-#: A progress line of a sweep on a pipe (cli/sweep_cmd.py, ``_ProgressView``).
+#: A progress line of a sweep on a pipe (cli/sweep_progress.py, ``ProgressView``).
 SWEEP_LINE = re.compile(
     r"sweep: (\d+)/(\d+) runs \(\d+\.\d %\) in \d+:\d\d:\d\d"
     r"(, \d+\.\d runs/s(, ETA \d+:\d\d:\d\d)?)?"

@@ -1,30 +1,12 @@
-"""``cbfsweep run | runs | export``: sweep a grid into a results database, list and export it."""
+"""``cbfsweep run``: sweep a grid (or a family, or sampled plants) into a results database."""
 
 from __future__ import annotations
 
-import datetime
-import signal
-import time
-from collections.abc import Iterator
-from contextlib import ExitStack, contextmanager
+from contextlib import ExitStack
 from pathlib import Path
-from types import FrameType
 from typing import Annotated, Any
 
-import pandas as pd
 import typer
-from rich.console import Console
-from rich.markup import escape
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TaskID,
-    TextColumn,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
-from rich.table import Table
 
 from ..core.cbf import AUTO
 from ..core.config import Scenario, load_scenario, read_toml, scenario_hash
@@ -38,34 +20,28 @@ from ..pipeline.sweep import (
     DEFAULT_SCHEDULER_TIMEOUT,
     Execution,
     RunPlan,
-    SweepProgress,
     SweepSummary,
     check_scheduler_address,
     dask_client,
     plan_runs,
     sweep_grid,
 )
-from ..results.store import EXPORT_FORMATS, RUN_COLUMNS, STATUSES, Store
+from ..results.store import STATUSES, Store
 from .common import (
     MAX_COUNT,
-    MAX_ROW_ID,
-    ProgressLines,
-    check_output_path,
     cli_errors,
     configure_logging,
     console,
     err_console,
     error_line,
     print_json,
-    protects_arm,
     strict_float,
 )
 from .options import DEFAULT_DB, SweepDbOption, VerboseOption
+from .sweep_progress import EXIT_INTERRUPTED, ProgressView, terminate_as_interrupt
 
 #: This module's commands, merged into the root ``cbfsweep`` app (no group name).
 app = typer.Typer()
-
-EXIT_INTERRUPTED = 130
 
 
 def _grid_and_scenario(grid_arg: str, scenario_file: Path | None) -> tuple[Grid, Scenario]:
@@ -111,117 +87,6 @@ def _scheduler_address(text: str) -> str:
         return check_scheduler_address(text)
     except ConfigError as exc:
         raise typer.BadParameter(error_line(exc)) from None
-
-
-@contextmanager
-def _terminate_as_interrupt() -> Iterator[None]:
-    """SIGTERM (``kill``, ``timeout``) stops a sweep like Ctrl-C: store what arrived, exit."""
-
-    def interrupt(signum: int, frame: FrameType | None) -> None:
-        raise KeyboardInterrupt
-
-    try:
-        previous = signal.signal(signal.SIGTERM, interrupt)
-    except ValueError:  # not the main thread
-        yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
-
-
-class _ProgressView:
-    """A sweep's progress: rate, ETA and counts of each outcome.
-
-    On a terminal, a rich bar. On a pipe or a file, whole plain lines (:class:`ProgressLines`:
-    one every few seconds, and the last), e.g. ``sweep: 120/1764 runs (6.8 %) in 0:00:17,
-    7.1 runs/s, ETA 0:04:02; good 3, collided 2, stalled 1, failed 0``.
-    """
-
-    def __init__(self, target: Console, grid: Grid, db: Path, backend: str, jobs: int) -> None:
-        self.target, self.grid, self.db, self.backend, self.jobs = target, grid, db, backend, jobs
-        self.progress = Progress(
-            TextColumn("[bold]{task.description}"),
-            BarColumn(bar_width=24),
-            MofNCompleteColumn(),
-            TextColumn("{task.fields[rate]}"),
-            TimeElapsedColumn(),
-            TextColumn("ETA"),
-            TimeRemainingColumn(),
-            TextColumn("{task.fields[counts]}"),
-            console=target,
-            transient=False,
-        )
-        self.task: TaskID | None = None
-        self.lines: ProgressLines | None = None
-        self.started: float | None = None
-        self.last: SweepProgress | None = None
-
-    def __call__(self, state: SweepProgress) -> None:
-        self.last = state
-        if state.to_run == 0:  # every run is stored already: no bar to draw
-            return
-        if self.started is None:
-            workers = (
-                "in this process" if self.jobs == 1 else f"on {self.backend} (jobs={self.jobs})"
-            )
-            self.target.print(
-                f"grid {self.grid.name}: {state.total} runs, {state.reused} already in "
-                f"{self.db}, {state.to_run} to simulate {workers}"
-            )
-            self.started = time.monotonic()
-            if self.target.is_terminal:
-                self.progress.start()
-                self.task = self.progress.add_task("sweep", total=state.to_run, rate="", counts="")
-            else:
-                self.lines = ProgressLines(self.target)
-        elapsed = time.monotonic() - self.started
-        if self.lines is not None:
-            self.lines.show(_plain_line(state, elapsed), final=state.simulated == state.to_run)
-            return
-        assert self.task is not None
-        rate = f"{state.simulated / elapsed:.1f} runs/s" if state.simulated and elapsed else ""
-        counts = (
-            f"[green]good {state.good}[/] [red]coll {state.collided}[/] "
-            f"[yellow]stall {state.stalled}[/] [magenta]fail {state.failed}[/]"
-        )
-        self.progress.update(self.task, completed=state.simulated, rate=rate, counts=counts)
-
-    def stop(self) -> None:
-        if self.task is not None:
-            self.progress.stop()
-
-    def interrupted_line(self) -> str:
-        """What an interrupted sweep says: how far it got, and how to resume."""
-        stored = ""
-        if self.last is not None:
-            done = self.last.reused + self.last.simulated
-            stored = f"{done} of {self.last.total} runs of grid {self.grid.name} stored; "
-        return (
-            f"interrupted: {stored}rerun the same command to resume "
-            f"(runs already in {self.db} are not simulated again)"
-        )
-
-
-def _clock(seconds: float) -> str:
-    """``0:04:02``: hours, minutes and seconds, like the bar's columns."""
-    return str(datetime.timedelta(seconds=int(seconds)))
-
-
-def _plain_line(state: SweepProgress, elapsed: float) -> str:
-    """One progress line of a sweep for a pipe or a log file (``elapsed`` in seconds)."""
-    done, to_run = state.simulated, state.to_run
-    line = f"sweep: {done}/{to_run} runs ({100 * done / to_run:.1f} %) in {_clock(elapsed)}"
-    if done and elapsed > 0:
-        rate = done / elapsed
-        line += f", {rate:.1f} runs/s"
-        if done < to_run:
-            line += f", ETA {_clock((to_run - done) / rate)}"
-    return (
-        f"{line}; good {state.good}, collided {state.collided}, stalled {state.stalled}, "
-        f"failed {state.failed}"
-    )
 
 
 @app.command("run")
@@ -321,7 +186,7 @@ def run_command(
             return
         plan = plan_runs(the_scenario, the_grid.specs(), solver, execution=execution)
         n_jobs = plan.execution.jobs or 1
-        view = _ProgressView(err_console if json_out else console, the_grid, db, backend, n_jobs)
+        view = ProgressView(err_console if json_out else console, the_grid, db, backend, n_jobs)
         with ExitStack() as stack:
             if backend == "dask":  # refused before the database is opened: nothing written
                 client, own_client = dask_client(scheduler, timeout)
@@ -329,7 +194,7 @@ def run_command(
                     stack.callback(client.close)
                 plan = plan.with_scheduler(client)
             store = stack.enter_context(Store.create_or_open(db))
-            stack.enter_context(_terminate_as_interrupt())
+            stack.enter_context(terminate_as_interrupt())
             try:
                 summary = sweep_grid(
                     store, the_grid, plan, progress=view, retry_failed=retry_failed
@@ -353,7 +218,7 @@ def _run_family(
     json_out: bool,
 ) -> None:
     """``run`` of a grid with scenario axes: every point, one progress bar for the family."""
-    view = _ProgressView(
+    view = ProgressView(
         err_console if json_out else console,
         family.grid,
         db,
@@ -367,7 +232,7 @@ def _run_family(
                 stack.callback(client.close)
             family = family.with_scheduler(client)
         store = stack.enter_context(Store.create_or_open(db))
-        stack.enter_context(_terminate_as_interrupt())
+        stack.enter_context(terminate_as_interrupt())
         try:
             done = sweep_family(store, family, progress=view, retry_failed=retry_failed)
         except KeyboardInterrupt:
@@ -441,107 +306,4 @@ def _print_sweep(
     )
 
 
-def _json_rows(frame: pd.DataFrame) -> list[dict[str, Any]]:
-    plain = frame.astype(object).where(frame.notna(), None)
-    return list(plain.to_dict("records"))  # type: ignore[arg-type]
-
-
-@app.command("runs")
-def runs_command(
-    db: SweepDbOption = DEFAULT_DB,
-    r_o: Annotated[
-        float | None, typer.Option("--r-o", parser=strict_float, help="Only this radius [m].")
-    ] = None,
-    status: Annotated[
-        str | None, typer.Option("--status", help=f"Only this status: {', '.join(STATUSES)}.")
-    ] = None,
-    sweep: Annotated[
-        int | None,
-        typer.Option("--sweep", min=1, max=MAX_ROW_ID, help="Only the runs of this sweep id."),
-    ] = None,
-    json_out: Annotated[
-        bool, typer.Option("--json", help="Print one JSON object with every column.")
-    ] = False,
-    verbose: VerboseOption = False,
-) -> None:
-    """List the runs of a results database."""
-    configure_logging(verbose)
-    with cli_errors(), Store.open(db, read_only=True) as store:
-        # a sampled sweep's runs also carry their sample and its plant
-        frame = store.with_samples(store.runs_frame(r_o=r_o, status=status, sweep_id=sweep))
-        arm = {key for key in frame["scenario_hash"].unique() if protects_arm(store.scenario(key))}
-    if json_out:
-        print_json({"db": str(db), "count": len(frame), "runs": _json_rows(frame)})
-        return
-    frame = frame.drop(columns=["plant"], errors="ignore")
-    table = Table(show_header=True, header_style="bold")
-    columns = [
-        ("run_id", "run_id", "", "{}"),
-        ("r_o", "r_o", "m", "{:g}"),
-        ("k1", "κ1", "", "{:g}"),
-        ("k2", "κ2", "", "{:g}"),
-        ("status", "status", "", "{}"),
-        ("min_clearance", "min_clearance", "m", "{:.4f}"),
-        ("end_error", "end_error", "m", "{:.4f}"),
-        ("ctrl_effort", "ctrl_effort", "N·m·s", "{:.1f}"),
-        ("track_sep", "track_sep", "m·s", "{:.3f}"),
-    ]
-    # the arm's sphere clearance where a run's scenario protects the arm (else it is the end
-    # effector's alone), the meshes' where it was computed
-    if "min_clearance_arm" in frame:  # not in a database of schema version 1
-        whole_arm = frame["scenario_hash"].isin(arm)
-        frame = frame.assign(min_clearance_arm=frame["min_clearance_arm"].where(whole_arm))
-    at = columns.index(("min_clearance", "min_clearance", "m", "{:.4f}")) + 1
-    for name in ("min_clearance_arm", "min_clearance_mesh"):
-        if name in frame and frame[name].notna().any():
-            columns.insert(at, (name, name, "m", "{:.4f}"))
-            at += 1
-    # a family's features (docs/grids.md), and a sampled sweep's sample index
-    features = [c for c in frame.columns if c not in RUN_COLUMNS]
-    columns[2:2] = [(name, name, "", "{:g}") for name in features]
-    for _, title, unit, _fmt in columns:
-        table.add_column(escape(f"{title} [{unit}]" if unit else title), justify="right")
-    for row in frame.itertuples(index=False):
-        values = []
-        for name, _, _, fmt in columns:
-            value = getattr(row, name)
-            values.append("" if pd.isna(value) else fmt.format(value))
-        table.add_row(*values)
-    console.print(table)
-    console.print(f"{len(frame)} runs")
-
-
-@app.command("export")
-def export_command(
-    out: Annotated[Path, typer.Option("--out", help="Output file: .parquet or .csv.")],
-    db: SweepDbOption = DEFAULT_DB,
-    run_id: Annotated[
-        str | None, typer.Option("--run-id", help="Export this run's trajectory instead.")
-    ] = None,
-    r_o: Annotated[
-        float | None, typer.Option("--r-o", parser=strict_float, help="Only this radius [m].")
-    ] = None,
-    status: Annotated[str | None, typer.Option("--status", help="Only this status.")] = None,
-    sweep: Annotated[
-        int | None,
-        typer.Option("--sweep", min=1, max=MAX_ROW_ID, help="Only the runs of this sweep id."),
-    ] = None,
-    verbose: VerboseOption = False,
-) -> None:
-    """Export the runs table, or one run's trajectory (--run-id), to Parquet or CSV."""
-    configure_logging(verbose)
-    with cli_errors():
-        if run_id is not None and (r_o is not None or status is not None or sweep is not None):
-            raise ConfigError("--run-id exports one trajectory; --r-o/--status/--sweep filter runs")
-        check_output_path(out, EXPORT_FORMATS, option="--out")
-        with Store.open(db, read_only=True) as store:
-            if run_id is not None:
-                n = store.export_trajectory(run_id, out)
-                what = f"trajectory of run {run_id} ({n} samples)"
-            else:
-                n = store.export_runs(out, r_o=r_o, status=status, sweep_id=sweep)
-                what = f"{n} runs"
-    console.print(f"wrote {what} to {out}")
-
-
-__all__ = ["export_command", "run_command", "runs_command"]
+__all__ = ["run_command"]
