@@ -32,7 +32,7 @@ RESULTS_MAY_IMPORT_FROM_CORE = {"cbfsweep.core.config", "cbfsweep.core.metrics"}
 #: SQL statements (our SQL is written in capitals; prose such as "select the best" is not).
 SQL = re.compile(
     r"\b(SELECT\s.+\sFROM|INSERT\s+(OR\s+\w+\s+)?INTO|UPDATE\s+\w+\s+SET|DELETE\s+FROM"
-    r"|CREATE\s+(TABLE|INDEX|VIEW)|ALTER\s+TABLE)\b",
+    r"|CREATE\s+(TABLE|INDEX|VIEW)|ALTER\s+TABLE|PRAGMA\s+\w+\s*=\s*\w+)\b",
     re.S,
 )
 
@@ -142,6 +142,7 @@ def test_the_checker_sees_a_violation(tmp_path: Path):
     assert "cbfsweep.cli.common" in names
     assert _layer("cbfsweep.cli.common") > _layer("cbfsweep.core.fake")
     assert SQL.search("SELECT run_id FROM runs") and not SQL.search("select the best gains from")
+    assert SQL.search("PRAGMA query_only = ON") and not SQL.search("``PRAGMA query_only``")
 
 
 def _import_graph(sources: list[Path], root: Path = PACKAGE) -> dict[str, set[str]]:

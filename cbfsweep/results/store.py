@@ -225,9 +225,7 @@ class Store:
         try:
             meta = check_database(connection, path)  # an older schema: upgraded at 1st write
             with sqlite_errors(f"{path}: cannot open for writing"):
-                connection.execute("PRAGMA foreign_keys = ON")
-                connection.execute("PRAGMA journal_mode = WAL")
-                connection.execute("PRAGMA synchronous = NORMAL")
+                connection.executescript(_sql("writer_settings"))
                 # Reads before the first write see the current tables' columns, as a reader's.
                 older = str(meta.get("schema_version")) != expected_schema_version()
                 views = show_current_schema(connection) if older else []
@@ -254,7 +252,7 @@ class Store:
         mode = "rw" if writable else "ro"
         connection = connect_read_only(path, sqlite_uri(path, mode=mode))
         try:
-            connection.execute("PRAGMA query_only = ON")
+            connection.execute(_sql("query_only_on"))
             try:
                 connection.execute(_sql("schema_probe")).fetchone()
             except sqlite3.Error as exc:  # a damaged file raises DatabaseError, not Operational
@@ -265,9 +263,9 @@ class Store:
             meta = check_database(connection, path)
             if str(meta.get("schema_version")) != expected_schema_version():
                 # Read as it is: the current tables' columns over the older file, in memory.
-                connection.execute("PRAGMA query_only = OFF")
+                connection.execute(_sql("query_only_off"))
                 show_current_schema(connection)
-                connection.execute("PRAGMA query_only = ON")
+                connection.execute(_sql("query_only_on"))
             store = cls(path, connection, meta=meta, read_only=True)
         except BaseException:
             connection.close()
