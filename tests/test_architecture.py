@@ -296,10 +296,19 @@ def test_queries_live_in_sql_queries(path: Path):
             )
 
 
+#: The modules of ``Store``: its connection (store_base), reads, writes and opening (store).
+STORE_MODULES = {
+    "cbfsweep.results.store",
+    "cbfsweep.results.store_base",
+    "cbfsweep.results.store_reads",
+    "cbfsweep.results.store_writes",
+}
+
+
 @pytest.mark.parametrize("path", sorted((PACKAGE / "results").rglob("*.py")), ids=lambda p: p.name)
 def test_only_store_uses_its_connection(path: Path):
     """Scores, features and the rest read and write through ``Store`` methods."""
-    if _module(path) == "cbfsweep.results.store":
+    if _module(path) in STORE_MODULES:
         return
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Attribute) and node.attr == "connection":
