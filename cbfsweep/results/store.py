@@ -39,16 +39,13 @@ from .database import (
     RESERVED_SUFFIXES,
     check_database,
     check_file,
-    check_new_name,
     check_writable,
     connect_immutable,
     connect_read_only,
-    create_database,
     expected_schema_version,
     query_sql,
     real_path,
     refusal,
-    remove_stale_creations,
     schema_facts,
     sqlite_errors,
     sqlite_reason,
@@ -56,6 +53,7 @@ from .database import (
     transaction,
 )
 from .files import EXPORT_FORMATS, remove_quietly, write_frame
+from .new_database import check_new_name, create_database, remove_stale_creations
 from .older_schema import show_current_schema
 from .records import METRIC_COLUMNS, RUN_COLUMNS, STATUSES, RunRecord
 from .store_base import now_utc, sql_text
