@@ -32,7 +32,7 @@ RESULTS_MAY_IMPORT_FROM_CORE = {"cbfsweep.core.config", "cbfsweep.core.metrics"}
 #: SQL statements (our SQL is written in capitals; prose such as "select the best" is not).
 SQL = re.compile(
     r"\b(SELECT\s.+\sFROM|INSERT\s+(OR\s+\w+\s+)?INTO|UPDATE\s+\w+\s+SET|DELETE\s+FROM"
-    r"|CREATE\s+(TABLE|INDEX|VIEW)|ALTER\s+TABLE)\b",
+    r"|CREATE\s+(TABLE|INDEX|VIEW)|ALTER\s+TABLE|PRAGMA\s+\w+\s*=\s*\w+)\b",
     re.S,
 )
 
@@ -142,6 +142,7 @@ def test_the_checker_sees_a_violation(tmp_path: Path):
     assert "cbfsweep.cli.common" in names
     assert _layer("cbfsweep.cli.common") > _layer("cbfsweep.core.fake")
     assert SQL.search("SELECT run_id FROM runs") and not SQL.search("select the best gains from")
+    assert SQL.search("PRAGMA query_only = ON") and not SQL.search("``PRAGMA query_only``")
 
 
 def _import_graph(sources: list[Path], root: Path = PACKAGE) -> dict[str, set[str]]:
@@ -311,10 +312,19 @@ def test_queries_live_in_sql_queries(path: Path):
             )
 
 
+#: The modules of ``Store``: its connection (store_base), reads, writes and opening (store).
+STORE_MODULES = {
+    "cbfsweep.results.store",
+    "cbfsweep.results.store_base",
+    "cbfsweep.results.store_reads",
+    "cbfsweep.results.store_writes",
+}
+
+
 @pytest.mark.parametrize("path", sorted((PACKAGE / "results").rglob("*.py")), ids=lambda p: p.name)
 def test_only_store_uses_its_connection(path: Path):
     """Scores, features and the rest read and write through ``Store`` methods."""
-    if _module(path) == "cbfsweep.results.store":
+    if _module(path) in STORE_MODULES:
         return
     for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
         if isinstance(node, ast.Attribute) and node.attr == "connection":
