@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import ast
 import functools
+import importlib
+import importlib.util
 import re
 from pathlib import Path
 
@@ -435,3 +437,25 @@ def test_every_wide_function_allowed_is_still_wide():
         found = [n for n in tree.body if isinstance(n, ast.FunctionDef) and n.name == name]
         assert found, f"{entry}: no such module-level function"
         assert _parameters(found[0]) > MAX_PUBLIC_PARAMETERS, f"{entry}: no longer needs it"
+
+
+SCRIPTS = sorted(
+    p for part in ("tools", "benchmarks") for p in (PACKAGE.parent / part).glob("*.py")
+)
+
+
+@pytest.mark.parametrize("path", SCRIPTS, ids=lambda p: str(p.relative_to(PACKAGE.parent)))
+def test_scripts_import_names_that_exist(path: Path):
+    """A script outside the package (tools/, benchmarks/) is not imported by any test: each
+    ``from cbfsweep... import name`` it holds must still name a module and a name in it."""
+    for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        if isinstance(node, ast.ImportFrom) and (node.module or "").startswith("cbfsweep"):
+            module = importlib.import_module(node.module or "")
+            for alias in node.names:
+                assert hasattr(module, alias.name) or importlib.util.find_spec(
+                    f"{node.module}.{alias.name}"
+                ), f"{path.name}: {node.module} has no {alias.name}"
+        elif isinstance(node, ast.Import):
+            for alias in node.names:
+                if alias.name.startswith("cbfsweep"):
+                    importlib.import_module(alias.name)

@@ -1,4 +1,4 @@
-"""Fit the builtin sphere models of cbfsweep/bodies.py to the URDF collision meshes.
+"""Fit the builtin sphere models of cbfsweep/core/bodies.py to the URDF collision meshes.
 
 Usage: .venv/bin/python tools/fit_spheres.py [--tolerance 0.04] [--spacing 0.01]
 
@@ -23,7 +23,7 @@ For each robot (ur10, ur5, panda) and each protected link (cbfsweep.bodies.PROTE
    mm (the rounded ball holds the fitted one); while the proof of step 2 finds a triangle not
    covered, every radius of the link grows by 1 mm.
 
-It prints the table to paste into cbfsweep/bodies.py (_TABLES), then per robot the sphere count
+It prints the table to paste into cbfsweep/core/bodies.py (_TABLES), then per robot the sphere count
 and the worst over-approximation.
 """
 
@@ -43,13 +43,9 @@ from scipy.spatial.distance import cdist
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from cbfsweep.bodies import PROTECTED_LINKS, builtin_urdf
-from cbfsweep.meshes import (
-    frame_triangles,
-    link_geometries,
-    load_collision,
-    uncovered_triangles,
-)
+from cbfsweep.core.bodies import PROTECTED_LINKS, builtin_urdf
+from cbfsweep.core.mesh_geometry import frame_triangles, link_geometries, load_collision
+from cbfsweep.core.triangle_distance import uncovered_triangles
 
 MAX_SPHERES_PER_LINK = 20
 
