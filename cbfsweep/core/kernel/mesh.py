@@ -45,7 +45,7 @@ Index = npt.NDArray[np.int64]
 Mask = npt.NDArray[np.bool_]
 
 #: [m] subtracted from every cover-ball bound. The cover is proven to 1e-12 m
-#: (``meshes.uncovered_triangles``), and the bounds and the exact values are computed on the
+#: (``triangle_distance.uncovered_triangles``), and the bounds and the exact values are computed on the
 #: same poses, so 1e-9 m keeps each bound below its triple's value whatever the rounding.
 BOUND_MARGIN = 1e-9
 
@@ -141,7 +141,7 @@ def point_triangle_distance(p0: float, p1: float, p2: float, tri: Array) -> floa
     """Distance [m] from point p to the closest point of the filled triangle ``tri`` (3, 3).
 
     Ericson's closest-point regions (Real-Time Collision Detection, §5.1.5), in the order and
-    with the arithmetic of ``meshes._closest_points``: vertex a, b, c, edge ab, ac, bc, face;
+    with the arithmetic of ``triangle_distance._closest_points``: vertex a, b, c, edge ab, ac, bc, face;
     a zero denominator (a degenerate triangle) gives parameter 0.
     """
     a0, a1, a2 = tri[0, 0], tri[0, 1], tri[0, 2]
