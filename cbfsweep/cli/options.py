@@ -43,6 +43,24 @@ RefineDbOption = Annotated[
 ]
 
 
+#: ``--scenario-hash`` and ``--scenario`` of the commands that read a swept database
+#: (``dataset``, ``train``, ``validate``): which of its scenarios.
+DbScenarioHashOption = Annotated[
+    str | None,
+    typer.Option(
+        "--scenario-hash",
+        help="Scenario to use when the database holds several (cbfsweep scenarios lists them).",
+    ),
+]
+DbScenarioFileOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--scenario",
+        help="TOML file whose [scenario] names the scenario instead of --scenario-hash.",
+    ),
+]
+
+
 #: The flag of each field a library error names (:attr:`CbfsweepError.inputs`); the
 #: parameter names of the library calls, the CLI's flags.
 FIELD_FLAGS: Mapping[str, str] = {
