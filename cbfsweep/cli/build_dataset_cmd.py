@@ -19,6 +19,7 @@ from ..results.store import Store
 from ..search import DEFAULT_BUDGET
 from ..search.build_dataset import BuildProgress, BuiltDataset, FamilySearch
 from ..search.modes import SearchSettings
+from ..search.robust_search import RobustSearch
 from .common import (
     EXIT_NOT_GOOD,
     MAX_COUNT,
@@ -32,14 +33,20 @@ from .common import (
 )
 from .options import DbOption, JsonOption, VerboseOption
 from .search_setup import (
+    AlphaOption,
     EffortOption,
     GammaOption,
     IOption,
     JOption,
+    MarginOption,
     RatioOption,
+    RobustOption,
+    RobustOptions,
+    SamplesOption,
     SearchSeedOption,
     SearchStrategyOption,
     quiet_optuna,
+    robust_search_of,
     search_settings,
 )
 
@@ -47,6 +54,13 @@ from .search_setup import (
 app = typer.Typer()
 
 
+FamilyUncertaintyOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--uncertainty",
+        help="--robust: TOML file with an [uncertainty] table (default: the --family file's).",
+    ),
+]
 FamilyOption = Annotated[
     Path,
     typer.Option("--family", help="Grid file with [grid.scenario] axes (docs/grids.md)."),
@@ -91,12 +105,17 @@ def build_dataset(
     ratio: RatioOption = None,
     effort: EffortOption = "ctrl_effort",
     solver: Annotated[str, typer.Option("--solver", help="QP path of the runs.")] = AUTO,
+    robust: RobustOption = False,
+    samples: SamplesOption = None,
+    uncertainty: FamilyUncertaintyOption = None,
+    alpha: AlphaOption = None,
+    margin: MarginOption = None,
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
     """Build a family's training table by search: one real search per (scenario point × r_o).
 
-    Every simulation is an ordinary run of --db (rerun to resume: finished searches are read back, not simulated); the table has dataset's columns plus the family's features and scenario_hash; the cost is reported against the brute-force grid.
+    Every simulation is an ordinary run of --db (rerun to resume: finished searches are read back, not simulated); the table has dataset's columns plus the family's features and scenario_hash; the cost is reported against the brute-force grid. With --robust, each proposal also runs on --samples N sampled plants of its point (drawn with --seed) and the searches rank by the robust score.
     """  # noqa: E501
     from ..pipeline.dataset import FORMATS, write_dataset
     from ..search.build_dataset import (
@@ -118,23 +137,24 @@ def build_dataset(
         grid, base = _family_grid(family)
         search_space_of(grid)
         searches = family_searches(grid, base)
-        resolved = solver
-        for point in {s.scenario_hash: s.point for s in searches}.values():
-            try:
-                resolved = check_specs(
-                    point.scenario, solver, [RunSpec(r, 1.0, 1.0) for r in grid.radii]
-                )
-            except ConfigError as exc:  # ScenarioError too: say which point
-                where = ", ".join(f"{name} = {value:g}" for name, value in point.features.items())
-                raise exc.prefixed(f"grid {grid.name}: scenario point ({where}): ") from None
+        given = RobustOptions(robust, samples, uncertainty, alpha, margin)
+        robust_search = robust_search_of(given, seed, effort, family)
+        settings = dataclasses.replace(settings, robust=robust_search)
+        resolved = _check_points(grid, searches, solver, robust_search)
         with Store.create_or_open(db) as store:
             if json_out:
                 built = build_family_dataset(
-                    store, grid, searches, settings, resolved, top_k=top_k, warm_start=warm_start
+                    store,
+                    grid,
+                    searches,
+                    settings,
+                    resolved,
+                    top_k=top_k,
+                    warm_start=warm_start,
                 )
             else:
                 built = _build_with_progress(
-                    store, grid, searches, settings, resolved, top_k, warm_start
+                    store, grid, searches, settings, resolved, (top_k, warm_start)
                 )
         if len(built.table):
             write_dataset(built.table, out)
@@ -142,6 +162,31 @@ def build_dataset(
     _print_built(built, json_out)
     if built.out is None:
         raise typer.Exit(EXIT_NOT_GOOD)
+
+
+def _check_points(
+    grid: Grid, searches: list[FamilySearch], solver: str, robust: RobustSearch | None
+) -> str:
+    """Every scenario point (and its sampled plants with ``robust``) checked before anything
+    is written; the resolved solver."""
+    resolved = solver
+    specs = [RunSpec(r, 1.0, 1.0) for r in grid.radii]
+    for point in {s.scenario_hash: s.point for s in searches}.values():
+        where = ", ".join(f"{name} = {value:g}" for name, value in point.features.items())
+        scenarios = [("", point.scenario)]
+        if robust is not None:
+            seed = robust.samples.seed
+            scenarios += [
+                (f"sample {tag.index} of seed {seed}: ", sampled)
+                for sampled, tag in robust.samples.tags(point.scenario)
+            ]
+        for what, scenario in scenarios:
+            try:
+                resolved = check_specs(scenario, solver, specs)
+            except ConfigError as exc:  # ScenarioError too: say which point
+                prefix = f"grid {grid.name}: scenario point ({where}): {what}"
+                raise exc.prefixed(prefix) from None
+    return resolved
 
 
 def _family_grid(family: Path) -> tuple[Grid, Scenario]:
@@ -161,10 +206,10 @@ def _build_with_progress(
     searches: list[FamilySearch],
     settings: SearchSettings,
     solver: str,
-    top_k: int,
-    warm_start: str,
+    kept: tuple[int, str],
 ) -> BuiltDataset:
-    """``build-dataset``'s searches with a rich bar on a terminal, plain lines elsewhere."""
+    """``build-dataset``'s searches with a rich bar on a terminal, plain lines elsewhere
+    (``kept``: the top k and the warm start)."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -182,8 +227,8 @@ def _build_with_progress(
             searches,
             settings,
             solver,
-            top_k=top_k,
-            warm_start=warm_start,
+            top_k=kept[0],
+            warm_start=kept[1],
             progress=progress,
         )
 
@@ -250,8 +295,14 @@ def _print_built(built: BuiltDataset, json_out: bool) -> None:
         f"{payload['radii']} radii), {payload['strategy']}, warm start {payload['warm_start']}: "
         f"{payload['simulations']} simulations ({payload['new_runs']} new) against "
         f"{payload['grid_runs']} runs of the brute-force grid ({payload['points']} × "
-        f"{payload['radii']} × {payload['gain_pairs']} gain pairs): "
-        f"{100 * payload['fraction']:.1f} %"
+        f"{payload['radii']} × {payload['gain_pairs']} gain pairs"
+        + (
+            f" × (1 nominal + {payload['samples']} sampled plants of seed {payload['seed']})"
+            if payload["score"] == "robust"
+            else ""
+        )
+        + f"): {100 * payload['fraction']:.1f} %"
+        + ("; ranked by the robust score" if payload["score"] == "robust" else "")
     )
     if payload["not_good"]:
         console.print(f"[yellow]no good run found at: {'; '.join(payload['not_good'])}[/]")

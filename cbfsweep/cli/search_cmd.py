@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 from typing import Annotated, Any
@@ -37,18 +38,25 @@ from .common import (
 from .options import DbOption, JsonOption, VerboseOption
 from .search_setup import (
     MAX_ORACLE_BUDGET,
+    AlphaOption,
     EffortOption,
     GammaOption,
     IOption,
     JOption,
+    MarginOption,
     RatioOption,
+    RobustOption,
+    RobustOptions,
+    SamplesOption,
     ScenarioHashOption,
     ScenarioOption,
     SearchSeedOption,
     SearchStrategyOption,
     SolverOption,
+    UncertaintyOption,
     open_oracle,
     quiet_optuna,
+    robust_search_of,
     search_settings,
 )
 
@@ -88,22 +96,36 @@ SearchTopKOption = Annotated[
 def _describe(payload: dict[str, Any]) -> str:
     """The lines of one radius's search: its answer, its own score and, in oracle mode, the
     answer and the grid's best on the grid's one scale (docs/search.md)."""
+    robust = payload["score_kind"] == "robust"
     if payload["found_good"]:
         found = f"best κ1 = {payload['k1']:g}, κ2 = {payload['k2']:g} ({payload['outcome']})"
+    elif robust:
+        found = (
+            "no robust-good pair found: every pair of the search had an unsafe sample or a "
+            f"nominal run that is not good (top of its ranking: κ1 = {payload['k1']:g}, "
+            f"κ2 = {payload['k2']:g}, nominal {payload['outcome']})"
+        )
     else:
         found = (
             "no good run found: every run of the search collided, stalled or failed (top of "
             f"its ranking: κ1 = {payload['k1']:g}, κ2 = {payload['k2']:g}, {payload['outcome']})"
         )
+    spent = (
+        f"{payload['simulations']} simulations ({payload['pairs']} gain pairs × "
+        f"(1 nominal + {payload['samples']} sampled plants of seed {payload['seed']}), "
+        if robust
+        else f"{payload['simulations']} simulations ("
+    )
     text = (
-        f"r_o = {payload['r_o']:g} m, {payload['strategy']}: {found}"
-        f" after {payload['simulations']} simulations "
-        f"({payload['new_runs']} new, {payload['proposals']} proposals); "
+        f"r_o = {payload['r_o']:g} m, {payload['strategy']}: {found} after {spent}"
+        f"{payload['new_runs']} new, {payload['proposals']} proposals); "
         f"stopped: {payload['stop_reason']}"
     )
     if payload["found_good"]:
+        kind = "robust score" if robust else "search score"
         text += (
-            f"\n  search score {payload['score']:.4f}: scored among the search's own runs "
+            f"\n  {kind} {payload['score']:.4f}: scored among the search's own "
+            f"{'pairs over their samples' if robust else 'runs'} "
             "(1 = the least effort and the closest tracking of what it saw)"
             + ("; not comparable with a grid score" if payload["oracle"] else "")
         )
@@ -145,34 +167,34 @@ def search(
     scenario: ScenarioOption = None,
     scenario_key: ScenarioHashOption = None,
     solver: SolverOption = None,
+    robust: RobustOption = False,
+    samples: SamplesOption = None,
+    uncertainty: UncertaintyOption = None,
+    alpha: AlphaOption = None,
+    margin: MarginOption = None,
     json_out: JsonOption = False,
     verbose: VerboseOption = False,
 ) -> None:
     """Search the best (κ1, κ2) of one obstacle radius (or of each with --all-radii).
 
-    Every simulated proposal is an ordinary run of the database (same run id as a grid run with the same gains); with --oracle, proposals are answered from the grid in the database.
+    Every simulated proposal is an ordinary run of the database (same run id as a grid run with the same gains); with --oracle, proposals are answered from the grid in the database. With --robust, each proposal also runs on --samples N sampled plants (drawn with --seed) and the search ranks by the robust score.
     """  # noqa: E501
     configure_logging(verbose)
     if strategy in ("tpe", "cmaes"):
         quiet_optuna(verbose)
     with cli_errors():
         settings = search_settings(strategy, budget, seed, effort, gamma, i, j, ratio)
-        if all_radii == (r_o is not None):
-            raise ConfigError("give exactly one of --r-o R and --all-radii")
-        if r_o is not None and not r_o > 0:
-            raise ConfigError(f"--r-o must be a positive radius [m], got {r_o:g}")
-        if not all_radii and out is not None:
-            raise ConfigError("--out writes the training table of --all-radii")
-        if all_radii:
-            if isinstance(top_k, bool) or top_k < 1:
-                raise ConfigError(f"--top-k must be a positive integer, got {top_k}")
-            out = out or Path("data") / f"search_{strategy}_top{top_k}.csv"
-            check_output_path(out, (".csv", ".parquet"), option="--out")
+        out = _check_where(r_o, all_radii, out, top_k, strategy)
         if oracle_mode and budget is not None and budget > MAX_ORACLE_BUDGET:
             raise ConfigError(
                 f"--oracle --budget is at most {MAX_ORACLE_BUDGET} (an oracle search's cost "
                 f"grows with the square of its budget), got {budget}"
             )
+        given = RobustOptions(robust, samples, uncertainty, alpha, margin)
+        robust_search = robust_search_of(given, seed, effort, scenario)
+        settings = dataclasses.replace(settings, robust=robust_search)
+        if robust_search is not None and oracle_mode:
+            raise ConfigError("--robust simulates the sampled plants: not with --oracle")
         if oracle_mode:
             opened, oracle = open_oracle(db, scenario, scenario_key, solver)
             opened.close()  # the oracle holds the grid in memory
@@ -194,6 +216,25 @@ def search(
         raise typer.Exit(EXIT_NOT_GOOD)
 
 
+def _check_where(
+    r_o: float | None, all_radii: bool, out: Path | None, top_k: int, strategy: str
+) -> Path | None:
+    """The radius options checked, and the training table's path of --all-radii (else None)."""
+    if all_radii == (r_o is not None):
+        raise ConfigError("give exactly one of --r-o R and --all-radii")
+    if r_o is not None and not r_o > 0:
+        raise ConfigError(f"--r-o must be a positive radius [m], got {r_o:g}")
+    if not all_radii and out is not None:
+        raise ConfigError("--out writes the training table of --all-radii")
+    if not all_radii:
+        return None
+    if isinstance(top_k, bool) or top_k < 1:
+        raise ConfigError(f"--top-k must be a positive integer, got {top_k}")
+    out = out or Path("data") / f"search_{strategy}_top{top_k}.csv"
+    check_output_path(out, (".csv", ".parquet"), option="--out")
+    return out
+
+
 def _simulate(
     db: Path,
     grid: str,
@@ -211,7 +252,15 @@ def _simulate(
     radii = list(BUILTIN[grid].radii) if all_radii else [float(r_o)]  # type: ignore[arg-type]
     chosen_scenario = load_scenario(scenario)
     # every radius, the solver and the robot, before the database is opened for writing
-    check_specs(chosen_scenario, solver or AUTO, [RunSpec(r, 1.0, 1.0) for r in radii])
+    specs = [RunSpec(r, 1.0, 1.0) for r in radii]
+    check_specs(chosen_scenario, solver or AUTO, specs)
+    robust = settings.robust
+    if robust is not None:  # every sampled plant too, before anything is written
+        for index, (sampled, _) in enumerate(robust.samples.tags(chosen_scenario)):
+            try:
+                check_specs(sampled, solver or AUTO, specs)
+            except ConfigError as exc:
+                raise exc.prefixed(f"sample {index} of seed {robust.samples.seed}: ") from None
     with Store.create_or_open(db) as store:
         if quiet:
             return search_simulated(store, chosen_scenario, solver or AUTO, radii, settings)

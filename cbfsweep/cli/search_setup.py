@@ -8,18 +8,23 @@ swept database (:func:`open_oracle`) and Optuna kept quiet (:func:`quiet_optuna`
 from __future__ import annotations
 
 import logging
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Annotated
 
 import typer
 
-from ..core.config import load_scenario, scenario_hash
+from ..core.config import load_scenario, read_toml, scenario_hash
+from ..core.uncertainty import uncertainty_from_table
 from ..exceptions import ConfigError
+from ..pipeline.samples import MAX_SAMPLES, Samples
+from ..results.robust import RobustSettings
 from ..results.store import Store
 from ..search import DEFAULT_BUDGET, STRATEGIES, History, check_budget, make_strategy
 from ..search.greedy import GreedyParams
 from ..search.modes import SearchSettings
 from ..search.oracle import GridOracle
+from ..search.robust_search import RobustSearch
 from .common import MAX_COUNT, MAX_SEED, strict_float
 
 GammaOption = Annotated[
@@ -127,3 +132,100 @@ def open_oracle(
     except BaseException:
         store.close()
         raise
+
+
+RobustOption = Annotated[
+    bool,
+    typer.Option(
+        "--robust",
+        help="Score each proposal by the robust score: run it also on --samples N sampled "
+        "plants (docs/search.md).",
+    ),
+]
+SamplesOption = Annotated[
+    int | None,
+    typer.Option(
+        "--samples",
+        min=1,
+        max=MAX_SAMPLES,
+        help="--robust: sampled plants per gain pair (the same N for every pair).",
+    ),
+]
+UncertaintyOption = Annotated[
+    Path | None,
+    typer.Option(
+        "--uncertainty",
+        help="--robust: TOML file with an [uncertainty] table (default: the scenario file's).",
+    ),
+]
+AlphaOption = Annotated[
+    float | None,
+    typer.Option(
+        "--alpha",
+        parser=strict_float,
+        metavar="FRACTION",
+        help="--robust: the fraction of samples that may be unsafe (default 0).",
+    ),
+]
+MarginOption = Annotated[
+    float | None,
+    typer.Option(
+        "--margin",
+        parser=strict_float,
+        metavar="METRES",
+        help="--robust: clearance a safe sample and a good nominal run need [m] (default 0).",
+    ),
+]
+
+
+@dataclass(frozen=True)
+class RobustOptions:
+    """The options of a robust search as given (None: not given)."""
+
+    robust: bool
+    samples: int | None
+    uncertainty: Path | None
+    alpha: float | None
+    margin: float | None
+
+
+def robust_search_of(
+    options: RobustOptions, seed: int, effort: str, default_file: Path | None
+) -> RobustSearch | None:
+    """The samples and settings of ``--robust`` (None without it), checked before any work.
+
+    The ``[uncertainty]`` table is ``--uncertainty FILE``'s, else ``default_file``'s (the
+    ``--scenario`` file of ``search``, the ``--family`` file of ``build-dataset``), as ``run
+    --samples`` takes the grid file's; ``--seed`` seeds the draws.
+    """
+    if not options.robust:
+        given = [
+            flag
+            for flag, value in (
+                ("--samples", options.samples),
+                ("--uncertainty", options.uncertainty),
+                ("--alpha", options.alpha),
+                ("--margin", options.margin),
+            )
+            if value is not None
+        ]
+        if given:
+            raise ConfigError(
+                f"{', '.join(given)}: options of the robust score, with --robust only"
+            )
+        return None
+    if options.samples is None:
+        raise ConfigError("--robust needs --samples N (the number of sampled plants per pair)")
+    source = options.uncertainty or default_file
+    table = None if source is None else read_toml(source).get("uncertainty")
+    if table is None:
+        where = "no scenario file" if source is None else f"{source} has none"
+        raise ConfigError(
+            f"--robust needs an [uncertainty] table: {where}; give one with --uncertainty FILE "
+            "(docs/uncertainty/ur10.toml is an example)"
+        )
+    samples = Samples(uncertainty_from_table(table, source=str(source)), options.samples, seed)
+    settings = RobustSettings(
+        options.alpha or 0.0, options.margin or 0.0, effort=effort, safety="ee"
+    )
+    return RobustSearch(samples, settings)

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
+from collections.abc import Collection, Mapping
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any, Protocol
@@ -211,6 +211,39 @@ def robust_table(store: SampleStore, settings: RobustSettings = RobustSettings()
         )
     pairs = _pair_rows(samples, settings)
     nominal = _nominal_good(store, sorted(pairs["scenario_hash"].unique()), settings)
+    return _judged_pairs(pairs, nominal, settings)
+
+
+def robust_pairs(
+    store: SampleStore,
+    nominal_hash: str,
+    sample_run_ids: Collection[str],
+    nominal_run_ids: Collection[str],
+    settings: RobustSettings = RobustSettings(),
+) -> pd.DataFrame:
+    """The robust table (:data:`ROBUST_COLUMNS`) of some pairs of one nominal scenario only.
+
+    The pairs are those of the sample runs ``sample_run_ids`` of scenario ``nominal_hash``,
+    judged with their nominal runs among ``nominal_run_ids``, and scored among themselves (a
+    search's own pairs: ``cbfsweep search --robust``); with every sample run and nominal run
+    of the scenario, it is :func:`robust_table`'s rows of that scenario. No rows when none of
+    ``sample_run_ids`` is stored.
+    """
+    samples = store.query("sample_runs", {"nominal_hash": nominal_hash})
+    samples = samples[samples["run_id"].isin(set(sample_run_ids))]
+    if samples.empty:
+        return pd.DataFrame(columns=list(ROBUST_COLUMNS))
+    pairs = _pair_rows(samples.reset_index(drop=True), settings)
+    nominal = _nominal_good(store, [nominal_hash], settings)
+    nominal = nominal[nominal["run_id"].isin(set(nominal_run_ids))]
+    return _judged_pairs(pairs, nominal, settings)
+
+
+def _judged_pairs(
+    pairs: pd.DataFrame, nominal: pd.DataFrame, settings: RobustSettings
+) -> pd.DataFrame:
+    """``pairs`` (:func:`_pair_rows`) judged robust-safe and robust-good with their nominal
+    runs (:func:`_nominal_good`), and scored among the robust-good pairs of each radius."""
     keys = ["scenario_hash", "r_o", "k1", "k2"]
     pairs = pairs.merge(nominal, on=keys, how="left").rename(columns={"run_id": "nominal_run_id"})
     full = pairs.groupby(["scenario_hash", "r_o"])["samples"].transform("max")
@@ -344,6 +377,7 @@ __all__ = [
     "RobustSettings",
     "RobustSummary",
     "best_pairs",
+    "robust_pairs",
     "robust_table",
     "sample_safe",
     "stored_robust_scores",

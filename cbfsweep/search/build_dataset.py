@@ -58,6 +58,7 @@ from . import (
 )
 from .evaluate import SimulationEvaluator, row_from_store
 from .modes import SearchSettings
+from .robust_search import RobustCount, RobustEvaluator, RobustSearch
 
 #: Values of ``--warm-start``.
 WARM_STARTS = ("neighbour", "none")
@@ -204,6 +205,16 @@ class FamilyAnswer:
     result: SearchResult
     warm_from: FamilySearch | None = None
     warm: Gains | None = None
+    robust: RobustCount | None = None
+
+    @property
+    def simulations(self) -> int:
+        """Simulations of the search: per distinct gain pair, its nominal run and samples."""
+        return self.result.simulations * (1 if self.robust is None else self.robust.runs_per_pair)
+
+    @property
+    def new_runs(self) -> int:
+        return self.result.new_runs if self.robust is None else self.robust.simulated
 
     def as_dict(self) -> dict[str, Any]:
         result = self.result
@@ -217,8 +228,8 @@ class FamilyAnswer:
             "score": result.best.score,
             "outcome": result.outcome,
             "found_good": result.found_good,
-            "simulations": result.simulations,
-            "new_runs": result.new_runs,
+            "simulations": self.simulations,
+            "new_runs": self.new_runs,
             "stop_reason": result.stop_reason,
             "warm_from": None if self.warm_from is None else self.warm_from.index,
             "warm_k1": None if self.warm is None else self.warm.k1,
@@ -262,19 +273,26 @@ class BuiltDataset:
     features: tuple[str, ...] = field(default=())
 
     @property
+    def robust(self) -> RobustSearch | None:
+        """The sampled plants of a search by the robust score (None: the paper's score)."""
+        return self.settings.robust
+
+    @property
     def simulations(self) -> int:
-        """Simulations the searches spent (distinct proposals; reused runs included)."""
-        return sum(a.result.simulations for a in self.answers)
+        """Simulations the searches spent (distinct proposals, and their samples with
+        ``robust``; reused runs included)."""
+        return sum(a.simulations for a in self.answers)
 
     @property
     def new_runs(self) -> int:
         """Runs simulated by this call (0 on a rerun)."""
-        return sum(a.result.new_runs for a in self.answers)
+        return sum(a.new_runs for a in self.answers)
 
     @property
     def grid_runs(self) -> int:
-        """Runs of the brute-force grid of the family: points × radii × gain pairs."""
-        return self.grid.total_runs
+        """Runs of the brute-force grid of the family: points × radii × gain pairs (× the
+        nominal plant and the N samples with ``robust``)."""
+        return self.grid.total_runs * (1 if self.robust is None else 1 + self.robust.samples.n)
 
     def as_dict(self) -> dict[str, Any]:
         """``build-dataset --json``."""
@@ -301,6 +319,12 @@ class BuiltDataset:
             "columns": list(self.table.columns),
             "out": None if self.out is None else str(self.out),
             "per_search": [a.as_dict() for a in self.answers],
+            "score": "paper" if self.robust is None else "robust",
+            **(
+                {}
+                if self.robust is None
+                else {"samples": self.robust.samples.n, "seed": self.robust.samples.seed}
+            ),
         }
 
 
@@ -334,6 +358,9 @@ def build_family_dataset(
 ) -> BuiltDataset:
     """Run the search at every (point × r_o) of ``grid`` in ``store``; the table (not written).
 
+    With ``settings.robust``, each proposal also runs on the point's N sampled plants and the search
+    ranks by the robust score (:mod:`~cbfsweep.search.robust_search`).
+
     Raises:
         ConfigError: Bad ``top_k`` or ``warm_start``.
         KeyboardInterrupt: After storing every finished run; call again to resume.
@@ -355,7 +382,7 @@ def build_family_dataset(
             None if neighbour is None else Gains(neighbour.result.best.k1, neighbour.result.best.k2)
         )
         strategy = make_warm_strategy(settings, space, warm)
-        evaluator = _search_evaluator(store, grid, search, settings, solver, warm_start, warm)
+        evaluator = _search_evaluator(store, grid, search, settings, (solver, warm_start, warm))
         step_progress = _step_progress(
             progress, search, (len(answers), simulations, new_runs), len(searches)
         )
@@ -368,11 +395,13 @@ def build_family_dataset(
             progress=step_progress,
         )
         evaluator.close()
-        answers.append(
-            FamilyAnswer(search, result, None if neighbour is None else neighbour.search, warm)
+        count = evaluator.count() if isinstance(evaluator, RobustEvaluator) else None
+        answer = FamilyAnswer(
+            search, result, None if neighbour is None else neighbour.search, warm, count
         )
-        simulations += result.simulations
-        new_runs += result.new_runs
+        answers.append(answer)
+        simulations += answer.simulations
+        new_runs += answer.new_runs
         if progress is not None:
             progress(BuildProgress(len(answers), len(searches), search, simulations, new_runs))
     features = feature_names(grid)
@@ -385,11 +414,11 @@ def _search_evaluator(
     grid: Grid,
     search: FamilySearch,
     settings: SearchSettings,
-    solver: str,
-    warm_start: str,
-    warm: Gains | None,
-) -> _ReplayingEvaluator:
-    """The evaluator of one search of the family: its runs stored with the warm start."""
+    how: tuple[str, str, Gains | None],
+) -> _ReplayingEvaluator | RobustEvaluator:
+    """The evaluator of one search of the family: its runs stored with the warm start
+    (``how``: the solver, the warm start and its gains)."""
+    solver, warm_start, warm = how
     description = {
         **settings.as_sweep_settings(),
         "family": grid.name,
@@ -397,6 +426,15 @@ def _search_evaluator(
         "warm_k1": None if warm is None else warm.k1,
         "warm_k2": None if warm is None else warm.k2,
     }
+    if settings.robust is not None:
+        return RobustEvaluator(
+            store,
+            search.point.scenario,
+            solver,
+            robust=settings.robust,
+            strategy=settings.strategy,
+            settings=description,
+        )
     return _ReplayingEvaluator(
         SimulationEvaluator(
             store,

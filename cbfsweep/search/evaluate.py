@@ -50,6 +50,8 @@ class SimulationEvaluator:
         solver: ``auto``, ``closed-form`` or a qpsolvers backend (resolved once, here).
         strategy: Name recorded in the search's ``sweeps`` row (``search:<strategy>``).
         settings: What identifies the search (stored as the sweep's ``grid_json``).
+        sweep_name: The ``sweeps`` row's name (default ``search:<strategy>``; a robust
+            search's runs of a sampled plant are ``sample:search:<strategy>``).
     """
 
     def __init__(
@@ -60,12 +62,14 @@ class SimulationEvaluator:
         *,
         strategy: str = "search",
         settings: Mapping[str, Any] | None = None,
+        sweep_name: str | None = None,
     ) -> None:
         self.store = store
         self.scenario = scenario
         self.solver = resolve_solver(solver, effort_limits=scenario.torque_limits)
         self.strategy = strategy
         self.settings = dict(settings or {})
+        self.sweep_name = sweep_name or f"{SEARCH_SWEEP_PREFIX}{strategy}"
         self.sweep_id: int | None = None
         self.simulated = 0
 
@@ -80,7 +84,7 @@ class SimulationEvaluator:
             description = {"search": self.strategy, "r_o": r_o, **self.settings}
             self.sweep_id = start_sweep(
                 self.store,
-                name=f"{SEARCH_SWEEP_PREFIX}{self.strategy}",
+                name=self.sweep_name,
                 grid_json=json.dumps(description, sort_keys=True, separators=(",", ":")),
                 scenario=self.scenario,
                 solver=self.solver,

@@ -36,6 +36,7 @@ from .compare import (
 )
 from .greedy import GreedyParams
 from .oracle import GridOracle
+from .robust_search import RobustCount, RobustEvaluator, RobustSearch
 
 #: How the oracle answers a proposal (printed and in ``--json`` as ``oracle_rule``).
 ORACLE_RULE = "each proposal is answered by the grid run of the same r_o nearest in log-κ space"
@@ -47,7 +48,8 @@ class SearchSettings:
 
     ``greedy`` holds Algorithm 1's options as given (``gamma``, ``i``, ``j``, ``ratio``;
     ``None``: the default), recorded so in the search's ``sweeps`` row; :attr:`params` are the
-    parameters they give (greedy only).
+    parameters they give (greedy only). ``robust``: search by the robust score over these
+    sampled plants (:mod:`~cbfsweep.search.robust_search`; None: the paper's score).
     """
 
     strategy: str = "greedy"
@@ -55,12 +57,20 @@ class SearchSettings:
     seed: int = 0
     effort: str = "ctrl_effort"
     greedy: Mapping[str, float | int | None] = field(default_factory=dict)
+    robust: RobustSearch | None = None
 
     def __post_init__(self) -> None:
         unknown = set(self.greedy) - {"gamma", "i", "j", "ratio"}
         if unknown:
             raise ConfigError(f"unknown Algorithm 1 option(s): {', '.join(sorted(unknown))}")
         _ = self.params  # validates them, before any work
+        if self.robust is not None and self.robust.settings.effort != self.effort:
+            raise ConfigError(
+                f"the robust score's effort ({self.robust.settings.effort}) must be the "
+                f"search's ({{effort}} {self.effort})",
+                field="effort",
+                value=self.effort,
+            )
 
     @property
     def params(self) -> GreedyParams:
@@ -87,15 +97,23 @@ class SearchSettings:
 
 @dataclass(frozen=True)
 class RadiusAnswer:
-    """A search at one radius; ``trial`` is its answer on the grid's scale (oracle mode)."""
+    """A search at one radius; ``trial`` is its answer on the grid's scale (oracle mode);
+    ``robust`` what a robust search spent (None: the paper's score, on the nominal plant)."""
 
     result: SearchResult
     trial: Trial | None = None
     grid_runs: int = 0
+    robust: RobustCount | None = None
 
     @property
     def found_good(self) -> bool:
         return self.result.found_good
+
+    @property
+    def simulations(self) -> int:
+        """Simulations of the search: per distinct gain pair, its nominal run and its samples."""
+        per_pair = 1 if self.robust is None else self.robust.runs_per_pair
+        return self.result.simulations * per_pair
 
     def as_dict(self) -> dict[str, Any]:
         """``search --json`` of one radius."""
@@ -106,15 +124,24 @@ class RadiusAnswer:
             "k1": result.best.k1,
             "k2": result.best.k2,
             "score": result.best.score,
-            "simulations": result.simulations,
-            "new_runs": result.new_runs,
+            "simulations": self.simulations,
+            "new_runs": result.new_runs if self.robust is None else self.robust.simulated,
             "proposals": result.proposals,
             "run_id": result.best.run_id,
             "outcome": result.outcome,
             "found_good": result.found_good,
             "stop_reason": result.stop_reason,
             "oracle": self.trial is not None,
+            "score_kind": "paper" if self.robust is None else "robust",
         }
+        if self.robust is not None:
+            payload.update(
+                {
+                    "pairs": result.simulations,
+                    "samples": self.robust.samples,
+                    "seed": self.robust.seed,
+                }
+            )
         if self.trial is not None:
             regret = self.trial.regret
             payload.update(
@@ -141,7 +168,12 @@ class AllRadiiAnswer:
 
     @property
     def simulations(self) -> int:
-        return sum(answer.result.simulations for answer in self.radii)
+        return sum(answer.simulations for answer in self.radii)
+
+    @property
+    def robust(self) -> RobustCount | None:
+        """The first radius's robust count (every radius samples alike), or None."""
+        return self.radii[0].robust if self.radii else None
 
     @property
     def found_good(self) -> bool:
@@ -149,13 +181,17 @@ class AllRadiiAnswer:
 
     def as_dict(self) -> dict[str, Any]:
         """``search --all-radii --json``."""
-        return {
+        payload: dict[str, Any] = {
             "strategy": self.strategy,
             "oracle": self.oracle,
             "out": None if self.out is None else str(self.out),
             "simulations": self.simulations,
             "radii": [answer.as_dict() for answer in self.radii],
+            "score": "paper" if self.robust is None else "robust",
         }
+        if self.robust is not None:
+            payload.update(samples=self.robust.samples, seed=self.robust.seed)
+        return payload
 
 
 def search_oracle(
@@ -180,22 +216,37 @@ def search_simulated(
 ) -> list[RadiusAnswer]:
     """The search at each radius, every proposal simulated (or reused) as a run of ``store``.
 
-    ``progress(r_o)`` gives the step callback of the search at ``r_o`` (or ``None``).
+    ``progress(r_o)`` gives the step callback of the search at ``r_o`` (or ``None``). With
+    ``settings.robust``, each proposal is also run on the sampled plants and scored by the robust
+    score (:mod:`~cbfsweep.search.robust_search`).
     """
     from .evaluate import SimulationEvaluator
 
+    robust = settings.robust
     answers = []
     for r_o in radii:
-        simulation = SimulationEvaluator(
-            store,
-            scenario,
-            solver,
-            strategy=settings.strategy,
-            settings=settings.as_sweep_settings(),
-        )
+        simulation: SimulationEvaluator | RobustEvaluator
+        if robust is None:
+            simulation = SimulationEvaluator(
+                store,
+                scenario,
+                solver,
+                strategy=settings.strategy,
+                settings=settings.as_sweep_settings(),
+            )
+        else:
+            simulation = RobustEvaluator(
+                store,
+                scenario,
+                solver,
+                robust=robust,
+                strategy=settings.strategy,
+                settings=settings.as_sweep_settings(),
+            )
         result = settings.run(simulation, r_o, None if progress is None else progress(r_o))
-        simulation.close()  # marks the search's sweep finished (not after Ctrl-C)
-        answers.append(RadiusAnswer(result))
+        simulation.close()  # marks the search's sweeps finished (not after Ctrl-C)
+        count = simulation.count() if isinstance(simulation, RobustEvaluator) else None
+        answers.append(RadiusAnswer(result, robust=count))
     return answers
 
 
