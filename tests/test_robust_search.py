@@ -18,6 +18,7 @@ from cbfsweep.cli import app
 from cbfsweep.core.config import Scenario, scenario_hash
 from cbfsweep.core.uncertainty import uncertainty_from_table
 from cbfsweep.pipeline.dataset import read_dataset
+from cbfsweep.pipeline.table_score import table_score
 from cbfsweep.results.robust import RobustSettings, best_pairs, robust_table
 from cbfsweep.results.score import judged_runs
 from cbfsweep.results.store import Store
@@ -137,9 +138,9 @@ def test_build_dataset_robust_ranks_each_point_by_the_robust_score(tmp_path: Pat
         mine = best[best["scenario_hash"] == row["scenario_hash"]]
         if row["found_good"]:
             assert (row["k1"], row["k2"]) == (mine["robust_k1"].iloc[0], mine["robust_k2"].iloc[0])
-    if payload["out"] is not None:
-        written = read_dataset(out)
-        assert len(written) == payload["rows"]
+    assert payload["out"] is not None  # a point found a robust-good pair
+    written = read_dataset(out)
+    assert len(written) == payload["rows"] and table_score(pd.read_csv(out)) == "robust"
     again = json.loads(runner.invoke(app, args).stdout)
     assert again["new_runs"] == 0
 

@@ -128,6 +128,7 @@ def predict(
         payload: dict[str, Any] = {
             "model": gain_model.kind,
             "scenario_hash": gain_model.metadata.scenario_hash or None,
+            "model_score": gain_model.metadata.score,
             **prediction.as_dict(),
         }
         if result is not None:

@@ -114,6 +114,7 @@ def _print_training(training: Training, out: Path, what: str, json_out: bool) ->
         print_json(
             {
                 "out": str(out),
+                "score": fitted.metadata.score,
                 "metadata": fitted.metadata.as_dict(),
                 "cv": summary,
                 "cv_folds": records(folds) if folds is not None else None,
@@ -129,7 +130,8 @@ def _print_training(training: Training, out: Path, what: str, json_out: bool) ->
         for name, (lo, hi) in meta.ranges.items()
     )
     console.print(
-        f"trained {what} on {count_noun(meta.dataset_rows, 'row')}, {ranges}; gains clipped to "
+        f"trained {what} on {count_noun(meta.dataset_rows, 'row')} ranked by the "
+        f"{meta.score} score, {ranges}; gains clipped to "
         f"[{meta.gain_range[0]:g}, {meta.gain_range[1]:g}]; wrote {out}"
     )
     if meta.scenario_hash and meta.scenario_features:

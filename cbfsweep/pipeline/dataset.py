@@ -30,6 +30,7 @@ from ..results.features import feature_frame
 from ..results.files import write_atomically
 from ..results.robust import stored_robust_scores
 from ..results.score import ResultsStore, grid_gain_range, ranked_runs
+from .table_score import SCORE_COLUMN, table_score, with_score
 
 if TYPE_CHECKING:
     from ..results.store import Store
@@ -38,8 +39,9 @@ logger = logging.getLogger(__name__)
 
 #: Columns of the training table, in order.
 DATASET_COLUMNS = ("r_o", "k1", "k2", "score", "rank")
-#: Columns of a family table that are not features: every other column is a feature.
-FAMILY_FIXED_COLUMNS = ("r_o", "k1", "k2", "score", "rank", "scenario_hash")
+#: Columns of a family table that are not features: every other column is a feature
+#: (``score_kind``: which score ranked the table, :mod:`~cbfsweep.pipeline.table_score`).
+FAMILY_FIXED_COLUMNS = ("r_o", "k1", "k2", "score", "rank", "scenario_hash", SCORE_COLUMN)
 #: File formats the table can be written to and read from, by suffix.
 FORMATS = (".csv", ".parquet")
 #: Largest magnitude of any number of a training table: far beyond any radius [m], gain or
@@ -110,7 +112,7 @@ def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> 
 def robust_top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> pd.DataFrame:
     """The robust training table: per r_o the ``k`` best robust-good gain pairs by their
     stored robust score (``cbfsweep score --robust``, docs/scoring.md); the columns and order
-    of :func:`top_k`.
+    of :func:`top_k`, and ``score_kind`` (``robust``, :mod:`~cbfsweep.pipeline.table_score`).
 
     Raises:
         ConfigError: ``k`` < 1, or robust scores of several scenarios and none chosen.
@@ -140,7 +142,7 @@ def robust_top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = No
     table = ranked.loc[:, list(DATASET_COLUMNS)].sort_values(["r_o", "rank"])
     table = table.reset_index(drop=True)
     table["rank"] = table["rank"].astype(int)
-    return table
+    return with_score(table, "robust")
 
 
 def family_table(ranked: pd.DataFrame, features: pd.DataFrame) -> pd.DataFrame:
@@ -181,6 +183,9 @@ def family_table(ranked: pd.DataFrame, features: pd.DataFrame) -> pd.DataFrame:
 def write_dataset(table: pd.DataFrame, path: Path | str) -> Path:
     """Write the training table as CSV or Parquet (by suffix), atomically.
 
+    The canonical form of ``table`` (:func:`validate_dataset`), with the ``score_kind`` column
+    of a table ranked by the robust score (:mod:`~cbfsweep.pipeline.table_score`).
+
     Raises:
         ConfigError: The suffix is not ``.csv`` or ``.parquet``, or the file cannot be written.
     """
@@ -188,7 +193,8 @@ def write_dataset(table: pd.DataFrame, path: Path | str) -> Path:
     suffix = path.suffix.lower()
     if suffix not in FORMATS:
         raise ConfigError(f"{path}: the training table must end in .csv or .parquet")
-    table = validate_dataset(table, source=str(path))
+    score = table_score(table, source=str(path))
+    table = with_score(validate_dataset(table, source=str(path)), score)
     if path.is_dir():
         raise ConfigError(f"{path}: is a folder; give the training table's file name")
 
@@ -246,6 +252,7 @@ def validate_dataset(table: pd.DataFrame, source: str = "training table") -> pd.
         )
     if table.empty:
         raise ConfigError(f"{source}: the training table has no rows")
+    table_score(table, source)  # a score_kind column holds one known score
     features = feature_columns(table)
     out = pd.DataFrame(index=range(len(table)))
     if is_family_table(table):

@@ -30,6 +30,7 @@ from ..results.files import file_head, write_atomically
 from ..results.json_files import check_shape, parse_json
 from .estimators import MODEL_KINDS, TARGET_SPACES
 from .model_features import RADIUS_FEATURE
+from .table_score import TABLE_SCORES
 
 logger = logging.getLogger(__name__)
 
@@ -74,6 +75,7 @@ METADATA_SHAPE = {
     "scenario_hash?": "string",
     "feature_ranges?": "any",
     "top_ranks?": "integer?",
+    "score?": "string",
 }
 
 
@@ -111,6 +113,8 @@ class ModelMetadata:
             :func:`cbfsweep.pipeline.validate.leave_one_scenario_out`), or None.
         loso_folds: One record per held-out scenario point and radius, or None.
         top_ranks: The model was fitted on the rows of rank ≤ it only; None: on every row.
+        score: The score that ranked its training table (:data:`TABLE_SCORES`): ``paper``
+            (also a file that does not say) or ``robust`` (docs/scoring.md).
     """
 
     kind: str
@@ -134,8 +138,13 @@ class ModelMetadata:
     loso: dict[str, float] | None = None
     loso_folds: list[dict[str, Any]] | None = None
     top_ranks: int | None = None
+    score: str = "paper"
 
     def __post_init__(self) -> None:
+        if self.score not in TABLE_SCORES:
+            raise ModelError(
+                f"a model's score must be one of {', '.join(TABLE_SCORES)}, got {self.score!r}"
+            )
         if not self.features or self.features[0] != RADIUS_FEATURE:
             raise ModelError(f"a model's first feature must be r_o, got {list(self.features)}")
         if len(set(self.features)) != len(self.features):

@@ -10,7 +10,7 @@ go into the results database under sweeps that never enter a training table.
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import pandas as pd
@@ -38,6 +38,7 @@ from .surrogate import (
     fit_model,
     table_features,
 )
+from .table_score import SCORE_COLUMN, table_score
 from .validate import simulated_cv
 
 logger = logging.getLogger(__name__)
@@ -70,12 +71,14 @@ def read_training_table(path: Path | str) -> pd.DataFrame:
     """A training table with its feature and ``scenario_hash`` columns (a family's too).
 
     :func:`read_dataset` checks it and gives its error messages; the columns it does not keep
-    are read from the same file.
+    are read from the same file. The score that ranked it (``paper`` or ``robust``,
+    :func:`~cbfsweep.pipeline.table_score.table_score`) is the table's ``attrs["score"]``.
     """
     read_dataset(path)
     path = Path(path)
     raw = pd.read_csv(path) if path.suffix.lower() == ".csv" else pd.read_parquet(path)
-    ignored = [str(c) for c in raw.columns if str(c) not in (*DATASET_COLUMNS,)]
+    known = (*DATASET_COLUMNS, SCORE_COLUMN)
+    ignored = [str(c) for c in raw.columns if str(c) not in known]
     if not is_family_table(raw) and ignored:
         logger.warning(
             "%s: column(s) %s are not learned: a table without a scenario_hash column is a "
@@ -83,7 +86,9 @@ def read_training_table(path: Path | str) -> pd.DataFrame:
             path,
             ", ".join(ignored),
         )
-    return feature_table(raw)
+    table = feature_table(raw)
+    table.attrs["score"] = table_score(raw, str(path))
+    return table
 
 
 def family_scenario(store: Store, table: pd.DataFrame) -> Scenario:
@@ -273,6 +278,7 @@ def train_in_database(
     options = options if options is not None else TrainingOptions()
     options.check()
     table = read_training_table(dataset_path)
+    score = str(table.attrs.get("score", "paper"))
     family = _check_table(table, dataset_path, options)
     writes = options.simulate_cv or options.loso
     store = Store.open(options.db, read_only=not writes) if options.db is not None else None
@@ -282,6 +288,7 @@ def train_in_database(
         fitted = fit_model(
             table, fit, gain_range=gain_range, dataset_path=str(dataset_path), scenario=scenario
         )
+        fitted = GainModel(fitted.estimator, replace(fitted.metadata, score=score))
         folds = None
         if not family and table["r_o"].nunique() >= 3:
             folds = leave_one_radius_out(table, fit.kind, fit.seed, fit.target_space, fit.top_ranks)

@@ -44,6 +44,7 @@ from ..exceptions import ConfigError
 from ..pipeline.dataset import DATASET_COLUMNS, validate_dataset
 from ..pipeline.dataset import family_table as join_features
 from ..pipeline.grids import Grid, ScenarioPoint, feature_names, scenario_points
+from ..pipeline.table_score import with_score
 from ..results.store import Store
 from . import (
     Gains,
@@ -405,7 +406,9 @@ def build_family_dataset(
         if progress is not None:
             progress(BuildProgress(len(answers), len(searches), search, simulations, new_runs))
     features = feature_names(grid)
-    table = family_table(answers, features, top_k)
+    table = with_score(
+        family_table(answers, features, top_k), "paper" if settings.robust is None else "robust"
+    )
     return BuiltDataset(grid, settings, warm_start, top_k, tuple(answers), table, None, features)
 
 

@@ -255,8 +255,10 @@ def write_training_table(
 ) -> AllRadiiAnswer:
     """Write the searches' training table to ``out`` (none when no radius has a good run)."""
     from ..pipeline.dataset import write_dataset
+    from ..pipeline.table_score import with_score
 
     table = training_table([answer.result for answer in answers], top_k)
+    table = with_score(table, "paper" if settings.robust is None else "robust")
     written: Path | None = out
     if len(table):
         write_dataset(table, out)
