@@ -65,6 +65,7 @@ def _search(tmp_path: Path, *extra: str) -> dict:
     return json.loads(result.stdout)
 
 
+@pytest.mark.slow  # simulates: a search in real mode
 def test_the_robust_search_answers_the_robust_best_pair_of_its_stored_runs(tmp_path: Path):
     payload = _search(tmp_path)
     assert payload["score_kind"] == "robust" and (payload["samples"], payload["seed"]) == (2, 3)
@@ -103,6 +104,7 @@ def test_the_robust_search_answers_the_robust_best_pair_of_its_stored_runs(tmp_p
         assert len(store.runs_frame()) == 12
 
 
+@pytest.mark.slow  # simulates: a search in real mode
 def test_the_paper_search_says_its_score(tmp_path: Path):
     scenario = tmp_path / "scenario.toml"
     scenario.write_text(SCENARIO_TOML)

@@ -271,7 +271,8 @@ def _simulate(
                     run = step.run
                     line.update(
                         f"r_o = {radius:g} m: {settings.strategy}, {history.simulations} "
-                        f"simulations; last κ1 = {run.k1:g}, κ2 = {run.k2:g} {run.status}"
+                        f"{'gain pairs' if robust else 'simulations'}; last κ1 = {run.k1:g}, "
+                        f"κ2 = {run.k2:g} {run.status}"
                     )
 
                 line.update(f"r_o = {radius:g} m: {settings.strategy} search")

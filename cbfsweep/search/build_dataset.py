@@ -385,7 +385,7 @@ def build_family_dataset(
         strategy = make_warm_strategy(settings, space, warm)
         evaluator = _search_evaluator(store, grid, search, settings, (solver, warm_start, warm))
         step_progress = _step_progress(
-            progress, search, (len(answers), simulations, new_runs), len(searches)
+            progress, search, (len(answers), simulations, new_runs), len(searches), settings.robust
         )
         result = run_search(
             strategy,
@@ -454,9 +454,13 @@ def _step_progress(
     search: FamilySearch,
     done_before: tuple[int, int, int],
     total: int,
+    robust: RobustSearch | None = None,
 ) -> Callable[[Step, History], None]:
     """The per-step callback of one search: ``done_before`` is (searches, simulations, new
-    runs) finished before it, ``total`` the number of searches."""
+    runs) finished before it, ``total`` the number of searches; with ``robust`` a gain pair
+    counts its nominal run and its samples."""
+
+    per_pair = 1 if robust is None else 1 + robust.samples.n  # runs of one gain pair
 
     def step_progress(step: Step, history: History) -> None:
         if progress is not None:
@@ -466,8 +470,8 @@ def _step_progress(
                     done_before[0],
                     total,
                     search,
-                    done_before[1] + history.simulations,
-                    done_before[2] + fresh,
+                    done_before[1] + history.simulations * per_pair,
+                    done_before[2] + fresh * per_pair,
                     step,
                 )
             )
