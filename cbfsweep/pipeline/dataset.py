@@ -39,9 +39,9 @@ logger = logging.getLogger(__name__)
 
 #: Columns of the training table, in order.
 DATASET_COLUMNS = ("r_o", "k1", "k2", "score", "rank")
-#: Columns of a family table that are not features: every other column is a feature
-#: (``score_kind``: which score ranked the table, :mod:`~cbfsweep.pipeline.table_score`).
-FAMILY_FIXED_COLUMNS = ("r_o", "k1", "k2", "score", "rank", "scenario_hash", SCORE_COLUMN)
+#: Columns of a family table that are not features: every other column is a feature, but
+#: ``score_kind`` (which score ranked the table, :mod:`~cbfsweep.pipeline.table_score`).
+FAMILY_FIXED_COLUMNS = ("r_o", "k1", "k2", "score", "rank", "scenario_hash")
 #: File formats the table can be written to and read from, by suffix.
 FORMATS = (".csv", ".parquet")
 #: Largest magnitude of any number of a training table: far beyond any radius [m], gain or
@@ -56,10 +56,11 @@ def is_family_table(table: pd.DataFrame) -> bool:
 
 def feature_columns(table: pd.DataFrame) -> tuple[str, ...]:
     """The feature columns of a training table, in order: every column of a family table
-    other than :data:`FAMILY_FIXED_COLUMNS`; none in a single-scenario table."""
+    other than :data:`FAMILY_FIXED_COLUMNS` and ``score_kind``; none in a single-scenario
+    table."""
     if not is_family_table(table):
         return ()
-    return tuple(str(c) for c in table.columns if c not in FAMILY_FIXED_COLUMNS)
+    return tuple(str(c) for c in table.columns if c not in (*FAMILY_FIXED_COLUMNS, SCORE_COLUMN))
 
 
 def top_k(store: ResultsStore, k: int = 5, scenario_hash: str | None = None) -> pd.DataFrame:
