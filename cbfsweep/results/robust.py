@@ -170,12 +170,20 @@ def _pair_rows(samples: pd.DataFrame, settings: RobustSettings) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _nominal_good(store: SampleStore, hashes: list[str], settings: RobustSettings) -> pd.DataFrame:
+def _nominal_good(
+    store: SampleStore,
+    hashes: list[str],
+    settings: RobustSettings,
+    run_ids: Collection[str] | None = None,
+) -> pd.DataFrame:
     """Per (scenario, r_o, κ1, κ2) of the nominal scenarios: its run id and whether it is
-    good under ``settings`` (a good run, safe, and with clearance ≥ margin)."""
+    good under ``settings`` (a good run, safe, and with clearance ≥ margin); of the runs
+    ``run_ids`` only, when given."""
     parts = []
     for key in hashes:
         runs = judged_runs(store, scenario_hash=key)
+        if run_ids is not None:
+            runs = runs[runs["run_id"].isin(set(run_ids))].reset_index(drop=True)
         if runs.empty:
             continue
         good = good_mask(runs)
@@ -234,8 +242,7 @@ def robust_pairs(
     if samples.empty:
         return pd.DataFrame(columns=list(ROBUST_COLUMNS))
     pairs = _pair_rows(samples.reset_index(drop=True), settings)
-    nominal = _nominal_good(store, [nominal_hash], settings)
-    nominal = nominal[nominal["run_id"].isin(set(nominal_run_ids))]
+    nominal = _nominal_good(store, [nominal_hash], settings, nominal_run_ids)
     return _judged_pairs(pairs, nominal, settings)
 
 
