@@ -185,11 +185,12 @@ def filtered_runs() -> None:
              ("whole arm", Scenario(bodies="arm"), RunSpec(0.6, 15.0, 5.0)))  # fmt: skip
     for label, scenario, spec in cases:
         sim = Simulator(scenario)
-        run = run_inputs(sim, spec)
+        obstacles = sim.obstacles(spec.r_o)
+        run = run_inputs(sim, spec, obstacles)
         steps = run.out.H.shape[0]
         filtered_run(*run)
         compiled = median_us(lambda run=run: filtered_run(*run), steps)
-        args = (sim.plant, spec.r_o, spec.k1, spec.k2)
+        args = (sim.plant, obstacles, spec.k1, spec.k2)
         reference = median_us(lambda args=args: reference_run(*args), steps, 3)
         print(f"    {label:<26} filtered_run {compiled:7.3f}   reference_run "
               f"{reference:7.2f}")  # fmt: skip
@@ -269,7 +270,8 @@ def main() -> None:
 
         print(f"    {label:<40} {median_us(run, args.states):7.3f}")
 
-    plant = Simulator(Scenario()).plant
+    paper = Simulator(Scenario())
+    plant, paper_obstacles = paper.plant, paper.obstacles(0.2)
     chain = chain_model(plant.model)
     frames = frame_set(plant.model, [plant.frame_ids[0]])
     steps, nv = plant.steps, plant.nv
@@ -285,7 +287,7 @@ def main() -> None:
     print(f"    {'tracking_run (compiled)':<40} {compiled:7.3f}")
 
     def filter_off() -> None:
-        reference_run(plant, 0.2, 1.0, 1.0, filter_on=False)
+        reference_run(plant, paper_obstacles, 1.0, 1.0, filter_on=False)
 
     print(f"    {'reference_run, filter off (Pinocchio)':<40} "
           f"{median_us(filter_off, steps, repeats=3):7.3f}")  # fmt: skip

@@ -64,10 +64,10 @@ def main() -> None:
     print(f"{'run':>22} {'steps':>6} {'value [m]':>12} | stride {HEAD_STRIDE}: ms, evaluated "
           f"| stride 1: ms" + (" | coal: ms, calls" if args.coal else ""))  # fmt: skip
     for spec in RUNS:
-        run = run_inputs(sim, spec)
+        obstacles = sim.obstacles(spec.r_o)
+        run = run_inputs(sim, spec, obstacles)
         done = filtered_run(*run)
         t = sim.reference[0][:done]
-        obstacles = sim.obstacles(spec.r_o)
         qs = np.ascontiguousarray(run.out.Q[:done])
         centres = np.stack([o.centres(t) for o in obstacles], axis=1)
         radii = np.array([o.radius for o in obstacles])

@@ -69,6 +69,7 @@ SLOW_SOURCE = (
     # whole runs: a simulator's run or batch, the simulate command
     ".run(",
     "run_batch(",
+    "run_planned(",
     "reference_run(",
     "simulate_one(",
     "simulate_batch(",

@@ -267,6 +267,7 @@ def _no_simulation(monkeypatch: pytest.MonkeyPatch) -> None:
 
     monkeypatch.setattr(Simulator, "run", refuse)
     monkeypatch.setattr(Simulator, "run_batch", refuse)
+    monkeypatch.setattr(Simulator, "run_planned", refuse)
 
 
 @pytest.mark.usefixtures("_no_simulation")

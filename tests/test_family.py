@@ -33,7 +33,7 @@ from cbfsweep.pipeline.dataset import (
 )
 from cbfsweep.pipeline.family import plan_family, sweep_family
 from cbfsweep.pipeline.grids import feature_names, load_grid
-from cbfsweep.pipeline.sweep import Execution, SweepProgress
+from cbfsweep.pipeline.sweep import Execution, Storing, SweepProgress
 from cbfsweep.results.records import RUN_COLUMNS
 from cbfsweep.results.score import normalised_scores, write_scores
 from cbfsweep.results.store import Store, expected_schema_version
@@ -167,7 +167,9 @@ def test_an_interrupted_family_resumes_without_a_duplicate(
             raise KeyboardInterrupt
 
     with Store.create_or_open(db) as store, pytest.raises(KeyboardInterrupt):
-        sweep_family(store, family, progress=stop_in_the_second_point, commit_every=0.0)
+        sweep_family(
+            store, family, progress=stop_in_the_second_point, storing=Storing(commit_every=0.0)
+        )
     assert all(s.total == 18 and s.to_run == 18 for s in seen)  # one display for the family
     stored = _runs(db)
     assert 10 <= len(stored) <= 11  # the run in hand when interrupted may be lost, no more

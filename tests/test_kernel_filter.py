@@ -357,7 +357,7 @@ def test_barrier_rows_are_the_python_rows(whole_arm: tuple[Robot, Simulator]) ->
     velocities = np.array([o.velocity for o in obstacles])
     t0 = np.array([o.t0 for o in obstacles])
     n_bodies, nv = frames.joint.shape[0], model.nv
-    r_m2 = sim.plant.pair_radii(0.25)[0]
+    r_m2 = sim.plant.pair_radii(obstacles)[0]
     work = kb.row_work(nv, len(r_m2))
     centres, p_dot, p_acc = np.zeros((3, 3)), np.zeros((n_bodies, 3)), np.zeros((n_bodies, 3))
     M_inv = np.zeros((nv, nv))
@@ -404,7 +404,7 @@ def test_barrier_rows_from_the_kernel_equal_pinocchios(whole_arm: tuple[Robot, S
     obstacles = sim.obstacles(0.25)
     centres = np.array([o.centre_at(2.0) for o in obstacles])
     velocities = np.array([o.velocity for o in obstacles])
-    r_m2 = sim.plant.pair_radii(0.25)[0]
+    r_m2 = sim.plant.pair_radii(obstacles)[0]
     nv, n_bodies = model.nv, len(ids)
     work = kb.row_work(nv, len(r_m2))
     p_dot, p_acc, M_inv = np.zeros((n_bodies, 3)), np.zeros((n_bodies, 3)), np.zeros((nv, nv))

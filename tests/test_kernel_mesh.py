@@ -231,10 +231,10 @@ def test_paper_runs_keep_their_mesh_clearance() -> None:
     assert sim._meshes is not None
     for (r_o, k1, k2), (value, sample, link) in PAPER.items():
         spec = RunSpec(r_o, k1, k2)
-        run = run_inputs(sim, spec)
+        obstacles = sim.obstacles(r_o)
+        run = run_inputs(sim, spec, obstacles)
         done = filtered_run(*run)
         t = sim.reference[0][:done]
-        obstacles = sim.obstacles(r_o)
         centres = np.stack([o.centres(t) for o in obstacles], axis=1)
         radii = np.array([o.radius for o in obstacles])
         got = sim._meshes.min_clearance_path(run.out.Q[:done], centres, radii)

@@ -280,8 +280,9 @@ def test_tracking_run_matches_the_simulator_with_the_filter_off(robot: str) -> N
         scenario = Scenario(
             robot="panda", frame="panda_hand", q0=ARMS["panda"][1], t_end=2.0, t_move=1.5
         )
-    plant = Simulator(scenario).plant
-    trace = reference_run(plant, 0.2, 1.0, 1.0, filter_on=False)
+    sim = Simulator(scenario)
+    plant = sim.plant
+    trace = reference_run(plant, sim.obstacles(0.2), 1.0, 1.0, filter_on=False)
     chain = chain_model(plant.model)
     frames = frame_set(plant.model, [plant.frame_ids[0]])
     steps, nv = plant.steps, plant.nv

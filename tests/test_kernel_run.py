@@ -22,10 +22,11 @@ import pytest
 from same_run import RTOL, assert_same_run
 
 from cbfsweep.core.compiled import run_inputs, run_result, simulate_compiled
-from cbfsweep.core.config import ObstacleSpec, RunSpec, Scenario
+from cbfsweep.core.config import ObstacleSpec, RunSpec, Scenario, run_id
 from cbfsweep.core.kernel import chain_model
 from cbfsweep.core.kernel.filter import ACTIVE, FAILED
 from cbfsweep.core.kernel.run import filtered_run
+from cbfsweep.core.metrics import RunResult
 from cbfsweep.core.simulate import Simulator
 from cbfsweep.exceptions import SolverError
 
@@ -33,6 +34,12 @@ from cbfsweep.exceptions import SolverError
 pytestmark = pytest.mark.slow
 
 PAPER_CELLS = json.loads(Path("/work/shared/paper_cells.json").read_text())["runs"]
+
+
+def _kernel(sim: Simulator, spec: RunSpec) -> RunResult:
+    """``spec`` on the kernel as ``Simulator.run`` runs it: its run id, its obstacles built once."""
+    rid = run_id(sim.scenario, spec, sim.solver)
+    return simulate_compiled(sim, rid, spec, sim.obstacles(spec.r_o))
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +50,7 @@ def paper() -> Simulator:
 @pytest.mark.parametrize("cell", PAPER_CELLS, ids=lambda c: f"{c['r_o']}-{c['k1']}-{c['k2']}")
 def test_the_paper_cells_match_the_simulator(paper: Simulator, cell: dict[str, object]) -> None:
     spec = RunSpec(float(cell["r_o"]), float(cell["k1"]), float(cell["k2"]))  # type: ignore[arg-type]
-    kernel = simulate_compiled(paper, spec)
+    kernel = _kernel(paper, spec)
     assert_same_run(kernel, paper.run(spec))
     assert kernel.metrics.outcome == cell["outcome"]
     for name in ("min_clearance", "min_h", "ctrl_effort", "track_sep", "qp_active_fraction"):
@@ -61,7 +68,7 @@ def test_the_paper_cells_match_the_simulator(paper: Simulator, cell: dict[str, o
 def test_a_collided_and_a_stalled_run_match_the_simulator(
     paper: Simulator, spec: RunSpec, outcome: str
 ) -> None:
-    kernel = simulate_compiled(paper, spec)
+    kernel = _kernel(paper, spec)
     assert kernel.metrics.outcome == outcome
     assert_same_run(kernel, paper.run(spec))
 
@@ -76,12 +83,12 @@ def test_a_whole_arm_run_matches_the_simulator() -> None:
         (Scenario(bodies="arm", t_end=3.0, t_move=3.0), "collided"),
     ]:
         sim = Simulator(scenario, engine="reference")
-        kernel = simulate_compiled(sim, spec)
+        kernel = _kernel(sim, spec)
         reference = sim.run(spec)
         assert len(sim.bodies) > 3 and reference.metrics.qp_active_fraction > 0.05
         assert kernel.metrics.outcome == outcome
         assert_same_run(kernel, reference)
-    run = run_inputs(sim, spec)
+    run = run_inputs(sim, spec, sim.obstacles(spec.r_o))
     filtered_run(*run)
     # some steps had more than one violated row (the active-set path), and none failed
     rows = run.out.H.shape[0]
@@ -100,7 +107,7 @@ def test_a_moving_obstacle_run_matches_the_simulator() -> None:
     )
     sim = Simulator(crossing, engine="reference")
     spec = RunSpec(0.15, 10.0, 10.0)
-    kernel = simulate_compiled(sim, spec)
+    kernel = _kernel(sim, spec)
     reference = sim.run(spec)
     assert reference.metrics.qp_active_fraction > 0.0
     assert_same_run(kernel, reference)
@@ -112,25 +119,31 @@ def test_an_rk4_run_matches_the_simulator() -> None:
     spec = RunSpec(0.2, 10.0, 10.0)
     reference = sim.run(spec)
     assert reference.metrics.qp_active_fraction > 0.05
-    assert_same_run(simulate_compiled(sim, spec), reference)
+    assert_same_run(_kernel(sim, spec), reference)
 
 
 def test_a_plant_of_its_own_gives_the_same_run(paper: Simulator) -> None:
     """With ``own_plant`` the plant's q̈ = M_p⁻¹(τ − C_p v − G_p) from a second ChainModel
     (the same robot): the shortcut q̈ = a_ref − M⁻¹ τ_qp up to rounding."""
     spec = RunSpec(0.2, 10.0, 10.0)
-    run = run_inputs(paper, spec)
+    obstacles = paper.obstacles(spec.r_o)
+    run = run_inputs(paper, spec, obstacles)
     run = run._replace(
         plant=chain_model(paper.robot.model), scene=run.scene._replace(own_plant=True)
     )
     done = filtered_run(*run)
-    assert_same_run(run_result(paper, spec, run.out, done, 0.0), paper.run(spec))
+    assert_same_run(
+        run_result(
+            paper, run_id(paper.scenario, spec, paper.solver), spec, obstacles, run.out, done, 0.0
+        ),
+        paper.run(spec),
+    )
 
 
 def test_other_solver_paths_are_refused() -> None:
     sim = Simulator(Scenario(), solver="clarabel")
     with pytest.raises(SolverError, match="does not cover this scenario: solver 'clarabel'"):
-        run_inputs(sim, RunSpec(0.2, 10.0, 10.0))
+        run_inputs(sim, RunSpec(0.2, 10.0, 10.0), sim.obstacles(0.2))
 
 
 @pytest.mark.parametrize(
@@ -161,6 +174,6 @@ def test_the_default_engine_is_the_kernel_and_agrees_with_the_reference(paper: S
     spec = RunSpec(0.3, 20.0, 15.0)
     default = Simulator(Scenario()).run(spec)
     assert default.engine == "kernel" and paper.run(spec).engine == "reference"
-    compiled = simulate_compiled(paper, spec)
+    compiled = _kernel(paper, spec)
     assert np.array_equal(default.trajectory, compiled.trajectory)
     assert_same_run(default, paper.run(spec))

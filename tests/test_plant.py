@@ -123,7 +123,7 @@ def test_friction_only_removes_energy():
     the friction at the step's end (h = dt), M_p q̈ + f(v + dt q̈) = τ − C_p v − G_p."""
     b, c = (0.4, 0.4, 0.3, 0.1, 0.1, 0.1), (2.0, 2.0, 1.0, 0.5, 0.5, 0.5)
     sim = Simulator(Scenario(plant={"friction_viscous": list(b), "friction_coulomb": list(c)}))
-    run = run_inputs(sim, RunSpec(0.2, 10.0, 10.0))
+    run = run_inputs(sim, RunSpec(0.2, 10.0, 10.0), sim.obstacles(0.2))
     assert run.scene.own_plant
     frictionless = run.scene._replace(friction_viscous=np.zeros(6), friction_coulomb=np.zeros(6))
     model, dt = sim.robot.model, sim.scenario.dt
@@ -149,7 +149,7 @@ def test_coulomb_friction_stops_a_light_joint_and_holds_it():
     stops within 0.3 ms and stays stopped (|v| within a few ε), where friction taken at the
     step's start would flip its velocity between −1.4 and 0.5 rad/s at every step."""
     sim = Simulator(Scenario(plant={"friction_coulomb": [0.0, 0.0, 0.0, 0.0, 0.0, 1.0]}))
-    run = run_inputs(sim, RunSpec(0.2, 10.0, 10.0))
+    run = run_inputs(sim, RunSpec(0.2, 10.0, 10.0), sim.obstacles(0.2))
     model, dt = sim.robot.model, sim.scenario.dt
     q, v = np.array(sim.scenario.q0, dtype=float), np.array([0.0, 0, 0, 0, 0, 0.5])
     speeds = []

@@ -99,18 +99,20 @@ def test_the_signals_machinery_at_zero_is_the_nominal_run_bit_for_bit(engine: st
     sim = Simulator(scenario, engine=engine)
     nv, steps = sim.robot.nv, scenario.steps
     none = np.zeros((0, nv))
+    obstacles = sim.obstacles(SPEC.r_o)
     if engine == "kernel":
-        run = run_inputs(sim, SPEC)
+        run = run_inputs(sim, SPEC, obstacles)
         scene = run.scene._replace(apart=True, seen_centre=run.scene.centre.copy())
         done = filtered_run(run.controller, run.plant, scene, run.work, run.out)
-        forced = run_result(sim, SPEC, run.out, done, 0.0)
+        forced = run_result(sim, nominal.run_id, SPEC, obstacles, run.out, done, 0.0)
     else:
         zero = Signals(
             ki=0.0, q_d=none, delay=0, period=1, noise=PlantSpec().noise(steps, nv),
             centre_error=np.zeros(3), radius_error=0.0, apart=True,
         )  # fmt: skip
         plant = dataclasses.replace(sim.plant, signals=zero)
-        forced = sim._result(SPEC, reference_run(plant, SPEC.r_o, SPEC.k1, SPEC.k2), 0.0)
+        trace = reference_run(plant, obstacles, SPEC.k1, SPEC.k2)
+        forced = sim._result(nominal.run_id, SPEC, obstacles, trace, 0.0)
     assert np.array_equal(forced.trajectory, nominal.trajectory)
     got, want = forced.metrics.as_dict(), nominal.metrics.as_dict()
     assert {k: v for k, v in got.items() if k != "wall_time_s"} == {
@@ -161,9 +163,10 @@ def test_the_engines_agree_on_the_whole_arm_with_a_moving_obstacle_seen_elsewher
     reference = sim.run(SPEC)
     assert kernel.metrics.qp_active_fraction > 0.02
     assert_same_run(kernel, reference)
-    run = run_inputs(Simulator(scenario), SPEC)  # every pair's clearance, in pair order
+    obstacles = sim.obstacles(SPEC.r_o)
+    run = run_inputs(Simulator(scenario), SPEC, obstacles)  # every pair's clearance, in order
     filtered_run(*run)
-    trace = reference_run(sim.plant, SPEC.r_o, SPEC.k1, SPEC.k2)
+    trace = reference_run(sim.plant, obstacles, SPEC.k1, SPEC.k2)
     assert np.allclose(run.out.clearance, trace.clearance, rtol=0, atol=1e-9)
     assert np.ptp(trace.clearance) > 0.1  # pairs that differ
 

@@ -31,6 +31,7 @@ from cbfsweep.core.config import (
     scenario_hash,
 )
 from cbfsweep.core.kernel import filter as kf
+from cbfsweep.core.metrics import RunResult
 from cbfsweep.core.simulate import Simulator
 
 #: Whole runs on both engines: the first compiles the kernel (about a minute).
@@ -40,6 +41,12 @@ pytestmark = pytest.mark.slow
 CLARABEL_RTOL = 1e-6
 #: The kernel's filter against the reference's on the same rows (both exact; rounding only).
 KERNEL_RTOL = 1e-9
+
+
+def _kernel(sim: Simulator, spec: RunSpec) -> RunResult:
+    """``spec`` on the kernel as ``Simulator.run`` runs it: its run id, its obstacles built once."""
+    rid = run_id(sim.scenario, spec, sim.solver)
+    return simulate_compiled(sim, rid, spec, sim.obstacles(spec.r_o))
 
 
 def panda_default() -> Scenario:
@@ -208,7 +215,7 @@ def test_the_kernel_run_equals_the_reference_run(scenario: Scenario, spec: RunSp
     sim = Simulator(scenario, engine="reference")
     reference = sim.run(spec)
     assert reference.metrics.qp_active_fraction > 0.01
-    assert_same_run(simulate_compiled(sim, spec), reference)
+    assert_same_run(_kernel(sim, spec), reference)
 
 
 def test_the_identity_metric_is_the_paper_filter_bit_for_bit(real_states) -> None:

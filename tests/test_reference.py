@@ -13,7 +13,7 @@ import pytest
 
 from cbfsweep.core.cbf import QpStatus
 from cbfsweep.core.config import ObstacleSpec, RunSpec, Scenario
-from cbfsweep.core.reference import Plant, Trace, reference_run, rk4_step
+from cbfsweep.core.reference import Plant, Trace, obstacle_centres, reference_run, rk4_step
 from cbfsweep.core.simulate import Simulator
 
 SHORT = Scenario(t_end=6.0, t_move=5.0)
@@ -22,18 +22,23 @@ WILD = RunSpec(0.5, 1e8, 1e-6)  # κ1 ≫ κ2²/4 at dt = 1 ms: the filter's pol
 
 
 @pytest.fixture(scope="module")
-def plant() -> Plant:
-    return Simulator(SHORT).plant
+def sim() -> Simulator:
+    return Simulator(SHORT)
 
 
 @pytest.fixture(scope="module")
-def good(plant: Plant) -> Trace:
-    return reference_run(plant, GOOD.r_o, GOOD.k1, GOOD.k2)
+def plant(sim: Simulator) -> Plant:
+    return sim.plant
 
 
-def test_with_the_filter_off_no_torque_is_filtered_and_it_tracks(plant: Plant):
+@pytest.fixture(scope="module")
+def good(plant: Plant, sim: Simulator) -> Trace:
+    return reference_run(plant, sim.obstacles(GOOD.r_o), GOOD.k1, GOOD.k2)
+
+
+def test_with_the_filter_off_no_torque_is_filtered_and_it_tracks(plant: Plant, sim: Simulator):
     """filter_on=False: τ_qp = 0 and no status at every step, and the PD loop tracks q_d."""
-    off = reference_run(plant, GOOD.r_o, GOOD.k1, GOOD.k2, filter_on=False)
+    off = reference_run(plant, sim.obstacles(GOOD.r_o), GOOD.k1, GOOD.k2, filter_on=False)
     assert off.done == plant.steps and off.finite
     assert not off.tau_qp.any() and not off.status.any()
     q_d = Simulator(SHORT).reference[1]
@@ -86,11 +91,11 @@ def test_the_filter_holds_the_barrier_row_where_it_acts(plant: Plant, good: Trac
         assert not good.tau_qp[k, 3:].any()  # the locked wrists
 
 
-def test_a_run_not_finite_at_a_logged_step_stops_there(plant: Plant):
+def test_a_run_not_finite_at_a_logged_step_stops_there(plant: Plant, sim: Simulator):
     """The state is checked at every logged step: the first one that is not finite is the
     run's last step (done = k + 1), the logged position after it is NaN, finite is False."""
     with np.errstate(over="ignore", invalid="ignore"):
-        wild = reference_run(plant, WILD.r_o, WILD.k1, WILD.k2)
+        wild = reference_run(plant, sim.obstacles(WILD.r_o), WILD.k1, WILD.k2)
     k = wild.done - 1
     assert not wild.finite and 0 < k < plant.steps - 1 and k % plant.log_every == 0
     assert not (np.isfinite(wild.q[k]).all() and np.isfinite(wild.v[k]).all())
@@ -103,8 +108,8 @@ def test_a_run_not_finite_at_a_logged_step_stops_there(plant: Plant):
 
 def test_rk4_and_euler_runs_are_close(good: Trace):
     """RK4 of the plant (ABA at each stage) against semi-implicit Euler, same run: O(dt) apart."""
-    rk4 = reference_run(Simulator(Scenario(t_end=6.0, t_move=5.0, integrator="rk4")).plant,
-                        GOOD.r_o, GOOD.k1, GOOD.k2)  # fmt: skip
+    rk4_sim = Simulator(Scenario(t_end=6.0, t_move=5.0, integrator="rk4"))
+    rk4 = reference_run(rk4_sim.plant, rk4_sim.obstacles(GOOD.r_o), GOOD.k1, GOOD.k2)
     assert rk4.done == good.done and rk4.finite
     assert 0.0 < np.abs(rk4.q - good.q).max() < 2e-2
 
@@ -138,13 +143,14 @@ def test_each_pair_clearance_is_its_minimum_over_the_run():
             ObstacleSpec(radius=0.1, phase=0.8, offset=(0.0, 0.0, 0.25)),
         ),
     )
-    plant = Simulator(scenario).plant
-    run = reference_run(plant, 0.15, 10.0, 10.0)
+    moving = Simulator(scenario)
+    plant, obstacles = moving.plant, moving.obstacles(0.15)
+    run = reference_run(plant, obstacles, 10.0, 10.0)
     assert run.finite and (run.status == QpStatus.ACTIVE).any()
     t = np.arange(plant.steps + 1) * plant.dt
-    centres = plant.centres(t)  # (steps + 1, obstacles, 3)
-    gap = np.linalg.norm(run.p[:, None, :] - centres, axis=2) - plant.pair_radii(0.15)[1]
+    centres = obstacle_centres(obstacles, t)  # (steps + 1, obstacles, 3)
+    gap = np.linalg.norm(run.p[:, None, :] - centres, axis=2) - plant.pair_radii(obstacles)[1]
     assert np.allclose(run.clearance, gap.min(axis=0), rtol=0.0, atol=1e-15)
-    r_m2 = plant.pair_radii(0.15)[0]
+    r_m2 = plant.pair_radii(obstacles)[0]
     h = (np.linalg.norm(run.p[:-1, None, :] - centres[:-1], axis=2) ** 2 - r_m2).min(axis=1)
     assert np.allclose(run.h_min, h, rtol=0.0, atol=1e-12)

@@ -301,10 +301,10 @@ def test_evaluate_reuses_stored_runs_and_returns_every_spec(tmp_path: Path, monk
     with Store.create_or_open(db) as store:
         first = evaluate(store, SHORT, specs[:4], execution=Execution(jobs=1))
 
-        def refuse(self: Simulator, specs: list[RunSpec], **kwargs: Any) -> None:
-            raise AssertionError(f"re-simulated {specs}")
+        def refuse(self: Simulator, items: list[tuple[str, RunSpec]], **kwargs: Any) -> None:
+            raise AssertionError(f"re-simulated {items}")
 
-        monkeypatch.setattr(Simulator, "run_batch", refuse)
+        monkeypatch.setattr(Simulator, "run_planned", refuse)
         states: list[SweepProgress] = []
         again = evaluate(store, SHORT, [specs[2], specs[0], specs[2]], progress=states.append)
         assert states[-1].to_run == 0 and states[-1].reused == 2
@@ -314,21 +314,22 @@ def test_evaluate_reuses_stored_runs_and_returns_every_spec(tmp_path: Path, monk
 
 
 def test_a_failing_run_is_recorded_and_the_sweep_completes(tmp_path: Path, monkeypatch):
-    real_run = Simulator.run_batch
+    real_run = Simulator.run_planned
     broken = RunSpec(0.1, 30.0, 100.0)
     blown = RunSpec(0.3, 10.0, 10.0)
 
-    def run(self: Simulator, specs: list[RunSpec], **kwargs: Any):  # type: ignore[no-untyped-def]
+    def run(self: Simulator, items: list[tuple[str, RunSpec]]):  # type: ignore[no-untyped-def]
+        specs = [spec for _, spec in items]
         if broken in specs:  # the batch raises: the sweep simulates its runs one by one
             raise RuntimeError("injected failure")
-        results = real_run(self, specs, **kwargs)
+        results = real_run(self, items)
         for i, (spec, result) in enumerate(zip(specs, results, strict=True)):
             if spec == blown:
                 metrics = dataclasses.replace(result.metrics, finite=False, good_run=False)
                 results[i] = dataclasses.replace(result, metrics=metrics)
         return results
 
-    monkeypatch.setattr(Simulator, "run_batch", run)
+    monkeypatch.setattr(Simulator, "run_planned", run)
     db = tmp_path / "failing.sqlite"
     with Store.create_or_open(db) as store:
         rows = {(r["r_o"], r["k1"], r["k2"]): r for r in evaluate(store, SHORT, SMOKE.specs())}
@@ -340,7 +341,7 @@ def test_a_failing_run_is_recorded_and_the_sweep_completes(tmp_path: Path, monke
         assert diverged["status"] == "diverged" and "non-finite" in diverged["error"]
         assert sum(r["status"] not in ("failed", "diverged") for r in rows.values()) == 16
         assert store.sweeps_frame().loc[0, "finished_at"] is not None
-        monkeypatch.setattr(Simulator, "run_batch", real_run)
+        monkeypatch.setattr(Simulator, "run_planned", real_run)
         kept = evaluate(store, SHORT, [broken])
         assert kept[0]["status"] == "failed"  # a stored failure is not retried by default
         retried = evaluate(store, SHORT, [broken], storing=Storing(retry_failed=True))

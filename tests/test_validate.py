@@ -128,6 +128,7 @@ def test_validate_stores_its_runs_as_held_out_and_reuses_them(swept_db: Path, mo
 
     monkeypatch.setattr(Simulator, "run", refuse)
     monkeypatch.setattr(Simulator, "run_batch", refuse)
+    monkeypatch.setattr(Simulator, "run_planned", refuse)
     again = validate_in_database(swept_db, model, [0.25], jobs=1)
     assert again.as_dict() == first.as_dict()
     assert len(_held_out_sweeps(swept_db)) == 1  # nothing to do: no second sweep row
@@ -253,6 +254,7 @@ def test_leave_one_scenario_out_simulates_each_held_out_point(family, monkeypatc
 
     monkeypatch.setattr(Simulator, "run", refuse)
     monkeypatch.setattr(Simulator, "run_batch", refuse)
+    monkeypatch.setattr(Simulator, "run_planned", refuse)
     with Store.open(path) as store:
         again = leave_one_scenario_out(table, store, MLP, HELD_OUT)
     pd.testing.assert_frame_equal(again, folds)

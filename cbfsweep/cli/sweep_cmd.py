@@ -38,6 +38,7 @@ from ..pipeline.sweep import (
     DEFAULT_SCHEDULER_TIMEOUT,
     Execution,
     RunPlan,
+    Storing,
     SweepProgress,
     SweepSummary,
     check_scheduler_address,
@@ -332,7 +333,7 @@ def run_command(
             stack.enter_context(_terminate_as_interrupt())
             try:
                 summary = sweep_grid(
-                    store, the_grid, plan, progress=view, retry_failed=retry_failed
+                    store, the_grid, plan, progress=view, storing=Storing(retry_failed=retry_failed)
                 )
             except KeyboardInterrupt:
                 view.stop()
@@ -369,7 +370,9 @@ def _run_family(
         store = stack.enter_context(Store.create_or_open(db))
         stack.enter_context(_terminate_as_interrupt())
         try:
-            done = sweep_family(store, family, progress=view, retry_failed=retry_failed)
+            done = sweep_family(
+                store, family, progress=view, storing=Storing(retry_failed=retry_failed)
+            )
         except KeyboardInterrupt:
             view.stop()
             err_console.print(view.interrupted_line())

@@ -3,12 +3,14 @@ and its ``RunResult`` back.
 
 :func:`kernel_models` reads a simulator's robot into the kernel's models once (or says why
 the kernel does not cover its scenario: :class:`KernelModels` ``refusal``); :func:`run_inputs`
-reads a :class:`~cbfsweep.core.simulate.Simulator` (its plant constants, obstacles, pair radii,
-locked joints, the filter's metric, desired path and limits) into the run's
-:class:`~.kernel.run.Scene`, work and output arrays, with the controller's and the plant's
-models as two :class:`~.kernel.model.ChainModel` values; :func:`simulate_compiled` runs it
-and returns what ``Simulator.run`` returns: :func:`run_result` turns the accumulators of
-:mod:`.kernel.metrics` into the metrics ``Simulator._metrics`` computes from a whole trace.
+reads a :class:`~cbfsweep.core.simulate.Simulator` (its plant constants, locked joints, the
+filter's metric, desired path and limits) and a run's obstacles, built once with its r_o, into
+the run's :class:`~.kernel.run.Scene`, work and output arrays, with the controller's and the
+plant's models as two :class:`~.kernel.model.ChainModel` values; :func:`simulate_compiled`
+runs it and returns what ``Simulator.run`` returns: :func:`run_result` turns the accumulators
+of :mod:`.kernel.metrics` into the metrics ``Simulator._metrics`` computes from a whole trace,
+with the same obstacles. Nothing here checks a run: its caller did (``Simulator.run_batch``, or
+the plan of a sweep).
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ import dataclasses
 import logging
 import math
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
 
@@ -24,8 +27,9 @@ import numpy as np
 
 from .. import NOTICE_LOGGER
 from ..exceptions import ConfigError, SolverError
+from .barriers import MovingSphere
 from .cbf import CLOSED_FORM
-from .config import INERTIA, RunSpec, run_id
+from .config import INERTIA, RunSpec
 from .kernel import metrics as m
 from .kernel.model import ChainModel, FrameSet, chain_model, frame_set
 from .kernel.run import RunOutputs, RunWork, Scene, filtered_run, run_outputs, run_work
@@ -99,14 +103,13 @@ def load_kernel(simulator: Simulator, spec: RunSpec) -> None:
         return
     if not is_cached():
         _notices.info("compiling the simulation kernel (once, about %d s)", COMPILE_SECONDS)
-    run = run_inputs(simulator, spec)
+    obstacles = simulator.obstacles(spec.r_o)
+    run = run_inputs(simulator, spec, obstacles)
     done = filtered_run(
         *run._replace(scene=run.scene._replace(feedforward=run.scene.feedforward[:1]))
     )
     # the mesh clearance's compiled branch and bound too (a robot with builtin meshes)
-    simulator.mesh_clearance(
-        run.out.Q[:done], simulator.reference[0][:done], simulator.obstacles(spec.r_o)
-    )
+    simulator.mesh_clearance(run.out.Q[:done], simulator.reference[0][:done], obstacles)
     _loaded = True
 
 
@@ -120,11 +123,12 @@ class KernelRun(NamedTuple):
     out: RunOutputs
 
 
-def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
-    """The arrays of run ``spec`` of ``simulator``'s scenario (the controller's and the
-    plant's :class:`ChainModel`; the plant's own dynamics and friction when computed torque
-    does not cancel them; the signals of ``Plant.signals``: integral term, delay, period,
-    noise, the obstacles the filter sees).
+def run_inputs(simulator: Simulator, spec: RunSpec, obstacles: Sequence[MovingSphere]) -> KernelRun:
+    """The arrays of run ``spec`` of ``simulator``'s scenario, whose ``obstacles`` were built
+    with its r_o (:meth:`~cbfsweep.core.simulate.Simulator.obstacles`): the controller's and
+    the plant's :class:`ChainModel`; the plant's own dynamics and friction when computed
+    torque does not cancel them; the signals of ``Plant.signals``: integral term, delay,
+    period, noise, the obstacles the filter sees.
 
     Raises:
         SolverError: The kernel does not cover the scenario (:class:`KernelModels` ``refusal``:
@@ -136,8 +140,7 @@ def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
         raise SolverError(f"the compiled kernel does not cover this scenario: {models.refusal}")
     controller, plant, frames = models.controller, models.plant, models.frames
     assert controller is not None and plant is not None and frames is not None
-    obstacles = simulator.obstacles(spec.r_o)
-    r_m2, rsum = sim_plant.pair_radii(spec.r_o)
+    r_m2, rsum = sim_plant.pair_radii(obstacles)
     nv = sim_plant.nv
     unlocked = np.ones(nv, dtype=bool)
     unlocked[list(sim_plant.qp.locked)] = False
@@ -185,15 +188,15 @@ def run_inputs(simulator: Simulator, spec: RunSpec) -> KernelRun:
 
 
 def run_result(
-    simulator: Simulator, spec: RunSpec, out: RunOutputs, done: int, wall: float,
-    mesh: bool = True,
+    simulator: Simulator, run_id: str, spec: RunSpec, obstacles: Sequence[MovingSphere],
+    out: RunOutputs, done: int, wall: float, mesh: bool = True,
 ) -> RunResult:  # fmt: skip
-    """The :class:`RunResult` of a finished :func:`filtered_run` (its outputs ``out`` and
-    ``done`` steps), as ``Simulator.run`` gives it: the metrics of ``Simulator._metrics``
-    from the accumulators, ``min_clearance_mesh`` by the simulator's mesh clearance of the
-    kernel's states when ``mesh`` (else NaN), and the trajectory's logged rows."""
+    """The :class:`RunResult` of run ``run_id`` after :func:`filtered_run` (its outputs
+    ``out`` and ``done`` steps) on the arrays of ``obstacles`` (:func:`run_inputs`), as
+    ``Simulator.run`` gives it: the metrics of ``Simulator._metrics`` from the accumulators,
+    ``min_clearance_mesh`` by the simulator's mesh clearance of the kernel's states against
+    the same ``obstacles`` when ``mesh`` (else NaN), and the trajectory's logged rows."""
     sc, nv = simulator.scenario, simulator.robot.nv
-    obstacles = simulator.obstacles(spec.r_o)
     s, dt = out.stats, sc.dt
     finite = done == len(out.H) and bool(
         np.isfinite(out.q_end).all() & np.isfinite(out.v_end).all()
@@ -241,21 +244,24 @@ def run_result(
         simulator.desired_path[idx], out.H[idx],
     ])  # fmt: skip
     return RunResult(
-        run_id=run_id(sc, spec, simulator.solver), spec=spec, solver=simulator.solver,
+        run_id=run_id, spec=spec, solver=simulator.solver,
         metrics=metrics, trajectory=trajectory, columns=trajectory_columns(nv), engine=KERNEL,
     )  # fmt: skip
 
 
-def simulate_compiled(simulator: Simulator, spec: RunSpec, mesh: bool = True) -> RunResult:
-    """Run ``spec`` of ``simulator``'s scenario by :func:`filtered_run` (one compiled call)
-    and return what ``Simulator.run`` returns; ``wall_time_s`` is the compiled call's."""
-    simulator.check(spec)
+def simulate_compiled(
+    simulator: Simulator, run_id: str, spec: RunSpec, obstacles: Sequence[MovingSphere],
+    mesh: bool = True,
+) -> RunResult:  # fmt: skip
+    """Run ``spec`` of ``simulator``'s scenario, already checked, by :func:`filtered_run`
+    (one compiled call) on its ``obstacles`` (built once with its r_o) and return what
+    ``Simulator.run`` returns, under ``run_id``; ``wall_time_s`` is the compiled call's."""
     load_kernel(simulator, spec)
-    run = run_inputs(simulator, spec)
+    run = run_inputs(simulator, spec, obstacles)
     started = time.perf_counter()
     done = filtered_run(*run)
     wall = time.perf_counter() - started
-    return run_result(simulator, spec, run.out, done, wall, mesh)
+    return run_result(simulator, run_id, spec, obstacles, run.out, done, wall, mesh)
 
 
 __all__ = [

@@ -10,7 +10,7 @@ reader (:mod:`~cbfsweep.core.toml_reader`) and a run's parameters and ids
 
 from __future__ import annotations
 
-from .run_spec import SIMULATION_VERSION, RunSpec, run_id, scenario_hash
+from .run_spec import SIMULATION_VERSION, RunSpec, run_id, run_stamp, scenario_hash
 from .scenario import Scenario, scenario_from_dict
 from .scenario_parts import (
     BODY_MODES,
@@ -52,6 +52,7 @@ __all__ = [
     "read_toml",
     "run_id",
     "run_memory_bytes",
+    "run_stamp",
     "scenario_from_dict",
     "scenario_hash",
 ]

@@ -34,6 +34,7 @@ cover (a named QP solver, effort limits in the QP).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -96,13 +97,13 @@ class TruePlant:
 
 @dataclass(frozen=True)
 class Plant:
-    """Everything a run needs that does not depend on (r_o, κ1, κ2).
+    """Everything a run needs that does not depend on (r_o, κ1, κ2); the run's obstacles,
+    built with its r_o, come with the run (:func:`reference_run`).
 
     Attributes:
         model: The robot (with the body frames added).
         frame_ids: Each body sphere's frame; body 0 is the end-effector sphere.
         body_radii: r_i [m]. r_pad: Padding [m].
-        obstacles: The obstacles (obstacle 0's radius is replaced by each run's r_o).
         q0: Start configuration [rad], (nv,). feedforward: f_k = q̈_d + K_d q̇_d + K_p q_d
             [rad/s²], (steps, nv).
         kp, kd: PD gains [1/s², 1/s]. dt: Step [s]. log_every: Steps between logged samples.
@@ -115,7 +116,6 @@ class Plant:
     model: pin.Model
     frame_ids: tuple[int, ...]
     body_radii: tuple[float, ...]
-    obstacles: tuple[MovingSphere, ...]
     r_pad: float
     q0: Array
     feedforward: Array
@@ -137,34 +137,26 @@ class Plant:
         return int(self.model.nv)
 
     @property
-    def n_pairs(self) -> int:
-        return len(self.frame_ids) * len(self.obstacles)
-
-    @property
     def skips_when_safe(self) -> bool:
         """τ_qp = 0 is the exact optimum when every b ≥ 0 (the closed-form path): no QP then."""
         return self.qp.solver == CLOSED_FORM
 
-    def centres(self, t: Array) -> Array:
-        """Each obstacle's centre at each time of ``t`` [s], shape (len(t), obstacles, 3) [m]."""
-        return np.stack([o.centres(np.asarray(t, dtype=float)) for o in self.obstacles], axis=1)
-
-    @property
-    def velocities(self) -> Array:
-        """Each obstacle's constant velocity [m/s], shape (obstacles, 3)."""
-        return np.array([o.velocity for o in self.obstacles], dtype=float)
-
-    def pair_radii(self, r_o: float) -> tuple[Array, Array]:
+    def pair_radii(self, obstacles: Sequence[MovingSphere]) -> tuple[Array, Array]:
         """(r_i + r̂_j + r_pad)² [m²] (r̂_j the radius the filter sees: r_j plus the signals'
         radius error) and r_i + r_j [m] of every pair (pair k = j·bodies + i), shape (pairs,)
-        each, with obstacle 0 of radius r_o [m]."""
-        radii = [r_o, *(o.radius for o in self.obstacles[1:])]
+        each, for a run's ``obstacles`` (obstacle 0 of the run's r_o)."""
+        radii = [o.radius for o in obstacles]
         seen = radii
         if self.signals is not None and self.signals.radius_error != 0.0:
             seen = [r + self.signals.radius_error for r in radii]
         pairs = [(i, j) for j in range(len(radii)) for i in range(len(self.body_radii))]
         r_m = np.array([(self.body_radii[i] + seen[j]) + self.r_pad for i, j in pairs])
         return r_m * r_m, np.array([self.body_radii[i] + radii[j] for i, j in pairs])
+
+
+def obstacle_centres(obstacles: Sequence[MovingSphere], t: Array) -> Array:
+    """Each obstacle's centre at each time of ``t`` [s], shape (len(t), obstacles, 3) [m]."""
+    return np.stack([o.centres(np.asarray(t, dtype=float)) for o in obstacles], axis=1)
 
 
 @dataclass
@@ -260,7 +252,7 @@ def filter_torque(
         [pin.getFrameJacobian(model, data, f, world)[:3] for f in plant.frame_ids]
     )  # (bodies, 3, nv)
     M_inv = pin.computeMinverse(model, data, q)
-    J_pairs = np.tile(J, (len(plant.obstacles), 1, 1))  # pair k = j·bodies + i
+    J_pairs = np.tile(J, (len(d) // len(J), 1, 1))  # pair k = j·bodies + i
     A = constraint_rows(d[None], J_pairs[None], M_inv[None])
     x, status = plant.qp.solve_batch(A, b[None], tau_nom[None], M_inv[None])
     acted = QpStatus(int(status[0]))
@@ -406,15 +398,15 @@ class Control(NamedTuple):
 
 
 def control(
-    plant: Plant, data: pin.Data, k: int, q: Array, v: Array, a_ref: Array, centres: Array,
-    r_m2: Array, gains: tuple[float, float], filter_on: bool,
+    plant: Plant, data: pin.Data, k: int, q: Array, v: Array, a_ref: Array,
+    seen: tuple[Array, Array], r_m2: Array, gains: tuple[float, float], filter_on: bool,
 ) -> Control:  # fmt: skip
     """The controller and the filter at step k on the state (q, v) [rad, rad/s] they see,
-    with a_ref [rad/s²], (nv,), and the obstacles they see at c_j = ``centres`` [m],
-    (obstacles, 3); ``gains``: (κ1, κ2); ``filter_on`` False: τ_qp = 0, no QP."""
+    with a_ref [rad/s²], (nv,), and the obstacles they see, ``seen`` = (c_j [m], ċ_j [m/s]),
+    (obstacles, 3) each; ``gains``: (κ1, κ2); ``filter_on`` False: τ_qp = 0, no QP."""
     s = state_terms(plant.model, data, plant.frame_ids, q, v, a_ref)
     tau_nom = s.tau_nom
-    terms = pair_terms(s.p, s.p_dot, s.p_acc, centres, plant.velocities)
+    terms = pair_terms(s.p, s.p_dot, s.p_acc, *seen)
     h = terms.dd - r_m2
     b = ecbf_bounds(terms, h, *gains)
     tau_qp, qdd, status = np.zeros(plant.nv), a_ref, QpStatus.INACTIVE
@@ -443,13 +435,16 @@ def measured(plant: Plant, log: _Log, k: int, q: Array, v: Array) -> tuple[Array
 
 
 def reference_run(
-    plant: Plant, r_o: float, k1: float, k2: float, *, filter_on: bool = True
-) -> Trace:
+    plant: Plant, obstacles: Sequence[MovingSphere], k1: float, k2: float, *,
+    filter_on: bool = True,
+) -> Trace:  # fmt: skip
     """Simulate one run from q0 at rest: every step of the module docstring, in order.
 
     Args:
         plant: The scenario's constants.
-        r_o: Obstacle 0's radius [m]. k1: κ1, the gain on h [1/s²]. k2: κ2, on ḣ [1/s].
+        obstacles: The run's obstacles, obstacle 0 of its r_o
+            (:meth:`~cbfsweep.core.simulate.Simulator.obstacles`).
+        k1: κ1, the gain on h [1/s²]. k2: κ2, on ḣ [1/s].
         filter_on: False: the nominal run (τ_qp = 0 at every step, no QP).
 
     Returns:
@@ -458,13 +453,14 @@ def reference_run(
     """
     model, nv, steps, dt = plant.model, plant.nv, plant.steps, plant.dt
     data, true_data = model.createData(), model.createData()
-    r_m2, r_sum = plant.pair_radii(r_o)
-    centres = plant.centres(np.arange(steps + 1, dtype=float) * dt)
+    r_m2, r_sum = plant.pair_radii(obstacles)
+    centres = obstacle_centres(obstacles, np.arange(steps + 1, dtype=float) * dt)
+    velocities = np.array([o.velocity for o in obstacles], dtype=float)
     signals = plant.signals
     seen = centres if signals is None else centres + signals.centre_error
     period = 1 if signals is None else signals.period
     integral = np.zeros(nv)
-    log = _Log(steps, nv, plant.n_pairs)
+    log = _Log(steps, nv, len(r_m2))
     q, v = plant.q0.copy(), np.zeros(nv)
     true_plant = plant.true_plant
     plant_data = true_plant.model.createData() if true_plant is not None else None
@@ -475,7 +471,9 @@ def reference_run(
             if signals is not None and signals.ki > 0.0:
                 a_ref = a_ref + signals.ki * integral
                 integral = integral + (signals.q_d[k] - q_c) * (period * dt)
-            c = control(plant, data, k, q_c, v_c, a_ref, seen[k], r_m2, (k1, k2), filter_on)
+            c = control(
+                plant, data, k, q_c, v_c, a_ref, (seen[k], velocities), r_m2, (k1, k2), filter_on
+            )
         p, dd = c.p, c.dd
         if signals is not None and signals.apart:
             p, dd = _true_distances(plant, true_data, q, centres[k])

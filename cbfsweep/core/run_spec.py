@@ -1,10 +1,12 @@
 """One run's parameters (:class:`RunSpec`) and the ids of scenarios and runs
-(:func:`scenario_hash`, :func:`run_id`, :data:`SIMULATION_VERSION`). Every name is importable
-from :mod:`cbfsweep.core.config`.
+(:func:`scenario_hash`, :func:`run_id`, :data:`SIMULATION_VERSION`, and :func:`run_stamp`, what
+a worker compares to tell that it computes the run ids of the plan it was given). Every name is
+importable from :mod:`cbfsweep.core.config`.
 """
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 from dataclasses import dataclass
@@ -83,3 +85,16 @@ def run_id(scenario: Scenario, spec: RunSpec, solver: str) -> str:
         separators=(",", ":"),
     )
     return hashlib.sha256(payload.encode()).hexdigest()[:24]
+
+
+@functools.lru_cache(maxsize=8)
+def run_stamp(scenario: Scenario, solver: str) -> str:
+    """What the run ids of (scenario, solver) depend on besides the run's own numbers: a
+    short hash of :data:`SIMULATION_VERSION`, the scenario's identity and the solver, and of
+    :func:`run_id`'s formula (the id of one fixed run). A sweep's parent sends its stamp with
+    every task; a worker of another cbfsweep or ``SIMULATION_VERSION`` computes another, and
+    its runs become ``failed`` records instead of rows under a wrong id. Computed once per
+    (scenario, solver) in a process."""
+    probe = run_id(scenario, RunSpec(1.0, 1.0, 1.0), solver)
+    payload = json.dumps([SIMULATION_VERSION, scenario_hash(scenario), solver, probe])
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]

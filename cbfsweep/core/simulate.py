@@ -7,6 +7,12 @@ compiled kernel (:func:`cbfsweep.core.compiled.simulate_compiled`, one numba cal
 wherever it covers the scenario, else the Pinocchio loop,
 :func:`cbfsweep.core.reference.reference_run`, which is also the reference the tests hold the
 kernel to; then it computes each run's metrics and logged trajectory.
+
+A run's inputs are checked once, where they enter: its numbers by
+:class:`~cbfsweep.core.config.RunSpec`, its start pose against its obstacles by
+:meth:`Simulator.check` (in :meth:`Simulator.run_batch`, or once per radius by a sweep's plan,
+whose runs :meth:`Simulator.run_planned` then trusts). A run's obstacles are built once, with
+its r_o (:meth:`Simulator.obstacles`), and go to the engine, the metrics and the mesh clearance.
 """
 
 from __future__ import annotations
@@ -155,11 +161,14 @@ class Simulator:
             r_pad=self.scenario.r_pad,
         )
 
-    def barriers(self, spec: RunSpec) -> SphereBarriers:
-        """The barrier rows of a run: every body sphere against every obstacle."""
+    def barriers(
+        self, spec: RunSpec, obstacles: Sequence[MovingSphere] | None = None
+    ) -> SphereBarriers:
+        """The barrier rows of a run: every body sphere against every obstacle (``obstacles``:
+        the run's, built with its r_o; None: built here)."""
         return SphereBarriers(
             [body.radius for body in self.bodies],
-            self.obstacles(spec.r_o),
+            self.obstacles(spec.r_o) if obstacles is None else list(obstacles),
             self.scenario.r_pad,
             spec.k1,
             spec.k2,
@@ -192,19 +201,26 @@ class Simulator:
         )
         return tau_nom, A, b, h
 
-    def check(self, spec: RunSpec) -> None:
+    def check(self, spec: RunSpec, obstacles: Sequence[MovingSphere] | None = None) -> None:
         """Refuse a run whose start pose is already inside a barrier sphere, or whose
-        obstacle 0 the filter would see with a radius ≤ 0 (``obstacle_radius_error``)."""
+        obstacle 0 the filter would see with a radius ≤ 0 (``obstacle_radius_error``);
+        ``obstacles``: the run's, built with its r_o (None: built here).
+
+        Raises:
+            ConfigError: The perceived radius of obstacle 0 is not positive.
+            ScenarioError: A barrier sphere contains the start pose.
+        """
         self.scenario.plant.perceived_radius(spec.r_o, "obstacle 0 (r_o)")
         q0 = self.motion.start
         points = self.robot.frame_positions(q0, [body.frame_id for body in self.bodies])
         zero = [(0.0, 0.0, 0.0)] * len(points)
-        rows = self.barriers(spec).rows(0.0, points, zero, zero, zero)
+        barriers = self.barriers(spec, obstacles)
+        rows = barriers.rows(0.0, points, zero, zero, zero)
         for k, h0 in enumerate(rows.h):
             if h0 <= 0.0:
-                i, j = self.barriers(spec).pairs[k]
+                i, j = barriers.pairs[k]
                 body = self.bodies[i]
-                r_m = math.sqrt(self.barriers(spec).r_m2[k])
+                r_m = math.sqrt(barriers.r_m2[k])
                 raise ScenarioError(
                     f"r_o = {spec.r_o} m: obstacle {j} (barrier radius {r_m:.3f} m around "
                     f"body {body.name}) already contains the start pose, "
@@ -213,7 +229,8 @@ class Simulator:
 
     @cached_property
     def plant(self) -> Plant:
-        """What every run of this scenario shares (:class:`~cbfsweep.core.reference.Plant`)."""
+        """What every run of this scenario shares (:class:`~cbfsweep.core.reference.Plant`;
+        a run's obstacles come with the run)."""
         sc = self.scenario
         _, q_ref, v_ref, a_d = self.reference
         effort_limit = self.robot.limits.effort if sc.torque_limits else None
@@ -221,7 +238,6 @@ class Simulator:
             model=self.robot.model,
             frame_ids=tuple(body.frame_id for body in self.bodies),
             body_radii=tuple(body.radius for body in self.bodies),
-            obstacles=tuple(self.obstacles(1.0)),
             r_pad=sc.r_pad,
             q0=self.motion.start,
             # a_ref = a_d − kd(v − v_d) − kp(q − q_d) = feedforward − (kd v + kp q)
@@ -284,43 +300,54 @@ class Simulator:
         return REFERENCE
 
     def run(self, spec: RunSpec) -> RunResult:
-        """Simulate one run and compute its metrics."""
+        """Check and simulate one run and compute its metrics (:meth:`run_batch`)."""
         return self.run_batch([spec])[0]
 
     def run_batch(
         self, specs: Sequence[RunSpec], *, share_nominal: bool | None = None
     ) -> list[RunResult]:
-        """Simulate runs of this scenario and compute each one's metrics; the results are in
-        the order of ``specs``. On the kernel (:attr:`engine`) each run is one compiled call;
-        on the reference engine, :func:`~cbfsweep.core.reference.reference_run`, one run after
-        the other.
-
-        Args:
-            specs: The runs.
-            share_nominal: Accepted and ignored (every run is simulated from step 0).
-
-        A run's ``wall_time_s`` is the wall time of its own simulation.
-        """
+        """Check each run once (:meth:`check`, against the obstacles it then runs with), then
+        simulate them as :meth:`run_planned` does, each under its
+        :func:`~cbfsweep.core.config.run_id`. ``share_nominal``: accepted and ignored."""
+        runs = []
         for spec in specs:
-            self.check(spec)
+            obstacles = self.obstacles(spec.r_o)
+            self.check(spec, obstacles)
+            runs.append((run_id(self.scenario, spec, self.solver), spec, obstacles))
+        return self._simulate(runs)
+
+    def run_planned(self, items: Sequence[tuple[str, RunSpec]]) -> list[RunResult]:
+        """Simulate runs already checked, under the run ids planned for them: the (run id,
+        spec) of a sweep's plan, whose radii :func:`~cbfsweep.pipeline.plan.check_specs`
+        checked once each. Nothing is checked here; the results are in the order of
+        ``items``. On the kernel (:attr:`engine`) each run is one compiled call; on the
+        reference engine, :func:`~cbfsweep.core.reference.reference_run`, one run after the
+        other. A run's ``wall_time_s`` is the wall time of its own simulation."""
+        return self._simulate([(rid, spec, self.obstacles(spec.r_o)) for rid, spec in items])
+
+    def _simulate(self, runs: list[tuple[str, RunSpec, list[MovingSphere]]]) -> list[RunResult]:
+        """The results of (run id, spec, obstacles built with its r_o) runs, in order."""
         if self.engine == KERNEL:
-            return [simulate_compiled(self, spec) for spec in specs]
+            return [simulate_compiled(self, rid, spec, obstacles) for rid, spec, obstacles in runs]
         plant = self.plant
         out: list[RunResult] = []
-        for spec in specs:
+        for rid, spec, obstacles in runs:
             started = time.perf_counter()
             # a diverging run overflows before its next logged step says so: not a warning
             with np.errstate(over="ignore", invalid="ignore"):
-                trace = reference_run(plant, spec.r_o, spec.k1, spec.k2)
-            out.append(self._result(spec, trace, time.perf_counter() - started))
+                trace = reference_run(plant, obstacles, spec.k1, spec.k2)
+            out.append(self._result(rid, spec, obstacles, trace, time.perf_counter() - started))
         return out
 
-    def _result(self, spec: RunSpec, trace: Trace, wall: float) -> RunResult:
-        """Metrics, mesh clearance and the logged trajectory of one finished run."""
+    def _result(
+        self, run_id: str, spec: RunSpec, obstacles: Sequence[MovingSphere], trace: Trace,
+        wall: float,
+    ) -> RunResult:  # fmt: skip
+        """Metrics, mesh clearance and the logged trajectory of one finished run, whose
+        ``obstacles`` the reference loop simulated."""
         sc = self.scenario
         nv = self.robot.nv
         t_ref = self.reference[0]
-        obstacles = self.obstacles(spec.r_o)
         done = trace.done
         metrics = self._metrics(obstacles, trace, wall)
         idx = np.arange(0, done, sc.log_every)
@@ -329,26 +356,14 @@ class Simulator:
                 metrics,
                 min_clearance_mesh=self.mesh_clearance(trace.q, t_ref[:done], obstacles),
             )
-        trajectory = np.column_stack(
-            [
-                t_ref[idx],
-                trace.q[idx],
-                trace.v[idx],
-                trace.tau[idx],
-                trace.tau_qp[idx],
-                trace.p[idx],
-                self.desired_path[idx],
-                trace.h_min[idx],
-            ]
-        )
+        trajectory = np.column_stack([
+            t_ref[idx], trace.q[idx], trace.v[idx], trace.tau[idx], trace.tau_qp[idx],
+            trace.p[idx], self.desired_path[idx], trace.h_min[idx],
+        ])  # fmt: skip
         return RunResult(
-            run_id=run_id(sc, spec, self.solver),
-            spec=spec,
-            solver=self.solver,
-            metrics=metrics,
-            trajectory=trajectory,
-            columns=trajectory_columns(nv),
-        )
+            run_id=run_id, spec=spec, solver=self.solver, metrics=metrics,
+            trajectory=trajectory, columns=trajectory_columns(nv),
+        )  # fmt: skip
 
     @cached_property
     def _meshes(self) -> MeshClearance | None:
@@ -358,7 +373,7 @@ class Simulator:
             return None
         return MeshClearance(self.robot.model, self.robot.urdf_path, protected_links(name))
 
-    def mesh_clearance(self, qs: Array, t: Array, obstacles: list[MovingSphere]) -> float:
+    def mesh_clearance(self, qs: Array, t: Array, obstacles: Sequence[MovingSphere]) -> float:
         """min over the states ``qs`` (shape (n, nv), at times ``t`` [s], in time order) of
         the signed distance from the protected links' collision meshes to every obstacle [m];
         NaN for a robot without a builtin model (:mod:`cbfsweep.core.meshes`, exact branch
@@ -370,7 +385,7 @@ class Simulator:
         radii = np.array([o.radius for o in obstacles])
         return meshes.min_clearance_path(qs, centres, radii).distance
 
-    def _metrics(self, obstacles: list[MovingSphere], trace: Trace, wall: float) -> Metrics:
+    def _metrics(self, obstacles: Sequence[MovingSphere], trace: Trace, wall: float) -> Metrics:
         sc = self.scenario
         dt = sc.dt
         steps, finite = trace.done, trace.finite
@@ -432,5 +447,5 @@ def simulate(
     robot: Robot | None = None,
     engine: str | None = None,
 ) -> RunResult:
-    """Convenience: build a :class:`Simulator` and run ``spec`` once."""
+    """Convenience: build a :class:`Simulator`, check ``spec`` and run it once."""
     return Simulator(scenario, solver, robot, engine).run(spec)

@@ -201,12 +201,13 @@ def simulate_on_dask(
     jobs: int | None,
     scheduler: Any,
     timeout: float,
+    stamp: str | None = None,
 ) -> Iterator[list[RunRecord]]:
     """The records of ``todo`` (run id, spec) simulated on a Dask cluster, one list per
     finished task, in completion order.
 
-    ``solver`` is resolved, ``key`` the scenario's key in the store; ``jobs``, ``scheduler``
-    and ``timeout`` are those of the plan's
+    ``solver`` is resolved, ``key`` the scenario's key in the store, ``stamp`` the plan's run
+    stamp; ``jobs``, ``scheduler`` and ``timeout`` are those of the plan's
     :class:`~cbfsweep.pipeline.plan.Execution` (:func:`dask_client`).
 
     The runs go out in batches (:func:`task_chunks` for the cluster's worker
@@ -235,12 +236,11 @@ def simulate_on_dask(
         first = chunk[0][0]
         if len(chunk) == 1:
             rid, spec = chunk[0]
-            future = client.submit(
-                simulate_one, scenario, solver, spec, rid, key, key=f"simulate_one-{rid}-{token}"
-            )
+            future = client.submit(simulate_one, scenario, solver, spec, rid, key, None, stamp,
+                                   key=f"simulate_one-{rid}-{token}")  # fmt: skip
         else:
             future = client.submit(
-                simulate_batch, scenario, solver, chunk, key,
+                simulate_batch, scenario, solver, chunk, key, None, stamp,
                 key=f"simulate_batch-{first}-{len(chunk)}-{token}",
             )  # fmt: skip
         in_flight[future] = chunk

@@ -27,6 +27,7 @@ from .sweep import (
     NewSweep,
     ProgressCallback,
     RunPlan,
+    Storing,
     SweepProgress,
     SweepSummary,
     execute,
@@ -167,14 +168,14 @@ def sweep_family(
     family: FamilyPlan,
     *,
     progress: ProgressCallback | None = None,
-    commit_every: float = 2.0,
-    retry_failed: bool = False,
+    storing: Storing = Storing(),
 ) -> FamilySummary:
     """Run every run of every point of ``family`` not stored yet; rerun to resume.
 
     ``progress`` is called with the family's :class:`SweepProgress` (totals over every point)
-    at the start and after each run. A point whose runs are all stored and whose sweep
-    finished before writes nothing but its features (unchanged).
+    at the start and after each run; ``storing``: batches and ``retry_failed``
+    (:class:`~cbfsweep.pipeline.plan.Storing`). A point whose runs are all stored and whose
+    sweep finished before writes nothing but its features (unchanged).
 
     Raises:
         StoreError: The database could not be written.
@@ -182,7 +183,7 @@ def sweep_family(
     """
     started = time.perf_counter()
     stored = [
-        len(store.existing_run_ids(plan.unique, include_failed=not retry_failed))
+        len(store.existing_run_ids(plan.unique, include_failed=not storing.retry_failed))
         for plan in family.plans
     ]
     view = _FamilyProgress(family.total, sum(stored), progress)
@@ -211,8 +212,7 @@ def sweep_family(
             plan,
             sweep=NewSweep(name, grid_json, reuse_finished=True),
             progress=view,
-            commit_every=commit_every,
-            retry_failed=retry_failed,
+            storing=storing,
         )
         rows = list({row["run_id"]: row for row in result.rows}.values())
         point_counts = Counter(row["status"] for row in rows)

@@ -3,7 +3,9 @@ stored (:class:`Storing`) and the runs checked and identified (:class:`RunPlan`,
 :func:`~cbfsweep.pipeline.sweep.plan_runs` returns).
 
 :func:`check_specs` refuses an unknown solver or a radius whose obstacle contains the start
-pose, :func:`effective_jobs` resolves ``jobs`` for a backend; neither simulates or writes.
+pose, once per radius: the runs of a plan are not checked again where they are simulated
+(``Simulator.run_planned``). :func:`effective_jobs` resolves ``jobs`` for a backend; neither
+simulates or writes.
 """
 
 from __future__ import annotations
@@ -72,8 +74,10 @@ class RunPlan:
         scenario: The experiment of every run.
         solver: The resolved QP path (never ``auto``).
         specs: The runs asked for, in order (duplicates kept).
-        run_ids: Their run ids, in the same order.
+        run_ids: Their run ids, in the same order (computed once, here).
         execution: Backend, scheduler and the effective ``jobs``.
+        stamp: The :func:`~cbfsweep.core.config.run_stamp` of (scenario, solver), sent with
+            every task so that a worker that would compute other run ids refuses the runs.
     """
 
     scenario: Scenario
@@ -81,6 +85,7 @@ class RunPlan:
     specs: tuple[RunSpec, ...]
     run_ids: tuple[str, ...]
     execution: Execution
+    stamp: str
 
     @property
     def unique(self) -> dict[str, RunSpec]:
@@ -93,14 +98,17 @@ class RunPlan:
 
 
 def check_specs(scenario: Scenario, solver: str, specs: Sequence[RunSpec]) -> str:
-    """Refuse an unknown solver or a radius whose obstacle contains the start pose.
+    """Refuse an unknown solver or a radius whose obstacle contains the start pose: the start
+    pose is checked once per distinct radius (``Simulator.check``, in ascending r_o, on this
+    process's simulator, which also loads the kernel and simulates with ``jobs`` 1).
 
     Returns the resolved solver name. Nothing is simulated or written.
     """
     resolved = resolve_solver(solver, effort_limits=scenario.torque_limits)
     simulator = worker_simulator(scenario, resolved)
-    for r_o in sorted({spec.r_o for spec in specs}):
-        simulator.check(RunSpec(r_o, 1.0, 1.0))
+    first_of_radius = {spec.r_o: spec for spec in reversed(specs)}
+    for r_o in sorted(first_of_radius):
+        simulator.check(first_of_radius[r_o])
     return resolved
 
 

@@ -29,7 +29,7 @@ from typing import Any
 from joblib import Parallel, delayed, parallel_config
 
 from ..core.cbf import AUTO
-from ..core.config import RunSpec, Scenario, run_id, scenario_hash
+from ..core.config import RunSpec, Scenario, run_id, run_stamp, scenario_hash
 from ..exceptions import ConfigError
 from ..results.store import RunRecord, Store
 from .batch_writer import BatchWriter
@@ -71,7 +71,8 @@ def plan_runs(
     *,
     execution: Execution = Execution(),
 ) -> RunPlan:
-    """Check ``specs`` once and compute their run ids; nothing is simulated or written.
+    """Check ``specs`` once (the start pose once per radius: :func:`check_specs`) and compute
+    their run ids, once each; nothing is simulated or written.
 
     Raises:
         ConfigError: Invalid backend or jobs, a scheduler without the dask backend, a
@@ -97,6 +98,7 @@ def plan_runs(
         tuple(specs),
         tuple(run_id(scenario, spec, resolved) for spec in specs),
         replace(execution, jobs=n_jobs),
+        run_stamp(scenario, resolved),
     )
 
 
@@ -106,19 +108,16 @@ def execute(
     *,
     sweep: int | NewSweep,
     progress: ProgressCallback | None = None,
-    commit_every: float = 2.0,
-    batch_max: int = 64,
-    retry_failed: bool = False,
+    storing: Storing = Storing(),
 ) -> Evaluation:
     """Look up the stored runs of ``plan`` once, simulate the rest and store them.
 
     ``sweep``: the id of a ``sweeps`` row to attach the runs to (its caller finishes it), or
-    the :class:`NewSweep` this call records, resumes and finishes. ``commit_every``,
-    ``batch_max`` and ``retry_failed`` are those of :class:`Storing`; ``progress`` that of
-    :func:`evaluate`.
+    the :class:`NewSweep` this call records, resumes and finishes. ``storing``: batches and
+    ``retry_failed`` (:class:`Storing`); ``progress`` that of :func:`evaluate`.
     """
     unique = plan.unique
-    existing = store.existing_run_ids(unique, include_failed=not retry_failed)
+    existing = store.existing_run_ids(unique, include_failed=not storing.retry_failed)
     opened = _open_sweep(store, plan, sweep, existing)
     if isinstance(opened, Evaluation):
         return opened
@@ -141,7 +140,7 @@ def execute(
             progress(SweepProgress(len(unique), len(existing), len(todo), simulated, dict(counts)))
 
     report(0)
-    writer = BatchWriter(store, sweep_id, commit_every, batch_max)
+    writer = BatchWriter(store, sweep_id, storing.commit_every, storing.batch_max)
     simulated = 0
     try:
         for task in _execute(todo, plan, key):
@@ -206,7 +205,7 @@ def _execute(
     """The records of ``todo``, one list per finished task, in completion order."""
     if not todo:
         return
-    scenario, solver = plan.scenario, plan.solver
+    scenario, solver, stamp = plan.scenario, plan.solver, plan.stamp
     jobs, backend = plan.execution.jobs, plan.execution.backend
     load_kernel_here(scenario, solver, todo[0][1])
     if backend == "dask":
@@ -218,15 +217,18 @@ def _execute(
             jobs=jobs,
             scheduler=plan.execution.scheduler,
             timeout=plan.execution.scheduler_timeout,
+            stamp=stamp,
         )
         return
     chunks = task_chunks(todo, jobs)
     if jobs == 1 or len(chunks) == 1:
         for chunk in chunks:
-            yield simulate_batch(scenario, solver, chunk, key)
+            yield simulate_batch(scenario, solver, chunk, key, stamp=stamp)
         return
     parent = os.getpid()
-    tasks = (delayed(simulate_batch)(scenario, solver, chunk, key, parent) for chunk in chunks)
+    tasks = (
+        delayed(simulate_batch)(scenario, solver, chunk, key, parent, stamp) for chunk in chunks
+    )
     with parallel_config(backend="loky", inner_max_num_threads=1):
         parallel = Parallel(n_jobs=jobs, return_as="generator_unordered", batch_size=1)
         for records in parallel(tasks):
@@ -272,15 +274,7 @@ def evaluate(
         KeyboardInterrupt: After storing every result received; call again to resume.
     """
     plan = plan_runs(scenario, specs, solver, execution=execution)
-    return execute(
-        store,
-        plan,
-        sweep=sweep,
-        progress=progress,
-        commit_every=storing.commit_every,
-        batch_max=storing.batch_max,
-        retry_failed=storing.retry_failed,
-    ).rows
+    return execute(store, plan, sweep=sweep, progress=progress, storing=storing).rows
 
 
 def sweep_grid(
@@ -289,15 +283,14 @@ def sweep_grid(
     plan: RunPlan,
     *,
     progress: ProgressCallback | None = None,
-    commit_every: float = 2.0,
-    batch_max: int = 64,
-    retry_failed: bool = False,
+    storing: Storing = Storing(),
 ) -> SweepSummary:
     """Run the runs of ``plan`` (``grid``'s specs) not stored yet, as the sweep of ``grid``.
 
     When every run is stored and the same sweep (grid, scenario, solver) finished before,
-    nothing is simulated or written and ``nothing_to_do`` is True. ``retry_failed``: also
-    simulate again the stored runs of status ``failed``.
+    nothing is simulated or written and ``nothing_to_do`` is True. ``storing`` as for
+    :func:`evaluate` (``retry_failed``: also simulate again the stored runs of status
+    ``failed``).
     """
     started = time.perf_counter()
     result = execute(
@@ -305,9 +298,7 @@ def sweep_grid(
         plan,
         sweep=NewSweep(grid.name, grid.to_json(), reuse_finished=True),
         progress=progress,
-        commit_every=commit_every,
-        batch_max=batch_max,
-        retry_failed=retry_failed,
+        storing=storing,
     )
     # nothing to do: the runs counted once each, as the stored runs of the grid
     rows = (
@@ -343,15 +334,7 @@ def run_sweep(
     and ``storing`` as for :func:`evaluate`.
     """
     plan = plan_runs(scenario, grid.specs(), solver, execution=execution)
-    return sweep_grid(
-        store,
-        grid,
-        plan,
-        progress=progress,
-        commit_every=storing.commit_every,
-        batch_max=storing.batch_max,
-        retry_failed=storing.retry_failed,
-    )
+    return sweep_grid(store, grid, plan, progress=progress, storing=storing)
 
 
 __all__ = [

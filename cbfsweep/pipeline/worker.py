@@ -1,8 +1,10 @@
 """The worker side of a sweep: the tasks a worker runs and what it keeps between them.
 
 A task is :func:`simulate_batch` (the runs of one scenario, the same bits as one by one) or
-:func:`simulate_one`; a run that raises becomes a ``failed`` record, so a task only raises for
-its worker's own set-up. Each worker thread builds one
+:func:`simulate_one`: runs the plan checked, simulated under their planned run ids
+(``Simulator.run_planned``); a run that raises becomes a ``failed`` record, so a task only
+raises for its worker's own set-up, and so do the runs of a task whose stamp
+(:func:`~cbfsweep.core.config.run_stamp`) is not this worker's. Each worker thread builds one
 :class:`~cbfsweep.core.simulate.Simulator` per (scenario, solver) and reuses it
 (:func:`worker_simulator`, the one worker-side cache of the package), on one BLAS/OpenMP
 thread; a local worker process ends itself once the sweep that started it is gone
@@ -23,8 +25,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from ..core.compiled import load_kernel
-from ..core.config import RunSpec, Scenario
-from ..core.metrics import KERNEL, RunResult
+from ..core.config import RunSpec, Scenario, run_stamp
+from ..core.metrics import KERNEL
 from ..core.simulate import Simulator
 from ..results.store import RunRecord
 
@@ -97,29 +99,38 @@ def simulate_one(
     expected_id: str,
     key: str,
     parent_pid: int | None = None,
+    stamp: str | None = None,
 ) -> RunRecord:
-    """One task: simulate ``spec``; a run that raises becomes a ``failed`` record.
+    """One task: simulate ``spec``, checked by the plan, as run ``expected_id``; a run that
+    raises becomes a ``failed`` record.
 
     ``parent_pid``: the sweep's process, when this runs in a local worker process
     (:func:`watch_parent`); None elsewhere (in the sweep's own process, or on Dask).
+    ``stamp``: the plan's :func:`~cbfsweep.core.config.run_stamp` (None: not compared).
     """
     if parent_pid is not None:
         watch_parent(parent_pid)
+    mismatch = _stamp_mismatch(scenario, solver, stamp)
+    if mismatch is not None:
+        return RunRecord.failed(expected_id, key, solver, spec, mismatch)
     try:
-        result = worker_simulator(scenario, solver).run(spec)
+        (result,) = worker_simulator(scenario, solver).run_planned([(expected_id, spec)])
     except Exception as exc:
         return RunRecord.failed(expected_id, key, solver, spec, _error_text(exc))
-    return _record(result, expected_id, key, solver, spec)
-
-
-def _record(result: RunResult, expected_id: str, key: str, solver: str, spec: RunSpec) -> RunRecord:
-    """The record of a finished run, ``failed`` if it was simulated under another run id than
-    the parent planned (a worker of another cbfsweep or ``SIMULATION_VERSION``)."""
-    if result.run_id != expected_id:
-        return RunRecord.failed(
-            expected_id, key, solver, spec, f"run id mismatch: simulated {result.run_id}"
-        )
     return RunRecord.from_result(result, key)
+
+
+def _stamp_mismatch(scenario: Scenario, solver: str, stamp: str | None) -> str | None:
+    """Why this worker must not simulate a task of the plan whose stamp is ``stamp``: it
+    computes another :func:`~cbfsweep.core.config.run_stamp` (another cbfsweep or
+    ``SIMULATION_VERSION``), so its rows would be stored under run ids that are not its own.
+    None: the stamps agree, or there is none to compare."""
+    if stamp is None:
+        return None
+    mine = run_stamp(scenario, solver)
+    if mine == stamp:
+        return None
+    return f"run id mismatch: this worker's run stamp is {mine}, the plan's {stamp}"
 
 
 #: Most runs of one task (a task's overhead, about 1 ms with loky, is shared by its runs; fewer
@@ -154,17 +165,19 @@ def simulate_batch(
     items: Sequence[tuple[str, RunSpec]],
     key: str,
     parent_pid: int | None = None,
+    stamp: str | None = None,
 ) -> list[RunRecord]:
-    """One task: simulate runs of one scenario (``Simulator.run_batch``, the same bits as one
-    by one). If the batch raises, each run is simulated alone, so that only the runs that
-    raise become ``failed`` records."""
+    """One task: simulate the (run id, spec) ``items`` of one scenario, checked by the plan
+    (``Simulator.run_planned``, the same bits as one by one). If the batch raises, each run is
+    simulated alone, so that only the runs that raise become ``failed`` records; ``stamp`` as
+    for :func:`simulate_one`."""
     if parent_pid is not None:
         watch_parent(parent_pid)
+    mismatch = _stamp_mismatch(scenario, solver, stamp)
+    if mismatch is not None:
+        return [RunRecord.failed(rid, key, solver, spec, mismatch) for rid, spec in items]
     try:
-        results = worker_simulator(scenario, solver).run_batch([spec for _, spec in items])
+        results = worker_simulator(scenario, solver).run_planned(items)
     except Exception:
         return [simulate_one(scenario, solver, spec, rid, key) for rid, spec in items]
-    return [
-        _record(result, rid, key, solver, spec)
-        for (rid, spec), result in zip(items, results, strict=True)
-    ]
+    return [RunRecord.from_result(result, key) for result in results]

@@ -90,20 +90,15 @@ class SimulationEvaluator:
         return self.sweep_id
 
     def evaluate(self, r_o: float, gains: Sequence[Gains]) -> list[RunRow]:
-        from ..pipeline.sweep import Execution, Storing, evaluate
+        from ..pipeline.sweep import Execution, Storing, execute, plan_runs
 
         specs = [RunSpec(r_o, g.k1, g.k2) for g in gains]
-        ids = [run_id(self.scenario, spec, self.solver) for spec in specs]
+        plan = plan_runs(self.scenario, specs, self.solver, execution=Execution(jobs=1))
+        ids = plan.run_ids  # computed once, in the plan
         stored = self.store.existing_run_ids(ids)
-        rows = evaluate(
-            self.store,
-            self.scenario,
-            specs,
-            self.solver,
-            execution=Execution(jobs=1),
-            storing=Storing(commit_every=0.0),
-            sweep=self._sweep(r_o),
-        )
+        rows = execute(
+            self.store, plan, sweep=self._sweep(r_o), storing=Storing(commit_every=0.0)
+        ).rows
         good = good_mask(pd.DataFrame(rows, columns=["status", "good_run"]))
         out = []
         for rid, row, is_good in zip(ids, rows, good, strict=True):
