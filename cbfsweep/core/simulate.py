@@ -52,7 +52,7 @@ class Simulator:
 
     Everything that does not depend on (r_o, κ1, κ2) is computed here once: the robot and
     its protected spheres, the locked joints, the reference at every step, its end-effector
-    path, and the obstacles.
+    path, and obstacle 0's centre; a run's obstacles are built with its r_o (:meth:`obstacles`).
 
     Args:
         scenario: The experiment.
