@@ -20,6 +20,7 @@ from ..pipeline.sweep import (
     DEFAULT_SCHEDULER_TIMEOUT,
     Execution,
     RunPlan,
+    Storing,
     SweepSummary,
     check_scheduler_address,
     dask_client,
@@ -197,7 +198,7 @@ def run_command(
             stack.enter_context(terminate_as_interrupt())
             try:
                 summary = sweep_grid(
-                    store, the_grid, plan, progress=view, retry_failed=retry_failed
+                    store, the_grid, plan, progress=view, storing=Storing(retry_failed=retry_failed)
                 )
             except KeyboardInterrupt:
                 view.stop()
@@ -234,7 +235,9 @@ def _run_family(
         store = stack.enter_context(Store.create_or_open(db))
         stack.enter_context(terminate_as_interrupt())
         try:
-            done = sweep_family(store, family, progress=view, retry_failed=retry_failed)
+            done = sweep_family(
+                store, family, progress=view, storing=Storing(retry_failed=retry_failed)
+            )
         except KeyboardInterrupt:
             view.stop()
             err_console.print(view.interrupted_line())
