@@ -24,6 +24,13 @@ The machine is shared by several users and noisy, so
 ``--baseline FILE`` also times another version of ``cbfsweep/simulate.py`` (for example
 ``git show 99e2b94:cbfsweep/simulate.py > /tmp/simulate_old.py``) interleaved with the
 current one and prints the speed-up. The figures go to docs/performance.md by hand.
+
+``--kernel`` times only the compiled kernel's step: CPU µs per step of ``filtered_run`` over the
+12 paper runs of :data:`KERNEL_SPECS` (their arrays built once, the kernel warm), the least of
+``--reps`` passes. ``--kernel-against WT[,WT...]`` does that in a fresh process for this
+checkout and each other worktree (``git worktree add --detach DIR REV``; PYTHONPATH set to
+it, so its own kernel runs), ``--rounds`` times in alternating order (ABBA), and prints each
+one's median and its ratio to this checkout's, taken within a round.
 """
 
 from __future__ import annotations
@@ -33,6 +40,7 @@ import importlib.util
 import os
 import platform
 import statistics
+import subprocess
 import sys
 import time
 import timeit
@@ -52,6 +60,8 @@ from cbfsweep.core.simulate import Simulator
 Array = npt.NDArray[np.float64]
 
 SPEC = RunSpec(0.2, 10.0, 10.0)
+#: The kernel's step is timed over these: r_o = 0.2 m, κ1 ∈ {5, 15, 40, 70} × κ2 ∈ {3, 10, 20}.
+KERNEL_SPECS = [RunSpec(0.2, k1, k2) for k1 in (5.0, 15.0, 40.0, 70.0) for k2 in (3.0, 10.0, 20.0)]
 #: Backends timed for reference besides Clarabel, when installed.
 OTHER_SOLVERS = ("daqp", "quadprog")
 #: What issue 2 asks of a step and of a run.
@@ -151,6 +161,48 @@ def load_simulate(path: Path) -> ModuleType:
     return module
 
 
+def kernel_step_us(reps: int) -> float:
+    """The least over ``reps`` passes of the CPU µs per step of ``filtered_run`` over the runs
+    of :data:`KERNEL_SPECS` (the compiled call alone: arrays built once, the kernel warm)."""
+    from cbfsweep.core.compiled import run_inputs
+    from cbfsweep.core.kernel.run import filtered_run
+
+    simulator = Simulator(Scenario())
+    runs = [run_inputs(simulator, spec) for spec in KERNEL_SPECS]
+    for run in runs:
+        filtered_run(*run)
+    steps = sum(run.scene.feedforward.shape[0] for run in runs)
+    passes = []
+    for _ in range(reps):
+        cpu = time.thread_time()
+        for run in runs:
+            filtered_run(*run)
+        passes.append((time.thread_time() - cpu) / steps * 1e6)
+    return min(passes)
+
+
+def kernel_against(worktrees: list[Path], rounds: int, reps: int) -> None:
+    """:func:`kernel_step_us` of this checkout and of each worktree, one fresh process each,
+    ``rounds`` times in alternating order; medians and ratios to this checkout's."""
+    sides = [Path(__file__).resolve().parent.parent, *worktrees]
+    script = Path(__file__).resolve()
+    times: dict[Path, list[float]] = {side: [] for side in sides}
+    for r in range(rounds):
+        for side in sides if r % 2 == 0 else sides[::-1]:
+            env = {**os.environ, "PYTHONPATH": str(side), "OMP_NUM_THREADS": "1"}
+            command = [sys.executable, str(script), "--kernel", "--reps", str(reps), "--quiet"]
+            done = subprocess.run(command, env=env, cwd=side, capture_output=True, text=True)
+            if done.returncode != 0:
+                raise SystemExit(f"{side}: {done.stderr.strip().splitlines()[-1]}")
+            times[side].append(float(done.stdout.split()[0]))
+        print(f"round {r}: " + ", ".join(f"{times[s][-1]:.3f}" for s in sides), flush=True)
+    print(f"\nCPU µs per kernel step, {len(KERNEL_SPECS)} paper runs, {rounds} rounds (ABBA)")
+    for side in sides:
+        ratio = statistics.median(a / b for a, b in zip(times[side], times[sides[0]], strict=True))
+        print(f"  {side}: median {statistics.median(times[side]):.3f}, ratio {ratio:.3f}")
+    print(f"load average at the end: {os.getloadavg()[0]:.2f}")
+
+
 def describe_machine() -> str:
     cpu = platform.processor() or platform.machine()
     cpuinfo = Path("/proc/cpuinfo")
@@ -178,7 +230,18 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--solver-reps", type=int, default=3, help="repetitions of (b)")
     parser.add_argument("--batch-reps", type=int, default=3, help="repetitions of (d)")
     parser.add_argument("--baseline", type=Path, help="another simulate.py to time against")
+    parser.add_argument("--kernel", action="store_true", help="only the kernel's step")
+    parser.add_argument("--kernel-against", help="worktrees to time the kernel's step against")
+    parser.add_argument("--rounds", type=int, default=6, help="rounds of --kernel-against")
+    parser.add_argument("--quiet", action="store_true", help="--kernel: the figure alone")
     args = parser.parse_args(argv)
+    if args.kernel_against:
+        kernel_against([Path(p) for p in args.kernel_against.split(",")], args.rounds, args.reps)
+        return 0
+    if args.kernel:
+        us = kernel_step_us(args.reps)
+        print(f"{us:.3f}" if args.quiet else f"kernel step: {us:.3f} µs CPU (least of {args.reps})")
+        return 0
 
     print(f"machine: {describe_machine()}")
     scenario = Scenario()

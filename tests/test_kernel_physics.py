@@ -14,11 +14,14 @@ about κ(M)·ε: the worst state seen has κ(M) = 2.4e4 and differs by 1.6e-13, 
 from __future__ import annotations
 
 import ast
+import importlib
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 import pytest
+from numba.core.caching import NullCache
+from numba.core.dispatcher import Dispatcher
 
 from cbfsweep.core.body_frames import body_frames
 from cbfsweep.core.config import Scenario
@@ -31,6 +34,7 @@ from cbfsweep.core.kernel.dynamics import (
     inverse_dynamics,
     mass_matrix,
 )
+from cbfsweep.core.kernel.jit import ALLOCATING, JIT
 from cbfsweep.core.kernel.terms import state_terms
 from cbfsweep.core.kernel.tracking import forward_dynamics, tracking_run
 from cbfsweep.core.reference import reference_run
@@ -356,3 +360,27 @@ def test_the_cache_is_dropped_when_any_kernel_source_changes(tmp_path: Path) -> 
     assert drop_stale_cache(package)
     assert not any(p.exists() for p in compiled)
     assert (cache / STAMP).read_text() == sources_digest(package)
+
+
+#: The kernel functions that allocate, compiled with numba's runtime (``ALLOCATING``).
+ALLOCATES = {"mesh.py:path_minimum"}
+
+
+def test_every_compiled_function_takes_the_kernels_options() -> None:
+    """Every @njit function of the kernel compiles with ``JIT``: cached, numpy's error model,
+    and without numba's runtime (no reference counts: two thirds of a filtered step's time
+    when they are on), but those of :data:`ALLOCATES` (``ALLOCATING``, with it); one that
+    missed ``**JIT`` would silently count them again."""
+    names = {name for name, _ in _compiled_functions()}
+    seen = set()
+    for path in sorted(KERNEL.glob("*.py")):
+        module = importlib.import_module(f"cbfsweep.core.kernel.{path.stem}")
+        for attr, value in vars(module).items():
+            if isinstance(value, Dispatcher) and value.py_func.__module__ == module.__name__:
+                name = f"{path.name}:{attr}"
+                seen.add(name)
+                want = ALLOCATING if name in ALLOCATES else JIT
+                options = {k: value.targetoptions.get(k) for k in JIT if k != "cache"}
+                assert options == {k: want.get(k) for k in JIT if k != "cache"}, name
+                assert not isinstance(value._cache, NullCache), attr  # cache=True
+    assert seen == names

@@ -36,7 +36,7 @@ import numpy as np
 import numpy.typing as npt
 from numba import njit
 
-from .jit import JIT
+from .jit import ALLOCATING, JIT
 from .kinematics import joint_placements
 from .model import REVOLUTE, ChainModel
 
@@ -390,7 +390,7 @@ def kept_triples(
     return count
 
 
-@njit(**JIT)
+@njit(**ALLOCATING)  # np.argsort allocates: with numba's runtime
 def path_minimum(
     model: ChainModel, soups: MeshSoups, Q: Array, centres: Array, radii: Array,
     stride: int, work: MeshWork,
