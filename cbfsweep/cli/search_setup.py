@@ -14,8 +14,8 @@ from typing import Annotated
 
 import typer
 
-from ..core.config import load_scenario, read_toml, scenario_hash
-from ..core.uncertainty import uncertainty_from_table
+from ..core.config import load_scenario, scenario_hash
+from ..core.uncertainty import uncertainty_of_file
 from ..exceptions import ConfigError
 from ..pipeline.samples import MAX_SAMPLES, Samples
 from ..results.robust import RobustSettings
@@ -216,15 +216,8 @@ def robust_search_of(
         return None
     if options.samples is None:
         raise ConfigError("--robust needs --samples N (the number of sampled plants per pair)")
-    source = options.uncertainty or default_file
-    table = None if source is None else read_toml(source).get("uncertainty")
-    if table is None:
-        where = "no scenario file" if source is None else f"{source} has none"
-        raise ConfigError(
-            f"--robust needs an [uncertainty] table: {where}; give one with --uncertainty FILE "
-            "(docs/uncertainty/ur10.toml is an example)"
-        )
-    samples = Samples(uncertainty_from_table(table, source=str(source)), options.samples, seed)
+    uncertainty = uncertainty_of_file(options.uncertainty, default_file, needed_by="robust")
+    samples = Samples(uncertainty, options.samples, seed)
     settings = RobustSettings(
         options.alpha or 0.0, options.margin or 0.0, effort=effort, safety="ee"
     )

@@ -10,7 +10,7 @@ import typer
 
 from ..core.cbf import AUTO
 from ..core.config import Scenario, load_scenario, read_toml, scenario_hash
-from ..core.uncertainty import uncertainty_from_table
+from ..core.uncertainty import uncertainty_of_file
 from ..exceptions import ConfigError
 from ..pipeline.family import FamilyPlan, plan_family, sweep_family
 from ..pipeline.grids import BUILTIN, Grid, load_grid
@@ -68,18 +68,13 @@ def _samples(
             given = "--seed" if seed is not None else "--uncertainty"
             raise ConfigError(f"{given} needs --samples N (the number of sampled plants)")
         return None
-    if uncertainty_file is not None:
-        source, table = str(uncertainty_file), read_toml(uncertainty_file).get("uncertainty")
-    elif grid_arg not in BUILTIN:
-        source, table = grid_arg, read_toml(grid_arg).get("uncertainty")
-    else:
-        source, table = grid_arg, None
-    if table is None:
-        raise ConfigError(
-            f"--samples needs an [uncertainty] table: {source} has none; give one with "
-            "--uncertainty FILE (docs/uncertainty/ur10.toml is an example)"
-        )
-    return Samples(uncertainty_from_table(table, source=source), n, 0 if seed is None else seed)
+    uncertainty = uncertainty_of_file(
+        uncertainty_file,
+        None if grid_arg in BUILTIN else grid_arg,
+        needed_by="samples",
+        missing=f"{grid_arg} has none",
+    )
+    return Samples(uncertainty, n, 0 if seed is None else seed)
 
 
 def _scheduler_address(text: str) -> str:

@@ -28,13 +28,14 @@ import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 
 from ..exceptions import ConfigError, refuse_unknown_keys
-from .config import Scenario
+from .config import Scenario, read_toml
 from .plant import INTEGER_KEYS, PLANT_KEYS, PlantSpec, plant_from_table
 
 #: The plant fields an ``[uncertainty]`` table may name.
@@ -261,6 +262,37 @@ def uncertainty_from_table(table: Any, *, source: str = "uncertainty") -> Uncert
     return Uncertainty(fields)
 
 
+def uncertainty_of_file(
+    file: str | Path | None,
+    default: str | Path | None,
+    *,
+    needed_by: str,
+    missing: str = "no scenario file",
+) -> Uncertainty:
+    """The ``[uncertainty]`` table of ``file``, else of ``default`` (the file the command
+    read its scenario or grid from).
+
+    Args:
+        file: The file given for the table, or None. default: The file to read it from
+            otherwise, or None. needed_by: The field that asked for samples (its name goes
+            into the message). missing: What the message says when both are None.
+
+    Raises:
+        ConfigError: Neither file holds the table (field ``uncertainty``), or it is invalid.
+    """
+    source = file if file is not None else default
+    table = None if source is None else read_toml(source).get("uncertainty")
+    if table is None:
+        where = missing if source is None else f"{source} has none"
+        raise ConfigError(
+            "{" + needed_by + "} needs an [uncertainty] table: " + where + "; give one with "
+            "{uncertainty} FILE (docs/uncertainty/ur10.toml is an example)",
+            field="uncertainty",
+            inputs=(needed_by, "uncertainty"),
+        )
+    return uncertainty_from_table(table, source=str(source))
+
+
 __all__ = [
     "AXES",
     "NOISE_SEED_STREAM",
@@ -272,4 +304,5 @@ __all__ = [
     "Uncertainty",
     "distribution",
     "uncertainty_from_table",
+    "uncertainty_of_file",
 ]
