@@ -184,9 +184,11 @@ test: $(STAMP)
 
 # The fast loop: tests/conftest.py marks slow every test that sweeps, simulates whole runs,
 # starts a Dask cluster or a subprocess (the smoke database among them), on top of those marked
-# by hand.
+# by hand. It runs on $(JOBS) pytest-xdist workers, and keeps Python's bytecode and pytest's
+# rewritten test modules on disk even where PYTHONDONTWRITEBYTECODE is set (each worker imports
+# every test module: about 6 s of its start, with the cache, against 12 s without).
 check: $(STAMP)
-	OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow" -n $(JOBS)
+	env -u PYTHONDONTWRITEBYTECODE OMP_NUM_THREADS=1 $(BIN)/python -m pytest -q -m "not slow" -n $(JOBS)
 
 lint: $(STAMP)
 	$(BIN)/ruff check cbfsweep tests benchmarks tools

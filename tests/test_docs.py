@@ -219,6 +219,7 @@ def documented_output(page: Path, command: str) -> str:
     raise AssertionError(f"{page.name}: no `$ {command}` in a console block")
 
 
+@pytest.mark.slow  # a whole run, through the simulate command
 def test_simulate_json_example_matches_its_run() -> None:
     command = "cbfsweep simulate --r-o 0.2 --k1 10 --k2 10 --json"
     shown = documented_output(CLI_DOC, command)
