@@ -136,3 +136,17 @@ def test_a_piped_search_status_is_plain_lines_on_stderr(tmp_path: Path) -> None:
     assert result.exit_code == 0, result.output
     expected = [f"r_o={r:g} {name} seed 0" for r in RADII for name in ("greedy", "random")]
     assert sorted(result.stderr.splitlines()) == sorted(expected)
+
+
+def test_a_progress_line_gives_no_eta_before_one_percent_of_the_runs() -> None:
+    """The first run of a paper sweep carries the kernel's loading: no ETA from it."""
+    from cbfsweep.cli.sweep_progress import plain_line
+    from cbfsweep.pipeline.outcomes import SweepProgress
+
+    first = plain_line(SweepProgress(1764, 0, 1764, 1, {"good": 1}), 6.0)
+    later = plain_line(SweepProgress(1764, 0, 1764, 193, {"good": 133}), 11.0)
+    last = plain_line(SweepProgress(1764, 0, 1764, 1764, {"good": 1239}), 46.0)
+    assert SWEEP_LINE.fullmatch(first) and SWEEP_LINE.fullmatch(later), (first, later)
+    assert "ETA" not in first and "0.2 runs/s" in first
+    assert "ETA 0:01:29" in later  # (1764 − 193) / (193 / 11 s) = 89.5 s
+    assert "ETA" not in last

@@ -126,14 +126,21 @@ def clock(seconds: float) -> str:
     return str(datetime.timedelta(seconds=int(seconds)))
 
 
+#: The share of a sweep's runs done before a progress line gives an ETA: the first runs carry
+#: the start of the workers and the loading of the kernel (a paper sweep's first run, 6 s of
+#: its 50, would promise three hours).
+ETA_AFTER = 0.01
+
+
 def plain_line(state: SweepProgress, elapsed: float) -> str:
-    """One progress line of a sweep for a pipe or a log file (``elapsed`` in seconds)."""
+    """One progress line of a sweep for a pipe or a log file (``elapsed`` in seconds); its
+    ETA once :data:`ETA_AFTER` of the runs (and at least two) are done."""
     done, to_run = state.simulated, state.to_run
     line = f"sweep: {done}/{to_run} runs ({100 * done / to_run:.1f} %) in {clock(elapsed)}"
     if done and elapsed > 0:
         rate = done / elapsed
         line += f", {rate:.1f} runs/s"
-        if done < to_run:
+        if max(2, ETA_AFTER * to_run) <= done < to_run:
             line += f", ETA {clock((to_run - done) / rate)}"
     return (
         f"{line}; good {state.good}, collided {state.collided}, stalled {state.stalled}, "
